@@ -1,0 +1,550 @@
+//! Message types of the graph. All are `#[repr(C)]`, fixed size and free of pointers.
+
+use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2_bb_container::string::StaticString;
+use iceoryx2_bb_container::vector::{StaticVec, Vector};
+
+/// Most markers one frame can report (observations, covariances, ids used in a fusion).
+pub const MAX_OBSERVATIONS: usize = 32;
+/// Most markers the marker map holds.
+pub const MAX_MAP_MARKERS: usize = 64;
+/// Capacity in bytes of the free-text `reason` of a [`MissionStatus`].
+pub const REASON_CAPACITY: usize = 128;
+
+/// A row-major 3 x 3 matrix of `f64`.
+pub type Mat3 = [[f64; 3]; 3];
+
+// ---------------------------------------------------------------------------------------------
+// Camera frames
+
+/// Pixel layout of a camera frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum PixelFormat {
+    /// 8-bit grey, one byte a pixel: what the detector consumes.
+    #[default]
+    Mono8,
+    /// 16-bit grey, little endian.
+    Mono16,
+    /// 8-bit red, green, blue.
+    Rgb8,
+    /// 8-bit blue, green, red (OpenCV's order).
+    Bgr8,
+}
+
+impl PixelFormat {
+    /// Bytes one pixel takes.
+    #[must_use]
+    pub const fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Mono8 => 1,
+            PixelFormat::Mono16 => 2,
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
+        }
+    }
+}
+
+/// The user header of a camera frame; the pixels travel as the sample's `[u8]` payload.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.FrameHeader.v1")]
+pub struct FrameHeader {
+    /// Frame counter of the camera service, from 0, without gaps unless frames were dropped.
+    pub seq: u64,
+    /// Exposure time of the frame, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes from the start of one row to the start of the next (at least `width` x bytes a pixel).
+    pub stride_bytes: u32,
+    /// Layout of a pixel.
+    pub pixel_format: PixelFormat,
+}
+
+/// What is wrong with a frame whose header does not describe its payload.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameError {
+    /// Width or height is zero.
+    #[error("frame {seq}: empty image ({width} x {height})")]
+    Empty {
+        /// Frame counter.
+        seq: u64,
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+    },
+    /// A row is shorter than its pixels.
+    #[error("frame {seq}: stride of {stride} bytes is shorter than a row of {row} bytes")]
+    StrideTooShort {
+        /// Frame counter.
+        seq: u64,
+        /// Stride in bytes.
+        stride: usize,
+        /// Bytes a row of pixels needs.
+        row: usize,
+    },
+    /// The payload is smaller than the header says.
+    #[error("frame {seq}: payload of {actual} bytes, the header needs {expected}")]
+    PayloadTooShort {
+        /// Frame counter.
+        seq: u64,
+        /// Bytes received.
+        actual: usize,
+        /// Bytes `stride x height` needs.
+        expected: usize,
+    },
+    /// The frame is not of the size a consumer was configured for.
+    #[error("frame {seq}: {width} x {height}, expected {expected_width} x {expected_height}")]
+    WrongSize {
+        /// Frame counter.
+        seq: u64,
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+        /// Configured width.
+        expected_width: u32,
+        /// Configured height.
+        expected_height: u32,
+    },
+}
+
+impl FrameHeader {
+    /// A tightly packed mono8 frame.
+    #[must_use]
+    pub const fn mono8(seq: u64, stamp_ns: u64, width: u32, height: u32) -> Self {
+        Self {
+            seq,
+            stamp_ns,
+            width,
+            height,
+            stride_bytes: width,
+            pixel_format: PixelFormat::Mono8,
+        }
+    }
+
+    /// Bytes the payload must hold: `stride x height`.
+    #[must_use]
+    pub const fn payload_len(&self) -> usize {
+        self.stride_bytes as usize * self.height as usize
+    }
+
+    /// Checks that the header describes a payload of `payload_len` bytes.
+    ///
+    /// # Errors
+    /// [`FrameError`] naming the inconsistency.
+    pub fn validate(&self, payload_len: usize) -> Result<(), FrameError> {
+        let seq = self.seq;
+        if self.width == 0 || self.height == 0 {
+            return Err(FrameError::Empty {
+                seq,
+                width: self.width,
+                height: self.height,
+            });
+        }
+        let row = self.width as usize * self.pixel_format.bytes_per_pixel();
+        let stride = self.stride_bytes as usize;
+        if stride < row {
+            return Err(FrameError::StrideTooShort { seq, stride, row });
+        }
+        if payload_len < self.payload_len() {
+            return Err(FrameError::PayloadTooShort {
+                seq,
+                actual: payload_len,
+                expected: self.payload_len(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks the frame's size against the size a consumer was configured for.
+    ///
+    /// # Errors
+    /// [`FrameError::WrongSize`].
+    pub fn expect_size(&self, width: u32, height: u32) -> Result<(), FrameError> {
+        if self.width == width && self.height == height {
+            Ok(())
+        } else {
+            Err(FrameError::WrongSize {
+                seq: self.seq,
+                width: self.width,
+                height: self.height,
+                expected_width: width,
+                expected_height: height,
+            })
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Detection
+
+/// One fiducial marker seen in one frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+pub struct MarkerObservation {
+    /// Marker id in its family.
+    pub id: u32,
+    /// The detector's decision margin (AprilTag: mean difference of the bits from the threshold);
+    /// higher is more trustworthy.
+    pub decision_margin: f32,
+    /// The four corners in distorted image pixels, in the detector's order.
+    pub corners_px: [[f64; 2]; 4],
+    /// Position of the marker's centre in the camera frame, metres: the paper's `p`.
+    pub position_camera_m: [f64; 3],
+    /// Orientation of the marker in the camera frame, unit quaternion `[w, x, y, z]`
+    /// (`camera_from_marker`).
+    pub orientation_camera: [f64; 4],
+}
+
+/// Every marker seen in one frame: the detector's output.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerObservations.v1")]
+pub struct MarkerObservations {
+    /// `seq` of the source frame.
+    pub frame_seq: u64,
+    /// `stamp_ns` of the source frame.
+    pub source_stamp_ns: u64,
+    /// The markers, at most [`MAX_OBSERVATIONS`].
+    pub observations: StaticVec<MarkerObservation, MAX_OBSERVATIONS>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Noise prediction
+
+/// Whether a predicted covariance may be fused.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum Usability {
+    /// Inside the noise model's domain: fuse it.
+    #[default]
+    Usable,
+    /// Outside the domain the noise model was fitted on: the prediction would be an
+    /// extrapolation, so the marker is unusable.
+    OutOfDomain,
+    /// The reading is not finite or lies behind the camera.
+    InvalidReading,
+}
+
+/// The predicted covariance of one observation (Algorithm 3 of the paper).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+pub struct PredictedCovariance {
+    /// Marker id, equal to that of the observation at the same index.
+    pub id: u32,
+    /// Whether the prediction may be fused.
+    pub usability: Usability,
+    /// Largest eigenvalue `λ*`, m².
+    pub lambda_max_m2: f64,
+    /// `Σ(p)` in the camera frame, m² (row-major).
+    pub covariance_camera_m2: Mat3,
+    /// `C*(Σ)` of this marker alone (Eq. 1).
+    pub certainty: f64,
+}
+
+/// Predicted covariances of every observation of one frame, in the observations' order.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.ObservationCovariances.v1")]
+pub struct ObservationCovariances {
+    /// `seq` of the source frame.
+    pub frame_seq: u64,
+    /// `stamp_ns` of the source frame.
+    pub source_stamp_ns: u64,
+    /// One entry per observation, same order.
+    pub entries: StaticVec<PredictedCovariance, MAX_OBSERVATIONS>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fusion
+
+/// Outcome of one fusion.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum FusionStatus {
+    /// The estimate is valid.
+    #[default]
+    Ok,
+    /// No usable marker known to the map was in view: the estimate is empty.
+    NoUsableMarkers,
+    /// An input covariance (or the fused one) was not symmetric positive definite.
+    NotPositiveDefinite,
+    /// An input was NaN or infinite.
+    NonFinite,
+    /// No vehicle attitude fresh enough to rotate the readings into the world frame.
+    NoAttitude,
+}
+
+/// The fused position of the camera in the world: the fusion service's output.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PoseEstimate.v1")]
+pub struct PoseEstimate {
+    /// `seq` of the source frame.
+    pub frame_seq: u64,
+    /// `stamp_ns` of the source frame.
+    pub source_stamp_ns: u64,
+    /// Whether the rest of the message is valid.
+    pub status: FusionStatus,
+    /// Camera position in the world frame, metres.
+    pub position_world_m: [f64; 3],
+    /// Its covariance in the world frame, m² (row-major).
+    pub covariance_world_m2: Mat3,
+    /// `C*` of the fused covariance (Eq. 1), with the configured α.
+    pub certainty: f64,
+    /// The markers fused.
+    pub marker_ids: StaticVec<u32, MAX_OBSERVATIONS>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Marker bookkeeping
+
+/// World pose of a marker: the centre of its face, and its heading about the world z axis.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+pub struct MarkerPose {
+    /// World x, metres.
+    pub x_m: f64,
+    /// World y, metres.
+    pub y_m: f64,
+    /// World z (up), metres.
+    pub z_m: f64,
+    /// Heading about world z, radians.
+    pub yaw_rad: f64,
+}
+
+impl MarkerPose {
+    /// The position `[x, y, z]`, metres.
+    #[must_use]
+    pub const fn position_m(&self) -> [f64; 3] {
+        [self.x_m, self.y_m, self.z_m]
+    }
+}
+
+/// One marker of the map.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+pub struct MarkerMapEntry {
+    /// Marker id.
+    pub id: u32,
+    /// True while the vehicle carries the marker: its pose is then not a landmark.
+    pub in_gripper: bool,
+    /// Last resting pose (where it will be again only after a put-down).
+    pub pose: MarkerPose,
+}
+
+/// Where every marker is: the bookkeeping service's state, published on every change.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerMap.v1")]
+pub struct MarkerMap {
+    /// Incremented on every accepted change; a consumer compares it to refuse an old map.
+    pub version: u64,
+    /// When this version was made, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// The markers, at most [`MAX_MAP_MARKERS`], ids unique.
+    pub markers: StaticVec<MarkerMapEntry, MAX_MAP_MARKERS>,
+}
+
+impl MarkerMap {
+    /// The entry of marker `id`, if the map knows it.
+    #[must_use]
+    pub fn get(&self, id: u32) -> Option<&MarkerMapEntry> {
+        self.markers.as_slice().iter().find(|m| m.id == id)
+    }
+
+    /// The entry of marker `id` usable as a landmark: known and not in the gripper.
+    #[must_use]
+    pub fn landmark(&self, id: u32) -> Option<&MarkerMapEntry> {
+        self.get(id).filter(|m| !m.in_gripper)
+    }
+}
+
+/// What a [`MarkerRequest`] asks for.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum MarkerOperation {
+    /// The vehicle has taken the marker into its gripper.
+    #[default]
+    PickUp,
+    /// The vehicle has put the marker down at `pose`.
+    PutDown,
+}
+
+/// A request to the bookkeeping service to change the marker map.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerRequest.v1")]
+pub struct MarkerRequest {
+    /// Chosen by the client, echoed in the reply; a repeated id is answered from the journal
+    /// without changing the map twice.
+    pub request_id: u64,
+    /// Pick-up or put-down.
+    pub operation: MarkerOperation,
+    /// The marker.
+    pub marker_id: u32,
+    /// Where it was put down (ignored for a pick-up).
+    pub pose: MarkerPose,
+}
+
+/// How the bookkeeping service answered a [`MarkerRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum MarkerReplyStatus {
+    /// Done and persisted: `map_version` is the map that holds the change.
+    #[default]
+    Accepted,
+    /// The map has no marker of that id.
+    UnknownMarker,
+    /// Pick-up of a marker already in the gripper.
+    AlreadyInGripper,
+    /// Put-down of a marker not in the gripper.
+    NotInGripper,
+    /// Pick-up while another marker is in the gripper.
+    GripperBusy,
+    /// Put-down onto a place another marker rests on.
+    PlaceOccupied,
+    /// Put-down pose not finite.
+    InvalidPose,
+    /// The change could not be persisted, so it was not made.
+    PersistFailed,
+}
+
+/// The bookkeeping service's answer to a [`MarkerRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerReply.v1")]
+pub struct MarkerReply {
+    /// The request's id.
+    pub request_id: u64,
+    /// Outcome.
+    pub status: MarkerReplyStatus,
+    /// Version of the map after the request (unchanged unless accepted).
+    pub map_version: u64,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Vehicle
+
+/// The vehicle's attitude, from its AHRS (or the simulator's).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("breadcrumb.VehicleAttitude.v1")]
+pub struct VehicleAttitude {
+    /// Time of the measurement, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// `world_from_vehicle` rotation, unit quaternion `[w, x, y, z]`.
+    pub world_from_vehicle: [f64; 4],
+}
+
+impl Default for VehicleAttitude {
+    fn default() -> Self {
+        Self {
+            stamp_ns: 0,
+            world_from_vehicle: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Plans and missions
+
+/// A grid slot `[i, j, k]`: the cube `[i c, (i+1) c] x [j c, (j+1) c] x [k c, (k+1) c]` for a
+/// cell size `c`; `k` is the layer, 0 on the foundation.
+pub type Slot = [i32; 3];
+
+/// Kind of a [`PlanAction`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum PlanActionKind {
+    /// Pick `marker` up at `from` and put it down at `to`.
+    #[default]
+    MoveMarker,
+    /// Place a block into `to`.
+    PlaceBlock,
+}
+
+/// One step of an assembly plan (the paper's `MoveMarker` and `PlaceBlock`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub struct PlanAction {
+    /// Position in the plan, from 0.
+    pub index: u32,
+    /// What to do.
+    pub kind: PlanActionKind,
+    /// The marker moved (`MoveMarker` only).
+    pub marker_id: u32,
+    /// Where the marker rests before the move (`MoveMarker` only).
+    pub from: Slot,
+    /// Where the marker goes, or the slot the block fills.
+    pub to: Slot,
+}
+
+/// The user header of a plan; its actions travel as the sample's `[PlanAction]` payload.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PlanHeader.v1")]
+pub struct PlanHeader {
+    /// Identifies the plan; progress is persisted against it.
+    pub plan_id: u64,
+    /// When the plan was made, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// Grid cell side, metres.
+    pub cell_size_m: f64,
+    /// Coverage radius the plan was made for, metres.
+    pub coverage_radius_m: f64,
+    /// Number of actions in the payload.
+    pub action_count: u32,
+}
+
+/// What the mission service is doing.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum MissionState {
+    /// No plan.
+    #[default]
+    Idle,
+    /// Flying to the site of the next action.
+    Flying,
+    /// Holding position: the pose is older than the age limit (or there is none).
+    HoldingStalePose,
+    /// Holding position: the pose's certainty is below the requirement.
+    HoldingLowCertainty,
+    /// Placing a block or moving a marker.
+    Acting,
+    /// Every action done.
+    Done,
+    /// Stopped on an error named in `reason`.
+    Failed,
+}
+
+/// Progress of the mission, published on every change.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MissionStatus.v1")]
+pub struct MissionStatus {
+    /// ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// The plan being executed.
+    pub plan_id: u64,
+    /// Current state.
+    pub state: MissionState,
+    /// Index of the next action to execute.
+    pub next_action: u32,
+    /// Actions in the plan.
+    pub actions_total: u32,
+    /// Blocks placed so far.
+    pub blocks_placed: u32,
+    /// Marker moves done so far.
+    pub markers_moved: u32,
+    /// `C*` of the latest pose used.
+    pub certainty: f64,
+    /// `C*` the next action needs.
+    pub required_certainty: f64,
+    /// Why the mission holds or failed, empty otherwise.
+    pub reason: StaticString<REASON_CAPACITY>,
+}

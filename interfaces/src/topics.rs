@@ -1,0 +1,1095 @@
+//! Every topic of the graph, in one place: its name, payload type and QoS, and the helpers that
+//! open it.
+//!
+//! A topic is an iceoryx2 publish-subscribe service paired with an event service of the same
+//! name: the sender notifies after each sample, so a receiver blocks in a
+//! [`WaitSet`](iceoryx2::prelude::WaitSet) on its [`Subscriber::listener`] instead of spinning.
+//! Request-response services ([`RequestTopic`]) pair the same way, one event service for
+//! requests and one for replies.
+//!
+//! Names are `<namespace>/<topic>`; the [`Namespace`] lets two graphs (two vehicles, or two
+//! tests) share a machine without seeing each other.
+
+use core::fmt::Debug;
+use core::marker::PhantomData;
+use core::time::Duration;
+
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::{AllocationStrategy, IceoryxSend, ServiceName, ZeroCopySend};
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::service::Service;
+
+use crate::messages::{
+    FrameHeader, MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionStatus,
+    ObservationCovariances, PlanAction, PlanHeader, PoseEstimate, VehicleAttitude,
+};
+
+/// Failure to open or use a topic; every variant names the topic.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TransportError {
+    /// The namespace or topic does not make a valid iceoryx2 service name.
+    #[error("invalid service name {name:?}: {detail}")]
+    InvalidName {
+        /// The name tried.
+        name: String,
+        /// Why iceoryx2 refused it.
+        detail: String,
+    },
+    /// The service could not be opened or created (for instance: it exists with another payload
+    /// type or incompatible QoS).
+    #[error("{topic}: cannot open the service: {detail}")]
+    Open {
+        /// Full service name.
+        topic: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A port (publisher, subscriber, notifier, ...) could not be created.
+    #[error("{topic}: cannot create a {port}: {detail}")]
+    Port {
+        /// Full service name.
+        topic: String,
+        /// Kind of port.
+        port: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Loaning, sending or notifying failed.
+    #[error("{topic}: {operation} failed: {detail}")]
+    Io {
+        /// Full service name.
+        topic: String,
+        /// What was attempted.
+        operation: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+/// Prefix of every service name of one graph.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Namespace(String);
+
+impl Default for Namespace {
+    fn default() -> Self {
+        Self("breadcrumb".to_owned())
+    }
+}
+
+impl Namespace {
+    /// A namespace: letters, digits, `_`, `-`, `.` and `/`, not empty, no leading or trailing `/`.
+    ///
+    /// # Errors
+    /// [`TransportError::InvalidName`].
+    pub fn new(name: &str) -> Result<Self, TransportError> {
+        let valid_chars = name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | '/'));
+        if name.is_empty() || !valid_chars || name.starts_with('/') || name.ends_with('/') {
+            return Err(TransportError::InvalidName {
+                name: name.to_owned(),
+                detail: "use letters, digits, '_', '-', '.' and inner '/'".to_owned(),
+            });
+        }
+        Ok(Self(name.to_owned()))
+    }
+
+    /// The namespace as text.
+    #[must_use]
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// Full name of `topic` in this namespace.
+    #[must_use]
+    pub fn qualify(&self, topic: &str) -> String {
+        format!("{}/{}", self.0, topic)
+    }
+
+    fn service_name(&self, topic: &str) -> Result<ServiceName, TransportError> {
+        let full = self.qualify(topic);
+        ServiceName::new(&full).map_err(|e| TransportError::InvalidName {
+            name: full.clone(),
+            detail: format!("{e:?}"),
+        })
+    }
+}
+
+/// Quality of service of a publish-subscribe topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubQos {
+    /// Samples a late subscriber receives on connecting (0: none).
+    pub history_size: usize,
+    /// Samples a subscriber buffers before the overflow policy applies.
+    pub subscriber_max_buffer_size: usize,
+    /// True: a full buffer drops its oldest sample (sensor data: the newest matters). False: the
+    /// publisher is refused instead (nothing may be lost).
+    pub safe_overflow: bool,
+    /// Most publishers.
+    pub max_publishers: usize,
+    /// Most subscribers.
+    pub max_subscribers: usize,
+    /// Longest expected gap between two samples, if the stream is periodic. It is advisory:
+    /// receivers use it as their staleness limit; it is not enforced by iceoryx2, so a dead
+    /// publisher never makes a receiver's open fail.
+    pub expected_period: Option<Duration>,
+}
+
+const SENSOR_QOS: PubSubQos = PubSubQos {
+    history_size: 0,
+    subscriber_max_buffer_size: 4,
+    safe_overflow: true,
+    max_publishers: 1,
+    max_subscribers: 8,
+    expected_period: None,
+};
+
+const STATE_QOS: PubSubQos = PubSubQos {
+    history_size: 1,
+    subscriber_max_buffer_size: 4,
+    safe_overflow: true,
+    max_publishers: 1,
+    max_subscribers: 8,
+    expected_period: None,
+};
+
+/// A publish-subscribe topic carrying `Payload` (a type or a slice `[T]`) with user header
+/// `Header`.
+#[derive(Debug)]
+pub struct Topic<Payload: ?Sized, Header = ()> {
+    /// Name inside the namespace, e.g. `camera/frames`.
+    pub name: &'static str,
+    /// Its QoS.
+    pub qos: PubSubQos,
+    _types: PhantomData<fn(&Payload, &Header)>,
+}
+
+impl<P: ?Sized, H> Clone for Topic<P, H> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<P: ?Sized, H> Copy for Topic<P, H> {}
+
+impl<P: ?Sized, H> Topic<P, H> {
+    /// A topic descriptor.
+    #[must_use]
+    pub const fn new(name: &'static str, qos: PubSubQos) -> Self {
+        Self {
+            name,
+            qos,
+            _types: PhantomData,
+        }
+    }
+}
+
+/// Camera frames: mono8 pixels as a `[u8]` slice with a [`FrameHeader`]. Frames are written once
+/// into the loaned sample and never copied between services. A subscriber that falls behind
+/// loses its oldest frames, never the newest.
+pub const FRAMES: Topic<[u8], FrameHeader> = Topic::new(
+    "camera/frames",
+    PubSubQos {
+        subscriber_max_buffer_size: 2,
+        expected_period: Some(Duration::from_millis(500)),
+        ..SENSOR_QOS
+    },
+);
+/// Markers detected in a frame.
+pub const OBSERVATIONS: Topic<MarkerObservations> = Topic::new("detector/observations", SENSOR_QOS);
+/// Predicted covariances of the observations of a frame.
+pub const COVARIANCES: Topic<ObservationCovariances> =
+    Topic::new("noise/covariances", SENSOR_QOS);
+/// The fused pose. A late subscriber gets the latest one at once.
+pub const POSE: Topic<PoseEstimate> = Topic::new("fusion/pose", STATE_QOS);
+/// The marker map, published on every change; a late subscriber gets the current map.
+pub const MARKER_MAP: Topic<MarkerMap> = Topic::new("bookkeeping/marker_map", STATE_QOS);
+/// The vehicle's attitude.
+pub const ATTITUDE: Topic<VehicleAttitude> = Topic::new(
+    "vehicle/attitude",
+    PubSubQos {
+        history_size: 1,
+        subscriber_max_buffer_size: 8,
+        ..SENSOR_QOS
+    },
+);
+/// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest.
+pub const PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
+    "planner/plan",
+    PubSubQos {
+        subscriber_max_buffer_size: 2,
+        safe_overflow: false,
+        ..STATE_QOS
+    },
+);
+/// Progress of the mission.
+pub const MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
+
+/// Marker pick-up and put-down requests to the bookkeeping service.
+pub const MARKER_REQUESTS: RequestTopic<MarkerRequest, MarkerReply> =
+    RequestTopic::new("bookkeeping/marker_requests");
+
+/// A sender: an iceoryx2 publisher and the notifier that wakes the receivers.
+#[derive(Debug)]
+pub struct Publisher<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> {
+    port: iceoryx2::port::publisher::Publisher<S, P, H>,
+    notifier: Notifier<S>,
+    topic: String,
+}
+
+/// A receiver: an iceoryx2 subscriber and the listener a WaitSet waits on.
+#[derive(Debug)]
+pub struct Subscriber<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> {
+    port: iceoryx2::port::subscriber::Subscriber<S, P, H>,
+    listener: Listener<S>,
+    topic: String,
+}
+
+fn open_error(topic: &str, e: impl core::fmt::Display) -> TransportError {
+    TransportError::Open {
+        topic: topic.to_owned(),
+        detail: e.to_string(),
+    }
+}
+
+fn port_error(topic: &str, port: &'static str, e: impl core::fmt::Display) -> TransportError {
+    TransportError::Port {
+        topic: topic.to_owned(),
+        port,
+        detail: e.to_string(),
+    }
+}
+
+fn io_error(topic: &str, operation: &'static str, e: impl core::fmt::Display) -> TransportError {
+    TransportError::Io {
+        topic: topic.to_owned(),
+        operation,
+        detail: e.to_string(),
+    }
+}
+
+/// The event service that wakes the receivers of `name`.
+fn event_ports<S: Service>(
+    node: &Node<S>,
+    name: &ServiceName,
+    topic: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>, TransportError> {
+    node.service_builder(name)
+        .event()
+        .open_or_create()
+        .map_err(|e| open_error(topic, e))
+}
+
+fn configure<S: Service, P: Debug + ?Sized + iceoryx2::prelude::IceoryxSend, H>(
+    builder: iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>,
+    qos: &PubSubQos,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>
+where
+    H: Debug + ZeroCopySend,
+{
+    builder
+        .history_size(qos.history_size)
+        .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+        .enable_safe_overflow(qos.safe_overflow)
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+}
+
+impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<P, H> {
+    fn service<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<
+        (
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>,
+            ServiceName,
+            String,
+        ),
+        TransportError,
+    > {
+        let topic = ns.qualify(self.name);
+        let name = ns.service_name(self.name)?;
+        let service = configure(
+            node.service_builder(&name)
+                .publish_subscribe::<P>()
+                .user_header::<H>(),
+            &self.qos,
+        )
+        .open_or_create()
+        .map_err(|e| open_error(&topic, e))?;
+        Ok((service, name, topic))
+    }
+
+    /// Opens (creating if needed) the topic and a publisher on it.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the topic.
+    pub fn publisher<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<Publisher<S, P, H>, TransportError> {
+        let (service, name, topic) = self.service(node, ns)?;
+        let port = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error(&topic, "publisher", e))?;
+        let notifier = notifier(node, &name, &topic)?;
+        Ok(Publisher {
+            port,
+            notifier,
+            topic,
+        })
+    }
+
+    /// Opens (creating if needed) the topic and a subscriber on it.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the topic.
+    pub fn subscriber<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<Subscriber<S, P, H>, TransportError> {
+        let (service, name, topic) = self.service(node, ns)?;
+        let port = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error(&topic, "subscriber", e))?;
+        let listener = listener(node, &name, &topic)?;
+        Ok(Subscriber {
+            port,
+            listener,
+            topic,
+        })
+    }
+}
+
+impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<[T], H> {
+    fn service<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<
+        (
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [T], H>,
+            ServiceName,
+            String,
+        ),
+        TransportError,
+    > {
+        let topic = ns.qualify(self.name);
+        let name = ns.service_name(self.name)?;
+        let service = configure(
+            node.service_builder(&name)
+                .publish_subscribe::<[T]>()
+                .user_header::<H>(),
+            &self.qos,
+        )
+        .open_or_create()
+        .map_err(|e| open_error(&topic, e))?;
+        Ok((service, name, topic))
+    }
+
+    /// Opens the topic and a publisher whose loans start at `initial_max_len` elements (a
+    /// frame's bytes, a plan's actions) and grow by powers of two past that.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the topic.
+    pub fn publisher<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+        initial_max_len: usize,
+    ) -> Result<Publisher<S, [T], H>, TransportError> {
+        let (service, name, topic) = self.service(node, ns)?;
+        let port = service
+            .publisher_builder()
+            .initial_max_slice_len(initial_max_len.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| port_error(&topic, "publisher", e))?;
+        let notifier = notifier(node, &name, &topic)?;
+        Ok(Publisher {
+            port,
+            notifier,
+            topic,
+        })
+    }
+
+    /// Opens the topic and a subscriber on it.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the topic.
+    pub fn subscriber<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<Subscriber<S, [T], H>, TransportError> {
+        let (service, name, topic) = self.service(node, ns)?;
+        let port = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error(&topic, "subscriber", e))?;
+        let listener = listener(node, &name, &topic)?;
+        Ok(Subscriber {
+            port,
+            listener,
+            topic,
+        })
+    }
+}
+
+fn notifier<S: Service>(
+    node: &Node<S>,
+    name: &ServiceName,
+    topic: &str,
+) -> Result<Notifier<S>, TransportError> {
+    event_ports(node, name, topic)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_error(topic, "notifier", e))
+}
+
+fn listener<S: Service>(
+    node: &Node<S>,
+    name: &ServiceName,
+    topic: &str,
+) -> Result<Listener<S>, TransportError> {
+    event_ports(node, name, topic)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_error(topic, "listener", e))
+}
+
+fn drain<S: Service>(listener: &Listener<S>, topic: &str) -> Result<usize, TransportError> {
+    let mut n = 0;
+    listener
+        .try_wait(|_| n += 1)
+        .map_err(|e| io_error(topic, "wait", e))?;
+    Ok(n)
+}
+
+impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> Publisher<S, P, H> {
+    /// The iceoryx2 publisher, to loan samples from and write them in place.
+    #[must_use]
+    pub fn port(&self) -> &iceoryx2::port::publisher::Publisher<S, P, H> {
+        &self.port
+    }
+
+    /// Full name of the topic.
+    #[must_use]
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Sends a sample written in place and wakes the receivers.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn send(&self, sample: SampleMut<S, P, H>) -> Result<(), TransportError> {
+        sample.send().map_err(|e| io_error(&self.topic, "send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| io_error(&self.topic, "notify", e))?;
+        Ok(())
+    }
+}
+
+impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Publisher<S, P, H> {
+    /// Moves `value` into a loaned sample, sends it and wakes the receivers.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn publish(&self, value: P) -> Result<(), TransportError> {
+        let sample = self
+            .port
+            .loan_uninit()
+            .map_err(|e| io_error(&self.topic, "loan", e))?;
+        self.send(sample.write_payload(value))
+    }
+}
+
+impl<S: Service, T: Debug + ZeroCopySend + Copy + 'static, H: Debug + ZeroCopySend + Default + 'static>
+    Publisher<S, [T], H>
+{
+    /// Copies `values` into a loaned slice with `header`, sends it and wakes the receivers.
+    /// Producers of large payloads (frames) loan from [`Publisher::port`] and write in place
+    /// instead, then call [`Publisher::send`].
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn publish_slice(&self, header: H, values: &[T]) -> Result<(), TransportError> {
+        let mut sample = self
+            .port
+            .loan_slice_uninit(values.len())
+            .map_err(|e| io_error(&self.topic, "loan", e))?;
+        *sample.user_header_mut() = header;
+        self.send(sample.write_from_slice(values))
+    }
+}
+
+impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, P, H> {
+    /// The iceoryx2 subscriber.
+    #[must_use]
+    pub fn port(&self) -> &iceoryx2::port::subscriber::Subscriber<S, P, H> {
+        &self.port
+    }
+
+    /// The listener to attach to a WaitSet: it fires when a sample was published.
+    #[must_use]
+    pub fn listener(&self) -> &Listener<S> {
+        &self.listener
+    }
+
+    /// Full name of the topic.
+    #[must_use]
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Consumes the pending wake-ups (call it when the WaitSet fired, before receiving); returns
+    /// how many there were.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn drain_notifications(&self) -> Result<usize, TransportError> {
+        drain(&self.listener, &self.topic)
+    }
+}
+
+impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, P, H> {
+    /// The oldest buffered sample, if any.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<Sample<S, P, H>>, TransportError> {
+        self.port
+            .receive()
+            .map_err(|e| io_error(&self.topic, "receive", e))
+    }
+
+    /// The newest buffered sample, dropping the older ones.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<Sample<S, P, H>>, TransportError> {
+        let mut newest = None;
+        while let Some(sample) = self.receive()? {
+            newest = Some(sample);
+        }
+        Ok(newest)
+    }
+}
+
+impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, [T], H> {
+    /// The oldest buffered sample, if any.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<Sample<S, [T], H>>, TransportError> {
+        self.port
+            .receive()
+            .map_err(|e| io_error(&self.topic, "receive", e))
+    }
+}
+
+/// A request-response service with `Req` requests and `Resp` replies.
+#[derive(Debug)]
+pub struct RequestTopic<Req, Resp> {
+    /// Name inside the namespace.
+    pub name: &'static str,
+    _types: PhantomData<fn(&Req, &Resp)>,
+}
+
+impl<Req, Resp> Clone for RequestTopic<Req, Resp> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<Req, Resp> Copy for RequestTopic<Req, Resp> {}
+
+type ClientPort<S, Req, Resp> = iceoryx2::port::client::Client<S, Req, (), Resp, ()>;
+type ServerPort<S, Req, Resp> = iceoryx2::port::server::Server<S, Req, (), Resp, ()>;
+type Pending<S, Req, Resp> = iceoryx2::pending_response::PendingResponse<S, Req, (), Resp, ()>;
+type Active<S, Req, Resp> = iceoryx2::active_request::ActiveRequest<S, Req, (), Resp, ()>;
+
+/// The client side of a [`RequestTopic`].
+#[derive(Debug)]
+pub struct Client<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> {
+    port: ClientPort<S, Req, Resp>,
+    request_notifier: Notifier<S>,
+    reply_listener: Listener<S>,
+    topic: String,
+}
+
+/// The server side of a [`RequestTopic`].
+#[derive(Debug)]
+pub struct Server<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> {
+    port: ServerPort<S, Req, Resp>,
+    request_listener: Listener<S>,
+    reply_notifier: Notifier<S>,
+    topic: String,
+}
+
+impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Resp> {
+    /// A request-response descriptor.
+    #[must_use]
+    pub const fn new(name: &'static str) -> Self {
+        Self {
+            name,
+            _types: PhantomData,
+        }
+    }
+
+    fn service<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<
+        (
+            iceoryx2::service::port_factory::request_response::PortFactory<S, Req, (), Resp, ()>,
+            ServiceName,
+            ServiceName,
+            String,
+        ),
+        TransportError,
+    > {
+        let topic = ns.qualify(self.name);
+        let name = ns.service_name(self.name)?;
+        let replies = ns.service_name(&format!("{}/replies", self.name))?;
+        let service = node
+            .service_builder(&name)
+            .request_response::<Req, Resp>()
+            .max_active_requests_per_client(4)
+            .max_response_buffer_size(2)
+            .max_servers(1)
+            .max_clients(8)
+            .open_or_create()
+            .map_err(|e| open_error(&topic, e))?;
+        Ok((service, name, replies, topic))
+    }
+
+    /// Opens (creating if needed) the service and a client on it.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the service.
+    pub fn client<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<Client<S, Req, Resp>, TransportError> {
+        let (service, requests, replies, topic) = self.service(node, ns)?;
+        let port = service
+            .client_builder()
+            .create()
+            .map_err(|e| port_error(&topic, "client", e))?;
+        Ok(Client {
+            port,
+            request_notifier: notifier(node, &requests, &topic)?,
+            reply_listener: listener(node, &replies, &topic)?,
+            topic,
+        })
+    }
+
+    /// Opens (creating if needed) the service and its server.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the service.
+    pub fn server<S: Service>(
+        &self,
+        node: &Node<S>,
+        ns: &Namespace,
+    ) -> Result<Server<S, Req, Resp>, TransportError> {
+        let (service, requests, replies, topic) = self.service(node, ns)?;
+        let port = service
+            .server_builder()
+            .create()
+            .map_err(|e| port_error(&topic, "server", e))?;
+        Ok(Server {
+            port,
+            request_listener: listener(node, &requests, &topic)?,
+            reply_notifier: notifier(node, &replies, &topic)?,
+            topic,
+        })
+    }
+}
+
+impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S, Req, Resp> {
+    /// Sends `request` and wakes the server; the returned handle receives the reply.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn request(&self, request: Req) -> Result<Pending<S, Req, Resp>, TransportError> {
+        let pending = self
+            .port
+            .send_copy(request)
+            .map_err(|e| io_error(&self.topic, "request", e))?;
+        self.request_notifier
+            .notify()
+            .map_err(|e| io_error(&self.topic, "notify", e))?;
+        Ok(pending)
+    }
+
+    /// Waits up to `timeout` for the reply to `pending`.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`] on a transport failure or when no reply came within `timeout` (the
+    /// server is dead or busy).
+    pub fn wait_reply(
+        &self,
+        pending: &Pending<S, Req, Resp>,
+        timeout: Duration,
+    ) -> Result<Resp, TransportError>
+    where
+        Resp: Copy,
+    {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(reply) = pending
+                .receive()
+                .map_err(|e| io_error(&self.topic, "receive reply", e))?
+            {
+                return Ok(*reply.payload());
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Err(io_error(
+                    &self.topic,
+                    "wait for reply",
+                    format!("no reply within {timeout:?}"),
+                ));
+            }
+            self.reply_listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| io_error(&self.topic, "wait for reply", e))?;
+        }
+    }
+}
+
+impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S, Req, Resp> {
+    /// The listener to attach to a WaitSet: it fires when a request arrived.
+    #[must_use]
+    pub fn listener(&self) -> &Listener<S> {
+        &self.request_listener
+    }
+
+    /// Consumes the pending wake-ups; returns how many there were.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn drain_notifications(&self) -> Result<usize, TransportError> {
+        drain(&self.request_listener, &self.topic)
+    }
+
+    /// The next pending request, if any.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<Active<S, Req, Resp>>, TransportError> {
+        self.port
+            .receive()
+            .map_err(|e| io_error(&self.topic, "receive request", e))
+    }
+
+    /// Answers `request` with `reply` and wakes the clients.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn reply(&self, request: &Active<S, Req, Resp>, reply: Resp) -> Result<(), TransportError> {
+        request
+            .send_copy(reply)
+            .map_err(|e| io_error(&self.topic, "reply", e))?;
+        self.reply_notifier
+            .notify()
+            .map_err(|e| io_error(&self.topic, "notify", e))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::*;
+    use iceoryx2::prelude::{CallbackProgression, NodeBuilder, WaitSetBuilder, local};
+    use iceoryx2_bb_container::string::StaticString;
+    use iceoryx2_bb_container::vector::{StaticVec, Vector};
+
+    fn node() -> Node<local::Service> {
+        NodeBuilder::new().create::<local::Service>().unwrap()
+    }
+
+    /// A namespace no other test uses.
+    fn ns(test: &str) -> Namespace {
+        Namespace::new(&format!("test-{}/{test}", std::process::id())).unwrap()
+    }
+
+    fn roundtrip<P>(topic: Topic<P>, value: P, test: &str)
+    where
+        P: Debug + ZeroCopySend + Clone + PartialEq + 'static,
+    {
+        let node = node();
+        let ns = ns(test);
+        let subscriber = topic.subscriber(&node, &ns).unwrap();
+        let publisher = topic.publisher(&node, &ns).unwrap();
+        assert_eq!(publisher.topic(), ns.qualify(topic.name));
+        publisher.publish(value.clone()).unwrap();
+        assert!(subscriber.drain_notifications().unwrap() >= 1, "receiver woken");
+        let sample = subscriber.receive().unwrap().expect("a sample");
+        assert_eq!(*sample.payload(), value);
+        assert!(subscriber.receive().unwrap().is_none());
+    }
+
+    fn observation(id: u32) -> MarkerObservation {
+        MarkerObservation {
+            id,
+            decision_margin: 42.5,
+            corners_px: [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0], [7.0, 8.0]],
+            position_camera_m: [0.1, -0.2, 1.0],
+            orientation_camera: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    #[test]
+    fn frames_roundtrip_without_copies_and_wake_a_waitset() {
+        let node = node();
+        let ns = ns("frames");
+        let (w, h) = (64_u32, 48_u32);
+        let subscriber = FRAMES.subscriber(&node, &ns).unwrap();
+        let publisher = FRAMES.publisher(&node, &ns, (w * h) as usize).unwrap();
+
+        let header = FrameHeader::mono8(7, 123_456_789, w, h);
+        let mut sample = publisher.port().loan_slice_uninit(header.payload_len()).unwrap();
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_fn(|i| (i % 251) as u8);
+        publisher.send(sample).unwrap();
+
+        let waitset = WaitSetBuilder::new().create::<local::Service>().unwrap();
+        let guard = waitset.attach_notification(subscriber.listener()).unwrap();
+        let mut woken = false;
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    woken |= id.has_event_from(&guard);
+                    CallbackProgression::Stop
+                },
+                Duration::from_secs(1),
+            )
+            .unwrap();
+        assert!(woken, "the WaitSet fires on a published frame");
+        subscriber.drain_notifications().unwrap();
+
+        let frame = subscriber.receive().unwrap().expect("a frame");
+        assert_eq!(*frame.user_header(), header);
+        frame.user_header().validate(frame.payload().len()).unwrap();
+        assert!(frame.payload().iter().enumerate().all(|(i, &b)| b == (i % 251) as u8));
+    }
+
+    #[test]
+    fn observations_roundtrip() {
+        let mut observations = StaticVec::new();
+        observations.push(observation(3)).unwrap();
+        observations.push(observation(9)).unwrap();
+        let value = MarkerObservations {
+            frame_seq: 11,
+            source_stamp_ns: 99,
+            observations,
+        };
+        roundtrip(OBSERVATIONS, value, "observations");
+    }
+
+    #[test]
+    fn covariances_roundtrip() {
+        let mut entries = StaticVec::new();
+        entries
+            .push(PredictedCovariance {
+                id: 3,
+                usability: Usability::OutOfDomain,
+                lambda_max_m2: 1e-5,
+                covariance_camera_m2: [[1e-5, 0.0, 0.0], [0.0, 1e-7, 0.0], [0.0, 0.0, 1e-7]],
+                certainty: 0.99,
+            })
+            .unwrap();
+        let value = ObservationCovariances {
+            frame_seq: 11,
+            source_stamp_ns: 99,
+            entries,
+        };
+        roundtrip(COVARIANCES, value, "covariances");
+    }
+
+    #[test]
+    fn pose_roundtrip() {
+        let mut marker_ids = StaticVec::new();
+        marker_ids.push(3).unwrap();
+        marker_ids.push(9).unwrap();
+        let value = PoseEstimate {
+            frame_seq: 11,
+            source_stamp_ns: 99,
+            status: FusionStatus::Ok,
+            position_world_m: [1.0, 2.0, 1.0],
+            covariance_world_m2: [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 4e-6]],
+            certainty: 0.97,
+            marker_ids,
+        };
+        roundtrip(POSE, value, "pose");
+    }
+
+    #[test]
+    fn marker_map_roundtrip_and_lookup() {
+        let mut markers = StaticVec::new();
+        for (id, in_gripper) in [(0, false), (1, true)] {
+            markers
+                .push(MarkerMapEntry {
+                    id,
+                    in_gripper,
+                    pose: MarkerPose {
+                        x_m: 0.2 + f64::from(id),
+                        y_m: 0.2,
+                        z_m: 0.0,
+                        yaw_rad: 0.5,
+                    },
+                })
+                .unwrap();
+        }
+        let value = MarkerMap {
+            version: 4,
+            stamp_ns: 5,
+            markers,
+        };
+        assert!(value.landmark(0).is_some());
+        assert!(value.get(1).is_some() && value.landmark(1).is_none());
+        assert!(value.get(2).is_none());
+        roundtrip(MARKER_MAP, value, "marker_map");
+    }
+
+    #[test]
+    fn attitude_roundtrip() {
+        let value = VehicleAttitude {
+            stamp_ns: 17,
+            world_from_vehicle: [0.0, 1.0, 0.0, 0.0],
+        };
+        roundtrip(ATTITUDE, value, "attitude");
+    }
+
+    #[test]
+    fn mission_status_roundtrip() {
+        let value = MissionStatus {
+            stamp_ns: 1,
+            plan_id: 2,
+            state: MissionState::HoldingLowCertainty,
+            next_action: 3,
+            actions_total: 40,
+            blocks_placed: 2,
+            markers_moved: 1,
+            certainty: 0.8,
+            required_certainty: 0.92,
+            reason: StaticString::try_from("certainty 0.80 < 0.92").unwrap(),
+        };
+        roundtrip(MISSION_STATUS, value, "mission_status");
+    }
+
+    #[test]
+    fn plan_roundtrip() {
+        let node = node();
+        let ns = ns("plan");
+        let subscriber = PLAN.subscriber(&node, &ns).unwrap();
+        let publisher = PLAN.publisher(&node, &ns, 16).unwrap();
+        let actions: Vec<PlanAction> = (0..40)
+            .map(|i| PlanAction {
+                index: i,
+                kind: if i % 3 == 0 {
+                    PlanActionKind::MoveMarker
+                } else {
+                    PlanActionKind::PlaceBlock
+                },
+                marker_id: i % 2,
+                from: [0, 0, 0],
+                to: [i as i32, 1, 0],
+            })
+            .collect();
+        let header = PlanHeader {
+            plan_id: 77,
+            stamp_ns: 1,
+            cell_size_m: 0.4,
+            coverage_radius_m: 1.5,
+            action_count: 40,
+        };
+        // 40 actions exceed the initial 16: the loan grows.
+        publisher.publish_slice(header, &actions).unwrap();
+        let plan = subscriber.receive().unwrap().expect("a plan");
+        assert_eq!(*plan.user_header(), header);
+        assert_eq!(plan.payload(), actions.as_slice());
+    }
+
+    #[test]
+    fn marker_requests_roundtrip() {
+        let node = node();
+        let ns = ns("marker_requests");
+        let server = MARKER_REQUESTS.server(&node, &ns).unwrap();
+        let client = MARKER_REQUESTS.client(&node, &ns).unwrap();
+        let request = MarkerRequest {
+            request_id: 5,
+            operation: MarkerOperation::PutDown,
+            marker_id: 2,
+            pose: MarkerPose {
+                x_m: 1.0,
+                y_m: 2.0,
+                z_m: 0.4,
+                yaw_rad: 0.0,
+            },
+        };
+        let pending = client.request(request).unwrap();
+        assert!(server.drain_notifications().unwrap() >= 1, "server woken");
+        let active = server.receive().unwrap().expect("a request");
+        assert_eq!(*active.payload(), request);
+        let reply = MarkerReply {
+            request_id: 5,
+            status: MarkerReplyStatus::NotInGripper,
+            map_version: 8,
+        };
+        server.reply(&active, reply).unwrap();
+        assert_eq!(client.wait_reply(&pending, Duration::from_secs(1)).unwrap(), reply);
+    }
+
+    #[test]
+    fn a_missing_reply_times_out_with_the_topic_named() {
+        let node = node();
+        let ns = ns("no_server");
+        let _server = MARKER_REQUESTS.server(&node, &ns).unwrap();
+        let client = MARKER_REQUESTS.client(&node, &ns).unwrap();
+        let pending = client.request(MarkerRequest::default()).unwrap();
+        let err = client
+            .wait_reply(&pending, Duration::from_millis(20))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bookkeeping/marker_requests") && err.contains("no reply"), "{err}");
+    }
+
+    #[test]
+    fn bad_namespaces_and_frames_are_refused() {
+        assert!(Namespace::new("").is_err());
+        assert!(Namespace::new("/abs").is_err());
+        assert!(Namespace::new("a b").is_err());
+        let h = FrameHeader::mono8(1, 0, 1440, 1080);
+        assert!(h.validate(1440 * 1080).is_ok());
+        assert!(matches!(
+            h.validate(1440 * 1080 - 1),
+            Err(FrameError::PayloadTooShort { .. })
+        ));
+        let narrow = FrameHeader {
+            stride_bytes: 100,
+            ..h
+        };
+        assert!(matches!(narrow.validate(1 << 24), Err(FrameError::StrideTooShort { .. })));
+        assert!(matches!(
+            FrameHeader::mono8(1, 0, 0, 10).validate(0),
+            Err(FrameError::Empty { .. })
+        ));
+        let err = h.expect_size(640, 480).unwrap_err().to_string();
+        assert!(err.contains("1440 x 1080") && err.contains("640 x 480"), "{err}");
+    }
+}

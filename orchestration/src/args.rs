@@ -1,0 +1,113 @@
+//! Value parsers for the command line: each refuses a bad value with a message clap attaches to
+//! the argument's name.
+
+/// Parses `X[,Y[,Z]]`: one to three finite numbers.
+pub(crate) fn coords(s: &str) -> Result<Vec<f64>, String> {
+    let values = numbers(s)?;
+    if values.is_empty() || values.len() > 3 {
+        return Err(format!("expected 1 to 3 comma-separated numbers, got {s:?}"));
+    }
+    Ok(values)
+}
+
+/// Parses `X,Y,Z`: exactly three finite numbers.
+pub(crate) fn xyz(s: &str) -> Result<[f64; 3], String> {
+    let v = numbers(s)?;
+    <[f64; 3]>::try_from(v.as_slice())
+        .map_err(|_| format!("expected 3 comma-separated numbers X,Y,Z, got {s:?}"))
+}
+
+/// A marker's world pose on the command line: `ID:X,Y,Z[:YAW]`, yaw in degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct MarkerSpec {
+    pub id: u32,
+    pub position: [f64; 3],
+    pub yaw_deg: f64,
+}
+
+/// Parses `ID:X,Y,Z[:YAW]`.
+pub(crate) fn marker_spec(s: &str) -> Result<MarkerSpec, String> {
+    let parts: Vec<&str> = s.split(':').collect();
+    let (id, pos, yaw) = match parts.as_slice() {
+        [id, pos] => (*id, *pos, None),
+        [id, pos, yaw] => (*id, *pos, Some(*yaw)),
+        _ => return Err(format!("expected ID:X,Y,Z[:YAW], got {s:?}")),
+    };
+    let id = id
+        .trim()
+        .parse::<u32>()
+        .map_err(|_| format!("marker id must be a non-negative integer, got {id:?}"))?;
+    let position = xyz(pos)?;
+    let yaw_deg = match yaw {
+        Some(y) => finite(y)?,
+        None => 0.0,
+    };
+    Ok(MarkerSpec {
+        id,
+        position,
+        yaw_deg,
+    })
+}
+
+/// A finite number.
+pub(crate) fn finite(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("expected a number, got {s:?}"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("expected a finite number, got {s:?}"))
+    }
+}
+
+/// A finite number > 0.
+pub(crate) fn positive(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be greater than 0, got {v}"))
+    }
+}
+
+/// A certainty, strictly between 0 and 1.
+pub(crate) fn certainty(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 && v < 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("must lie strictly between 0 and 1, got {v}"))
+    }
+}
+
+fn numbers(s: &str) -> Result<Vec<f64>, String> {
+    s.split(',').map(finite).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parsers_accept_and_refuse() {
+        assert_eq!(coords("-0.1").unwrap(), vec![-0.1]);
+        assert_eq!(coords("1,2,3").unwrap(), vec![1.0, 2.0, 3.0]);
+        assert!(coords("1,2,3,4").is_err());
+        assert!(coords("1,,2").is_err());
+        assert!(coords("nan").is_err());
+        assert!(coords("inf").is_err());
+        assert!(xyz("1,2").is_err());
+        let m = marker_spec("7:1,2,0:90").unwrap();
+        assert_eq!((m.id, m.position, m.yaw_deg), (7, [1.0, 2.0, 0.0], 90.0));
+        assert_eq!(marker_spec("0:1,2,0").unwrap().yaw_deg, 0.0);
+        assert!(marker_spec("x:1,2,0").is_err());
+        assert!(marker_spec("-1:1,2,0").is_err());
+        assert!(marker_spec("1:1,2").is_err());
+        assert!(marker_spec("1:1,2,3:4:5").is_err());
+        assert!(positive("0").is_err());
+        assert!(certainty("1").is_err());
+        assert!(certainty("0.95").is_ok());
+    }
+}

@@ -1,0 +1,201 @@
+//! `breadcrumb coverage` and `breadcrumb coverage-radius`: queries of the noise model.
+
+use std::path::PathBuf;
+
+use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_noise::{
+    DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, DEFAULT_REQUIRED_CERTAINTY,
+    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseModel, coverage_radius,
+};
+use clap::Args;
+use nalgebra::{Matrix3, Vector3};
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::Failure;
+use crate::args::{self, MarkerSpec};
+
+/// The noise model's parameters, shared by the queries.
+#[derive(Debug, Args)]
+pub(crate) struct ModelArgs {
+    /// Camera calibration (the authors' YAML format); default: the shipped tank calibration.
+    #[arg(long, value_name = "FILE")]
+    camera: Option<PathBuf>,
+    /// Marker side, metres.
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_MARKER_SIDE_M, allow_hyphen_values = true,
+          value_parser = args::positive)]
+    marker_size: f64,
+    /// Corner noise, pixels (one standard deviation).
+    #[arg(long, value_name = "SIGMA", default_value_t = DEFAULT_PIXEL_NOISE_PX, allow_hyphen_values = true,
+          value_parser = args::positive)]
+    pixel_noise: f64,
+    /// Acceptance radius α of Eq. 1, metres.
+    #[arg(long, value_name = "A", default_value_t = DEFAULT_ALPHA_M, allow_hyphen_values = true,
+          value_parser = args::positive)]
+    alpha: f64,
+}
+
+impl ModelArgs {
+    fn load(&self) -> Result<(FisheyeCamera, NoiseModel<FirstPrinciples>), Failure> {
+        let camera = match &self.camera {
+            Some(path) => FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?,
+            None => FisheyeCamera::default_camera(),
+        };
+        let model =
+            NoiseModel::first_principles(camera.focal_px(), self.marker_size, self.pixel_noise)
+                .map_err(|e| Failure::bad("--pixel-noise", e))?;
+        Ok((camera, model))
+    }
+}
+
+/// Arguments of `breadcrumb coverage`.
+#[derive(Debug, Args)]
+pub(crate) struct CoverageArgs {
+    /// A marker: ID:X,Y,Z[:YAW], world position in metres (z up) and heading in degrees; repeat.
+    #[arg(long = "marker", value_name = "ID:X,Y,Z[:YAW]", required = true,
+          allow_hyphen_values = true, value_parser = args::marker_spec)]
+    markers: Vec<MarkerSpec>,
+    /// World position of the downward-looking camera, X,Y,Z metres.
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true, value_parser = args::xyz)]
+    at: [f64; 3],
+    /// Heading of the camera about world z, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 0.0, allow_hyphen_values = true,
+          value_parser = args::finite)]
+    yaw: f64,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+#[derive(Serialize)]
+struct MarkerOut {
+    id: u32,
+    relative_position: [f64; 3],
+    sigma: Option<[[f64; 3]; 3]>,
+    lambda_max: Option<f64>,
+    cstar: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unusable: Option<String>,
+}
+
+#[derive(Serialize)]
+struct FusedOut {
+    sigma: Option<[[f64; 3]; 3]>,
+    cstar: f64,
+}
+
+#[derive(Serialize)]
+struct CoverageOut {
+    markers: Vec<MarkerOut>,
+    fused: FusedOut,
+}
+
+fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)] + 0.0))
+}
+
+/// Runs `breadcrumb coverage`.
+pub(crate) fn run(a: &CoverageArgs) -> Result<Value, Failure> {
+    for (i, m) in a.markers.iter().enumerate() {
+        if a.markers[..i].iter().any(|o| o.id == m.id) {
+            return Err(Failure::bad(
+                "--marker",
+                format!("marker id {} is given twice", m.id),
+            ));
+        }
+    }
+    let (camera, model) = a.model.load()?;
+    let placed: Vec<PlacedMarker> = a
+        .markers
+        .iter()
+        .map(|m| PlacedMarker {
+            id: m.id,
+            position_world_m: Vector3::from(m.position),
+            yaw_rad: m.yaw_deg.to_radians(),
+        })
+        .collect();
+    let view = predict_view(
+        &model,
+        &camera,
+        &Vector3::from(a.at),
+        &downward_camera(a.yaw.to_radians()),
+        &placed,
+        a.model.marker_size,
+        a.model.alpha,
+    )
+    .map_err(|e| Failure::Run(format!("coverage: {e}")))?;
+    let markers = view
+        .markers
+        .iter()
+        .map(|v| {
+            // `+ 0.0` turns a negative zero into zero.
+            let relative_position = [0, 1, 2].map(|k| v.relative_position_m[k] + 0.0);
+            match &v.prediction {
+                Ok(p) => MarkerOut {
+                    id: v.id,
+                    relative_position,
+                    sigma: Some(rows(&p.covariance_world_m2)),
+                    lambda_max: Some(p.lambda_max_m2),
+                    cstar: p.certainty,
+                    unusable: None,
+                },
+                Err(why) => MarkerOut {
+                    id: v.id,
+                    relative_position,
+                    sigma: None,
+                    lambda_max: None,
+                    cstar: 0.0,
+                    unusable: Some(why.to_string()),
+                },
+            }
+        })
+        .collect();
+    let fused = match view.fused {
+        Some((sigma, cstar)) => FusedOut {
+            sigma: Some(rows(&sigma)),
+            cstar,
+        },
+        None => FusedOut {
+            sigma: None,
+            cstar: 0.0,
+        },
+    };
+    Ok(serde_json::to_value(CoverageOut { markers, fused }).expect("plain numbers serialize"))
+}
+
+/// Arguments of `breadcrumb coverage-radius`.
+#[derive(Debug, Args)]
+pub(crate) struct RadiusArgs {
+    /// Height of the camera above the marker, metres.
+    #[arg(long, value_name = "H", default_value_t = DEFAULT_STANDOFF_M, allow_hyphen_values = true,
+          value_parser = args::positive)]
+    standoff: f64,
+    /// Certainty one marker must give, strictly between 0 and 1.
+    #[arg(long, value_name = "C", default_value_t = DEFAULT_REQUIRED_CERTAINTY, allow_hyphen_values = true,
+          value_parser = args::certainty)]
+    certainty: f64,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+#[derive(Serialize)]
+struct RadiusOut {
+    standoff: f64,
+    certainty: f64,
+    alpha: f64,
+    radius: f64,
+}
+
+/// Runs `breadcrumb coverage-radius`.
+pub(crate) fn run_radius(a: &RadiusArgs) -> Result<Value, Failure> {
+    let (_, model) = a.model.load()?;
+    let radius = coverage_radius(&model, a.standoff, a.certainty, a.model.alpha)
+        .map_err(|e| Failure::Run(format!("coverage-radius: {e}")))?;
+    Ok(serde_json::to_value(RadiusOut {
+        standoff: a.standoff,
+        certainty: a.certainty,
+        alpha: a.model.alpha,
+        radius,
+    })
+    .expect("plain numbers serialize"))
+}

@@ -1,0 +1,110 @@
+//! `breadcrumb`: the command line of the breadcrumb system.
+//!
+//! Every subcommand prints JSON on stdout. On bad input it exits with status 2 and one line on
+//! stderr naming the bad argument; on a failure of the work itself (a walk that cannot reach its
+//! target), status 1 and one line.
+
+mod args;
+mod coverage;
+mod walk;
+
+use std::io::Write;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Localization and assembly planning for an underwater vehicle that moves its own fiducial
+/// markers.
+#[derive(Debug, Parser)]
+#[command(name = "breadcrumb", version, about)]
+struct Cli {
+    /// Pretty-print the JSON output.
+    #[arg(long, global = true)]
+    pretty: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Hop markers (the paper's WalkToCoverage gait) until a target is covered.
+    Walk(walk::WalkArgs),
+    /// What a downward camera at a world position would see: each marker's predicted world
+    /// covariance and certainty C*, and the fused result.
+    Coverage(coverage::CoverageArgs),
+    /// The coverage radius: how far sideways one marker still gives a required certainty.
+    CoverageRadius(coverage::RadiusArgs),
+}
+
+/// A failure, reported as one line.
+#[derive(Debug)]
+pub(crate) enum Failure {
+    /// Bad input: exit status 2.
+    Usage(String),
+    /// The work failed: exit status 1.
+    Run(String),
+}
+
+impl Failure {
+    /// A bad value of `arg`.
+    pub(crate) fn bad(arg: &str, why: impl std::fmt::Display) -> Self {
+        Failure::Usage(format!("invalid value for '{arg}': {why}"))
+    }
+}
+
+/// Collapses clap's multi-line message into one line: the message and the arguments it names,
+/// without the usage block.
+fn one_line(err: &clap::Error) -> String {
+    let text = err.render().to_string();
+    let parts: Vec<&str> = text
+        .lines()
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let joined = parts.join(" ");
+    joined.strip_prefix("error: ").unwrap_or(&joined).to_owned()
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) if !err.use_stderr() => {
+            // --help and --version.
+            let _ = err.print();
+            return ExitCode::SUCCESS;
+        }
+        Err(err) => {
+            eprintln!("error: {}", one_line(&err));
+            return ExitCode::from(2);
+        }
+    };
+    let result = match &cli.command {
+        Command::Walk(a) => walk::run(a),
+        Command::Coverage(a) => coverage::run(a),
+        Command::CoverageRadius(a) => coverage::run_radius(a),
+    };
+    match result {
+        Ok(value) => {
+            let text = if cli.pretty {
+                serde_json::to_string_pretty(&value)
+            } else {
+                serde_json::to_string(&value)
+            }
+            .expect("a serde_json::Value always serializes");
+            let mut out = std::io::stdout().lock();
+            if writeln!(out, "{text}").is_err() {
+                return ExitCode::FAILURE;
+            }
+            ExitCode::SUCCESS
+        }
+        Err(Failure::Usage(msg)) => {
+            eprintln!("error: {msg}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Run(msg)) => {
+            eprintln!("error: {msg}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! Assembly planning (Sec. V of the paper).
+//!
+//! So far: [`walk`], the hopping gait (the paper's WalkToCoverage) that moves markers until a
+//! target is covered, keeping every marker covered by another at pick-up and at put-down.
+
+pub mod walk;
+
+pub use walk::{
+    Coverage, Hop, IsotropicCoverage, Point, QuadraticCoverage, RadiusCoverage, Rest, Walk,
+    WalkError, WalkOptions,
+    walk_to_coverage,
+};
