@@ -1,5 +1,8 @@
 //! The `breadcrumb` command line's contracts, run against the built binary.
 
+// A failed unwrap here is the test failing, which is what it should do.
+#![allow(clippy::unwrap_used)]
+
 use std::process::{Command, Output};
 
 use serde_json::Value;
@@ -29,9 +32,16 @@ fn fails(args: &[&str], code: i32, names: &str) {
     let out = breadcrumb(args);
     let stderr = String::from_utf8(out.stderr).unwrap();
     assert_eq!(out.status.code(), Some(code), "{args:?}: {stderr}");
-    assert_eq!(stderr.lines().count(), 1, "{args:?}: one line, got {stderr:?}");
+    assert_eq!(
+        stderr.lines().count(),
+        1,
+        "{args:?}: one line, got {stderr:?}"
+    );
     assert!(stderr.starts_with("error: "), "{stderr}");
-    assert!(stderr.contains(names), "{args:?}: {stderr:?} should name {names}");
+    assert!(
+        stderr.contains(names),
+        "{args:?}: {stderr:?} should name {names}"
+    );
     assert!(out.stdout.is_empty(), "{args:?}: nothing on stdout");
 }
 
@@ -53,7 +63,10 @@ fn walk_reproduces_the_paper_1d_example() {
         "0.95",
     ]);
     // Keys in the contract's order.
-    assert!(raw.starts_with(r#"{"hops":[{"marker":0,"from":[-0.1],"to":["#), "{raw}");
+    assert!(
+        raw.starts_with(r#"{"hops":[{"marker":0,"from":[-0.1],"to":["#),
+        "{raw}"
+    );
     assert!(raw.trim_end().ends_with(r#""covered_by":[1]}"#), "{raw}");
     let hops = json["hops"].as_array().unwrap();
     assert_eq!(hops.len(), 2);
@@ -67,7 +80,13 @@ fn walk_reproduces_the_paper_1d_example() {
 #[test]
 fn walk_in_two_and_three_dimensions() {
     let (json, _) = ok_json(&[
-        "walk", "--marker=0,0", "--marker=0.4,0", "--target", "4,3", "--radius", "1.5",
+        "walk",
+        "--marker=0,0",
+        "--marker=0.4,0",
+        "--target",
+        "4,3",
+        "--radius",
+        "1.5",
     ]);
     let hops = json["hops"].as_array().unwrap();
     assert!(!hops.is_empty());
@@ -77,7 +96,13 @@ fn walk_in_two_and_three_dimensions() {
     assert_eq!(last.as_array().unwrap().len(), 2);
 
     let (json, _) = ok_json(&[
-        "walk", "--marker=0,0,0", "--marker=0.4,0,0", "--target", "0,3,0.8", "--radius", "1",
+        "walk",
+        "--marker=0,0,0",
+        "--marker=0.4,0,0",
+        "--target",
+        "0,3,0.8",
+        "--radius",
+        "1",
     ]);
     assert_eq!(json["hops"][0]["to"].as_array().unwrap().len(), 3);
     assert!(!json["covered_by"].as_array().unwrap().is_empty());
@@ -98,7 +123,10 @@ fn coverage_contract() {
         "--yaw",
         "15",
     ]);
-    assert!(raw.starts_with(r#"{"markers":[{"id":3,"relative_position":["#), "{raw}");
+    assert!(
+        raw.starts_with(r#"{"markers":[{"id":3,"relative_position":["#),
+        "{raw}"
+    );
     let markers = json["markers"].as_array().unwrap();
     assert_eq!(markers.len(), 3);
 
@@ -106,7 +134,12 @@ fn coverage_contract() {
     // largest entry is (z, z) and equals λmax.
     let m = &markers[0];
     assert_eq!(m["id"], 3);
-    let rel: Vec<f64> = m["relative_position"].as_array().unwrap().iter().map(f).collect();
+    let rel: Vec<f64> = m["relative_position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(f)
+        .collect();
     assert!(rel[0].abs() < 1e-12 && rel[1].abs() < 1e-12 && (rel[2] - 1.0).abs() < 1e-12);
     let sigma = &m["sigma"];
     assert_eq!(sigma.as_array().unwrap().len(), 3);
@@ -114,7 +147,10 @@ fn coverage_contract() {
     assert!((f(&sigma[2][2]) - lambda).abs() < 1e-15);
     for r in 0..3 {
         for c in 0..3 {
-            assert!((f(&sigma[r][c]) - f(&sigma[c][r])).abs() < 1e-18, "symmetric");
+            assert!(
+                (f(&sigma[r][c]) - f(&sigma[c][r])).abs() < 1e-18,
+                "symmetric"
+            );
         }
     }
     assert!(f(&m["cstar"]) > 0.99);
@@ -137,7 +173,9 @@ fn coverage_accepts_a_camera_file() {
         env!("CARGO_MANIFEST_DIR"),
         "/../services/camera-model/cameras/flir_senko_land.yaml"
     );
-    let (json, _) = ok_json(&["coverage", "--marker", "0:0,0,0", "--at", "0,0,1", "--camera", cam]);
+    let (json, _) = ok_json(&[
+        "coverage", "--marker", "0:0,0,0", "--at", "0,0,1", "--camera", cam,
+    ]);
     assert!(json["fused"]["cstar"].as_f64().unwrap() > 0.9);
 }
 
@@ -146,7 +184,11 @@ fn coverage_radius_reports_the_radius() {
     let (json, _) = ok_json(&["coverage-radius", "--standoff", "1", "--certainty", "0.92"]);
     let r = f(&json["radius"]);
     assert!(r > 1.0 && r < 1.5, "{r}");
-    fails(&["coverage-radius", "--standoff", "2"], 1, "below the required");
+    fails(
+        &["coverage-radius", "--standoff", "2"],
+        1,
+        "below the required",
+    );
 }
 
 #[test]
@@ -157,22 +199,82 @@ fn bad_walk_input_names_the_argument() {
     };
     fails(&with(&["--target", "abc", "--radius", "1"]), 2, "--target");
     fails(&with(&["--target", "nan", "--radius", "1"]), 2, "--target");
-    fails(&with(&["--target", "1,2,3,4", "--radius", "1"]), 2, "--target");
+    fails(
+        &with(&["--target", "1,2,3,4", "--radius", "1"]),
+        2,
+        "--target",
+    );
     fails(&with(&["--target", "1,2", "--radius", "1"]), 2, "--marker");
     fails(&with(&["--target", "1"]), 2, "--radius");
     fails(&with(&["--target", "1", "--radius", "-1"]), 2, "--radius");
     fails(&with(&["--target", "1", "--radius", "0"]), 2, "--radius");
-    fails(&with(&["--target", "1", "--radius", "1", "--model", "quadratic", "--threshold", "0.9"]), 2, "--radius");
-    fails(&with(&["--target", "1", "--model", "quadratic"]), 2, "--threshold");
-    fails(&with(&["--target", "1", "--model", "cubic", "--threshold", "0.9"]), 2, "--model");
-    fails(&with(&["--target", "1", "--model", "quadratic", "--threshold", "1.5"]), 2, "--threshold");
-    fails(&with(&["--target", "1", "--threshold", "0.9"]), 2, "--model");
+    fails(
+        &with(&[
+            "--target",
+            "1",
+            "--radius",
+            "1",
+            "--model",
+            "quadratic",
+            "--threshold",
+            "0.9",
+        ]),
+        2,
+        "--radius",
+    );
+    fails(
+        &with(&["--target", "1", "--model", "quadratic"]),
+        2,
+        "--threshold",
+    );
+    fails(
+        &with(&["--target", "1", "--model", "cubic", "--threshold", "0.9"]),
+        2,
+        "--model",
+    );
+    fails(
+        &with(&[
+            "--target",
+            "1",
+            "--model",
+            "quadratic",
+            "--threshold",
+            "1.5",
+        ]),
+        2,
+        "--threshold",
+    );
+    fails(
+        &with(&["--target", "1", "--threshold", "0.9"]),
+        2,
+        "--model",
+    );
     fails(&["walk", "--target", "1", "--radius", "1"], 2, "--marker");
-    fails(&["walk", "--marker=x", "--target", "1", "--radius", "1"], 2, "--marker");
+    fails(
+        &["walk", "--marker=x", "--target", "1", "--radius", "1"],
+        2,
+        "--marker",
+    );
     fails(&["walk", "--marker=0", "--radius", "1"], 2, "--target");
     // Well-formed but impossible: the work fails, status 1.
-    fails(&["walk", "--marker=0", "--target", "5", "--radius", "1"], 1, "stranded");
-    fails(&["walk", "--marker=0", "--marker=3", "--target", "5", "--radius", "1"], 1, "stranded");
+    fails(
+        &["walk", "--marker=0", "--target", "5", "--radius", "1"],
+        1,
+        "stranded",
+    );
+    fails(
+        &[
+            "walk",
+            "--marker=0",
+            "--marker=3",
+            "--target",
+            "5",
+            "--radius",
+            "1",
+        ],
+        1,
+        "stranded",
+    );
 }
 
 #[test]
@@ -181,18 +283,50 @@ fn bad_coverage_input_names_the_argument() {
     let with = |extra: &[&'static str]| -> Vec<&'static str> {
         ok_marker.iter().chain(extra.iter()).copied().collect()
     };
-    fails(&["coverage", "--marker", "0:0,0", "--at", "0,0,1"], 2, "--marker");
-    fails(&["coverage", "--marker", "a:0,0,0", "--at", "0,0,1"], 2, "--marker");
-    fails(&["coverage", "--marker", "0:0,0,0:x", "--at", "0,0,1"], 2, "--marker");
+    fails(
+        &["coverage", "--marker", "0:0,0", "--at", "0,0,1"],
+        2,
+        "--marker",
+    );
+    fails(
+        &["coverage", "--marker", "a:0,0,0", "--at", "0,0,1"],
+        2,
+        "--marker",
+    );
+    fails(
+        &["coverage", "--marker", "0:0,0,0:x", "--at", "0,0,1"],
+        2,
+        "--marker",
+    );
     fails(&["coverage", "--at", "0,0,1"], 2, "--marker");
-    fails(&with(&["--marker", "0:1,0,0", "--at", "0,0,1"]), 2, "--marker");
+    fails(
+        &with(&["--marker", "0:1,0,0", "--at", "0,0,1"]),
+        2,
+        "--marker",
+    );
     fails(&with(&[]), 2, "--at");
     fails(&with(&["--at", "0,0"]), 2, "--at");
     fails(&with(&["--at", "0,0,1", "--yaw", "north"]), 2, "--yaw");
-    fails(&with(&["--at", "0,0,1", "--camera", "/nonexistent/cam.yaml"]), 2, "--camera");
-    fails(&with(&["--at", "0,0,1", "--pixel-noise", "0"]), 2, "--pixel-noise");
-    fails(&with(&["--at", "0,0,1", "--pixel-noise", "-0.1"]), 2, "--pixel-noise");
-    fails(&with(&["--at", "0,0,1", "--marker-size", "nan"]), 2, "--marker-size");
+    fails(
+        &with(&["--at", "0,0,1", "--camera", "/nonexistent/cam.yaml"]),
+        2,
+        "--camera",
+    );
+    fails(
+        &with(&["--at", "0,0,1", "--pixel-noise", "0"]),
+        2,
+        "--pixel-noise",
+    );
+    fails(
+        &with(&["--at", "0,0,1", "--pixel-noise", "-0.1"]),
+        2,
+        "--pixel-noise",
+    );
+    fails(
+        &with(&["--at", "0,0,1", "--marker-size", "nan"]),
+        2,
+        "--marker-size",
+    );
     fails(&with(&["--at", "0,0,1", "--alpha", "0"]), 2, "--alpha");
 
     let dir = std::env::temp_dir().join(format!("breadcrumb-cli-{}", std::process::id()));
@@ -200,10 +334,15 @@ fn bad_coverage_input_names_the_argument() {
     let bad = dir.join("bad.yaml");
     std::fs::write(&bad, "image_width: 1440\nimage_height: 1080\n").unwrap();
     let bad = bad.to_str().unwrap().to_owned();
-    let out = breadcrumb(&["coverage", "--marker", "0:0,0,0", "--at", "0,0,1", "--camera", &bad]);
+    let out = breadcrumb(&[
+        "coverage", "--marker", "0:0,0,0", "--at", "0,0,1", "--camera", &bad,
+    ]);
     let stderr = String::from_utf8(out.stderr).unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr.contains("--camera") && stderr.contains("intrinsic_coeffs"), "{stderr}");
+    assert!(
+        stderr.contains("--camera") && stderr.contains("intrinsic_coeffs"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

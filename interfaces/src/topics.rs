@@ -200,8 +200,7 @@ pub const FRAMES: Topic<[u8], FrameHeader> = Topic::new(
 /// Markers detected in a frame.
 pub const OBSERVATIONS: Topic<MarkerObservations> = Topic::new("detector/observations", SENSOR_QOS);
 /// Predicted covariances of the observations of a frame.
-pub const COVARIANCES: Topic<ObservationCovariances> =
-    Topic::new("noise/covariances", SENSOR_QOS);
+pub const COVARIANCES: Topic<ObservationCovariances> = Topic::new("noise/covariances", SENSOR_QOS);
 /// The fused pose. A late subscriber gets the latest one at once.
 pub const POSE: Topic<PoseEstimate> = Topic::new("fusion/pose", STATE_QOS);
 /// The marker map, published on every change; a late subscriber gets the current map.
@@ -233,7 +232,11 @@ pub const MARKER_REQUESTS: RequestTopic<MarkerRequest, MarkerReply> =
 
 /// A sender: an iceoryx2 publisher and the notifier that wakes the receivers.
 #[derive(Debug)]
-pub struct Publisher<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> {
+pub struct Publisher<
+    S: Service,
+    P: Debug + IceoryxSend + ?Sized + 'static,
+    H: Debug + ZeroCopySend + 'static,
+> {
     port: iceoryx2::port::publisher::Publisher<S, P, H>,
     notifier: Notifier<S>,
     topic: String,
@@ -241,9 +244,20 @@ pub struct Publisher<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: D
 
 /// A receiver: an iceoryx2 subscriber and the listener a WaitSet waits on.
 #[derive(Debug)]
-pub struct Subscriber<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> {
+pub struct Subscriber<
+    S: Service,
+    P: Debug + IceoryxSend + ?Sized + 'static,
+    H: Debug + ZeroCopySend + 'static,
+> {
     port: iceoryx2::port::subscriber::Subscriber<S, P, H>,
     listener: Listener<S>,
+    topic: String,
+}
+
+/// An opened service with its name, for the ports and the paired event service.
+struct Opened<F> {
+    service: F,
+    name: ServiceName,
     topic: String,
 }
 
@@ -303,11 +317,7 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<
-        (
-            iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>,
-            ServiceName,
-            String,
-        ),
+        Opened<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>>,
         TransportError,
     > {
         let topic = ns.qualify(self.name);
@@ -320,7 +330,11 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         )
         .open_or_create()
         .map_err(|e| open_error(&topic, e))?;
-        Ok((service, name, topic))
+        Ok(Opened {
+            service,
+            name,
+            topic,
+        })
     }
 
     /// Opens (creating if needed) the topic and a publisher on it.
@@ -332,7 +346,11 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Publisher<S, P, H>, TransportError> {
-        let (service, name, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name,
+            topic,
+        } = self.service(node, ns)?;
         let port = service
             .publisher_builder()
             .create()
@@ -354,7 +372,11 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Subscriber<S, P, H>, TransportError> {
-        let (service, name, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name,
+            topic,
+        } = self.service(node, ns)?;
         let port = service
             .subscriber_builder()
             .create()
@@ -374,11 +396,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<
-        (
-            iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [T], H>,
-            ServiceName,
-            String,
-        ),
+        Opened<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [T], H>>,
         TransportError,
     > {
         let topic = ns.qualify(self.name);
@@ -391,7 +409,11 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         )
         .open_or_create()
         .map_err(|e| open_error(&topic, e))?;
-        Ok((service, name, topic))
+        Ok(Opened {
+            service,
+            name,
+            topic,
+        })
     }
 
     /// Opens the topic and a publisher whose loans start at `initial_max_len` elements (a
@@ -405,7 +427,11 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         ns: &Namespace,
         initial_max_len: usize,
     ) -> Result<Publisher<S, [T], H>, TransportError> {
-        let (service, name, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name,
+            topic,
+        } = self.service(node, ns)?;
         let port = service
             .publisher_builder()
             .initial_max_slice_len(initial_max_len.max(1))
@@ -429,7 +455,11 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Subscriber<S, [T], H>, TransportError> {
-        let (service, name, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name,
+            topic,
+        } = self.service(node, ns)?;
         let port = service
             .subscriber_builder()
             .create()
@@ -473,7 +503,9 @@ fn drain<S: Service>(listener: &Listener<S>, topic: &str) -> Result<usize, Trans
     Ok(n)
 }
 
-impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> Publisher<S, P, H> {
+impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static>
+    Publisher<S, P, H>
+{
     /// The iceoryx2 publisher, to loan samples from and write them in place.
     #[must_use]
     pub fn port(&self) -> &iceoryx2::port::publisher::Publisher<S, P, H> {
@@ -491,7 +523,9 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     /// # Errors
     /// [`TransportError::Io`].
     pub fn send(&self, sample: SampleMut<S, P, H>) -> Result<(), TransportError> {
-        sample.send().map_err(|e| io_error(&self.topic, "send", e))?;
+        sample
+            .send()
+            .map_err(|e| io_error(&self.topic, "send", e))?;
         self.notifier
             .notify()
             .map_err(|e| io_error(&self.topic, "notify", e))?;
@@ -499,7 +533,9 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Publisher<S, P, H> {
+impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static>
+    Publisher<S, P, H>
+{
     /// Moves `value` into a loaned sample, sends it and wakes the receivers.
     ///
     /// # Errors
@@ -513,8 +549,11 @@ impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + De
     }
 }
 
-impl<S: Service, T: Debug + ZeroCopySend + Copy + 'static, H: Debug + ZeroCopySend + Default + 'static>
-    Publisher<S, [T], H>
+impl<
+    S: Service,
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Default + 'static,
+> Publisher<S, [T], H>
 {
     /// Copies `values` into a loaned slice with `header`, sends it and wakes the receivers.
     /// Producers of large payloads (frames) loan from [`Publisher::port`] and write in place
@@ -532,7 +571,9 @@ impl<S: Service, T: Debug + ZeroCopySend + Copy + 'static, H: Debug + ZeroCopySe
     }
 }
 
-impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, P, H> {
+impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static>
+    Subscriber<S, P, H>
+{
     /// The iceoryx2 subscriber.
     #[must_use]
     pub fn port(&self) -> &iceoryx2::port::subscriber::Subscriber<S, P, H> {
@@ -561,7 +602,9 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, P, H> {
+impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>
+    Subscriber<S, P, H>
+{
     /// The oldest buffered sample, if any.
     ///
     /// # Errors
@@ -585,7 +628,9 @@ impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 's
     }
 }
 
-impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Subscriber<S, [T], H> {
+impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>
+    Subscriber<S, [T], H>
+{
     /// The oldest buffered sample, if any.
     ///
     /// # Errors
@@ -612,6 +657,8 @@ impl<Req, Resp> Clone for RequestTopic<Req, Resp> {
 }
 impl<Req, Resp> Copy for RequestTopic<Req, Resp> {}
 
+type RequestFactory<S, Req, Resp> =
+    iceoryx2::service::port_factory::request_response::PortFactory<S, Req, (), Resp, ()>;
 type ClientPort<S, Req, Resp> = iceoryx2::port::client::Client<S, Req, (), Resp, ()>;
 type ServerPort<S, Req, Resp> = iceoryx2::port::server::Server<S, Req, (), Resp, ()>;
 type Pending<S, Req, Resp> = iceoryx2::pending_response::PendingResponse<S, Req, (), Resp, ()>;
@@ -649,18 +696,9 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
         &self,
         node: &Node<S>,
         ns: &Namespace,
-    ) -> Result<
-        (
-            iceoryx2::service::port_factory::request_response::PortFactory<S, Req, (), Resp, ()>,
-            ServiceName,
-            ServiceName,
-            String,
-        ),
-        TransportError,
-    > {
+    ) -> Result<Opened<RequestFactory<S, Req, Resp>>, TransportError> {
         let topic = ns.qualify(self.name);
         let name = ns.service_name(self.name)?;
-        let replies = ns.service_name(&format!("{}/replies", self.name))?;
         let service = node
             .service_builder(&name)
             .request_response::<Req, Resp>()
@@ -670,7 +708,16 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
             .max_clients(8)
             .open_or_create()
             .map_err(|e| open_error(&topic, e))?;
-        Ok((service, name, replies, topic))
+        Ok(Opened {
+            service,
+            name,
+            topic,
+        })
+    }
+
+    /// The event service that wakes clients when a reply was sent.
+    fn replies_name(&self, ns: &Namespace) -> Result<ServiceName, TransportError> {
+        ns.service_name(&format!("{}/replies", self.name))
     }
 
     /// Opens (creating if needed) the service and a client on it.
@@ -682,7 +729,12 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Client<S, Req, Resp>, TransportError> {
-        let (service, requests, replies, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name: requests,
+            topic,
+        } = self.service(node, ns)?;
+        let replies = self.replies_name(ns)?;
         let port = service
             .client_builder()
             .create()
@@ -704,7 +756,12 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Server<S, Req, Resp>, TransportError> {
-        let (service, requests, replies, topic) = self.service(node, ns)?;
+        let Opened {
+            service,
+            name: requests,
+            topic,
+        } = self.service(node, ns)?;
+        let replies = self.replies_name(ns)?;
         let port = service
             .server_builder()
             .create()
@@ -827,7 +884,7 @@ mod tests {
         Namespace::new(&format!("test-{}/{test}", std::process::id())).unwrap()
     }
 
-    fn roundtrip<P>(topic: Topic<P>, value: P, test: &str)
+    fn roundtrip<P>(topic: Topic<P>, value: &P, test: &str)
     where
         P: Debug + ZeroCopySend + Clone + PartialEq + 'static,
     {
@@ -837,9 +894,12 @@ mod tests {
         let publisher = topic.publisher(&node, &ns).unwrap();
         assert_eq!(publisher.topic(), ns.qualify(topic.name));
         publisher.publish(value.clone()).unwrap();
-        assert!(subscriber.drain_notifications().unwrap() >= 1, "receiver woken");
+        assert!(
+            subscriber.drain_notifications().unwrap() >= 1,
+            "receiver woken"
+        );
         let sample = subscriber.receive().unwrap().expect("a sample");
-        assert_eq!(*sample.payload(), value);
+        assert_eq!(sample.payload(), value);
         assert!(subscriber.receive().unwrap().is_none());
     }
 
@@ -862,7 +922,10 @@ mod tests {
         let publisher = FRAMES.publisher(&node, &ns, (w * h) as usize).unwrap();
 
         let header = FrameHeader::mono8(7, 123_456_789, w, h);
-        let mut sample = publisher.port().loan_slice_uninit(header.payload_len()).unwrap();
+        let mut sample = publisher
+            .port()
+            .loan_slice_uninit(header.payload_len())
+            .unwrap();
         *sample.user_header_mut() = header;
         let sample = sample.write_from_fn(|i| (i % 251) as u8);
         publisher.send(sample).unwrap();
@@ -885,7 +948,13 @@ mod tests {
         let frame = subscriber.receive().unwrap().expect("a frame");
         assert_eq!(*frame.user_header(), header);
         frame.user_header().validate(frame.payload().len()).unwrap();
-        assert!(frame.payload().iter().enumerate().all(|(i, &b)| b == (i % 251) as u8));
+        assert!(
+            frame
+                .payload()
+                .iter()
+                .enumerate()
+                .all(|(i, &b)| b == (i % 251) as u8)
+        );
     }
 
     #[test]
@@ -898,7 +967,7 @@ mod tests {
             source_stamp_ns: 99,
             observations,
         };
-        roundtrip(OBSERVATIONS, value, "observations");
+        roundtrip(OBSERVATIONS, &value, "observations");
     }
 
     #[test]
@@ -918,7 +987,7 @@ mod tests {
             source_stamp_ns: 99,
             entries,
         };
-        roundtrip(COVARIANCES, value, "covariances");
+        roundtrip(COVARIANCES, &value, "covariances");
     }
 
     #[test]
@@ -935,7 +1004,7 @@ mod tests {
             certainty: 0.97,
             marker_ids,
         };
-        roundtrip(POSE, value, "pose");
+        roundtrip(POSE, &value, "pose");
     }
 
     #[test]
@@ -963,7 +1032,7 @@ mod tests {
         assert!(value.landmark(0).is_some());
         assert!(value.get(1).is_some() && value.landmark(1).is_none());
         assert!(value.get(2).is_none());
-        roundtrip(MARKER_MAP, value, "marker_map");
+        roundtrip(MARKER_MAP, &value, "marker_map");
     }
 
     #[test]
@@ -972,7 +1041,7 @@ mod tests {
             stamp_ns: 17,
             world_from_vehicle: [0.0, 1.0, 0.0, 0.0],
         };
-        roundtrip(ATTITUDE, value, "attitude");
+        roundtrip(ATTITUDE, &value, "attitude");
     }
 
     #[test]
@@ -989,7 +1058,7 @@ mod tests {
             required_certainty: 0.92,
             reason: StaticString::try_from("certainty 0.80 < 0.92").unwrap(),
         };
-        roundtrip(MISSION_STATUS, value, "mission_status");
+        roundtrip(MISSION_STATUS, &value, "mission_status");
     }
 
     #[test]
@@ -1052,7 +1121,10 @@ mod tests {
             map_version: 8,
         };
         server.reply(&active, reply).unwrap();
-        assert_eq!(client.wait_reply(&pending, Duration::from_secs(1)).unwrap(), reply);
+        assert_eq!(
+            client.wait_reply(&pending, Duration::from_secs(1)).unwrap(),
+            reply
+        );
     }
 
     #[test]
@@ -1066,7 +1138,10 @@ mod tests {
             .wait_reply(&pending, Duration::from_millis(20))
             .unwrap_err()
             .to_string();
-        assert!(err.contains("bookkeeping/marker_requests") && err.contains("no reply"), "{err}");
+        assert!(
+            err.contains("bookkeeping/marker_requests") && err.contains("no reply"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -1084,12 +1159,18 @@ mod tests {
             stride_bytes: 100,
             ..h
         };
-        assert!(matches!(narrow.validate(1 << 24), Err(FrameError::StrideTooShort { .. })));
+        assert!(matches!(
+            narrow.validate(1 << 24),
+            Err(FrameError::StrideTooShort { .. })
+        ));
         assert!(matches!(
             FrameHeader::mono8(1, 0, 0, 10).validate(0),
             Err(FrameError::Empty { .. })
         ));
         let err = h.expect_size(640, 480).unwrap_err().to_string();
-        assert!(err.contains("1440 x 1080") && err.contains("640 x 480"), "{err}");
+        assert!(
+            err.contains("1440 x 1080") && err.contains("640 x 480"),
+            "{err}"
+        );
     }
 }

@@ -5,7 +5,9 @@
 pub(crate) fn coords(s: &str) -> Result<Vec<f64>, String> {
     let values = numbers(s)?;
     if values.is_empty() || values.len() > 3 {
-        return Err(format!("expected 1 to 3 comma-separated numbers, got {s:?}"));
+        return Err(format!(
+            "expected 1 to 3 comma-separated numbers, got {s:?}"
+        ));
     }
     Ok(values)
 }

@@ -39,7 +39,9 @@ pub(crate) struct ModelArgs {
 impl ModelArgs {
     fn load(&self) -> Result<(FisheyeCamera, NoiseModel<FirstPrinciples>), Failure> {
         let camera = match &self.camera {
-            Some(path) => FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?,
+            Some(path) => {
+                FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?
+            }
             None => FisheyeCamera::default_camera(),
         };
         let model =

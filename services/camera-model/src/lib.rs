@@ -102,11 +102,10 @@ impl FisheyeCamera {
     /// # Errors
     /// [`CameraError`] naming `origin` and the field at fault.
     pub fn from_yaml_str(text: &str, origin: &str) -> Result<Self, CameraError> {
-        let file: AuthorsFile =
-            serde_norway::from_str(text).map_err(|e| CameraError::Parse {
-                origin: origin.to_owned(),
-                detail: e.to_string(),
-            })?;
+        let file: AuthorsFile = serde_norway::from_str(text).map_err(|e| CameraError::Parse {
+            origin: origin.to_owned(),
+            detail: e.to_string(),
+        })?;
         let field = |field: &'static str, problem: String| CameraError::Field {
             origin: origin.to_owned(),
             field,
@@ -166,7 +165,9 @@ impl FisheyeCamera {
         if !(0.0..=f64::from(width)).contains(&cx) || !(0.0..=f64::from(height)).contains(&cy) {
             return Err(field(
                 "intrinsic_coeffs",
-                format!("puts the principal point ({cx}, {cy}) outside the {width} x {height} image"),
+                format!(
+                    "puts the principal point ({cx}, {cy}) outside the {width} x {height} image"
+                ),
             ));
         }
         Ok(Self {
@@ -191,7 +192,7 @@ impl FisheyeCamera {
     /// a point at the centre or not in front of the lens (z <= 0).
     #[must_use]
     pub fn project(&self, p_camera: &Vector3<f64>) -> Option<[f64; 2]> {
-        if !(p_camera.z > 0.0) || !p_camera.iter().all(|v| v.is_finite()) {
+        if !p_camera.iter().all(|v| v.is_finite()) || p_camera.z <= 0.0 {
             return None;
         }
         let r = p_camera.x.hypot(p_camera.y);
@@ -215,7 +216,8 @@ impl FisheyeCamera {
     /// True when the pixel lies inside the image.
     #[must_use]
     pub fn contains(&self, px: [f64; 2]) -> bool {
-        (0.0..f64::from(self.width)).contains(&px[0]) && (0.0..f64::from(self.height)).contains(&px[1])
+        (0.0..f64::from(self.width)).contains(&px[0])
+            && (0.0..f64::from(self.height)).contains(&px[1])
     }
 }
 
@@ -257,21 +259,34 @@ mod tests {
     #[test]
     fn bad_files_name_the_field() {
         let no_k = "image_width: 10\nimage_height: 10\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(no_k, "f.yaml").unwrap_err().to_string();
-        assert!(e.contains("f.yaml") && e.contains("intrinsic_coeffs"), "{e}");
+        let e = FisheyeCamera::from_yaml_str(no_k, "f.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("f.yaml") && e.contains("intrinsic_coeffs"),
+            "{e}"
+        );
 
         let short_k = "image_width: 10\nimage_height: 10\nintrinsic_coeffs:\n- [1,2,3]\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(short_k, "f.yaml").unwrap_err().to_string();
+        let e = FisheyeCamera::from_yaml_str(short_k, "f.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("9 numbers"), "{e}");
 
         let neg_f = "image_width: 10\nimage_height: 10\nintrinsic_coeffs:\n- [-1,0,5,0,1,5,0,0,1]\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(neg_f, "f.yaml").unwrap_err().to_string();
+        let e = FisheyeCamera::from_yaml_str(neg_f, "f.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("focal"), "{e}");
 
-        let e = FisheyeCamera::from_yaml_str("[not, a, map", "f.yaml").unwrap_err().to_string();
+        let e = FisheyeCamera::from_yaml_str("[not, a, map", "f.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("f.yaml: not a camera calibration"), "{e}");
 
-        let e = FisheyeCamera::from_file(Path::new("/nonexistent/cam.yaml")).unwrap_err().to_string();
+        let e = FisheyeCamera::from_file(Path::new("/nonexistent/cam.yaml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/cam.yaml"), "{e}");
     }
 }

@@ -61,8 +61,8 @@ pub enum FusionError {
 const SYMMETRY_TOLERANCE: f64 = 1e-9;
 
 fn validate(index: usize, r: &Reading) -> Result<(), FusionError> {
-    let finite = r.position_m.iter().all(|v| v.is_finite())
-        && r.covariance_m2.iter().all(|v| v.is_finite());
+    let finite =
+        r.position_m.iter().all(|v| v.is_finite()) && r.covariance_m2.iter().all(|v| v.is_finite());
     if !finite {
         return Err(FusionError::NonFinite { index });
     }
@@ -158,7 +158,10 @@ pub fn fuse_sequential(readings: &[Reading]) -> Result<Fused, FusionError> {
 
 /// `R Σ Rᵀ`: a camera-frame covariance in the world frame, `R = world_from_camera`.
 #[must_use]
-pub fn rotate_to_world(world_from_camera: &Rotation3<f64>, sigma_camera: &Matrix3<f64>) -> Matrix3<f64> {
+pub fn rotate_to_world(
+    world_from_camera: &Rotation3<f64>,
+    sigma_camera: &Matrix3<f64>,
+) -> Matrix3<f64> {
     let r = world_from_camera.matrix();
     let s = r * sigma_camera * r.transpose();
     (s + s.transpose()) * 0.5
@@ -269,7 +272,8 @@ pub fn predict_view<P: LambdaPredictor>(
             let in_image = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
                 .iter()
                 .all(|&(a, b)| {
-                    let corner = m.position_world_m + heading * Vector3::new(a * half, b * half, 0.0);
+                    let corner =
+                        m.position_world_m + heading * Vector3::new(a * half, b * half, 0.0);
                     camera
                         .project(&(camera_from_world * (corner - camera_world_m)))
                         .is_some_and(|px| camera.contains(px))
@@ -278,7 +282,10 @@ pub fn predict_view<P: LambdaPredictor>(
                 model
                     .covariance(&p)
                     .map(|pred| PredictedReading {
-                        covariance_world_m2: rotate_to_world(world_from_camera, &pred.covariance_m2),
+                        covariance_world_m2: rotate_to_world(
+                            world_from_camera,
+                            &pred.covariance_m2,
+                        ),
                         lambda_max_m2: pred.lambda_max_m2,
                         certainty: certainty(pred.lambda_max_m2, alpha_m),
                     })
@@ -384,7 +391,10 @@ mod tests {
         assert_eq!(fuse(&[good, nan]), Err(FusionError::NonFinite { index: 1 }));
         let mut inf = good;
         inf.position_m.x = f64::INFINITY;
-        assert_eq!(fuse_sequential(&[inf]), Err(FusionError::NonFinite { index: 0 }));
+        assert_eq!(
+            fuse_sequential(&[inf]),
+            Err(FusionError::NonFinite { index: 0 })
+        );
 
         let mut indefinite = good;
         indefinite.covariance_m2 = Matrix3::from_diagonal(&Vector3::new(1e-4, -1e-4, 1e-4));
@@ -407,7 +417,10 @@ mod tests {
             position_m: Vector3::zeros(),
             covariance_m2: Matrix3::zeros(),
         };
-        assert_eq!(fuse(&[zero]), Err(FusionError::NotPositiveDefinite { index: 0 }));
+        assert_eq!(
+            fuse(&[zero]),
+            Err(FusionError::NotPositiveDefinite { index: 0 })
+        );
     }
 
     #[test]
@@ -456,7 +469,10 @@ mod tests {
         let marker = Vector3::new(1.0, 2.0, 0.0);
         let camera = Vector3::new(1.2, 1.9, 1.0);
         let p = down.inverse() * (marker - camera);
-        assert!((p.z - 1.0).abs() < 1e-12, "depth is the height above the marker");
+        assert!(
+            (p.z - 1.0).abs() < 1e-12,
+            "depth is the height above the marker"
+        );
         let reading = reading_from_marker(&marker, &p, &Matrix3::identity(), &down);
         assert!((reading.position_m - camera).amax() < 1e-12);
     }

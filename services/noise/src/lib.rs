@@ -604,7 +604,12 @@ mod tests {
         assert!((r - expected).abs() < 1e-5, "{r} vs {expected}");
         // Just inside qualifies, just outside does not.
         let c = |off: f64| {
-            certainty(m.covariance(&Vector3::new(off, 0.0, 1.0)).unwrap().lambda_max_m2, 0.02)
+            certainty(
+                m.covariance(&Vector3::new(off, 0.0, 1.0))
+                    .unwrap()
+                    .lambda_max_m2,
+                0.02,
+            )
         };
         assert!(c(r - 1e-4) >= 0.92 && c(r + 1e-4) < 0.92);
     }

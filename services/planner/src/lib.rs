@@ -7,6 +7,5 @@ pub mod walk;
 
 pub use walk::{
     Coverage, Hop, IsotropicCoverage, Point, QuadraticCoverage, RadiusCoverage, Rest, Walk,
-    WalkError, WalkOptions,
-    walk_to_coverage,
+    WalkError, WalkOptions, walk_to_coverage,
 };

@@ -98,7 +98,8 @@ where
     C: Fn(f64) -> f64,
 {
     fn covers(&self, markers: &[Point<D>], point: &Point<D>) -> bool {
-        !markers.is_empty() && (self.certainty)(self.fused_variance(markers, point)) >= self.threshold
+        !markers.is_empty()
+            && (self.certainty)(self.fused_variance(markers, point)) >= self.threshold
     }
 }
 
@@ -383,15 +384,24 @@ mod tests {
     ) {
         let mut at = start.to_vec();
         for (k, hop) in walk.hops.iter().enumerate() {
-            assert_eq!(at[hop.marker], hop.from, "hop {k} starts where its marker is");
+            assert_eq!(
+                at[hop.marker], hop.from,
+                "hop {k} starts where its marker is"
+            );
             let others: Vec<Point<D>> = at
                 .iter()
                 .enumerate()
                 .filter(|&(i, _)| i != hop.marker)
                 .map(|(_, p)| *p)
                 .collect();
-            assert!(coverage.covers(&others, &hop.from), "hop {k}: pick-up covered");
-            assert!(coverage.covers(&others, &hop.to), "hop {k}: put-down covered");
+            assert!(
+                coverage.covers(&others, &hop.from),
+                "hop {k}: pick-up covered"
+            );
+            assert!(
+                coverage.covers(&others, &hop.to),
+                "hop {k}: put-down covered"
+            );
             at[hop.marker] = hop.to;
         }
         assert_eq!(at, walk.markers);
@@ -405,9 +415,14 @@ mod tests {
         let start = [p1(-0.1), p1(0.1)];
         let target = p1(0.7);
         let coverage = QuadraticCoverage::quadratic(0.95);
-        let walk =
-            walk_to_coverage(&start, &target, &coverage, Rest::Anywhere, WalkOptions::default())
-                .unwrap();
+        let walk = walk_to_coverage(
+            &start,
+            &target,
+            &coverage,
+            Rest::Anywhere,
+            WalkOptions::default(),
+        )
+        .unwrap();
         assert_eq!(walk.hops.len(), 2);
         assert_eq!(walk.hops[0].marker, 0);
         assert_eq!(walk.hops[1].marker, 1);
@@ -446,17 +461,31 @@ mod tests {
             let start2: Vec<Point<2>> = (0..m)
                 .map(|_| Point::<2>::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)))
                 .collect();
-            let target2 = Point::<2>::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
-            let walk =
-                walk_to_coverage(&start2, &target2, &coverage, Rest::Anywhere, WalkOptions::default())
-                    .unwrap();
+            let target2 =
+                Point::<2>::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
+            let walk = walk_to_coverage(
+                &start2,
+                &target2,
+                &coverage,
+                Rest::Anywhere,
+                WalkOptions::default(),
+            )
+            .unwrap();
             assert_valid_walk(&start2, &target2, &coverage, &walk);
 
-            let start3: Vec<Point<3>> = start2.iter().map(|p| Point::<3>::new(p.x, p.y, 0.0)).collect();
+            let start3: Vec<Point<3>> = start2
+                .iter()
+                .map(|p| Point::<3>::new(p.x, p.y, 0.0))
+                .collect();
             let target3 = Point::<3>::new(target2.x, target2.y, rng.random_range(0.0..3.0));
-            let walk =
-                walk_to_coverage(&start3, &target3, &coverage, Rest::Anywhere, WalkOptions::default())
-                    .unwrap();
+            let walk = walk_to_coverage(
+                &start3,
+                &target3,
+                &coverage,
+                Rest::Anywhere,
+                WalkOptions::default(),
+            )
+            .unwrap();
             assert_valid_walk(&start3, &target3, &coverage, &walk);
         }
     }
@@ -465,7 +494,9 @@ mod tests {
     fn hops_land_only_on_free_rest_points() {
         // A 2D grid of rest slots 0.4 m apart; two markers walk 5 m along x.
         let grid: Vec<Point<2>> = (0..20)
-            .flat_map(|i| (0..3).map(move |j| Point::<2>::new(0.4 * f64::from(i), 0.4 * f64::from(j))))
+            .flat_map(|i| {
+                (0..3).map(move |j| Point::<2>::new(0.4 * f64::from(i), 0.4 * f64::from(j)))
+            })
             .collect();
         let start = [Point::<2>::new(0.0, 0.0), Point::<2>::new(0.4, 0.0)];
         let target = Point::<2>::new(7.2, 0.8);
@@ -493,7 +524,13 @@ mod tests {
         let coverage = RadiusCoverage { radius: 0.2 };
         // One marker: nothing covers it while it moves.
         assert_eq!(
-            walk_to_coverage(&[p1(0.0)], &p1(1.0), &coverage, Rest::Anywhere, WalkOptions::default()),
+            walk_to_coverage(
+                &[p1(0.0)],
+                &p1(1.0),
+                &coverage,
+                Rest::Anywhere,
+                WalkOptions::default()
+            ),
             Err(WalkError::Stranded { hops: 0 })
         );
         // Two markers too far apart to cover each other.
@@ -508,7 +545,13 @@ mod tests {
             Err(WalkError::Stranded { hops: 0 })
         );
         assert_eq!(
-            walk_to_coverage::<1>(&[], &p1(1.0), &coverage, Rest::Anywhere, WalkOptions::default()),
+            walk_to_coverage::<1>(
+                &[],
+                &p1(1.0),
+                &coverage,
+                Rest::Anywhere,
+                WalkOptions::default()
+            ),
             Err(WalkError::NoMarkers)
         );
         assert!(matches!(
