@@ -350,3 +350,22 @@ fn bad_coverage_input_names_the_argument() {
 fn unknown_subcommands_are_refused_in_one_line() {
     fails(&["fly"], 2, "fly");
 }
+
+#[test]
+fn pretty_output_is_the_same_json() {
+    let args = [
+        "coverage",
+        "--marker",
+        "0:0,0,0",
+        "--marker",
+        "1:0.4,0,0",
+        "--at",
+        "0.2,0,1",
+    ];
+    let (plain, _) = ok_json(&args);
+    let mut pretty_args = vec!["--pretty"];
+    pretty_args.extend(args);
+    let (pretty, raw) = ok_json(&pretty_args);
+    assert_eq!(plain, pretty);
+    assert!(raw.lines().count() > 10, "indented");
+}

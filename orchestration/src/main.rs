@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "breadcrumb", version, about)]
 struct Cli {
-    /// Pretty-print the JSON output.
+    /// Indent the JSON output for reading (arrays of numbers stay on one line).
     #[arg(long, global = true)]
     pretty: bool,
     #[command(subcommand)]
@@ -66,6 +66,41 @@ fn one_line(err: &clap::Error) -> String {
     joined.strip_prefix("error: ").unwrap_or(&joined).to_owned()
 }
 
+/// Indented JSON in which an array of scalars (a point, a matrix row) stays on one line.
+fn pretty(value: &serde_json::Value, depth: usize, out: &mut String) {
+    use serde_json::Value;
+    let pad = |depth: usize| "  ".repeat(depth);
+    match value {
+        Value::Object(map) if !map.is_empty() => {
+            out.push_str("{\n");
+            for (i, (key, v)) in map.iter().enumerate() {
+                out.push_str(&format!(
+                    "{}{}: ",
+                    pad(depth + 1),
+                    Value::from(key.as_str())
+                ));
+                pretty(v, depth + 1, out);
+                out.push_str(if i + 1 < map.len() { ",\n" } else { "\n" });
+            }
+            out.push_str(&format!("{}}}", pad(depth)));
+        }
+        Value::Array(items) if items.iter().any(|v| v.is_array() || v.is_object()) => {
+            out.push_str("[\n");
+            for (i, v) in items.iter().enumerate() {
+                out.push_str(&pad(depth + 1));
+                pretty(v, depth + 1, out);
+                out.push_str(if i + 1 < items.len() { ",\n" } else { "\n" });
+            }
+            out.push_str(&format!("{}]", pad(depth)));
+        }
+        Value::Array(items) => {
+            let parts: Vec<String> = items.iter().map(Value::to_string).collect();
+            out.push_str(&format!("[{}]", parts.join(", ")));
+        }
+        scalar => out.push_str(&scalar.to_string()),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -87,11 +122,12 @@ fn main() -> ExitCode {
     match result {
         Ok(value) => {
             let text = if cli.pretty {
-                serde_json::to_string_pretty(&value)
+                let mut text = String::new();
+                pretty(&value, 0, &mut text);
+                text
             } else {
-                serde_json::to_string(&value)
-            }
-            .expect("a serde_json::Value always serializes");
+                value.to_string()
+            };
             let mut out = std::io::stdout().lock();
             if writeln!(out, "{text}").is_err() {
                 return ExitCode::FAILURE;
