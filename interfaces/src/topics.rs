@@ -311,25 +311,31 @@ where
         .max_subscribers(qos.max_subscribers)
 }
 
-impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<P, H> {
-    fn service<S: Service>(
+type PubSubFactory<S, P, H> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>;
+type PubSubBuilder<S, P, H> = iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>;
+type PublisherPort<S, P, H> = iceoryx2::port::publisher::Publisher<S, P, H>;
+
+/// What sized payloads and slices share; iceoryx2 opens the two through different `impl`s, so
+/// the type-specific calls come in as closures.
+impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + Default + 'static>
+    Topic<P, H>
+{
+    fn open<S: Service, E: core::fmt::Display>(
         &self,
         node: &Node<S>,
         ns: &Namespace,
-    ) -> Result<
-        Opened<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>>,
-        TransportError,
-    > {
+        open_or_create: impl FnOnce(PubSubBuilder<S, P, H>) -> Result<PubSubFactory<S, P, H>, E>,
+    ) -> Result<Opened<PubSubFactory<S, P, H>>, TransportError> {
         let topic = ns.qualify(self.name);
         let name = ns.service_name(self.name)?;
-        let service = configure(
+        let builder = configure(
             node.service_builder(&name)
                 .publish_subscribe::<P>()
                 .user_header::<H>(),
             &self.qos,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(&topic, e))?;
+        );
+        let service = open_or_create(builder).map_err(|e| open_error(&topic, e))?;
         Ok(Opened {
             service,
             name,
@@ -337,6 +343,38 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         })
     }
 
+    fn make_publisher<S: Service, E: core::fmt::Display>(
+        node: &Node<S>,
+        opened: &Opened<PubSubFactory<S, P, H>>,
+        create: impl FnOnce(&PubSubFactory<S, P, H>) -> Result<PublisherPort<S, P, H>, E>,
+    ) -> Result<Publisher<S, P, H>, TransportError> {
+        let port =
+            create(&opened.service).map_err(|e| port_error(&opened.topic, "publisher", e))?;
+        Ok(Publisher {
+            port,
+            notifier: notifier(node, &opened.name, &opened.topic)?,
+            topic: opened.topic.clone(),
+        })
+    }
+
+    fn make_subscriber<S: Service>(
+        node: &Node<S>,
+        opened: &Opened<PubSubFactory<S, P, H>>,
+    ) -> Result<Subscriber<S, P, H>, TransportError> {
+        let port = opened
+            .service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error(&opened.topic, "subscriber", e))?;
+        Ok(Subscriber {
+            port,
+            listener: listener(node, &opened.name, &opened.topic)?,
+            topic: opened.topic.clone(),
+        })
+    }
+}
+
+impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<P, H> {
     /// Opens (creating if needed) the topic and a publisher on it.
     ///
     /// # Errors
@@ -346,21 +384,8 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Publisher<S, P, H>, TransportError> {
-        let Opened {
-            service,
-            name,
-            topic,
-        } = self.service(node, ns)?;
-        let port = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_error(&topic, "publisher", e))?;
-        let notifier = notifier(node, &name, &topic)?;
-        Ok(Publisher {
-            port,
-            notifier,
-            topic,
-        })
+        let opened = self.open(node, ns, |b| b.open_or_create())?;
+        Self::make_publisher(node, &opened, |f| f.publisher_builder().create())
     }
 
     /// Opens (creating if needed) the topic and a subscriber on it.
@@ -372,50 +397,12 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Subscriber<S, P, H>, TransportError> {
-        let Opened {
-            service,
-            name,
-            topic,
-        } = self.service(node, ns)?;
-        let port = service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_error(&topic, "subscriber", e))?;
-        let listener = listener(node, &name, &topic)?;
-        Ok(Subscriber {
-            port,
-            listener,
-            topic,
-        })
+        let opened = self.open(node, ns, |b| b.open_or_create())?;
+        Self::make_subscriber(node, &opened)
     }
 }
 
 impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<[T], H> {
-    fn service<S: Service>(
-        &self,
-        node: &Node<S>,
-        ns: &Namespace,
-    ) -> Result<
-        Opened<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [T], H>>,
-        TransportError,
-    > {
-        let topic = ns.qualify(self.name);
-        let name = ns.service_name(self.name)?;
-        let service = configure(
-            node.service_builder(&name)
-                .publish_subscribe::<[T]>()
-                .user_header::<H>(),
-            &self.qos,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(&topic, e))?;
-        Ok(Opened {
-            service,
-            name,
-            topic,
-        })
-    }
-
     /// Opens the topic and a publisher whose loans start at `initial_max_len` elements (a
     /// frame's bytes, a plan's actions) and grow by powers of two past that.
     ///
@@ -427,22 +414,12 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         ns: &Namespace,
         initial_max_len: usize,
     ) -> Result<Publisher<S, [T], H>, TransportError> {
-        let Opened {
-            service,
-            name,
-            topic,
-        } = self.service(node, ns)?;
-        let port = service
-            .publisher_builder()
-            .initial_max_slice_len(initial_max_len.max(1))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .map_err(|e| port_error(&topic, "publisher", e))?;
-        let notifier = notifier(node, &name, &topic)?;
-        Ok(Publisher {
-            port,
-            notifier,
-            topic,
+        let opened = self.open(node, ns, |b| b.open_or_create())?;
+        Self::make_publisher(node, &opened, |f| {
+            f.publisher_builder()
+                .initial_max_slice_len(initial_max_len.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
         })
     }
 
@@ -455,21 +432,8 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
         node: &Node<S>,
         ns: &Namespace,
     ) -> Result<Subscriber<S, [T], H>, TransportError> {
-        let Opened {
-            service,
-            name,
-            topic,
-        } = self.service(node, ns)?;
-        let port = service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_error(&topic, "subscriber", e))?;
-        let listener = listener(node, &name, &topic)?;
-        Ok(Subscriber {
-            port,
-            listener,
-            topic,
-        })
+        let opened = self.open(node, ns, |b| b.open_or_create())?;
+        Self::make_subscriber(node, &opened)
     }
 }
 
