@@ -155,8 +155,24 @@ fn coverage_contract() {
     }
     assert!(f(&m["cstar"]) > 0.99);
 
-    // Marker 5 is seen, marker 9 (30 m away) is not.
-    assert!(markers[1]["sigma"].is_array());
+    // Marker 5 is seen off axis: its world covariance is the camera-frame Σ(p) rotated by the
+    // attitude, so it is not the camera-frame matrix (whose largest entry would sit on the axis
+    // along p) and its largest eigenvalue is still λmax.
+    let s5 = &markers[1]["sigma"];
+    let trace: f64 = (0..3).map(|k| f(&s5[k][k])).sum();
+    assert!(f(&markers[1]["lambda_max"]) < trace);
+    let rel5: Vec<f64> = markers[1]["relative_position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(f)
+        .collect();
+    // yaw 15°: world (0.4, 0.4) below a camera at the origin is camera x = 0.4 cos 15° + 0.4 sin 15°.
+    let (c, s) = (15_f64.to_radians().cos(), 15_f64.to_radians().sin());
+    assert!((rel5[0] - (0.4 * c + 0.4 * s)).abs() < 1e-12, "{rel5:?}");
+    assert!((rel5[1] - (0.4 * s - 0.4 * c)).abs() < 1e-12, "{rel5:?}");
+    // Marker 9 (30 m away) is not seen, and says why.
+    assert!(markers[2]["unusable"].is_string());
     assert!(markers[2]["sigma"].is_null());
     assert_eq!(f(&markers[2]["cstar"]), 0.0);
 
@@ -165,6 +181,19 @@ fn coverage_contract() {
     assert!(fused["sigma"].is_array());
     assert!(f(&fused["sigma"][2][2]) < f(&sigma[2][2]));
     assert!(f(&fused["cstar"]) >= f(&m["cstar"]));
+}
+
+#[test]
+fn coverage_with_nothing_usable_has_no_fused_sigma() {
+    let (json, _) = ok_json(&["coverage", "--marker", "0:0,0,2", "--at", "0,0,1"]);
+    assert!(
+        json["markers"][0]["unusable"]
+            .as_str()
+            .unwrap()
+            .contains("behind the camera")
+    );
+    assert!(json["fused"]["sigma"].is_null());
+    assert_eq!(f(&json["fused"]["cstar"]), 0.0);
 }
 
 #[test]
@@ -256,6 +285,16 @@ fn bad_walk_input_names_the_argument() {
         "--marker",
     );
     fails(&["walk", "--marker=0", "--radius", "1"], 2, "--target");
+    fails(
+        &with(&["--target", "1", "--radius", "1", "--max-hops", "-3"]),
+        2,
+        "--max-hops",
+    );
+    fails(
+        &with(&["--target", "1e300", "--radius", "1"]),
+        2,
+        "--target",
+    );
     // Well-formed but impossible: the work fails, status 1.
     fails(
         &["walk", "--marker=0", "--target", "5", "--radius", "1"],
@@ -328,6 +367,22 @@ fn bad_coverage_input_names_the_argument() {
         "--marker-size",
     );
     fails(&with(&["--at", "0,0,1", "--alpha", "0"]), 2, "--alpha");
+    fails(&with(&["--at", "0,nan,1"]), 2, "--at");
+    fails(&with(&["--at", "0,0,1", "--yaw", "inf"]), 2, "--yaw");
+    fails(&with(&["--at", "1e308,0,1"]), 2, "--at");
+    fails(
+        &with(&["--at", "0,0,1", "--marker-size", "1e308"]),
+        2,
+        "--marker-size",
+    );
+    fails(
+        &with(&["--marker", "1:0,0,0", "--at", "0,0,1"]),
+        2,
+        "same position",
+    );
+    fails(&["coverage-radius", "--standoff", "-1"], 2, "--standoff");
+    fails(&["coverage-radius", "--certainty", "1"], 2, "--certainty");
+    fails(&["coverage-radius", "--alpha", "x"], 2, "--alpha");
 
     let dir = std::env::temp_dir().join(format!("breadcrumb-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -349,6 +404,7 @@ fn bad_coverage_input_names_the_argument() {
 #[test]
 fn unknown_subcommands_are_refused_in_one_line() {
     fails(&["fly"], 2, "fly");
+    fails(&[], 2, "subcommand");
 }
 
 #[test]

@@ -185,6 +185,7 @@ impl FrameHeader {
 /// One fiducial marker seen in one frame.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerObservation.v1")]
 pub struct MarkerObservation {
     /// Marker id in its family.
     pub id: u32,
@@ -233,6 +234,7 @@ pub enum Usability {
 /// The predicted covariance of one observation (Algorithm 3 of the paper).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PredictedCovariance.v1")]
 pub struct PredictedCovariance {
     /// Marker id, equal to that of the observation at the same index.
     pub id: u32,
@@ -306,6 +308,7 @@ pub struct PoseEstimate {
 /// World pose of a marker: the centre of its face, and its heading about the world z axis.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerPose.v1")]
 pub struct MarkerPose {
     /// World x, metres.
     pub x_m: f64,
@@ -328,6 +331,7 @@ impl MarkerPose {
 /// One marker of the map.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MarkerMapEntry.v1")]
 pub struct MarkerMapEntry {
     /// Marker id.
     pub id: u32,
@@ -471,6 +475,7 @@ pub enum PlanActionKind {
 /// One step of an assembly plan (the paper's `MoveMarker` and `PlaceBlock`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PlanAction.v1")]
 pub struct PlanAction {
     /// Position in the plan, from 0.
     pub index: u32,

@@ -214,12 +214,12 @@ pub const ATTITUDE: Topic<VehicleAttitude> = Topic::new(
         ..SENSOR_QOS
     },
 );
-/// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest.
+/// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest;
+/// a subscriber that stops reading loses old plans rather than stalling the planner.
 pub const PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
     "planner/plan",
     PubSubQos {
         subscriber_max_buffer_size: 2,
-        safe_overflow: false,
         ..STATE_QOS
     },
 );
@@ -1106,6 +1106,37 @@ mod tests {
             err.contains("bookkeeping/marker_requests") && err.contains("no reply"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn every_payload_has_a_versioned_type_name() {
+        use iceoryx2::prelude::ZeroCopySend as Z;
+        // SAFETY: `type_name` only returns the derive's string literal.
+        let names = unsafe {
+            [
+                <FrameHeader as Z>::type_name(),
+                <MarkerObservation as Z>::type_name(),
+                <MarkerObservations as Z>::type_name(),
+                <PredictedCovariance as Z>::type_name(),
+                <ObservationCovariances as Z>::type_name(),
+                <PoseEstimate as Z>::type_name(),
+                <MarkerPose as Z>::type_name(),
+                <MarkerMapEntry as Z>::type_name(),
+                <MarkerMap as Z>::type_name(),
+                <MarkerRequest as Z>::type_name(),
+                <MarkerReply as Z>::type_name(),
+                <VehicleAttitude as Z>::type_name(),
+                <PlanAction as Z>::type_name(),
+                <PlanHeader as Z>::type_name(),
+                <MissionStatus as Z>::type_name(),
+            ]
+        };
+        for name in names {
+            assert!(
+                name.starts_with("breadcrumb.") && name.ends_with(".v1"),
+                "{name}"
+            );
+        }
     }
 
     #[test]

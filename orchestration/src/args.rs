@@ -1,6 +1,10 @@
 //! Value parsers for the command line: each refuses a bad value with a message clap attaches to
 //! the argument's name.
 
+/// Largest coordinate magnitude accepted, metres: far beyond any structure, and far from the
+/// range where distances overflow or lose their centimetres.
+pub(crate) const MAX_COORDINATE_M: f64 = 1e6;
+
 /// Parses `X[,Y[,Z]]`: one to three finite numbers.
 pub(crate) fn coords(s: &str) -> Result<Vec<f64>, String> {
     let values = numbers(s)?;
@@ -85,7 +89,41 @@ pub(crate) fn certainty(s: &str) -> Result<f64, String> {
 }
 
 fn numbers(s: &str) -> Result<Vec<f64>, String> {
-    s.split(',').map(finite).collect()
+    s.split(',')
+        .map(|v| {
+            let v = finite(v)?;
+            if v.abs() <= MAX_COORDINATE_M {
+                Ok(v)
+            } else {
+                Err(format!("coordinate {v} is beyond ±{MAX_COORDINATE_M} m"))
+            }
+        })
+        .collect()
+}
+
+/// A finite number in `(0, max]`.
+fn positive_at_most(s: &str, max: f64, unit: &str) -> Result<f64, String> {
+    let v = positive(s)?;
+    if v <= max {
+        Ok(v)
+    } else {
+        Err(format!("must be at most {max} {unit}, got {s}"))
+    }
+}
+
+/// A length in metres, in `(0, 1e6]`.
+pub(crate) fn length_m(s: &str) -> Result<f64, String> {
+    positive_at_most(s, MAX_COORDINATE_M, "m")
+}
+
+/// A marker side or acceptance radius in metres, in `(0, 10]`.
+pub(crate) fn small_length_m(s: &str) -> Result<f64, String> {
+    positive_at_most(s, 10.0, "m")
+}
+
+/// A pixel noise, in `(0, 100]` pixels.
+pub(crate) fn pixels(s: &str) -> Result<f64, String> {
+    positive_at_most(s, 100.0, "px")
 }
 
 #[cfg(test)]
@@ -109,6 +147,9 @@ mod tests {
         assert!(marker_spec("1:1,2").is_err());
         assert!(marker_spec("1:1,2,3:4:5").is_err());
         assert!(positive("0").is_err());
+        assert!(coords("1e7").is_err());
+        assert!(small_length_m("1e308").is_err() && small_length_m("0.1").is_ok());
+        assert!(pixels("101").is_err());
         assert!(certainty("1").is_err());
         assert!(certainty("0.95").is_ok());
     }

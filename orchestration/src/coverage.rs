@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 
 use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_fusion::{PlacedMarker, downward_camera, flat_marker_in_image, predict_view};
 use breadcrumb_noise::{
     DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, DEFAULT_REQUIRED_CERTAINTY,
-    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseModel, coverage_radius,
+    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseError, NoiseModel, coverage_radius,
 };
 use clap::Args;
 use nalgebra::{Matrix3, Vector3};
@@ -24,15 +24,15 @@ pub(crate) struct ModelArgs {
     camera: Option<PathBuf>,
     /// Marker side, metres.
     #[arg(long, value_name = "S", default_value_t = DEFAULT_MARKER_SIDE_M, allow_hyphen_values = true,
-          value_parser = args::positive)]
+          value_parser = args::small_length_m)]
     marker_size: f64,
     /// Corner noise, pixels (one standard deviation).
     #[arg(long, value_name = "SIGMA", default_value_t = DEFAULT_PIXEL_NOISE_PX, allow_hyphen_values = true,
-          value_parser = args::positive)]
+          value_parser = args::pixels)]
     pixel_noise: f64,
     /// Acceptance radius α of Eq. 1, metres.
     #[arg(long, value_name = "A", default_value_t = DEFAULT_ALPHA_M, allow_hyphen_values = true,
-          value_parser = args::positive)]
+          value_parser = args::small_length_m)]
     alpha: f64,
 }
 
@@ -46,7 +46,20 @@ impl ModelArgs {
         };
         let model =
             NoiseModel::first_principles(camera.focal_px(), self.marker_size, self.pixel_noise)
-                .map_err(|e| Failure::bad("--pixel-noise", e))?;
+                .map_err(|e| {
+                    let arg = match &e {
+                        NoiseError::InvalidParameter {
+                            name: "marker size",
+                            ..
+                        } => "--marker-size",
+                        NoiseError::InvalidParameter {
+                            name: "pixel noise",
+                            ..
+                        } => "--pixel-noise",
+                        _ => "--camera",
+                    };
+                    Failure::bad(arg, e)
+                })?;
         Ok((camera, model))
     }
 }
@@ -103,6 +116,12 @@ pub(crate) fn run(a: &CoverageArgs) -> Result<Value, Failure> {
             return Err(Failure::bad(
                 "--marker",
                 format!("marker id {} is given twice", m.id),
+            ));
+        }
+        if let Some(o) = a.markers[..i].iter().find(|o| o.position == m.position) {
+            return Err(Failure::bad(
+                "--marker",
+                format!("markers {} and {} rest at the same position", o.id, m.id),
             ));
         }
     }
@@ -170,7 +189,7 @@ pub(crate) fn run(a: &CoverageArgs) -> Result<Value, Failure> {
 pub(crate) struct RadiusArgs {
     /// Height of the camera above the marker, metres.
     #[arg(long, value_name = "H", default_value_t = DEFAULT_STANDOFF_M, allow_hyphen_values = true,
-          value_parser = args::positive)]
+          value_parser = args::small_length_m)]
     standoff: f64,
     /// Certainty one marker must give, strictly between 0 and 1.
     #[arg(long, value_name = "C", default_value_t = DEFAULT_REQUIRED_CERTAINTY, allow_hyphen_values = true,
@@ -190,8 +209,9 @@ struct RadiusOut {
 
 /// Runs `breadcrumb coverage-radius`.
 pub(crate) fn run_radius(a: &RadiusArgs) -> Result<Value, Failure> {
-    let (_, model) = a.model.load()?;
-    let radius = coverage_radius(&model, a.standoff, a.certainty, a.model.alpha)
+    let (camera, model) = a.model.load()?;
+    let in_view = |p: &Vector3<f64>| flat_marker_in_image(&camera, p, a.model.marker_size);
+    let radius = coverage_radius(&model, a.standoff, a.certainty, a.model.alpha, in_view)
         .map_err(|e| Failure::Run(format!("coverage-radius: {e}")))?;
     Ok(serde_json::to_value(RadiusOut {
         standoff: a.standoff,

@@ -104,6 +104,14 @@ fn pretty(value: &serde_json::Value, depth: usize, out: &mut String) {
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
+        Err(err)
+            if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
+        {
+            eprintln!(
+                "error: a subcommand is required: walk, coverage or coverage-radius (see --help)"
+            );
+            return ExitCode::from(2);
+        }
         Err(err) if !err.use_stderr() => {
             // --help and --version.
             let _ = err.print();

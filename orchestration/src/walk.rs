@@ -39,7 +39,7 @@ pub(crate) struct WalkArgs {
     target: Coords,
     /// Covered when some marker lies within R metres.
     #[arg(long, value_name = "R", allow_hyphen_values = true,
-          value_parser = args::positive)]
+          value_parser = args::length_m)]
     radius: Option<f64>,
     /// A noise model: covered when the fused certainty reaches --threshold.
     #[arg(long, value_enum, requires = "threshold")]
@@ -49,7 +49,12 @@ pub(crate) struct WalkArgs {
           value_parser = args::certainty)]
     threshold: Option<f64>,
     /// Give up after this many hops.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 10_000,
+        allow_hyphen_values = true
+    )]
     max_hops: usize,
 }
 

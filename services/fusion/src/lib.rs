@@ -193,6 +193,29 @@ pub fn downward_camera(yaw_rad: f64) -> Rotation3<f64> {
     Rotation3::from_matrix_unchecked(Matrix3::new(c, s, 0.0, s, -c, 0.0, 0.0, 0.0, -1.0))
 }
 
+/// Corner offsets of a square marker, in units of half its side.
+const CORNERS: [(f64, f64); 4] = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
+
+/// True when every point (camera frame) projects inside the image.
+fn in_image(camera: &FisheyeCamera, points: &[Vector3<f64>]) -> bool {
+    points
+        .iter()
+        .all(|p| camera.project(p).is_some_and(|px| camera.contains(px)))
+}
+
+/// True when a square marker of side `side_m` centred at `p_camera_m`, lying parallel to the
+/// image plane (a flat marker under a downward camera), is wholly in the image.
+#[must_use]
+pub fn flat_marker_in_image(
+    camera: &FisheyeCamera,
+    p_camera_m: &Vector3<f64>,
+    side_m: f64,
+) -> bool {
+    let half = 0.5 * side_m;
+    let corners = CORNERS.map(|(a, b)| p_camera_m + Vector3::new(a * half, b * half, 0.0));
+    in_image(camera, &corners)
+}
+
 /// A marker at a known world pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlacedMarker {
@@ -269,16 +292,14 @@ pub fn predict_view<P: LambdaPredictor>(
         .map(|m| {
             let p = camera_from_world * (m.position_world_m - camera_world_m);
             let heading = Rotation3::from_axis_angle(&Vector3::z_axis(), m.yaw_rad);
-            let in_image = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
-                .iter()
-                .all(|&(a, b)| {
-                    let corner =
-                        m.position_world_m + heading * Vector3::new(a * half, b * half, 0.0);
-                    camera
-                        .project(&(camera_from_world * (corner - camera_world_m)))
-                        .is_some_and(|px| camera.contains(px))
-                });
-            let prediction = if in_image {
+            let corners = CORNERS.map(|(a, b)| {
+                let corner = m.position_world_m + heading * Vector3::new(a * half, b * half, 0.0);
+                camera_from_world * (corner - camera_world_m)
+            });
+            let in_image = in_image(camera, &corners);
+            let prediction = if p.z <= 0.0 {
+                Err(Unusable::Noise(NoiseError::BehindCamera([p.x, p.y, p.z])))
+            } else if in_image {
                 model
                     .covariance(&p)
                     .map(|pred| PredictedReading {
@@ -464,8 +485,76 @@ mod tests {
     }
 
     #[test]
+    fn downward_camera_x_follows_the_heading() {
+        let r = downward_camera(core::f64::consts::FRAC_PI_2);
+        assert!(
+            (r * Vector3::x() - Vector3::y()).amax() < 1e-12,
+            "yaw 90°: camera x = world +y"
+        );
+    }
+
+    #[test]
+    fn predicted_view_is_in_the_world_frame() {
+        use breadcrumb_noise::{DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M};
+        let camera = FisheyeCamera::default_camera();
+        let model =
+            NoiseModel::first_principles(camera.focal_px(), DEFAULT_MARKER_SIDE_M, 0.15).unwrap();
+        let at = Vector3::new(0.3, -0.2, 1.0);
+        let attitude = downward_camera(0.6);
+        let markers = [
+            PlacedMarker {
+                id: 4,
+                position_world_m: Vector3::new(0.0, 0.0, 0.0),
+                yaw_rad: 0.2,
+            },
+            PlacedMarker {
+                id: 7,
+                position_world_m: Vector3::new(0.8, 0.1, 0.0),
+                yaw_rad: 0.0,
+            },
+            PlacedMarker {
+                id: 9,
+                position_world_m: Vector3::new(0.0, 0.0, 2.0),
+                yaw_rad: 0.0,
+            },
+        ];
+        let view = predict_view(
+            &model,
+            &camera,
+            &at,
+            &attitude,
+            &markers,
+            DEFAULT_MARKER_SIDE_M,
+            DEFAULT_ALPHA_M,
+        )
+        .unwrap();
+        let mut world = Vec::new();
+        for (v, m) in view.markers.iter().zip(&markers).take(2) {
+            let p = attitude.inverse() * (m.position_world_m - at);
+            assert!((v.relative_position_m - p).amax() < 1e-12);
+            let pred = v.prediction.as_ref().unwrap();
+            let expected = rotate_to_world(&attitude, &model.covariance(&p).unwrap().covariance_m2);
+            assert!(close(&pred.covariance_world_m2, &expected));
+            // Off the optical axis the world covariance is not the camera-frame one.
+            assert!(!close(
+                &pred.covariance_world_m2,
+                &model.covariance(&p).unwrap().covariance_m2
+            ));
+            world.push(pred.covariance_world_m2);
+        }
+        assert!(matches!(
+            view.markers[2].prediction,
+            Err(Unusable::Noise(NoiseError::BehindCamera(_)))
+        ));
+        let (fused, cstar) = view.fused.unwrap();
+        assert!(close(&fused, &fuse_covariances(&world).unwrap()));
+        assert!(cstar >= view.markers[0].prediction.as_ref().unwrap().certainty);
+    }
+
+    #[test]
     fn camera_position_from_a_marker() {
-        let down = downward_camera(0.0);
+        // A yaw that is not its own inverse, so R and Rᵀ differ.
+        let down = downward_camera(0.9);
         let marker = Vector3::new(1.0, 2.0, 0.0);
         let camera = Vector3::new(1.2, 1.9, 1.0);
         let p = down.inverse() * (marker - camera);

@@ -388,7 +388,8 @@ impl<P: LambdaPredictor> NoiseModel<P> {
 ///
 /// Offsets are swept along 32 azimuths in 1 mm steps and the first failure refined by bisection
 /// to 1 µm, so a predictor that is not monotone in the offset is handled; positions outside the
-/// predictor's domain count as failures.
+/// predictor's domain, or where `visible` says the marker is not in view (the camera's field of
+/// view), count as failures.
 ///
 /// # Errors
 /// [`NoiseError::InvalidParameter`] for a bad argument, [`NoiseError::RequirementUnreachable`]
@@ -398,20 +399,27 @@ pub fn coverage_radius<P: LambdaPredictor>(
     standoff_m: f64,
     required_certainty: f64,
     alpha_m: f64,
+    visible: impl Fn(&Vector3<f64>) -> bool,
 ) -> Result<f64, NoiseError> {
     check_positive("standoff", standoff_m)?;
     check_positive("alpha", alpha_m)?;
     check_certainty(required_certainty)?;
     let ok_at = |r: f64, azimuth: f64| -> bool {
         let p = Vector3::new(r * azimuth.cos(), r * azimuth.sin(), standoff_m);
-        model
-            .covariance(&p)
-            .is_ok_and(|pred| certainty(pred.lambda_max_m2, alpha_m) >= required_certainty)
+        visible(&p)
+            && model
+                .covariance(&p)
+                .is_ok_and(|pred| certainty(pred.lambda_max_m2, alpha_m) >= required_certainty)
     };
     if !ok_at(0.0, 0.0) {
-        let best = model
-            .covariance(&Vector3::new(0.0, 0.0, standoff_m))
-            .map_or(0.0, |pred| certainty(pred.lambda_max_m2, alpha_m));
+        let below = Vector3::new(0.0, 0.0, standoff_m);
+        let best = if visible(&below) {
+            model
+                .covariance(&below)
+                .map_or(0.0, |pred| certainty(pred.lambda_max_m2, alpha_m))
+        } else {
+            0.0
+        };
         return Err(NoiseError::RequirementUnreachable {
             standoff_m,
             best,
@@ -595,7 +603,7 @@ mod tests {
     fn coverage_radius_matches_the_closed_form() {
         let m = model();
         let fp = *m.predictor();
-        let r = coverage_radius(&m, 1.0, 0.92, 0.02).unwrap();
+        let r = coverage_radius(&m, 1.0, 0.92, 0.02, |_| true).unwrap();
         // λ*(d) = κ (d² σ / (√2 f s))² = λ_req  =>  d⁴ = λ_req / (κ (σ / (√2 f s))²).
         let lambda_req = lambda_for_certainty(0.92, 0.02).unwrap();
         let k = fp.pixel_noise_px / (core::f64::consts::SQRT_2 * fp.focal_px * fp.marker_side_m);
@@ -618,14 +626,14 @@ mod tests {
     fn coverage_radius_is_capped_by_the_domain_and_refuses_the_impossible() {
         let m = model();
         // A lax requirement is met all the way to the domain's lateral edge (1.5 m).
-        let r = coverage_radius(&m, 0.5, 0.5, 0.02).unwrap();
+        let r = coverage_radius(&m, 0.5, 0.5, 0.02, |_| true).unwrap();
         assert!((r - 1.5).abs() < 1e-5, "{r}");
         assert!(matches!(
-            coverage_radius(&m, 2.0, 0.92, 0.02),
+            coverage_radius(&m, 2.0, 0.92, 0.02, |_| true),
             Err(NoiseError::RequirementUnreachable { .. })
         ));
-        assert!(coverage_radius(&m, 0.0, 0.9, 0.02).is_err());
-        assert!(coverage_radius(&m, 1.0, 1.5, 0.02).is_err());
+        assert!(coverage_radius(&m, 0.0, 0.9, 0.02, |_| true).is_err());
+        assert!(coverage_radius(&m, 1.0, 1.5, 0.02, |_| true).is_err());
     }
 
     #[test]

@@ -208,6 +208,13 @@ pub fn walk_to_coverage<const D: usize>(
         check_finite(|| format!("marker {i}"), m)?;
     }
     check_finite(|| "target".to_owned(), target)?;
+    for (i, m) in markers.iter().enumerate() {
+        // Coordinates near f64::MAX overflow the distances the gait works with.
+        check_finite(
+            || format!("distance from marker {i} to the target"),
+            &Point::<D>::from_element((m - target).norm()),
+        )?;
+    }
     if let Rest::Among(points) = rest {
         for (i, p) in points.iter().enumerate() {
             check_finite(|| format!("rest position {i}"), p)?;
@@ -316,7 +323,11 @@ fn edge_towards<const D: usize>(
     if good >= length {
         return Some(*target);
     }
-    while bad - good > tolerance_m {
+    // Capped: at large coordinates neighbouring floats are farther apart than the tolerance.
+    for _ in 0..128 {
+        if bad - good <= tolerance_m {
+            break;
+        }
         let mid = 0.5 * (good + bad);
         if covered(mid) {
             good = mid;
@@ -517,6 +528,30 @@ mod tests {
         ends.dedup();
         assert_eq!(ends.len(), 2, "markers never share a slot");
         assert_valid_walk(&start, &target, &coverage, &walk);
+    }
+
+    #[test]
+    fn huge_coordinates_end_instead_of_spinning() {
+        let coverage = RadiusCoverage { radius: 1.5e7 };
+        let walk = walk_to_coverage(
+            &[p1(0.0), p1(1e7)],
+            &p1(5e7),
+            &coverage,
+            Rest::Anywhere,
+            WalkOptions::default(),
+        )
+        .unwrap();
+        assert!(!walk.hops.is_empty());
+        assert!(matches!(
+            walk_to_coverage(
+                &[p1(-1e308), p1(0.1)],
+                &p1(1e308),
+                &RadiusCoverage { radius: 1.0 },
+                Rest::Anywhere,
+                WalkOptions::default()
+            ),
+            Err(WalkError::NonFinite { .. })
+        ));
     }
 
     #[test]
