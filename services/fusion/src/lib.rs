@@ -89,16 +89,22 @@ fn inverse_spd(s: &Matrix3<f64>, index: usize) -> Result<Matrix3<f64>, FusionErr
 /// # Errors
 /// [`FusionError`] naming the first offending reading.
 pub fn fuse(readings: &[Reading]) -> Result<Fused, FusionError> {
-    if readings.is_empty() {
-        return Err(FusionError::Empty);
-    }
+    fuse_all(readings.iter().copied())
+}
+
+fn fuse_all(readings: impl Iterator<Item = Reading>) -> Result<Fused, FusionError> {
     let mut information = Matrix3::zeros();
     let mut weighted = Vector3::zeros();
-    for (index, r) in readings.iter().enumerate() {
-        validate(index, r)?;
+    let mut count = 0;
+    for (index, r) in readings.enumerate() {
+        validate(index, &r)?;
         let inv = inverse_spd(&r.covariance_m2, index)?;
         information += inv;
         weighted += inv * r.position_m;
+        count += 1;
+    }
+    if count == 0 {
+        return Err(FusionError::Empty);
     }
     let covariance_m2 = information
         .cholesky()
@@ -115,19 +121,16 @@ pub fn fuse(readings: &[Reading]) -> Result<Fused, FusionError> {
 }
 
 /// Fuses covariances only (the planner's and checker's use: what certainty would these markers
-/// give).
+/// give), without allocating.
 ///
 /// # Errors
 /// As [`fuse`].
 pub fn fuse_covariances(covariances: &[Matrix3<f64>]) -> Result<Matrix3<f64>, FusionError> {
-    let readings: Vec<Reading> = covariances
-        .iter()
-        .map(|c| Reading {
-            position_m: Vector3::zeros(),
-            covariance_m2: *c,
-        })
-        .collect();
-    fuse(&readings).map(|f| f.covariance_m2)
+    fuse_all(covariances.iter().map(|c| Reading {
+        position_m: Vector3::zeros(),
+        covariance_m2: *c,
+    }))
+    .map(|f| f.covariance_m2)
 }
 
 /// Algorithm 1 of the paper, erratum fixed: `Σ ← Σ₁, x ← x₁`, then for `i = 2..n`:
