@@ -8,7 +8,7 @@
 use std::path::Path;
 
 use nalgebra::Vector3;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// The authors' tank calibration of the FLIR Blackfly + Senko fisheye (1440 x 1080).
 pub const DEFAULT_CAMERA_YAML: &str = include_str!("../cameras/flir_senko_tank.yaml");
@@ -48,7 +48,8 @@ pub enum CameraError {
 
 /// Kannala-Brandt intrinsics: `θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`,
 /// `u = fx x' + skew y' + cx`, `v = fy y' + cy` with `(x', y') = θd / r (x, y) / z`-direction.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FisheyeCamera {
     /// Image width, pixels.
     pub width: u32,
@@ -68,14 +69,28 @@ pub struct FisheyeCamera {
     pub k: [f64; 4],
 }
 
-/// The authors' file layout (extra keys are ignored).
+/// The calibration file layouts understood (extra keys are ignored): the authors' own
+/// (`intrinsic_coeffs`, `distortion_coeffs`), and ROS `camera_info` / OpenCV `FileStorage`
+/// (`camera_matrix`, `distortion_coefficients`, each a matrix with `data`).
 #[derive(Deserialize)]
-struct AuthorsFile {
+struct CameraFile {
     image_width: Option<u32>,
     image_height: Option<u32>,
     intrinsic_coeffs: Option<Vec<Vec<f64>>>,
     distortion_coeffs: Option<Vec<Vec<f64>>>,
+    camera_matrix: Option<MatrixField>,
+    distortion_coefficients: Option<MatrixField>,
+    distortion_model: Option<String>,
 }
+
+/// A ROS / OpenCV matrix: `{rows, cols, data}` (OpenCV adds `dt`).
+#[derive(Deserialize)]
+struct MatrixField {
+    data: Vec<f64>,
+}
+
+/// Distortion model names, in ROS and OpenCV files, that mean the Kannala-Brandt fisheye.
+const FISHEYE_MODEL_NAMES: [&str; 4] = ["equidistant", "fisheye", "kannala_brandt", "kb4"];
 
 impl FisheyeCamera {
     /// The default camera (the authors' tank calibration).
@@ -97,12 +112,32 @@ impl FisheyeCamera {
         Self::from_yaml_str(&text, &path.display().to_string())
     }
 
-    /// Parses the authors' calibration format; `origin` names the source in errors.
+    /// Parses a calibration file; `origin` names the source in errors.
+    ///
+    /// Two layouts are recognised by their keys: the authors' (`intrinsic_coeffs`,
+    /// `distortion_coeffs`; their `distortion_model` label is ignored, it is a known mislabel), and
+    /// ROS `camera_info` or OpenCV `FileStorage` YAML (`camera_matrix`,
+    /// `distortion_coefficients`, whose `distortion_model`, when present, must name the fisheye
+    /// model: `equidistant`, `fisheye` or `kannala_brandt`).
     ///
     /// # Errors
     /// [`CameraError`] naming `origin` and the field at fault.
     pub fn from_yaml_str(text: &str, origin: &str) -> Result<Self, CameraError> {
-        let file: AuthorsFile = serde_norway::from_str(text).map_err(|e| CameraError::Parse {
+        // OpenCV's FileStorage writes a YAML 1.0 directive and a custom tag that YAML 1.2
+        // parsers refuse; neither carries information.
+        let cleaned;
+        let text = if text.starts_with("%YAML:") || text.contains("!!opencv-matrix") {
+            cleaned = text
+                .lines()
+                .filter(|l| !l.starts_with("%YAML:") && l.trim() != "---")
+                .collect::<Vec<_>>()
+                .join("\n")
+                .replace("!!opencv-matrix", "");
+            cleaned.as_str()
+        } else {
+            text
+        };
+        let file: CameraFile = serde_norway::from_str(text).map_err(|e| CameraError::Parse {
             origin: origin.to_owned(),
             detail: e.to_string(),
         })?;
@@ -120,57 +155,87 @@ impl FisheyeCamera {
                 format!("gives an empty image ({width} x {height})"),
             ));
         }
-        let k_rows = file
-            .intrinsic_coeffs
-            .ok_or_else(|| missing("intrinsic_coeffs"))?;
-        let k = match k_rows.as_slice() {
-            [row] if row.len() == 9 => row.clone(),
-            _ => {
+        let (k, d, k_name, d_name) = if let Some(camera_matrix) = file.camera_matrix {
+            if let Some(model) = &file.distortion_model
+                && !FISHEYE_MODEL_NAMES.contains(&model.to_ascii_lowercase().as_str())
+            {
                 return Err(field(
-                    "intrinsic_coeffs",
-                    "must be one row of 9 numbers (K row-major)".to_owned(),
+                    "distortion_model",
+                    format!(
+                        "is `{model}`, not a fisheye model (expected one of {})",
+                        FISHEYE_MODEL_NAMES.join(", ")
+                    ),
                 ));
             }
+            let d = file
+                .distortion_coefficients
+                .ok_or_else(|| missing("distortion_coefficients"))?;
+            (
+                camera_matrix.data,
+                d.data,
+                "camera_matrix",
+                "distortion_coefficients",
+            )
+        } else {
+            let k_rows = file
+                .intrinsic_coeffs
+                .ok_or_else(|| missing("intrinsic_coeffs (or camera_matrix)"))?;
+            let d_rows = file
+                .distortion_coeffs
+                .ok_or_else(|| missing("distortion_coeffs"))?;
+            let one_row = |rows: Vec<Vec<f64>>| match <[Vec<f64>; 1]>::try_from(rows) {
+                Ok([row]) => row,
+                Err(_) => Vec::new(),
+            };
+            (
+                one_row(k_rows),
+                one_row(d_rows),
+                "intrinsic_coeffs",
+                "distortion_coeffs",
+            )
         };
-        let d_rows = file
-            .distortion_coeffs
-            .ok_or_else(|| missing("distortion_coeffs"))?;
-        let d = match d_rows.as_slice() {
-            // Five coefficients appear in the authors' in-air file; they used the first four.
-            [row] if row.len() == 4 || row.len() == 5 => row.clone(),
-            _ => {
-                return Err(field(
-                    "distortion_coeffs",
-                    "must be one row of 4 (or 5) numbers, k1..k4".to_owned(),
-                ));
-            }
-        };
-        if let Some(bad) = k.iter().chain(d.iter()).find(|v| !v.is_finite()) {
-            return Err(field("intrinsic_coeffs", format!("holds {bad}")));
+        if k.len() != 9 {
+            return Err(field(
+                k_name,
+                "must be one row of 9 numbers (K row-major)".to_owned(),
+            ));
+        }
+        // Five coefficients appear in the authors' in-air file; they used the first four.
+        if d.len() != 4 && d.len() != 5 {
+            return Err(field(
+                d_name,
+                "must be one row of 4 (or 5) numbers, k1..k4".to_owned(),
+            ));
+        }
+        if let Some(bad) = k.iter().find(|v| !v.is_finite()) {
+            return Err(field(k_name, format!("holds {bad}")));
+        }
+        if let Some(bad) = d.iter().find(|v| !v.is_finite()) {
+            return Err(field(d_name, format!("holds {bad}")));
         }
         let (fx, skew, cx, fy, cy) = (k[0], k[1], k[2], k[4], k[5]);
         if fx <= 0.0 || fy <= 0.0 {
             return Err(field(
-                "intrinsic_coeffs",
+                k_name,
                 format!("has non-positive focal lengths fx = {fx}, fy = {fy}"),
             ));
         }
         let last_row_ok = k[3] == 0.0 && k[6] == 0.0 && k[7] == 0.0 && k[8] == 1.0;
         if !last_row_ok {
             return Err(field(
-                "intrinsic_coeffs",
+                k_name,
                 "is not an upper-triangular K with K[2][2] = 1".to_owned(),
             ));
         }
         if !(0.0..=f64::from(width)).contains(&cx) || !(0.0..=f64::from(height)).contains(&cy) {
             return Err(field(
-                "intrinsic_coeffs",
+                k_name,
                 format!(
                     "puts the principal point ({cx}, {cy}) outside the {width} x {height} image"
                 ),
             ));
         }
-        Ok(Self {
+        let camera = Self {
             width,
             height,
             fx,
@@ -179,7 +244,22 @@ impl FisheyeCamera {
             cy,
             skew,
             k: [d[0], d[1], d[2], d[3]],
-        })
+        };
+        Ok(camera)
+    }
+
+    /// `θd(θ) = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`, the distorted angle of a ray `θ` off axis.
+    #[must_use]
+    pub fn theta_d(&self, theta: f64) -> f64 {
+        let t2 = theta * theta;
+        let [k1, k2, k3, k4] = self.k;
+        theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    }
+
+    fn theta_d_derivative(&self, theta: f64) -> f64 {
+        let t2 = theta * theta;
+        let [k1, k2, k3, k4] = self.k;
+        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
     }
 
     /// Mean focal length `(fx + fy) / 2`, pixels: the image scale near the optical axis.
@@ -197,9 +277,7 @@ impl FisheyeCamera {
         }
         let r = p_camera.x.hypot(p_camera.y);
         let theta = r.atan2(p_camera.z);
-        let t2 = theta * theta;
-        let [k1, k2, k3, k4] = self.k;
-        let theta_d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))));
+        let theta_d = self.theta_d(theta);
         // On the axis θd / r tends to 1 / z.
         let scale = if r > 1e-12 {
             theta_d / r
@@ -211,6 +289,56 @@ impl FisheyeCamera {
             self.fx * xd + self.skew * yd + self.cx,
             self.fy * yd + self.cy,
         ])
+    }
+
+    /// The unit ray (camera frame) seen at a distorted pixel: the inverse of [`Self::project`],
+    /// also for rays 90° or more off axis. `None` for a non-finite pixel or one past the angle
+    /// where the lens model folds back (`dθd/dθ <= 0`), where no unique ray exists.
+    ///
+    /// Solves `θd(θ) = |(x', y')|` by Newton's method from `θ = θd`, to machine precision.
+    #[must_use]
+    pub fn unproject(&self, px: [f64; 2]) -> Option<Vector3<f64>> {
+        if !px.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let yd = (px[1] - self.cy) / self.fy;
+        let xd = (px[0] - self.cx - self.skew * yd) / self.fx;
+        let theta_d = xd.hypot(yd);
+        if theta_d < 1e-15 {
+            return Some(Vector3::z());
+        }
+        let mut theta = theta_d.min(core::f64::consts::PI);
+        for _ in 0..50 {
+            let step = (self.theta_d(theta) - theta_d) / self.theta_d_derivative(theta);
+            theta = (theta - step).clamp(0.0, core::f64::consts::PI);
+            if step.abs() < 1e-15 {
+                break;
+            }
+        }
+        // Past the angle where θd(θ) stops increasing the lens model folds back: such a pixel
+        // has no unique ray.
+        let solved = (self.theta_d(theta) - theta_d).abs() <= 1e-12 * theta_d.max(1.0);
+        if !solved || self.theta_d_derivative(theta) <= 0.0 || theta >= core::f64::consts::PI {
+            return None;
+        }
+        let (sin, cos) = theta.sin_cos();
+        Some(Vector3::new(sin * xd / theta_d, sin * yd / theta_d, cos))
+    }
+
+    /// Undistorted normalized coordinates `(x / z, y / z)` of a distorted pixel: what OpenCV's
+    /// `fisheye::undistortPoints` returns. `None` where the ray is 90° or more off axis (it has
+    /// no point on the plane z = 1) or [`Self::unproject`] fails.
+    #[must_use]
+    pub fn undistort(&self, px: [f64; 2]) -> Option<[f64; 2]> {
+        let ray = self.unproject(px)?;
+        (ray.z > 0.0).then(|| [ray.x / ray.z, ray.y / ray.z])
+    }
+
+    /// The pixel with the skew term taken out: `u − skew (v − cy) / fy`. OpenCV's
+    /// `fisheye::undistortPoints` ignores `K[0][1]`, so pixels go through this before it.
+    #[must_use]
+    pub fn deskew(&self, px: [f64; 2]) -> [f64; 2] {
+        [px[0] - self.skew * (px[1] - self.cy) / self.fy, px[1]]
     }
 
     /// True when the pixel lies inside the image.
@@ -254,6 +382,70 @@ mod tests {
         let cam = FisheyeCamera::default_camera();
         let px = cam.project(&Vector3::new(0.001, 0.0, 1.0)).unwrap();
         assert!((px[0] - (cam.cx + cam.fx * 0.001)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn unproject_inverts_project_beyond_ninety_degrees() {
+        let cam = FisheyeCamera::default_camera();
+        for theta_deg in [0.0_f64, 1.0, 30.0, 60.0, 89.0, 95.0, 110.0] {
+            for phi_deg in [0.0_f64, 37.0, 145.0, 260.0] {
+                let (t, f) = (theta_deg.to_radians(), phi_deg.to_radians());
+                let ray = Vector3::new(t.sin() * f.cos(), t.sin() * f.sin(), t.cos());
+                // project() takes points in front only; rays past 90° go through the pixel math.
+                let px = if ray.z > 0.0 {
+                    cam.project(&ray).unwrap()
+                } else {
+                    let (xd, yd) = (cam.theta_d(t) * f.cos(), cam.theta_d(t) * f.sin());
+                    [cam.fx * xd + cam.skew * yd + cam.cx, cam.fy * yd + cam.cy]
+                };
+                let back = cam.unproject(px).unwrap();
+                assert!(
+                    (back - ray).norm() < 1e-12,
+                    "θ {theta_deg}°, φ {phi_deg}°: {back:?} vs {ray:?}"
+                );
+            }
+        }
+        assert!(cam.undistort([cam.cx + 800.0, cam.cy]).is_none(), "past 90°");
+        assert!(cam.unproject([f64::NAN, 1.0]).is_none());
+    }
+
+    #[test]
+    fn folded_lens_pixels_have_no_ray() {
+        let mut cam = FisheyeCamera::default_camera();
+        cam.k = [0.0, 0.0, 0.0, -0.05]; // dθd/dθ = 1 - 0.45 θ⁸ folds at θ ≈ 1.1 rad
+        assert!(cam.unproject([cam.cx + 0.9 * cam.fx, cam.cy]).is_some());
+        assert!(cam.unproject([cam.cx + 1.2 * cam.fx, cam.cy]).is_none());
+    }
+
+    #[test]
+    fn ros_and_opencv_camera_info_files_load() {
+        let ros = "image_width: 1440\nimage_height: 1080\ncamera_name: cam1\n\
+            camera_matrix:\n  rows: 3\n  cols: 3\n  data: [443.4, 0, 730.0, 0, 442.9, 536.6, 0, 0, 1]\n\
+            distortion_model: equidistant\n\
+            distortion_coefficients:\n  rows: 1\n  cols: 4\n  data: [0.019, -0.005, 0.0067, -0.0016]\n";
+        let cam = FisheyeCamera::from_yaml_str(ros, "ros.yaml").unwrap();
+        assert_eq!((cam.width, cam.fx, cam.cy), (1440, 443.4, 536.6));
+        assert_eq!(cam.k, [0.019, -0.005, 0.0067, -0.0016]);
+
+        let opencv = "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n\
+            camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 300., 0., 320., 0., 301., 240., 0., 0., 1. ]\n\
+            distortion_coefficients: !!opencv-matrix\n   rows: 4\n   cols: 1\n   dt: d\n   data: [ 0.1, 0.01, 0.001, 0.0001 ]\n";
+        let cam = FisheyeCamera::from_yaml_str(opencv, "cv.yaml").unwrap();
+        assert_eq!((cam.width, cam.fy, cam.k[3]), (640, 301.0, 0.0001));
+
+        let pinhole = ros.replace("equidistant", "plumb_bob");
+        let e = FisheyeCamera::from_yaml_str(&pinhole, "ros.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("ros.yaml") && e.contains("distortion_model") && e.contains("plumb_bob"),
+            "{e}"
+        );
+        let short = ros.replace("[0.019, -0.005, 0.0067, -0.0016]", "[0.1, 0.2]");
+        let e = FisheyeCamera::from_yaml_str(&short, "ros.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("distortion_coefficients"), "{e}");
     }
 
     #[test]

@@ -1,0 +1,210 @@
+//! The OpenCV calls of the simulator: `cv::fisheye` projection and undistortion, and
+//! `solvePnP` with `SOLVEPNP_IPPE_SQUARE`.
+//!
+//! OpenCV's `fisheye::undistortPoints` ignores the skew entry `K[0][1]` (its `projectPoints`
+//! takes skew as a separate `alpha`), so pixels are deskewed in Rust first
+//! ([`FisheyeCamera::deskew`], exact) and OpenCV gets `K` without skew. Both directions are
+//! checked against the pure-Rust model in this crate's tests.
+
+use breadcrumb_camera_model::FisheyeCamera;
+use nalgebra::Vector3;
+use opencv::calib3d;
+use opencv::core::{Mat, Point2d, Point3d, TermCriteria, TermCriteria_Type, Vec3d, Vector};
+use opencv::prelude::*;
+
+/// An OpenCV call failed; the message is OpenCV's.
+#[derive(Debug, thiserror::Error)]
+#[error("OpenCV {call}: {message}")]
+pub struct CvError {
+    /// The OpenCV function.
+    pub call: &'static str,
+    /// OpenCV's message.
+    pub message: String,
+}
+
+fn cv_err(call: &'static str) -> impl Fn(opencv::Error) -> CvError {
+    move |e| CvError {
+        call,
+        message: e.message,
+    }
+}
+
+/// The camera as OpenCV matrices, built once per worker (OpenCV `Mat`s are not `Sync`).
+pub struct CvCamera {
+    k: Mat,
+    d: Mat,
+    alpha: f64,
+    criteria: TermCriteria,
+    camera: FisheyeCamera,
+}
+
+impl CvCamera {
+    /// OpenCV's view of `camera`.
+    ///
+    /// # Errors
+    /// [`CvError`] if OpenCV cannot allocate the matrices.
+    pub fn new(camera: &FisheyeCamera) -> Result<Self, CvError> {
+        let k = Mat::from_slice_2d(&[
+            [camera.fx, 0.0, camera.cx],
+            [0.0, camera.fy, camera.cy],
+            [0.0, 0.0, 1.0],
+        ])
+        .map_err(cv_err("Mat"))?;
+        let d = Mat::from_slice(&camera.k)
+            .and_then(|m| m.try_clone())
+            .map_err(cv_err("Mat"))?;
+        // Newton's method converges quadratically: stop when the step is below 1e-14 rad, which
+        // leaves the angle exact to double precision (OpenCV's default stops at 1e-8).
+        let criteria = TermCriteria::new(
+            TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+            30,
+            1e-14,
+        )
+        .map_err(cv_err("TermCriteria"))?;
+        Ok(Self {
+            k,
+            d,
+            alpha: camera.skew / camera.fx,
+            criteria,
+            camera: camera.clone(),
+        })
+    }
+
+    /// `cv::fisheye::projectPoints` of camera-frame points (skew passed as OpenCV's `alpha`).
+    ///
+    /// # Errors
+    /// [`CvError`].
+    pub fn project(&self, points: &[Vector3<f64>]) -> Result<Vec<[f64; 2]>, CvError> {
+        let object: Vector<Point3d> = points.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect();
+        let mut image = Vector::<Point2d>::new();
+        let zero = Vec3d::from([0.0; 3]);
+        calib3d::fisheye_project_points_vec(
+            &object,
+            &mut image,
+            &zero,
+            &zero,
+            &self.k,
+            &self.d,
+            self.alpha,
+            &mut opencv::core::no_array(),
+        )
+        .map_err(cv_err("fisheye::projectPoints"))?;
+        Ok(image.iter().map(|p| [p.x, p.y]).collect())
+    }
+
+    /// `cv::fisheye::undistortPoints` of distorted pixels (deskewed first), giving normalized
+    /// coordinates `(x / z, y / z)`.
+    ///
+    /// # Errors
+    /// [`CvError`].
+    pub fn undistort(&self, pixels: &[[f64; 2]]) -> Result<Vec<[f64; 2]>, CvError> {
+        let distorted: Vector<Point2d> = pixels
+            .iter()
+            .map(|&px| {
+                let [u, v] = self.camera.deskew(px);
+                Point2d::new(u, v)
+            })
+            .collect();
+        let mut undistorted = Vector::<Point2d>::new();
+        self.undistort_into(&distorted, &mut undistorted)?;
+        Ok(undistorted.iter().map(|p| [p.x, p.y]).collect())
+    }
+
+    fn undistort_into(
+        &self,
+        distorted: &Vector<Point2d>,
+        undistorted: &mut Vector<Point2d>,
+    ) -> Result<(), CvError> {
+        calib3d::fisheye_undistort_points(
+            distorted,
+            undistorted,
+            &self.k,
+            &self.d,
+            &opencv::core::no_array(),
+            &opencv::core::no_array(),
+            self.criteria,
+        )
+        .map_err(cv_err("fisheye::undistortPoints"))
+    }
+}
+
+/// A square marker's pose solver: undistortion then `SOLVEPNP_IPPE_SQUARE` on normalized
+/// coordinates (identity K, no distortion), reusing its buffers between calls.
+pub struct SquareSolver {
+    object: Vector<Point3d>,
+    identity: Mat,
+    no_distortion: Mat,
+    distorted: Vector<Point2d>,
+    undistorted: Vector<Point2d>,
+    rvec: Mat,
+    tvec: Mat,
+}
+
+impl SquareSolver {
+    /// A solver for markers of side `side_m`. The corner order is IPPE_SQUARE's: top-left,
+    /// top-right, bottom-right, bottom-left in the marker's own frame (x right, y up).
+    ///
+    /// # Errors
+    /// [`CvError`].
+    pub fn new(side_m: f64) -> Result<Self, CvError> {
+        let h = side_m / 2.0;
+        let object: Vector<Point3d> = square_corners(side_m)
+            .iter()
+            .map(|c| Point3d::new(c[0], c[1], 0.0))
+            .collect();
+        debug_assert_eq!(object.get(0).map(|p| p.x).ok(), Some(-h));
+        let identity = Mat::from_slice_2d(&[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+            .map_err(cv_err("Mat"))?;
+        Ok(Self {
+            object,
+            identity,
+            no_distortion: Mat::default(),
+            distorted: Vector::with_capacity(4),
+            undistorted: Vector::with_capacity(4),
+            rvec: Mat::default(),
+            tvec: Mat::default(),
+        })
+    }
+
+    /// The marker centre (camera frame, metres) recovered from its four distorted corner
+    /// pixels, or `None` when PnP fails or gives a non-finite or behind-the-camera answer.
+    ///
+    /// # Errors
+    /// [`CvError`] for an OpenCV exception (distinct from a PnP that finds no pose).
+    pub fn solve(
+        &mut self,
+        camera: &CvCamera,
+        corners_px: &[[f64; 2]; 4],
+    ) -> Result<Option<Vector3<f64>>, CvError> {
+        self.distorted.clear();
+        for &px in corners_px {
+            let [u, v] = camera.camera.deskew(px);
+            self.distorted.push(Point2d::new(u, v));
+        }
+        camera.undistort_into(&self.distorted, &mut self.undistorted)?;
+        let found = calib3d::solve_pnp(
+            &self.object,
+            &self.undistorted,
+            &self.identity,
+            &self.no_distortion,
+            &mut self.rvec,
+            &mut self.tvec,
+            false,
+            calib3d::SOLVEPNP_IPPE_SQUARE,
+        )
+        .map_err(cv_err("solvePnP"))?;
+        if !found {
+            return Ok(None);
+        }
+        let t = |i: i32| self.tvec.at::<f64>(i).copied().map_err(cv_err("solvePnP"));
+        let p = Vector3::new(t(0)?, t(1)?, t(2)?);
+        Ok((p.iter().all(|v| v.is_finite()) && p.z > 0.0).then_some(p))
+    }
+}
+
+/// The corners of a square of side `side_m` in its own frame, in `SOLVEPNP_IPPE_SQUARE`'s order.
+#[must_use]
+pub fn square_corners(side_m: f64) -> [[f64; 2]; 4] {
+    let h = side_m / 2.0;
+    [[-h, h], [h, h], [h, -h], [-h, -h]]
+}

@@ -1,0 +1,7 @@
+//! Noise characterization of a fiducial marker seen through the vehicle's fisheye: the
+//! simulator (OpenCV), the fit of the calibrated noise model, and its validation.
+
+pub mod cv;
+pub mod simulate;
+
+pub use simulate::{NoiseStats, Outcome, SimError, Simulator};

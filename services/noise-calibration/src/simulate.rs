@@ -1,0 +1,372 @@
+//! The noise simulator (Sec. IV and V-C of the paper): how a flat marker's position reading
+//! scatters when its corners carry pixel noise.
+
+use breadcrumb_camera_model::FisheyeCamera;
+use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::cv::{CvCamera, CvError, SquareSolver, square_corners};
+
+/// Samples per independent random stream. Streams are fixed by `(seed, position, chunk)`, so a
+/// result does not depend on the number of threads.
+const CHUNK: usize = 256;
+
+/// Why the simulator refused to run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// A parameter is out of range.
+    #[error("{name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter.
+        name: &'static str,
+        /// What it must be.
+        expected: &'static str,
+        /// What it was.
+        value: f64,
+    },
+    /// The marker's position is not in front of the camera.
+    #[error("position ({:.4}, {:.4}, {:.4}) m is not in front of the camera (depth must be > 0)", .0[0], .0[1], .0[2])]
+    BehindCamera([f64; 3]),
+    /// OpenCV raised an exception.
+    #[error(transparent)]
+    OpenCv(#[from] CvError),
+}
+
+/// The simulated scene: camera, marker and noise.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    camera: FisheyeCamera,
+    marker_side_m: f64,
+    pixel_noise_px: f64,
+}
+
+/// The sample statistics of one position.
+#[derive(Debug, Clone, Serialize)]
+pub struct NoiseStats {
+    /// The marker centre's true position, camera frame, metres.
+    pub position: [f64; 3],
+    /// Mean of the recovered positions, metres.
+    pub mean: [f64; 3],
+    /// Sample covariance of the recovered positions, m² (row-major).
+    pub covariance: [[f64; 3]; 3],
+    /// Its eigenvalues, ascending, m².
+    pub eigenvalues: [f64; 3],
+    /// Unit eigenvector of the largest eigenvalue, oriented away from the camera (`· p >= 0`).
+    pub largest_eigenvector: [f64; 3],
+    /// Angle between that eigenvector and the line of sight `p`, degrees.
+    pub angle_deg: f64,
+    /// Samples whose pose was recovered (the statistics use these).
+    pub samples: usize,
+    /// Samples where PnP found no pose.
+    pub failed_samples: usize,
+}
+
+impl NoiseStats {
+    /// Largest eigenvalue `λ*`, m².
+    #[must_use]
+    pub fn lambda_max_m2(&self) -> f64 {
+        self.eigenvalues[2]
+    }
+}
+
+/// What the simulator found at one position.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum Outcome {
+    /// Every sample gave a pose (or all but `failed_samples`, reported in the statistics).
+    Measured(NoiseStats),
+    /// A noise-free corner falls outside the image: no detector would see the whole marker.
+    OutsideImage {
+        /// The position, metres.
+        position: [f64; 3],
+        /// The first corner outside, pixels (NaN when it does not project at all).
+        corner_px: [f64; 2],
+    },
+    /// A corner lies past the angle OpenCV's fisheye undistortion handles (it clamps the
+    /// distorted angle θd to π/2), so the pipeline under test would misread it.
+    BeyondUndistortion {
+        /// The position, metres.
+        position: [f64; 3],
+        /// The first such corner, pixels.
+        corner_px: [f64; 2],
+    },
+    /// Fewer than two samples gave a pose: no covariance can be formed.
+    PnpFailed {
+        /// The position, metres.
+        position: [f64; 3],
+        /// Samples that failed.
+        failed_samples: usize,
+    },
+}
+
+impl Outcome {
+    /// The statistics, when measured.
+    #[must_use]
+    pub fn stats(&self) -> Option<&NoiseStats> {
+        match self {
+            Self::Measured(s) => Some(s),
+            _ => None,
+        }
+    }
+}
+
+/// Running sums of deviations from the true position (small numbers: no cancellation).
+#[derive(Default, Clone, Copy)]
+struct Sums {
+    n: usize,
+    failed: usize,
+    sum: Vector3<f64>,
+    outer: Matrix3<f64>,
+}
+
+impl Sums {
+    fn merge(self, o: Self) -> Self {
+        Self {
+            n: self.n + o.n,
+            failed: self.failed + o.failed,
+            sum: self.sum + o.sum,
+            outer: self.outer + o.outer,
+        }
+    }
+}
+
+impl Simulator {
+    /// A simulator for `camera`, markers of side `marker_side_m` and i.i.d. Gaussian corner noise
+    /// of `pixel_noise_px` (one standard deviation per pixel coordinate).
+    ///
+    /// # Errors
+    /// [`SimError::InvalidParameter`] for a side or σ that is not positive and finite.
+    pub fn new(
+        camera: FisheyeCamera,
+        marker_side_m: f64,
+        pixel_noise_px: f64,
+    ) -> Result<Self, SimError> {
+        for (name, value) in [
+            ("marker size", marker_side_m),
+            ("pixel noise", pixel_noise_px),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SimError::InvalidParameter {
+                    name,
+                    expected: "positive and finite",
+                    value,
+                });
+            }
+        }
+        Ok(Self {
+            camera,
+            marker_side_m,
+            pixel_noise_px,
+        })
+    }
+
+    /// The camera.
+    #[must_use]
+    pub fn camera(&self) -> &FisheyeCamera {
+        &self.camera
+    }
+
+    /// Marker side, metres.
+    #[must_use]
+    pub fn marker_side_m(&self) -> f64 {
+        self.marker_side_m
+    }
+
+    /// Corner noise, pixels.
+    #[must_use]
+    pub fn pixel_noise_px(&self) -> f64 {
+        self.pixel_noise_px
+    }
+
+    /// The marker's four corners in the camera frame for its centre at `p` (camera frame),
+    /// lying parallel to the image plane and facing the camera, turned by `yaw_rad` about the
+    /// optical axis. Corner order as [`square_corners`].
+    #[must_use]
+    pub fn corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> [Vector3<f64>; 4] {
+        // Marker frame: x right, y up, z out of its face; facing the camera means its z is the
+        // camera's -z, so the marker's y is the camera's -y.
+        let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
+        square_corners(self.marker_side_m).map(|[x, y]| p + turn * Vector3::new(x, -y, 0.0))
+    }
+
+    /// The noise-free corner pixels, or why the marker cannot be simulated there.
+    fn clean_corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> Result<[[f64; 2]; 4], Outcome> {
+        let position = [p.x, p.y, p.z];
+        let mut out = [[0.0; 2]; 4];
+        for (slot, c) in out.iter_mut().zip(self.corners(p, yaw_rad)) {
+            let Some(px) = self.camera.project(&c).filter(|px| self.camera.contains(*px)) else {
+                return Err(Outcome::OutsideImage {
+                    position,
+                    corner_px: self.camera.project(&c).unwrap_or([f64::NAN; 2]),
+                });
+            };
+            let theta = c.xy().norm().atan2(c.z);
+            if self.camera.theta_d(theta) >= core::f64::consts::FRAC_PI_2 {
+                return Err(Outcome::BeyondUndistortion {
+                    position,
+                    corner_px: px,
+                });
+            }
+            *slot = px;
+        }
+        Ok(out)
+    }
+
+    /// Simulates `samples` readings of a marker at `p` (camera frame, metres; yaw about the
+    /// optical axis in radians). `stream` selects an independent random stream for the same
+    /// `seed` (the grid passes the position's index). Runs on the rayon pool.
+    ///
+    /// # Errors
+    /// [`SimError`] for a bad parameter, a position not in front of the camera, or an OpenCV
+    /// exception.
+    pub fn simulate(
+        &self,
+        p: &Vector3<f64>,
+        yaw_rad: f64,
+        samples: usize,
+        seed: u64,
+        stream: u64,
+    ) -> Result<Outcome, SimError> {
+        let position = [p.x, p.y, p.z];
+        if !p.iter().all(|v| v.is_finite()) || !yaw_rad.is_finite() {
+            return Err(SimError::InvalidParameter {
+                name: "position",
+                expected: "finite",
+                value: p.iter().chain([yaw_rad].iter()).copied().find(|v| !v.is_finite()).unwrap_or(f64::NAN),
+            });
+        }
+        if p.z <= 0.0 {
+            return Err(SimError::BehindCamera(position));
+        }
+        if samples < 2 {
+            return Err(SimError::InvalidParameter {
+                name: "samples",
+                expected: "at least 2",
+                value: samples as f64,
+            });
+        }
+        let clean = match self.clean_corners(p, yaw_rad) {
+            Ok(c) => c,
+            Err(outcome) => return Ok(outcome),
+        };
+        let chunks = samples.div_ceil(CHUNK);
+        let sums = (0..chunks)
+            .into_par_iter()
+            .map(|chunk| {
+                let n = CHUNK.min(samples - chunk * CHUNK);
+                self.run_chunk(p, &clean, n, rng_for(seed, stream, chunk as u64))
+            })
+            .try_reduce(Sums::default, |a, b| Ok(a.merge(b)))?;
+        if sums.n < 2 {
+            return Ok(Outcome::PnpFailed {
+                position,
+                failed_samples: sums.failed,
+            });
+        }
+        Ok(Outcome::Measured(stats(p, &sums)))
+    }
+
+    fn run_chunk(
+        &self,
+        p: &Vector3<f64>,
+        clean: &[[f64; 2]; 4],
+        n: usize,
+        mut rng: ChaCha8Rng,
+    ) -> Result<Sums, SimError> {
+        let cv = CvCamera::new(&self.camera)?;
+        let mut solver = SquareSolver::new(self.marker_side_m)?;
+        let mut sums = Sums::default();
+        for _ in 0..n {
+            let mut noisy = *clean;
+            for px in &mut noisy {
+                for coord in px.iter_mut() {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    *coord += self.pixel_noise_px * z;
+                }
+            }
+            match solver.solve(&cv, &noisy)? {
+                Some(t) => {
+                    let d = t - p;
+                    sums.n += 1;
+                    sums.sum += d;
+                    sums.outer += d * d.transpose();
+                }
+                None => sums.failed += 1,
+            }
+        }
+        Ok(sums)
+    }
+
+    /// Simulates every position of `positions` (yaw 0), in parallel; position `i` uses stream
+    /// `i`. `progress` is called once per finished position.
+    ///
+    /// # Errors
+    /// The first [`SimError`] met.
+    pub fn simulate_all(
+        &self,
+        positions: &[Vector3<f64>],
+        samples: usize,
+        seed: u64,
+        progress: &(dyn Fn() + Sync),
+    ) -> Result<Vec<Outcome>, SimError> {
+        positions
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let out = self.simulate(p, 0.0, samples, seed, i as u64);
+                progress();
+                out
+            })
+            .collect()
+    }
+}
+
+/// An independent stream for `(seed, stream, chunk)`.
+fn rng_for(seed: u64, stream: u64, chunk: u64) -> ChaCha8Rng {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&stream.to_le_bytes());
+    key[16..24].copy_from_slice(b"brdcrumb");
+    let mut rng = ChaCha8Rng::from_seed(key);
+    rng.set_stream(chunk);
+    rng
+}
+
+fn stats(p: &Vector3<f64>, s: &Sums) -> NoiseStats {
+    let n = s.n as f64;
+    let mean_dev = s.sum / n;
+    let cov = (s.outer - mean_dev * mean_dev.transpose() * n) / (n - 1.0);
+    let cov = 0.5 * (cov + cov.transpose());
+    let (eigenvalues, largest) = ascending_eigen(&cov);
+    let mut v = largest;
+    if v.dot(p) < 0.0 {
+        v = -v;
+    }
+    let angle_deg = v.angle(p).to_degrees();
+    let mean = p + mean_dev;
+    NoiseStats {
+        position: [p.x, p.y, p.z],
+        mean: [mean.x, mean.y, mean.z],
+        covariance: [0, 1, 2].map(|r| [0, 1, 2].map(|c| cov[(r, c)])),
+        eigenvalues,
+        largest_eigenvector: [v.x, v.y, v.z],
+        angle_deg,
+        samples: s.n,
+        failed_samples: s.failed,
+    }
+}
+
+/// Eigenvalues ascending and the unit eigenvector of the largest.
+#[must_use]
+pub fn ascending_eigen(m: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
+    let eig = SymmetricEigen::new(*m);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let values = order.map(|i| eig.eigenvalues[i]);
+    let v = eig.eigenvectors.column(order[2]).normalize();
+    (values, v)
+}
