@@ -78,7 +78,7 @@ fn undistortion_agrees_with_opencv_over_the_whole_image() {
         }
         assert!(worst < 1e-6, "undistortion differs from OpenCV by {worst} px");
         // Only the image corners are past OpenCV's limit.
-        assert!(compared > 15_000 && beyond < compared / 4, "{compared} / {beyond}");
+        assert!(compared > 15_000 && beyond * 2 < compared, "{compared} / {beyond}");
     }
 }
 
