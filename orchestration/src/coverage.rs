@@ -6,7 +6,7 @@ use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_fusion::{PlacedMarker, downward_camera, flat_marker_in_image, predict_view};
 use breadcrumb_noise::{
     DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, DEFAULT_REQUIRED_CERTAINTY,
-    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseError, NoiseModel, coverage_radius,
+    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseError, NoiseModel, NoisePredictor, coverage_radius,
 };
 use clap::Args;
 use nalgebra::{Matrix3, Vector3};
@@ -19,48 +19,105 @@ use crate::args::{self, MarkerSpec};
 /// The noise model's parameters, shared by the queries.
 #[derive(Debug, Args)]
 pub(crate) struct ModelArgs {
-    /// Camera calibration (the authors' YAML format); default: the shipped tank calibration.
+    /// Noise calibration (from `breadcrumb calibrate`); default: the shipped calibration of the
+    /// tank camera at 0.15 px. It fixes the camera, the marker size and the pixel noise.
+    #[arg(long, value_name = "FILE", conflicts_with = "first_principles")]
+    calibration: Option<PathBuf>,
+    /// Use the analytic first-principles model instead of a calibration (for a camera or σ
+    /// without one).
+    #[arg(long)]
+    first_principles: bool,
+    /// Camera calibration (YAML); with a noise calibration it must be the calibration's camera.
     #[arg(long, value_name = "FILE")]
     camera: Option<PathBuf>,
-    /// Marker side, metres.
-    #[arg(long, value_name = "S", default_value_t = DEFAULT_MARKER_SIDE_M, allow_hyphen_values = true,
-          value_parser = args::small_length_m)]
-    marker_size: f64,
-    /// Corner noise, pixels (one standard deviation).
-    #[arg(long, value_name = "SIGMA", default_value_t = DEFAULT_PIXEL_NOISE_PX, allow_hyphen_values = true,
-          value_parser = args::pixels)]
-    pixel_noise: f64,
+    /// Marker side, metres [default: the calibration's, or 0.1143].
+    #[arg(long, value_name = "S", allow_hyphen_values = true, value_parser = args::small_length_m)]
+    marker_size: Option<f64>,
+    /// Corner noise, pixels (one standard deviation) [default: the calibration's, or 0.15].
+    #[arg(long, value_name = "SIGMA", allow_hyphen_values = true, value_parser = args::pixels)]
+    pixel_noise: Option<f64>,
     /// Acceptance radius α of Eq. 1, metres.
     #[arg(long, value_name = "A", default_value_t = DEFAULT_ALPHA_M, allow_hyphen_values = true,
           value_parser = args::small_length_m)]
     alpha: f64,
 }
 
+/// The loaded model and what it was made for.
+pub(crate) struct LoadedModel {
+    pub(crate) camera: FisheyeCamera,
+    pub(crate) marker_side_m: f64,
+    pub(crate) model: NoiseModel<Box<dyn NoisePredictor>>,
+}
+
 impl ModelArgs {
-    fn load(&self) -> Result<(FisheyeCamera, NoiseModel<FirstPrinciples>), Failure> {
+    pub(crate) fn load(&self) -> Result<LoadedModel, Failure> {
         let camera = match &self.camera {
             Some(path) => {
-                FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?
+                Some(FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?)
             }
-            None => FisheyeCamera::default_camera(),
+            None => None,
         };
-        let model =
-            NoiseModel::first_principles(camera.focal_px(), self.marker_size, self.pixel_noise)
-                .map_err(|e| {
-                    let arg = match &e {
-                        NoiseError::InvalidParameter {
-                            name: "marker size",
-                            ..
-                        } => "--marker-size",
-                        NoiseError::InvalidParameter {
-                            name: "pixel noise",
-                            ..
-                        } => "--pixel-noise",
-                        _ => "--camera",
-                    };
-                    Failure::bad(arg, e)
-                })?;
-        Ok((camera, model))
+        if self.first_principles {
+            let camera = camera.unwrap_or_else(FisheyeCamera::default_camera);
+            let side = self.marker_size.unwrap_or(DEFAULT_MARKER_SIDE_M);
+            let sigma = self.pixel_noise.unwrap_or(DEFAULT_PIXEL_NOISE_PX);
+            let predictor = FirstPrinciples::new(camera.focal_px(), side, sigma).map_err(|e| {
+                let arg = match &e {
+                    NoiseError::InvalidParameter {
+                        name: "marker size",
+                        ..
+                    } => "--marker-size",
+                    NoiseError::InvalidParameter {
+                        name: "pixel noise",
+                        ..
+                    } => "--pixel-noise",
+                    _ => "--camera",
+                };
+                Failure::bad(arg, e)
+            })?;
+            return Ok(LoadedModel {
+                camera,
+                marker_side_m: side,
+                model: NoiseModel::new(Box::new(predictor)),
+            });
+        }
+        let (calibration, name) =
+            crate::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
+        let mismatch = |arg: &str, what: String| {
+            Failure::bad(
+                arg,
+                format!(
+                    "{what} differs from the calibration's ({name}); calibrate for it with \
+                     `breadcrumb calibrate` or pass --first-principles"
+                ),
+            )
+        };
+        if let Some(c) = &camera
+            && *c != calibration.camera
+        {
+            return Err(mismatch("--camera", "the camera".to_owned()));
+        }
+        if let Some(s) = self.marker_size
+            && (s - calibration.marker_side_m).abs() > 1e-12
+        {
+            return Err(mismatch(
+                "--marker-size",
+                format!("{s} m (calibrated for {} m)", calibration.marker_side_m),
+            ));
+        }
+        if let Some(s) = self.pixel_noise
+            && (s - calibration.pixel_noise_px).abs() > 1e-12
+        {
+            return Err(mismatch(
+                "--pixel-noise",
+                format!("{s} px (calibrated for {} px)", calibration.pixel_noise_px),
+            ));
+        }
+        Ok(LoadedModel {
+            camera: calibration.camera.clone(),
+            marker_side_m: calibration.marker_side_m,
+            model: NoiseModel::new(Box::new(calibration.predictor())),
+        })
     }
 }
 
@@ -125,7 +182,11 @@ pub(crate) fn run(a: &CoverageArgs) -> Result<Value, Failure> {
             ));
         }
     }
-    let (camera, model) = a.model.load()?;
+    let LoadedModel {
+        camera,
+        marker_side_m,
+        model,
+    } = a.model.load()?;
     let placed: Vec<PlacedMarker> = a
         .markers
         .iter()
@@ -141,7 +202,7 @@ pub(crate) fn run(a: &CoverageArgs) -> Result<Value, Failure> {
         &Vector3::from(a.at),
         &downward_camera(a.yaw.to_radians()),
         &placed,
-        a.model.marker_size,
+        marker_side_m,
         a.model.alpha,
     )
     .map_err(|e| Failure::Run(format!("coverage: {e}")))?;
@@ -209,8 +270,12 @@ struct RadiusOut {
 
 /// Runs `breadcrumb coverage-radius`.
 pub(crate) fn run_radius(a: &RadiusArgs) -> Result<Value, Failure> {
-    let (camera, model) = a.model.load()?;
-    let in_view = |p: &Vector3<f64>| flat_marker_in_image(&camera, p, a.model.marker_size);
+    let LoadedModel {
+        camera,
+        marker_side_m,
+        model,
+    } = a.model.load()?;
+    let in_view = |p: &Vector3<f64>| flat_marker_in_image(&camera, p, marker_side_m);
     let radius = coverage_radius(&model, a.standoff, a.certainty, a.model.alpha, in_view)
         .map_err(|e| Failure::Run(format!("coverage-radius: {e}")))?;
     Ok(serde_json::to_value(RadiusOut {

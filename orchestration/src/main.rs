@@ -6,6 +6,7 @@
 
 mod args;
 mod coverage;
+mod noise;
 mod walk;
 
 use std::io::Write;
@@ -34,6 +35,14 @@ enum Command {
     Coverage(coverage::CoverageArgs),
     /// The coverage radius: how far sideways one marker still gives a required certainty.
     CoverageRadius(coverage::RadiusArgs),
+    /// Simulate a marker's position readings through the fisheye: mean, covariance, eigen
+    /// structure.
+    SimulateNoise(noise::SimulateArgs),
+    /// Calibrate the noise model: simulate the paper's grids, fit λ*(p) and λs(p), validate.
+    Calibrate(noise::CalibrateArgs),
+    /// Inspect a noise calibration file.
+    #[command(subcommand)]
+    Calibration(noise::CalibrationCommand),
 }
 
 /// A failure, reported as one line.
@@ -108,7 +117,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage or coverage-radius (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate or calibration (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -126,6 +135,9 @@ fn main() -> ExitCode {
         Command::Walk(a) => walk::run(a),
         Command::Coverage(a) => coverage::run(a),
         Command::CoverageRadius(a) => coverage::run_radius(a),
+        Command::SimulateNoise(a) => noise::run_simulate(a),
+        Command::Calibrate(a) => noise::run_calibrate(a),
+        Command::Calibration(c) => noise::run_calibration(c),
     };
     match result {
         Ok(value) => {

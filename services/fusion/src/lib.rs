@@ -13,7 +13,7 @@
 //! Numerical failures are values ([`FusionError`]), never panics.
 
 use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_noise::{LambdaPredictor, NoiseError, NoiseModel, certainty, lambda_max};
+use breadcrumb_noise::{NoisePredictor, NoiseError, NoiseModel, certainty, lambda_max};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// One position reading with its covariance, both in one frame.
@@ -279,7 +279,7 @@ pub struct View {
 ///
 /// # Errors
 /// [`FusionError`] only if the fusion of the predicted covariances fails (a broken noise model).
-pub fn predict_view<P: LambdaPredictor>(
+pub fn predict_view<P: NoisePredictor>(
     model: &NoiseModel<P>,
     camera: &FisheyeCamera,
     camera_world_m: &Vector3<f64>,

@@ -2,6 +2,9 @@
 //! simulator (OpenCV), the fit of the calibrated noise model, and its validation.
 
 pub mod cv;
+pub mod calibrate;
+pub mod fit;
+pub mod report;
 pub mod simulate;
 
 pub use simulate::{NoiseStats, Outcome, SimError, Simulator};

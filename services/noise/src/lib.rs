@@ -2,13 +2,18 @@
 //!
 //! - [`NoiseModel::covariance`]: Algorithm 3, `Σ(p) = V diag(λ*(p), λs, λs) Vᵀ` with
 //!   `V = [p/|p|, u, w]` orthonormal.
-//! - [`LambdaPredictor`]: the predictor of the largest eigenvalue `λ*(p)` (the paper's `β`). The
-//!   calibrated spline comes with the calibration; [`FirstPrinciples`] is the documented default
-//!   until then.
+//! - [`NoisePredictor`]: the predictor of the largest eigenvalue `λ*(p)` (the paper's `β`) and of
+//!   the bound `λs(p)` on the other two. [`Calibrated`] is the fitted model of a calibration file
+//!   (the shipped default for the tank camera: [`Calibration::shipped`]); [`FirstPrinciples`] is
+//!   the analytic model, for a camera without a calibration.
 //! - [`certainty`]: Eq. 1, `C*(Σ) = erf(α / (√λmax √2))³`.
 //! - [`coverage_radius`]: how far sideways one marker still gives a required certainty.
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+pub mod calibration;
+
+pub use calibration::{Calibrated, Calibration, CalibrationError};
 
 /// The authors' marker side: 4.5 in.
 pub const DEFAULT_MARKER_SIDE_M: f64 = 0.1143;
@@ -38,6 +43,10 @@ pub enum NoiseError {
         /// The domain, for the message.
         domain: Domain,
     },
+    /// The marker would not be wholly in the camera's image there (or past the angle the
+    /// calibration's undistortion handles): the calibration has no data for it.
+    #[error("position {0:?} puts part of the marker outside the camera's usable image")]
+    OutOfView([f64; 3]),
     /// A parameter is out of its range.
     #[error("{name} = {value}: {why}")]
     InvalidParameter {
@@ -146,7 +155,8 @@ fn check_certainty(value: f64) -> Result<(), NoiseError> {
 }
 
 /// Box of relative positions (camera frame) a predictor is valid over.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Domain {
     /// Lateral x range, metres.
     pub x_m: [f64; 2],
@@ -210,23 +220,42 @@ impl Domain {
     }
 }
 
-/// Predictor of the largest eigenvalue `λ*(p)` of a marker's position covariance (the paper's
-/// `β`), for a marker at relative position `p` (camera frame, metres), lying flat.
-pub trait LambdaPredictor: Send + Sync {
-    /// `λ*(p)`, m².
+/// The two eigenvalues of Algorithm 3 at one position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Eigenvalues {
+    /// `λ*(p)`, the variance along the line of sight, m².
+    pub large_m2: f64,
+    /// `λs(p)`, the bound on the variance across it, m².
+    pub small_m2: f64,
+}
+
+/// Predictor of a marker's position noise at relative position `p` (camera frame, metres; the
+/// marker lying flat): the largest eigenvalue `λ*(p)` (the paper's `β`) and a bound `λs(p)` on
+/// the two small ones (the paper's constant 1e-4 m²).
+pub trait NoisePredictor: Send + Sync {
+    /// `λ*(p)` and `λs(p)`, m².
     ///
     /// # Errors
-    /// [`NoiseError::OutOfDomain`] where the predictor was not fitted (never extrapolate),
-    /// [`NoiseError::BehindCamera`], [`NoiseError::NonFinite`].
-    fn lambda_max_m2(&self, p_camera_m: &Vector3<f64>) -> Result<f64, NoiseError>;
+    /// [`NoiseError::OutOfDomain`] or [`NoiseError::OutOfView`] where the predictor was not
+    /// fitted (it never extrapolates), [`NoiseError::BehindCamera`], [`NoiseError::NonFinite`].
+    fn eigenvalues_m2(&self, p_camera_m: &Vector3<f64>) -> Result<Eigenvalues, NoiseError>;
 
-    /// Where the predictor is valid.
+    /// The box where the predictor may be valid (positions in it can still be out of view).
     fn domain(&self) -> Domain;
 }
 
-impl<P: LambdaPredictor + ?Sized> LambdaPredictor for Box<P> {
-    fn lambda_max_m2(&self, p_camera_m: &Vector3<f64>) -> Result<f64, NoiseError> {
-        (**self).lambda_max_m2(p_camera_m)
+impl<P: NoisePredictor + ?Sized> NoisePredictor for Box<P> {
+    fn eigenvalues_m2(&self, p_camera_m: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
+        (**self).eigenvalues_m2(p_camera_m)
+    }
+    fn domain(&self) -> Domain {
+        (**self).domain()
+    }
+}
+
+impl<P: NoisePredictor + ?Sized> NoisePredictor for &P {
+    fn eigenvalues_m2(&self, p_camera_m: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
+        (**self).eigenvalues_m2(p_camera_m)
     }
     fn domain(&self) -> Domain {
         (**self).domain()
@@ -294,12 +323,15 @@ impl FirstPrinciples {
     }
 }
 
-impl LambdaPredictor for FirstPrinciples {
-    fn lambda_max_m2(&self, p: &Vector3<f64>) -> Result<f64, NoiseError> {
+impl NoisePredictor for FirstPrinciples {
+    fn eigenvalues_m2(&self, p: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
         self.domain.check(p)?;
         let sd = p.norm_squared() * self.pixel_noise_px
             / (core::f64::consts::SQRT_2 * self.focal_px * self.marker_side_m);
-        Ok(self.safety_factor * sd * sd)
+        Ok(Eigenvalues {
+            large_m2: self.safety_factor * sd * sd,
+            small_m2: self.lambda_small_bound_m2(),
+        })
     }
 
     fn domain(&self) -> Domain {
@@ -312,19 +344,20 @@ impl LambdaPredictor for FirstPrinciples {
 pub struct Prediction {
     /// `Σ(p)` in the camera frame, m².
     pub covariance_m2: Matrix3<f64>,
-    /// Its largest eigenvalue, `max(λ*(p), λs)`, m².
+    /// Its largest eigenvalue, `max(λ*(p), λs(p))`, m².
     pub lambda_max_m2: f64,
+    /// The predictor's eigenvalues.
+    pub eigenvalues: Eigenvalues,
 }
 
 /// Algorithm 3 of the paper: the predicted covariance of a marker's position reading.
 #[derive(Debug, Clone)]
 pub struct NoiseModel<P> {
     predictor: P,
-    lambda_small_m2: f64,
 }
 
 impl NoiseModel<FirstPrinciples> {
-    /// The first-principles model with its own bound on the small eigenvalues.
+    /// The first-principles model.
     ///
     /// # Errors
     /// [`NoiseError::InvalidParameter`].
@@ -333,33 +366,23 @@ impl NoiseModel<FirstPrinciples> {
         marker_side_m: f64,
         pixel_noise_px: f64,
     ) -> Result<Self, NoiseError> {
-        let predictor = FirstPrinciples::new(focal_px, marker_side_m, pixel_noise_px)?;
-        let lambda_small_m2 = predictor.lambda_small_bound_m2();
-        Self::new(predictor, lambda_small_m2)
+        Ok(Self::new(FirstPrinciples::new(
+            focal_px,
+            marker_side_m,
+            pixel_noise_px,
+        )?))
     }
 }
 
-impl<P: LambdaPredictor> NoiseModel<P> {
-    /// A model from a predictor of `λ*` and a bound `λs` (m²) on the two small eigenvalues.
-    ///
-    /// # Errors
-    /// [`NoiseError::InvalidParameter`] unless `λs > 0`.
-    pub fn new(predictor: P, lambda_small_m2: f64) -> Result<Self, NoiseError> {
-        check_positive("lambda_s", lambda_small_m2)?;
-        Ok(Self {
-            predictor,
-            lambda_small_m2,
-        })
+impl<P: NoisePredictor> NoiseModel<P> {
+    /// The model of a predictor of `λ*` and `λs`.
+    pub fn new(predictor: P) -> Self {
+        Self { predictor }
     }
 
-    /// The predictor of `λ*`.
+    /// The predictor.
     pub fn predictor(&self) -> &P {
         &self.predictor
-    }
-
-    /// The bound `λs` on the two small eigenvalues, m².
-    pub fn lambda_small_m2(&self) -> f64 {
-        self.lambda_small_m2
     }
 
     /// Algorithm 3: `Σ(p) = V diag(λ*(p), λs, λs) Vᵀ` for a marker at `p_camera_m`.
@@ -371,13 +394,15 @@ impl<P: LambdaPredictor> NoiseModel<P> {
     /// # Errors
     /// From the predictor: out of domain, behind the camera, not finite.
     pub fn covariance(&self, p_camera_m: &Vector3<f64>) -> Result<Prediction, NoiseError> {
-        let lambda_star = self.predictor.lambda_max_m2(p_camera_m)?;
+        let eigenvalues = self.predictor.eigenvalues_m2(p_camera_m)?;
+        let Eigenvalues { large_m2, small_m2 } = eigenvalues;
         let v = p_camera_m.normalize();
-        let covariance_m2 = Matrix3::identity() * self.lambda_small_m2
-            + (v * v.transpose()) * (lambda_star - self.lambda_small_m2);
+        let covariance_m2 =
+            Matrix3::identity() * small_m2 + (v * v.transpose()) * (large_m2 - small_m2);
         Ok(Prediction {
             covariance_m2,
-            lambda_max_m2: lambda_star.max(self.lambda_small_m2),
+            lambda_max_m2: large_m2.max(small_m2),
+            eigenvalues,
         })
     }
 }
@@ -394,7 +419,7 @@ impl<P: LambdaPredictor> NoiseModel<P> {
 /// # Errors
 /// [`NoiseError::InvalidParameter`] for a bad argument, [`NoiseError::RequirementUnreachable`]
 /// when not even the point straight below qualifies.
-pub fn coverage_radius<P: LambdaPredictor>(
+pub fn coverage_radius<P: NoisePredictor>(
     model: &NoiseModel<P>,
     standoff_m: f64,
     required_certainty: f64,
@@ -497,13 +522,15 @@ mod tests {
 
     /// Checks Algorithm 3's output at `p`: symmetric, positive definite, eigenvalues
     /// `{λ*, λs, λs}`, the eigenvector of `λ*` along `p`.
-    fn check_eigen_structure<P: LambdaPredictor>(m: &NoiseModel<P>, p: &Vector3<f64>) {
+    fn check_eigen_structure<P: NoisePredictor>(m: &NoiseModel<P>, p: &Vector3<f64>) {
         let pred = m.covariance(p).unwrap();
         let s = pred.covariance_m2;
         assert_eq!(s, s.transpose(), "symmetric");
         assert!(s.cholesky().is_some(), "positive definite");
-        let lambda_star = m.predictor().lambda_max_m2(p).unwrap();
-        let ls = m.lambda_small_m2();
+        let Eigenvalues {
+            large_m2: lambda_star,
+            small_m2: ls,
+        } = m.predictor().eigenvalues_m2(p).unwrap();
         let eig = SymmetricEigen::new(s);
         // The eigenvalue nearest λ* is λ*, and its eigenvector is along p.
         let star = (0..3)
@@ -527,11 +554,14 @@ mod tests {
     }
 
     /// A predictor with a constant `λ*`, to check Algorithm 3 over the whole domain.
-    struct Constant(f64);
-    impl LambdaPredictor for Constant {
-        fn lambda_max_m2(&self, p: &Vector3<f64>) -> Result<f64, NoiseError> {
+    struct Constant(f64, f64);
+    impl NoisePredictor for Constant {
+        fn eigenvalues_m2(&self, p: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
             Domain::default().check(p)?;
-            Ok(self.0)
+            Ok(Eigenvalues {
+                large_m2: self.0,
+                small_m2: self.1,
+            })
         }
         fn domain(&self) -> Domain {
             Domain::default()
@@ -550,7 +580,7 @@ mod tests {
         };
         // The paper's regime: λ* an order of magnitude above λs, so its eigenvector (along p)
         // is the largest.
-        let rank_one = NoiseModel::new(Constant(1e-5), 1e-7).unwrap();
+        let rank_one = NoiseModel::new(Constant(1e-5, 1e-7));
         for _ in 0..200 {
             let p = random_p(&mut rng);
             check_eigen_structure(&rank_one, &p);
@@ -567,15 +597,21 @@ mod tests {
         }
     }
 
+    impl FirstPrinciples {
+        fn large(&self, p: &Vector3<f64>) -> Result<f64, NoiseError> {
+            self.eigenvalues_m2(p).map(|e| e.large_m2)
+        }
+    }
+
     #[test]
     fn first_principles_scales_with_range_to_the_fourth() {
         let fp = FirstPrinciples::new(443.19, DEFAULT_MARKER_SIDE_M, 0.15).unwrap();
-        let a = fp.lambda_max_m2(&Vector3::new(0.1, 0.2, 0.5)).unwrap();
-        let b = fp.lambda_max_m2(&Vector3::new(0.2, 0.4, 1.0)).unwrap();
+        let a = fp.large(&Vector3::new(0.1, 0.2, 0.5)).unwrap();
+        let b = fp.large(&Vector3::new(0.2, 0.4, 1.0)).unwrap();
         assert!((b / a - 16.0).abs() < 1e-9);
         // 1 m straight below: 2 x (0.15 / (√2 · 443.19 · 0.1143))² ≈ 8.8e-6 m², above the
         // authors' 6.8e-6 m² there (NOTES §7).
-        let below = fp.lambda_max_m2(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
+        let below = fp.large(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
         assert!(below > 6.8e-6 && below < 1.0e-5, "{below}");
     }
 
@@ -596,7 +632,6 @@ mod tests {
         ));
         assert!(FirstPrinciples::new(443.0, 0.1143, 0.0).is_err());
         assert!(FirstPrinciples::new(f64::NAN, 0.1143, 0.1).is_err());
-        assert!(NoiseModel::new(FirstPrinciples::new(443.0, 0.1, 0.1).unwrap(), -1.0).is_err());
     }
 
     #[test]

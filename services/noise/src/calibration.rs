@@ -1,0 +1,681 @@
+//! The calibrated noise model: a calibration file (schema [`SCHEMA`]) and the predictor it
+//! defines.
+//!
+//! `λ*(p)` and `λs(p)` are each a first-principles shape times a fitted correction:
+//!
+//! `log λ*(p) = log(|p|⁴ σ² / (2 f² s²)) + S*(q(p)) + log k*`
+//! `log λs(p) = log(|p|² σ² / (4 f²)) + Ss(q(p)) + log ks`
+//!
+//! where the first terms are the depth and lateral noise of a square of side `s` at range `|p|`
+//! through focal length `f` with corner noise `σ` (see [`crate::FirstPrinciples`]), `S*` and `Ss`
+//! are tensor-product cubic B-splines fitted by regularized least squares to simulated data, and
+//! `k*`, `ks` are safety factors chosen on held-out data. Taking the physics out first leaves the
+//! splines a smooth, bounded correction to fit (the fisheye's compression off axis and the
+//! marker's foreshortening), so they need few knots and never have to reproduce a fourth power.
+//!
+//! The splines' coordinates `q(p) = (θ cos φ, θ sin φ, z)` are the ray's angle off axis `θ` at
+//! azimuth `φ` (where the lens's behaviour lives: equal steps of `q` are nearly equal steps across
+//! the image) and the depth `z`.
+
+use std::path::Path;
+
+use breadcrumb_camera_model::FisheyeCamera;
+use nalgebra::{Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::{Domain, Eigenvalues, NoiseError, NoisePredictor};
+
+/// The calibration file's schema; a file of another version is refused.
+pub const SCHEMA: &str = "breadcrumb.noise-calibration.v1";
+
+/// The calibration shipped for the default camera (the tank calibration) and σ = 0.15 px.
+pub const SHIPPED_JSON: &str = include_str!("../calibrations/flir_senko_tank.json");
+/// Name of the shipped calibration, for messages.
+pub const SHIPPED_NAME: &str = "flir_senko_tank.json (shipped)";
+
+/// Why a calibration file was refused. Each message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    /// The file could not be read.
+    #[error("{origin}: cannot read: {source}")]
+    Io {
+        /// The file.
+        origin: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Not JSON of the calibration's shape.
+    #[error("{origin}: not a noise calibration: {detail}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// The parser's message.
+        detail: String,
+    },
+    /// A calibration of another schema version.
+    #[error("{origin}: schema `{found}` is not `{SCHEMA}`; regenerate it with `breadcrumb calibrate`")]
+    Schema {
+        /// The file.
+        origin: String,
+        /// The schema it declares.
+        found: String,
+    },
+    /// A field is inconsistent.
+    #[error("{origin}: `{field}` {problem}")]
+    Field {
+        /// The file.
+        origin: String,
+        /// The field.
+        field: String,
+        /// What is wrong.
+        problem: String,
+    },
+}
+
+/// A regular grid of positions: `counts[i]` points evenly from `lower[i]` to `upper[i]`
+/// (x, y, depth in the camera frame, metres).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Grid {
+    /// Smallest x, y, depth, metres.
+    pub lower: [f64; 3],
+    /// Largest x, y, depth, metres.
+    pub upper: [f64; 3],
+    /// Points along x, y, depth.
+    pub counts: [usize; 3],
+}
+
+impl Grid {
+    /// The paper's training grid: 25 x 25 x 10 = 6250 positions over the authors' domain.
+    pub const TRAINING: Self = Self {
+        lower: [-1.5, -1.5, 0.25],
+        upper: [1.5, 1.5, 2.0],
+        counts: [25, 25, 10],
+    };
+
+    /// The grid of midpoints between neighbouring points of `self` (24 x 24 x 9 = 5184 for the
+    /// training grid): every point off the training grid, none outside its box.
+    #[must_use]
+    pub fn midpoints(&self) -> Self {
+        let step = |i: usize| (self.upper[i] - self.lower[i]) / (self.counts[i] - 1) as f64;
+        Self {
+            lower: [0, 1, 2].map(|i| self.lower[i] + step(i) / 2.0),
+            upper: [0, 1, 2].map(|i| self.upper[i] - step(i) / 2.0),
+            counts: self.counts.map(|n| n - 1),
+        }
+    }
+
+    /// Every position, x fastest, depth slowest.
+    #[must_use]
+    pub fn positions(&self) -> Vec<Vector3<f64>> {
+        let axis = |i: usize| -> Vec<f64> {
+            let n = self.counts[i];
+            (0..n)
+                .map(|k| {
+                    if n == 1 {
+                        self.lower[i]
+                    } else {
+                        self.lower[i] + (self.upper[i] - self.lower[i]) * k as f64 / (n - 1) as f64
+                    }
+                })
+                .collect()
+        };
+        let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+        let mut out = Vec::with_capacity(xs.len() * ys.len() * zs.len());
+        for &z in &zs {
+            for &y in &ys {
+                for &x in &xs {
+                    out.push(Vector3::new(x, y, z));
+                }
+            }
+        }
+        out
+    }
+
+    /// Number of positions.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.counts.iter().product()
+    }
+
+    /// True for a grid without positions.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// A tensor-product uniform cubic B-spline over the box `[lower, upper]` with `segments[i]`
+/// equal segments along axis `i`, hence `segments[i] + 3` basis functions along it.
+/// `coefficients` are indexed `(i0 * n1 + i1) * n2 + i2`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TensorSpline {
+    /// Lower corner of the box.
+    pub lower: [f64; 3],
+    /// Upper corner of the box.
+    pub upper: [f64; 3],
+    /// Segments along each axis.
+    pub segments: [usize; 3],
+    /// Coefficients, `(segments + 3)` per axis, row-major.
+    pub coefficients: Vec<f64>,
+}
+
+/// The four non-zero cubic B-spline weights at a point and the first basis function they
+/// belong to.
+fn axis_weights(t: f64, lower: f64, upper: f64, segments: usize) -> (usize, [f64; 4]) {
+    let h = (upper - lower) / segments as f64;
+    let x = ((t - lower) / h).clamp(0.0, segments as f64);
+    let i = (x.floor() as usize).min(segments - 1);
+    let u = x - i as f64;
+    let (u2, u3) = (u * u, u * u * u);
+    let w = [
+        (1.0 - u).powi(3) / 6.0,
+        (3.0 * u3 - 6.0 * u2 + 4.0) / 6.0,
+        (-3.0 * u3 + 3.0 * u2 + 3.0 * u + 1.0) / 6.0,
+        u3 / 6.0,
+    ];
+    (i, w)
+}
+
+impl TensorSpline {
+    /// Basis functions along each axis.
+    #[must_use]
+    pub fn basis_counts(&self) -> [usize; 3] {
+        self.segments.map(|s| s + 3)
+    }
+
+    /// Number of coefficients.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.basis_counts().iter().product()
+    }
+
+    /// True for a spline without coefficients.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The 64 non-zero basis functions at `q` (clamped into the box): `(index, weight)`.
+    #[must_use]
+    pub fn basis(&self, q: [f64; 3]) -> [(usize, f64); 64] {
+        let [n0, n1, n2] = self.basis_counts();
+        let _ = n0;
+        let a = [0, 1, 2].map(|k| axis_weights(q[k], self.lower[k], self.upper[k], self.segments[k]));
+        let mut out = [(0, 0.0); 64];
+        let mut m = 0;
+        for (d0, w0) in a[0].1.iter().enumerate() {
+            for (d1, w1) in a[1].1.iter().enumerate() {
+                for (d2, w2) in a[2].1.iter().enumerate() {
+                    let idx = ((a[0].0 + d0) * n1 + a[1].0 + d1) * n2 + a[2].0 + d2;
+                    out[m] = (idx, w0 * w1 * w2);
+                    m += 1;
+                }
+            }
+        }
+        out
+    }
+
+    /// The spline's value at `q` (clamped into the box).
+    #[must_use]
+    pub fn eval(&self, q: [f64; 3]) -> f64 {
+        self.basis(q)
+            .iter()
+            .map(|&(i, w)| w * self.coefficients[i])
+            .sum()
+    }
+
+    /// True when `q` lies in the box.
+    #[must_use]
+    pub fn contains(&self, q: [f64; 3]) -> bool {
+        (0..3).all(|k| q[k] >= self.lower[k] && q[k] <= self.upper[k])
+    }
+}
+
+/// The spline coordinates of a position: `(θ cos φ, θ sin φ, z)`.
+#[must_use]
+pub fn spline_coordinates(p: &Vector3<f64>) -> [f64; 3] {
+    let r = p.x.hypot(p.y);
+    let theta = r.atan2(p.z);
+    if r < 1e-15 {
+        [0.0, 0.0, p.z]
+    } else {
+        [theta * p.x / r, theta * p.y / r, p.z]
+    }
+}
+
+/// One fitted eigenvalue: the spline correction and its safety factor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FittedEigenvalue {
+    /// The correction `S(q)` to the first-principles shape, natural log.
+    pub spline: TensorSpline,
+    /// Safety factor `k` on the variance, chosen on held-out data.
+    pub safety_factor: f64,
+    /// Weight of the second-difference penalty of the fit.
+    pub smoothing: f64,
+    /// Quantile of the held-out ratios `measured / fitted` that sets the safety factor.
+    pub safety_quantile: f64,
+    /// Root-mean-square held-out residual of the fit, natural log.
+    pub holdout_rms_log: f64,
+}
+
+/// Median / 95th percentile / maximum, degrees.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionError {
+    /// Median, degrees.
+    pub median: f64,
+    /// 95th percentile, degrees.
+    pub p95: f64,
+    /// Maximum, degrees.
+    pub max: f64,
+}
+
+/// The paper's two-worst-cases fusion test: the two test positions whose predicted bound falls
+/// furthest short, fused with Algorithm 1, measured against predicted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwoWorstFusion {
+    /// The two positions, camera frame, metres.
+    pub positions: [[f64; 3]; 2],
+    /// Largest eigenvalue of the two measured covariances fused, m².
+    pub measured_lambda_m2: f64,
+    /// Largest eigenvalue of the two predicted covariances fused, m².
+    pub predicted_lambda_m2: f64,
+    /// `C*` of the two measured covariances fused.
+    pub measured_cstar: f64,
+    /// `C*` of the two predicted covariances fused.
+    pub predicted_cstar: f64,
+    /// The fused prediction bounds the fused measurement: `predicted_lambda_m2 >=
+    /// measured_lambda_m2` (so `predicted_cstar <= measured_cstar`).
+    pub conservative: bool,
+}
+
+/// The validation figures on the held-out test grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Validation {
+    /// Fraction of test positions where `C*(Σ*) <= C*(Σ_measured)` (paper: 0.983).
+    pub conservative_fraction: f64,
+    /// Stricter: fraction where `λ*_predicted >= λ*_measured` (C* saturates at 1 near the
+    /// lens, where the paper's comparison cannot fail).
+    pub lambda_conservative_fraction: f64,
+    /// Largest `(C*(Σ*) − C*(Σ_measured)) / C*(Σ*)` (paper: 0.034).
+    pub worst_shortfall: f64,
+    /// Angle between the measured largest eigenvector and the line of sight.
+    pub direction_error_deg: DirectionError,
+    /// Median of `λ*_predicted / λ*_measured`.
+    pub tightness_median: f64,
+    /// Fraction of test positions where `λs` bounds both small measured eigenvalues.
+    pub small_bound_fraction: f64,
+    /// The two-worst-cases fusion test.
+    pub two_worst_fusion: TwoWorstFusion,
+    /// Test positions compared.
+    pub test_positions: usize,
+    /// Wall-clock time of the whole calibration, seconds.
+    pub seconds: f64,
+}
+
+/// Positions of a grid the simulator could not use, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Excluded {
+    /// A corner outside the image.
+    pub outside_image: usize,
+    /// A corner past OpenCV's undistortion limit.
+    pub beyond_undistortion: usize,
+    /// PnP failed on some sample.
+    pub pnp_failed: usize,
+}
+
+/// A calibration file: everything needed to predict, and how it was made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    /// Always [`SCHEMA`].
+    pub schema: String,
+    /// Where the camera came from (file name).
+    pub camera_name: String,
+    /// The camera.
+    pub camera: FisheyeCamera,
+    /// Marker side, metres.
+    pub marker_side_m: f64,
+    /// Corner noise simulated, pixels.
+    pub pixel_noise_px: f64,
+    /// Acceptance radius α used for the validation's `C*`, metres.
+    pub alpha_m: f64,
+    /// Samples per position.
+    pub samples: usize,
+    /// Random seed.
+    pub seed: u64,
+    /// Where predictions are made: the training grid's box.
+    pub domain: Domain,
+    /// The training grid.
+    pub training_grid: Grid,
+    /// The held-out test grid.
+    pub test_grid: Grid,
+    /// Training positions left out, by reason.
+    pub training_excluded: Excluded,
+    /// Test positions left out, by reason.
+    pub test_excluded: Excluded,
+    /// `λ*(p)`.
+    pub lambda_max: FittedEigenvalue,
+    /// `λs(p)`, the bound on the two small eigenvalues.
+    pub lambda_small: FittedEigenvalue,
+    /// The validation on the test grid.
+    pub validation: Validation,
+    /// The command that produced the file.
+    pub command_line: String,
+}
+
+impl Calibration {
+    /// The shipped calibration of the default camera at σ = 0.15 px.
+    #[must_use]
+    pub fn shipped() -> Self {
+        Self::from_json_str(SHIPPED_JSON, SHIPPED_NAME)
+            .expect("the shipped calibration is valid (checked by a unit test)")
+    }
+
+    /// Reads a calibration file.
+    ///
+    /// # Errors
+    /// [`CalibrationError`] naming the file.
+    pub fn from_file(path: &Path) -> Result<Self, CalibrationError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
+        Self::from_json_str(&text, &origin)
+    }
+
+    /// Parses a calibration; `origin` names it in errors. The schema is checked before
+    /// anything else, so a file of another version gets that message rather than a field error.
+    ///
+    /// # Errors
+    /// [`CalibrationError`].
+    pub fn from_json_str(text: &str, origin: &str) -> Result<Self, CalibrationError> {
+        let parse = |e: serde_json::Error| CalibrationError::Parse {
+            origin: origin.to_owned(),
+            detail: e.to_string(),
+        };
+        let value: serde_json::Value = serde_json::from_str(text).map_err(parse)?;
+        let found = value.get("schema").and_then(|s| s.as_str()).unwrap_or("");
+        if found != SCHEMA {
+            return Err(CalibrationError::Schema {
+                origin: origin.to_owned(),
+                found: if found.is_empty() {
+                    "(none)".to_owned()
+                } else {
+                    found.to_owned()
+                },
+            });
+        }
+        let calibration: Self = serde_json::from_value(value).map_err(parse)?;
+        calibration.check(origin)?;
+        Ok(calibration)
+    }
+
+    fn check(&self, origin: &str) -> Result<(), CalibrationError> {
+        let field = |field: &str, problem: String| CalibrationError::Field {
+            origin: origin.to_owned(),
+            field: field.to_owned(),
+            problem,
+        };
+        for (name, v) in [
+            ("marker_side_m", self.marker_side_m),
+            ("pixel_noise_px", self.pixel_noise_px),
+            ("alpha_m", self.alpha_m),
+            ("camera.fx", self.camera.fx),
+            ("camera.fy", self.camera.fy),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(field(name, format!("must be positive and finite, is {v}")));
+            }
+        }
+        let d = &self.domain;
+        if !(d.depth_m[0] > 0.0 && d.depth_m[0] < d.depth_m[1] && d.x_m[0] < d.x_m[1] && d.y_m[0] < d.y_m[1]) {
+            return Err(field("domain", format!("is not a box in front of the camera: {d}")));
+        }
+        for (name, fit) in [("lambda_max", &self.lambda_max), ("lambda_small", &self.lambda_small)] {
+            let s = &fit.spline;
+            if s.segments.contains(&0) {
+                return Err(field(name, "has a spline axis without segments".to_owned()));
+            }
+            if s.coefficients.len() != s.len() {
+                return Err(field(
+                    name,
+                    format!(
+                        "has {} coefficients where segments {:?} need {}",
+                        s.coefficients.len(),
+                        s.segments,
+                        s.len()
+                    ),
+                ));
+            }
+            if (0..3).any(|k| !(s.lower[k] < s.upper[k])) {
+                return Err(field(name, "has an empty spline box".to_owned()));
+            }
+            if let Some(bad) = s.coefficients.iter().find(|c| !c.is_finite()) {
+                return Err(field(name, format!("has a coefficient {bad}")));
+            }
+            if !(fit.safety_factor.is_finite() && fit.safety_factor >= 1.0) {
+                return Err(field(
+                    name,
+                    format!("has safety factor {}, must be >= 1", fit.safety_factor),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The predictor this calibration defines.
+    #[must_use]
+    pub fn predictor(&self) -> Calibrated {
+        Calibrated {
+            calibration: self.clone(),
+        }
+    }
+
+    /// The first-principles shape of `λ*` at `p` (no correction, no safety), m².
+    #[must_use]
+    pub fn large_shape_m2(&self, p: &Vector3<f64>) -> f64 {
+        let sd = p.norm_squared() * self.pixel_noise_px
+            / (core::f64::consts::SQRT_2 * self.camera.focal_px() * self.marker_side_m);
+        sd * sd
+    }
+
+    /// The first-principles shape of `λs` at `p`, m².
+    #[must_use]
+    pub fn small_shape_m2(&self, p: &Vector3<f64>) -> f64 {
+        let sd = p.norm() * self.pixel_noise_px / (2.0 * self.camera.focal_px());
+        sd * sd
+    }
+
+    /// Whether a flat marker centred at `p` (yaw 0) lies wholly in the usable image: every
+    /// corner inside the image and short of OpenCV's undistortion limit (θd < π/2). The
+    /// simulator used the same test, so it is exactly where the calibration has data.
+    #[must_use]
+    pub fn marker_in_view(&self, p: &Vector3<f64>) -> bool {
+        marker_in_view(&self.camera, self.marker_side_m, p, 0.0)
+    }
+}
+
+/// Whether a flat marker of side `side_m` centred at `p` (camera frame), facing the camera and
+/// turned `yaw_rad` about the optical axis, has all four corners inside the image and at
+/// distorted angles below π/2 (where OpenCV's fisheye undistortion is defined).
+#[must_use]
+pub fn marker_in_view(camera: &FisheyeCamera, side_m: f64, p: &Vector3<f64>, yaw_rad: f64) -> bool {
+    let h = side_m / 2.0;
+    let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
+    [[-h, h], [h, h], [h, -h], [-h, -h]].iter().all(|&[x, y]| {
+        let c = p + turn * Vector3::new(x, -y, 0.0);
+        let theta = c.xy().norm().atan2(c.z);
+        camera.project(&c).is_some_and(|px| camera.contains(px))
+            && camera.theta_d(theta) < core::f64::consts::FRAC_PI_2
+    })
+}
+
+/// The calibrated predictor of a [`Calibration`].
+#[derive(Debug, Clone)]
+pub struct Calibrated {
+    calibration: Calibration,
+}
+
+impl Calibrated {
+    /// The calibration.
+    #[must_use]
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// `λ*` and `λs` before the safety factors (the bare fit), m², without domain checks.
+    #[must_use]
+    pub fn fitted_m2(&self, p: &Vector3<f64>) -> Eigenvalues {
+        let c = &self.calibration;
+        let q = spline_coordinates(p);
+        Eigenvalues {
+            large_m2: c.large_shape_m2(p) * c.lambda_max.spline.eval(q).exp(),
+            small_m2: c.small_shape_m2(p) * c.lambda_small.spline.eval(q).exp(),
+        }
+    }
+}
+
+impl NoisePredictor for Calibrated {
+    fn eigenvalues_m2(&self, p: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
+        let c = &self.calibration;
+        c.domain.check(p)?;
+        if !c.marker_in_view(p) {
+            return Err(NoiseError::OutOfView([p.x, p.y, p.z]));
+        }
+        let fitted = self.fitted_m2(p);
+        Ok(Eigenvalues {
+            large_m2: fitted.large_m2 * c.lambda_max.safety_factor,
+            small_m2: fitted.small_m2 * c.lambda_small.safety_factor,
+        })
+    }
+
+    fn domain(&self) -> Domain {
+        self.calibration.domain
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::NoiseModel;
+
+    #[test]
+    fn shipped_calibration_loads_and_predicts() {
+        let c = Calibration::shipped();
+        assert_eq!(c.schema, SCHEMA);
+        assert_eq!(c.camera, FisheyeCamera::default_camera());
+        assert_eq!((c.marker_side_m, c.pixel_noise_px), (0.1143, 0.15));
+        assert_eq!(c.training_grid, Grid::TRAINING);
+        assert_eq!(c.test_grid.len(), 5184);
+        let model = NoiseModel::new(c.predictor());
+        // 1 m straight below: the simulator measures about 6.1e-6 m² (NOTES §7: about 6e-6,
+        // the authors' fit 6.8e-6). The axis is a narrow dip (8.1e-6 m² 15 cm to the side)
+        // that the spline smooths over, so the prediction sits above it by more than the
+        // safety factor alone.
+        let below = model.covariance(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
+        let l = below.eigenvalues.large_m2;
+        assert!(l > 6.1e-6 && l < 9.0e-6, "{l}");
+        assert!(below.eigenvalues.small_m2 < l / 10.0, "nearly rank one");
+        // Grows with range, roughly as |p|⁴.
+        let far = model.covariance(&Vector3::new(0.0, 0.0, 2.0)).unwrap();
+        let ratio = far.eigenvalues.large_m2 / l;
+        assert!(ratio > 12.0 && ratio < 20.0, "{ratio}");
+    }
+
+    #[test]
+    fn calibrated_predictor_never_extrapolates() {
+        let model = NoiseModel::new(Calibration::shipped().predictor());
+        assert!(matches!(
+            model.covariance(&Vector3::new(0.0, 0.0, 2.5)),
+            Err(NoiseError::OutOfDomain { .. })
+        ));
+        assert!(matches!(
+            model.covariance(&Vector3::new(0.0, 0.0, -1.0)),
+            Err(NoiseError::BehindCamera(_))
+        ));
+        // Inside the box but the marker's corners leave the 1080-pixel-high image.
+        assert!(matches!(
+            model.covariance(&Vector3::new(0.0, 1.5, 0.25)),
+            Err(NoiseError::OutOfView(_))
+        ));
+        assert!(matches!(
+            model.covariance(&Vector3::new(f64::NAN, 0.0, 1.0)),
+            Err(NoiseError::NonFinite(_))
+        ));
+    }
+
+    #[test]
+    fn bad_files_get_one_line_naming_the_file() {
+        let e = Calibration::from_json_str("{\"schema\": \"breadcrumb.noise-calibration.v0\"}", "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("c.json: schema `breadcrumb.noise-calibration.v0`"), "{e}");
+        assert!(!e.contains('\n'));
+        let e = Calibration::from_json_str("[1, 2", "c.json").unwrap_err().to_string();
+        assert!(e.starts_with("c.json: not a noise calibration"), "{e}");
+        let e = Calibration::from_json_str("{}", "c.json").unwrap_err().to_string();
+        assert!(e.contains("schema `(none)`"), "{e}");
+
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["lambda_max"]["spline"]["coefficients"]
+            .as_array_mut()
+            .unwrap()
+            .pop();
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`lambda_max`") && e.contains("coefficients"), "{e}");
+
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["pixel_noise_px"] = serde_json::json!(-0.15);
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pixel_noise_px"), "{e}");
+
+        let e = Calibration::from_file(Path::new("/nonexistent/c.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("/nonexistent/c.json: cannot read"), "{e}");
+    }
+
+    #[test]
+    fn grids_are_the_papers() {
+        assert_eq!(Grid::TRAINING.len(), 6250);
+        let test = Grid::TRAINING.midpoints();
+        assert_eq!(test.counts, [24, 24, 9]);
+        let train = Grid::TRAINING.positions();
+        let train_values = |k: usize| -> Vec<f64> { train.iter().map(|t| t[k]).collect() };
+        let axes = [train_values(0), train_values(1), train_values(2)];
+        for p in test.positions() {
+            // Off the grid along every axis, so off it altogether.
+            for (k, values) in axes.iter().enumerate() {
+                assert!(values.iter().all(|t| (t - p[k]).abs() > 1e-6), "{p:?} axis {k}");
+            }
+            assert!(p.z > 0.25 && p.z < 2.0 && p.x.abs() < 1.5);
+        }
+    }
+
+    #[test]
+    fn spline_basis_is_a_partition_of_unity() {
+        let s = TensorSpline {
+            lower: [-1.0, -1.0, 0.0],
+            upper: [1.0, 1.0, 2.0],
+            segments: [3, 4, 2],
+            coefficients: vec![1.0; 6 * 7 * 5],
+        };
+        for q in [[-1.0, -1.0, 0.0], [0.3, -0.7, 1.9], [1.0, 1.0, 2.0], [0.0, 0.0, 1.0]] {
+            let total: f64 = s.basis(q).iter().map(|(_, w)| w).sum();
+            assert!((total - 1.0).abs() < 1e-12);
+            assert!((s.eval(q) - 1.0).abs() < 1e-12);
+        }
+    }
+}
