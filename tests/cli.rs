@@ -196,16 +196,262 @@ fn coverage_with_nothing_usable_has_no_fused_sigma() {
     assert_eq!(f(&json["fused"]["cstar"]), 0.0);
 }
 
+const LAND_CAMERA: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../services/camera-model/cameras/flir_senko_land.yaml"
+);
+
 #[test]
-fn coverage_accepts_a_camera_file() {
-    let cam = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../services/camera-model/cameras/flir_senko_land.yaml"
-    );
+fn coverage_accepts_a_camera_file_with_the_first_principles_model() {
     let (json, _) = ok_json(&[
-        "coverage", "--marker", "0:0,0,0", "--at", "0,0,1", "--camera", cam,
+        "coverage",
+        "--marker",
+        "0:0,0,0",
+        "--at",
+        "0,0,1",
+        "--first-principles",
+        "--camera",
+        LAND_CAMERA,
     ]);
     assert!(json["fused"]["cstar"].as_f64().unwrap() > 0.9);
+    // A calibration is made for one camera, marker and σ: anything else is refused by name.
+    let base = ["coverage", "--marker", "0:0,0,0", "--at", "0,0,1"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        base.iter().chain(extra.iter()).copied().collect()
+    };
+    fails(&with(&["--camera", LAND_CAMERA]), 2, "--camera");
+    fails(
+        &with(&["--pixel-noise", "0.3"]),
+        2,
+        "calibrated for 0.15 px",
+    );
+    fails(&with(&["--marker-size", "0.2"]), 2, "--marker-size");
+    // The calibration's own values are accepted.
+    ok_json(&with(&["--pixel-noise", "0.15", "--marker-size", "0.1143"]));
+}
+
+#[test]
+fn coverage_uses_the_shipped_calibration_by_default() {
+    let lambda = |extra: &[&str]| {
+        let mut args = vec!["coverage", "--marker", "0:0,0,0", "--at", "0,0,1"];
+        args.extend(extra);
+        f(&ok_json(&args).0["markers"][0]["lambda_max"])
+    };
+    let calibrated = lambda(&[]);
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../services/noise/calibrations/flir_senko_tank.json"
+    );
+    assert_eq!(calibrated, lambda(&["--calibration", shipped]));
+    // The simulator measures 6.1e-6 m² 1 m below; the first-principles model says 8.8e-6.
+    assert!(calibrated > 6.1e-6 && calibrated < 9e-6, "{calibrated}");
+    let analytic = lambda(&["--first-principles"]);
+    assert!((analytic - 8.8e-6).abs() < 0.1e-6, "{analytic}");
+}
+
+#[test]
+fn bad_calibration_files_are_refused_in_one_line() {
+    let dir = std::env::temp_dir().join(format!("breadcrumb-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_owned()
+    };
+    let old = write(
+        "old.json",
+        r#"{"schema":"breadcrumb.noise-calibration.v0"}"#,
+    );
+    let broken = write("broken.json", "{\"schema\": ");
+    let base = [
+        "coverage",
+        "--marker",
+        "0:0,0,0",
+        "--at",
+        "0,0,1",
+        "--calibration",
+    ];
+    fails(
+        &[&base[..], &[old.as_str()]].concat(),
+        2,
+        "schema `breadcrumb.noise-calibration.v0`",
+    );
+    fails(&[&base[..], &[broken.as_str()]].concat(), 2, "broken.json");
+    fails(
+        &[&base[..], &["/nonexistent/c.json"]].concat(),
+        2,
+        "/nonexistent/c.json",
+    );
+    fails(&["calibration", "show", &old], 2, "schema");
+    fails(
+        &[
+            "coverage-radius",
+            "--calibration",
+            "x.json",
+            "--first-principles",
+        ],
+        2,
+        "--first-principles",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn calibration_show_prints_the_shipped_summary() {
+    let (json, raw) = ok_json(&["calibration", "show"]);
+    assert!(raw.starts_with(r#"{"conservative_fraction":"#), "{raw}");
+    let keys: Vec<&String> = json.as_object().unwrap().keys().collect();
+    assert_eq!(
+        keys,
+        [
+            "conservative_fraction",
+            "worst_shortfall",
+            "direction_error_deg",
+            "tightness_median",
+            "seconds"
+        ]
+    );
+    // The issue's targets, on the shipped calibration.
+    assert!(f(&json["conservative_fraction"]) >= 0.99);
+    assert!(f(&json["worst_shortfall"]) <= 0.034);
+    assert!(f(&json["direction_error_deg"]["p95"]) <= 4.0);
+    assert!(f(&json["tightness_median"]) <= 1.5);
+    assert!(f(&json["tightness_median"]) >= 1.0);
+}
+
+#[test]
+fn simulate_noise_contract() {
+    let args = [
+        "simulate-noise",
+        "--pixel-noise",
+        "0.15",
+        "--at",
+        "0.3,-0.2,1",
+        "--samples",
+        "1000",
+        "--seed",
+        "4",
+    ];
+    let (json, raw) = ok_json(&args);
+    assert!(
+        raw.starts_with(r#"{"position":[0.3,-0.2,1.0],"mean":["#),
+        "{raw}"
+    );
+    let keys: Vec<&String> = json.as_object().unwrap().keys().collect();
+    assert_eq!(
+        keys,
+        [
+            "position",
+            "mean",
+            "covariance",
+            "eigenvalues",
+            "largest_eigenvector",
+            "angle_deg"
+        ]
+    );
+    let e: Vec<f64> = json["eigenvalues"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(f)
+        .collect();
+    assert!(e[0] <= e[1] && e[1] <= e[2], "ascending: {e:?}");
+    // Nearly rank one, along the line of sight, and of the size NOTES §7 gives at about 1 m.
+    assert!(e[1] < e[2] / 10.0, "{e:?}");
+    assert!(e[2] > 4e-6 && e[2] < 1.2e-5, "{e:?}");
+    assert!(f(&json["angle_deg"]) < 4.0);
+    let v: Vec<f64> = json["largest_eigenvector"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(f)
+        .collect();
+    let p = [0.3, -0.2, 1.0];
+    let cos =
+        (v[0] * p[0] + v[1] * p[1] + v[2] * p[2]) / (p.iter().map(|x| x * x).sum::<f64>()).sqrt();
+    assert!((cos.acos().to_degrees() - f(&json["angle_deg"])).abs() < 1e-6);
+    // Seeded: the same command gives the same numbers, another seed others.
+    assert_eq!(ok_json(&args).1, raw);
+    let mut other = args;
+    other[8] = "5";
+    assert_ne!(ok_json(&other).1, raw);
+    // The covariance's trace is the eigenvalues' sum.
+    let c = &json["covariance"];
+    let trace = f(&c[0][0]) + f(&c[1][1]) + f(&c[2][2]);
+    assert!((trace - e.iter().sum::<f64>()).abs() < 1e-12);
+}
+
+#[test]
+fn bad_simulate_noise_input_names_the_problem() {
+    let base = ["simulate-noise", "--samples", "100"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        base.iter().chain(extra.iter()).copied().collect()
+    };
+    fails(
+        &with(&["--pixel-noise", "0", "--at", "0,0,1"]),
+        2,
+        "--pixel-noise",
+    );
+    fails(
+        &with(&["--pixel-noise", "-1", "--at", "0,0,1"]),
+        2,
+        "--pixel-noise",
+    );
+    fails(&with(&["--at", "0,0,1"]), 2, "--pixel-noise");
+    fails(
+        &with(&["--pixel-noise", "0.15", "--at", "0,0,-1"]),
+        2,
+        "behind the camera",
+    );
+    fails(
+        &with(&["--pixel-noise", "0.15", "--at", "0,0,0"]),
+        2,
+        "--at",
+    );
+    fails(
+        &with(&["--pixel-noise", "0.15", "--at", "0,1.5,0.25"]),
+        1,
+        "outside the 1440 x 1080 image",
+    );
+    fails(
+        &[
+            "simulate-noise",
+            "--pixel-noise",
+            "0.15",
+            "--at",
+            "0,0,1",
+            "--samples",
+            "1",
+        ],
+        2,
+        "--samples",
+    );
+    let dir = std::env::temp_dir().join(format!("breadcrumb-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("inconsistent.yaml");
+    // A principal point outside the image: an inconsistent calibration.
+    std::fs::write(
+        &bad,
+        "image_width: 100\nimage_height: 100\nintrinsic_coeffs:\n- [50,0,500,0,50,50,0,0,1]\ndistortion_coeffs:\n- [0,0,0,0]\n",
+    )
+    .unwrap();
+    let bad = bad.to_str().unwrap().to_owned();
+    fails(
+        &[
+            "simulate-noise",
+            "--pixel-noise",
+            "0.15",
+            "--at",
+            "0,0,1",
+            "--samples",
+            "10",
+            "--camera",
+            &bad,
+        ],
+        2,
+        "principal point",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -405,6 +651,7 @@ fn bad_coverage_input_names_the_argument() {
 fn unknown_subcommands_are_refused_in_one_line() {
     fails(&["fly"], 2, "fly");
     fails(&[], 2, "subcommand");
+    fails(&["calibration"], 2, "calibration");
 }
 
 #[test]
@@ -424,4 +671,101 @@ fn pretty_output_is_the_same_json() {
     let (pretty, raw) = ok_json(&pretty_args);
     assert_eq!(plain, pretty);
     assert!(raw.lines().count() > 10, "indented");
+}
+
+/// Regenerates the calibration with few samples and checks the shipped one against it: same
+/// camera, marker, σ and grids, and the same fitted λ*(p) and λs(p) within the small run's
+/// sampling noise. A change to the simulator, the camera model or the fit that would change the
+/// shipped file fails here until the file is regenerated. (Measured margins at 40 samples: λ*
+/// median 0.03, p95 0.07; λs median 0.05, p95 0.12, in |log ratio|; a 10 % change of σ alone
+/// would move λ* by 0.19.)
+#[test]
+fn calibrate_regenerates_the_shipped_calibration() {
+    use breadcrumb_noise::Calibration;
+    use nalgebra::Vector3;
+
+    let dir = std::env::temp_dir().join(format!("breadcrumb-calibrate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("small.json");
+    let report = dir.join("report");
+    let (json, _) = ok_json(&[
+        "calibrate",
+        "--pixel-noise",
+        "0.15",
+        "--samples",
+        "40",
+        "--out",
+        out.to_str().unwrap(),
+        "--report-dir",
+        report.to_str().unwrap(),
+    ]);
+    assert!(
+        json["conservative_fraction"].as_f64().unwrap() > 0.9,
+        "{json}"
+    );
+    let small = Calibration::from_file(&out).unwrap();
+    let shipped = Calibration::shipped();
+    assert_eq!(small.schema, shipped.schema);
+    assert_eq!(small.camera, shipped.camera);
+    assert_eq!(
+        (small.marker_side_m, small.pixel_noise_px, small.alpha_m),
+        (
+            shipped.marker_side_m,
+            shipped.pixel_noise_px,
+            shipped.alpha_m
+        )
+    );
+    assert_eq!(
+        (small.training_grid, small.test_grid),
+        (shipped.training_grid, shipped.test_grid)
+    );
+    assert_eq!(small.training_excluded, shipped.training_excluded);
+    assert_eq!(shipped.samples, 1000);
+    assert!(
+        shipped
+            .command_line
+            .starts_with("breadcrumb calibrate --pixel-noise 0.15 ")
+    );
+    assert!(small.command_line.contains("--samples 40"));
+
+    let (a, b) = (small.predictor(), shipped.predictor());
+    let mut large = Vec::new();
+    let mut small_ev = Vec::new();
+    for p in shipped.test_grid.positions() {
+        if !shipped.marker_in_view(&p) {
+            continue;
+        }
+        let (x, y) = (a.fitted_m2(&p), b.fitted_m2(&p));
+        large.push((x.large_m2 / y.large_m2).ln().abs());
+        small_ev.push((x.small_m2 / y.small_m2).ln().abs());
+    }
+    let pct = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    let (m, p95) = (pct(&mut large, 0.5), pct(&mut large, 0.95));
+    assert!(
+        m < 0.06 && p95 < 0.15,
+        "λ* fits differ: median {m}, p95 {p95} (log ratio)"
+    );
+    let (m, p95) = (pct(&mut small_ev, 0.5), pct(&mut small_ev, 0.95));
+    assert!(
+        m < 0.09 && p95 < 0.25,
+        "λs fits differ: median {m}, p95 {p95} (log ratio)"
+    );
+    let below = Vector3::new(0.0, 0.0, 1.0);
+    assert!(a.fitted_m2(&below).large_m2 > 0.0);
+
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("validation.json")).unwrap())
+            .unwrap();
+    assert!(summary["cases"].as_array().unwrap().len() > 4000);
+    for svg in ["lambda_depth.svg", "lambda_lateral.svg", "directions.svg"] {
+        let text = std::fs::read_to_string(report.join(svg)).unwrap();
+        assert!(
+            text.starts_with("<svg") && text.trim_end().ends_with("</svg>"),
+            "{svg}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

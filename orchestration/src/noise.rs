@@ -40,11 +40,18 @@ impl SimArgs {
     fn camera(&self) -> Result<(FisheyeCamera, String), Failure> {
         match &self.camera {
             Some(path) => {
-                let cam = FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
-                let name = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+                let cam =
+                    FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
+                let name = path.file_name().map_or_else(
+                    || path.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
                 Ok((cam, name))
             }
-            None => Ok((FisheyeCamera::default_camera(), DEFAULT_CAMERA_NAME.to_owned())),
+            None => Ok((
+                FisheyeCamera::default_camera(),
+                DEFAULT_CAMERA_NAME.to_owned(),
+            )),
         }
     }
 }
@@ -70,8 +77,14 @@ pub(crate) struct SimulateArgs {
 fn sim_failure(e: SimError) -> Failure {
     match e {
         SimError::BehindCamera(_) => Failure::bad("--at", e),
-        SimError::InvalidParameter { name: "pixel noise", .. } => Failure::bad("--pixel-noise", e),
-        SimError::InvalidParameter { name: "marker size", .. } => Failure::bad("--marker-size", e),
+        SimError::InvalidParameter {
+            name: "pixel noise",
+            ..
+        } => Failure::bad("--pixel-noise", e),
+        SimError::InvalidParameter {
+            name: "marker size",
+            ..
+        } => Failure::bad("--marker-size", e),
         other => Failure::Run(other.to_string()),
     }
 }
@@ -100,7 +113,10 @@ pub(crate) fn run_simulate(a: &SimulateArgs) -> Result<Value, Failure> {
             }
             Ok(out)
         }
-        Outcome::OutsideImage { position, corner_px } => Err(Failure::Run(format!(
+        Outcome::OutsideImage {
+            position,
+            corner_px,
+        } => Err(Failure::Run(format!(
             "simulate-noise: a marker at {} m has a corner outside the {} x {} image (pixel ({:.1}, {:.1}))",
             fmt(position),
             sim.camera().width,
@@ -112,7 +128,10 @@ pub(crate) fn run_simulate(a: &SimulateArgs) -> Result<Value, Failure> {
             "simulate-noise: a marker at {} m has a corner past the angle OpenCV's fisheye undistortion handles (θd >= 90°)",
             fmt(position)
         ))),
-        Outcome::PnpFailed { position, failed_samples } => Err(Failure::Run(format!(
+        Outcome::PnpFailed {
+            position,
+            failed_samples,
+        } => Err(Failure::Run(format!(
             "simulate-noise: PnP found no pose for {failed_samples} of {} samples at {} m",
             a.samples,
             fmt(position)
@@ -159,8 +178,14 @@ pub(crate) fn summary(v: &Validation) -> Value {
 /// Writes `text` to `path` atomically: a temporary file beside it, synced, then renamed.
 fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     use std::io::Write;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map_or_else(|| "calibration".into(), |n| n.to_string_lossy().into_owned());
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path.file_name().map_or_else(
+        || "calibration".into(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let mut f = std::fs::File::create(&tmp)?;
     f.write_all(text.as_bytes())?;
@@ -178,7 +203,10 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
     if let Some(dir) = a.out.parent().filter(|p| !p.as_os_str().is_empty())
         && !dir.is_dir()
     {
-        return Err(Failure::bad("--out", format!("{}: no such directory", dir.display())));
+        return Err(Failure::bad(
+            "--out",
+            format!("{}: no such directory", dir.display()),
+        ));
     }
     let mut settings = Settings::new(camera, &camera_name, a.sim.marker_size, a.sim.pixel_noise);
     settings.samples = a.samples as usize;
@@ -250,7 +278,10 @@ pub(crate) enum CalibrationCommand {
 }
 
 /// Loads `--calibration FILE` or the shipped calibration.
-pub(crate) fn load_calibration(path: Option<&Path>, arg: &str) -> Result<(Calibration, String), Failure> {
+pub(crate) fn load_calibration(
+    path: Option<&Path>,
+    arg: &str,
+) -> Result<(Calibration, String), Failure> {
     match path {
         Some(p) => Calibration::from_file(p)
             .map(|c| (c, p.display().to_string()))

@@ -405,7 +405,10 @@ mod tests {
                 );
             }
         }
-        assert!(cam.undistort([cam.cx + 800.0, cam.cy]).is_none(), "past 90°");
+        assert!(
+            cam.undistort([cam.cx + 800.0, cam.cy]).is_none(),
+            "past 90°"
+        );
         assert!(cam.unproject([f64::NAN, 1.0]).is_none());
     }
 

@@ -13,7 +13,7 @@
 //! Numerical failures are values ([`FusionError`]), never panics.
 
 use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_noise::{NoisePredictor, NoiseError, NoiseModel, certainty, lambda_max};
+use breadcrumb_noise::{NoiseError, NoiseModel, NoisePredictor, certainty, lambda_max};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// One position reading with its covariance, both in one frame.

@@ -69,7 +69,12 @@ pub struct Settings {
 impl Settings {
     /// The paper's grids and this crate's fitted defaults for a camera, marker side and σ.
     #[must_use]
-    pub fn new(camera: FisheyeCamera, camera_name: &str, marker_side_m: f64, pixel_noise_px: f64) -> Self {
+    pub fn new(
+        camera: FisheyeCamera,
+        camera_name: &str,
+        marker_side_m: f64,
+        pixel_noise_px: f64,
+    ) -> Self {
         Self {
             camera,
             camera_name: camera_name.to_owned(),
@@ -167,8 +172,13 @@ fn usable(outcomes: &[Outcome]) -> impl Iterator<Item = &NoiseStats> {
 
 fn template(domain: &Domain, segments: [usize; 3]) -> TensorSpline {
     // θ off axis reaches atan(|(x, y)|max / zmin) in the box; the spline's box covers it.
-    let lateral = domain.x_m[1].abs().max(domain.x_m[0].abs()).hypot(domain.y_m[1].abs().max(domain.y_m[0].abs()));
-    let theta_max = lateral.atan2(domain.depth_m[0]).min(core::f64::consts::FRAC_PI_2);
+    let lateral = domain.x_m[1]
+        .abs()
+        .max(domain.x_m[0].abs())
+        .hypot(domain.y_m[1].abs().max(domain.y_m[0].abs()));
+    let theta_max = lateral
+        .atan2(domain.depth_m[0])
+        .min(core::f64::consts::FRAC_PI_2);
     TensorSpline {
         lower: [-theta_max, -theta_max, domain.depth_m[0]],
         upper: [theta_max, theta_max, domain.depth_m[1]],
@@ -192,18 +202,23 @@ pub fn calibrate(
             settings.samples
         )));
     }
-    let sim = Simulator::new(settings.camera.clone(), settings.marker_side_m, settings.pixel_noise_px)?;
-    let run_grid = |stage: Stage, grid: &Grid, stream_base: u64| -> Result<Vec<Outcome>, SimError> {
-        let positions = grid.positions();
-        let total = positions.len();
-        let done = std::sync::atomic::AtomicUsize::new(0);
-        let tick = || {
-            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            progress(stage, d, total);
+    let sim = Simulator::new(
+        settings.camera.clone(),
+        settings.marker_side_m,
+        settings.pixel_noise_px,
+    )?;
+    let run_grid =
+        |stage: Stage, grid: &Grid, stream_base: u64| -> Result<Vec<Outcome>, SimError> {
+            let positions = grid.positions();
+            let total = positions.len();
+            let done = std::sync::atomic::AtomicUsize::new(0);
+            let tick = || {
+                let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress(stage, d, total);
+            };
+            let seed = settings.seed ^ stream_base;
+            sim.simulate_all(&positions, settings.samples, seed, &tick)
         };
-        let seed = settings.seed ^ stream_base;
-        sim.simulate_all(&positions, settings.samples, seed, &tick)
-    };
     let training = run_grid(Stage::Training, &settings.training, 0)?;
     let test = run_grid(Stage::Test, &settings.test, 0x7e57_0000_0000_0000)?;
     progress(Stage::Fitting, 0, 2);
@@ -343,12 +358,16 @@ pub fn compare(calibration: &Calibration, outcomes: &[Outcome]) -> Vec<TestCase>
 #[must_use]
 pub fn validate(cases: &[TestCase], alpha_m: f64, seconds: f64) -> Validation {
     let n = cases.len().max(1) as f64;
-    let conservative = cases.iter().filter(|c| c.predicted_cstar <= c.measured_cstar).count();
+    let conservative = cases
+        .iter()
+        .filter(|c| c.predicted_cstar <= c.measured_cstar)
+        .count();
     let lambda_conservative = cases
         .iter()
         .filter(|c| c.predicted_lambda_m2 >= c.measured_lambda_m2)
         .count();
-    let shortfall = |c: &TestCase| ((c.predicted_cstar - c.measured_cstar) / c.predicted_cstar).max(0.0);
+    let shortfall =
+        |c: &TestCase| ((c.predicted_cstar - c.measured_cstar) / c.predicted_cstar).max(0.0);
     let worst_shortfall = cases.iter().map(shortfall).fold(0.0, f64::max);
     let angles: Vec<f64> = cases.iter().map(|c| c.direction_error_deg).collect();
     let tightness: Vec<f64> = cases
@@ -363,7 +382,12 @@ pub fn validate(cases: &[TestCase], alpha_m: f64, seconds: f64) -> Validation {
     // measured; ties, as where both saturate at 1, broken by the measured / predicted λ ratio),
     // fused both ways.
     let mut worst: Vec<&TestCase> = cases.iter().collect();
-    let key = |c: &TestCase| (c.predicted_cstar - c.measured_cstar, c.measured_lambda_m2 / c.predicted_lambda_m2);
+    let key = |c: &TestCase| {
+        (
+            c.predicted_cstar - c.measured_cstar,
+            c.measured_lambda_m2 / c.predicted_lambda_m2,
+        )
+    };
     worst.sort_by(|a, b| {
         let (ka, kb) = (key(a), key(b));
         kb.0.total_cmp(&ka.0).then(kb.1.total_cmp(&ka.1))

@@ -12,7 +12,9 @@ use rand_chacha::ChaCha8Rng;
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
     /// Too few data points for the folds and the spline.
-    #[error("{points} usable positions are too few to fit {coefficients} coefficients with {folds}-fold validation")]
+    #[error(
+        "{points} usable positions are too few to fit {coefficients} coefficients with {folds}-fold validation"
+    )]
     TooFewPoints {
         /// Points given.
         points: usize,
@@ -120,7 +122,9 @@ fn solve(normal: &Normal, penalty: &Mat<f64>, smoothing: f64) -> Result<Vec<f64>
     let a = Mat::<f64>::from_fn(n, n, |i, j| {
         normal.gram[(i, j)] + smoothing * penalty[(i, j)] + if i == j { 1e-9 } else { 0.0 }
     });
-    let llt = a.llt(Side::Lower).map_err(|_| FitError::Singular { smoothing })?;
+    let llt = a
+        .llt(Side::Lower)
+        .map_err(|_| FitError::Singular { smoothing })?;
     let x = llt.solve(&normal.rhs);
     Ok((0..n).map(|i| x[(i, 0)]).collect())
 }
@@ -162,7 +166,10 @@ pub fn fit(settings: &FitSettings, points: &[Point]) -> Result<FittedEigenvalue,
             folds,
         });
     }
-    if let Some(index) = points.iter().position(|p| !p.y.is_finite() || p.q.iter().any(|v| !v.is_finite())) {
+    if let Some(index) = points
+        .iter()
+        .position(|p| !p.y.is_finite() || p.q.iter().any(|v| !v.is_finite()))
+    {
         return Err(FitError::NonFinite { index });
     }
     let mut order: Vec<usize> = (0..points.len()).collect();
@@ -208,7 +215,9 @@ pub fn fit(settings: &FitSettings, points: &[Point]) -> Result<FittedEigenvalue,
             best = Some((rms, smoothing, residuals));
         }
     }
-    let (rms, smoothing, residuals) = best.ok_or(FitError::Singular { smoothing: f64::NAN })?;
+    let (rms, smoothing, residuals) = best.ok_or(FitError::Singular {
+        smoothing: f64::NAN,
+    })?;
     let ratios: Vec<f64> = residuals.iter().map(|r| r.exp()).collect();
     let safety_factor = quantile(&ratios, settings.safety_quantile).max(1.0);
     let coefficients = solve(&full, &pen, smoothing)?;
@@ -241,8 +250,15 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let points: Vec<Point> = (0..2000)
             .map(|_| {
-                let q = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(0.0..1.0)];
-                Point { q, y: f(q) + 0.05 * (rng.random_range(0.0..1.0) - 0.5) }
+                let q = [
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(0.0..1.0),
+                ];
+                Point {
+                    q,
+                    y: f(q) + 0.05 * (rng.random_range(0.0..1.0) - 0.5),
+                }
             })
             .collect();
         let settings = FitSettings {
@@ -258,7 +274,11 @@ mod tests {
             assert!(e < 0.01, "{q:?}: error {e}");
         }
         // Uniform noise of half-width 0.025: the 99 % ratio is about exp(0.025).
-        assert!((fitted.safety_factor - 0.025_f64.exp()).abs() < 0.01, "{}", fitted.safety_factor);
+        assert!(
+            (fitted.safety_factor - 0.025_f64.exp()).abs() < 0.01,
+            "{}",
+            fitted.safety_factor
+        );
         assert!(fitted.holdout_rms_log < 0.02);
     }
 
@@ -277,10 +297,28 @@ mod tests {
             safety_quantile: 0.99,
             seed: 1,
         };
-        let few = vec![Point { q: [0.5; 3], y: 0.0 }; 3];
-        assert!(matches!(fit(&settings, &few), Err(FitError::TooFewPoints { .. })));
-        let mut nan = vec![Point { q: [0.5; 3], y: 0.0 }; 40];
+        let few = vec![
+            Point {
+                q: [0.5; 3],
+                y: 0.0
+            };
+            3
+        ];
+        assert!(matches!(
+            fit(&settings, &few),
+            Err(FitError::TooFewPoints { .. })
+        ));
+        let mut nan = vec![
+            Point {
+                q: [0.5; 3],
+                y: 0.0
+            };
+            40
+        ];
         nan[7].y = f64::NAN;
-        assert!(matches!(fit(&settings, &nan), Err(FitError::NonFinite { index: 7 })));
+        assert!(matches!(
+            fit(&settings, &nan),
+            Err(FitError::NonFinite { index: 7 })
+        ));
     }
 }

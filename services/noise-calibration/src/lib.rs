@@ -1,8 +1,8 @@
 //! Noise characterization of a fiducial marker seen through the vehicle's fisheye: the
 //! simulator (OpenCV), the fit of the calibrated noise model, and its validation.
 
-pub mod cv;
 pub mod calibrate;
+pub mod cv;
 pub mod fit;
 pub mod report;
 pub mod simulate;

@@ -80,12 +80,20 @@ fn sweep(
             s_m: *s,
             measured_m2: o.stats().map(NoiseStats::lambda_max_m2),
             predicted_m2: model.covariance(p).ok().map(|c| c.eigenvalues.large_m2),
-            fitted_m2: predictor.eigenvalues_m2(p).ok().map(|_| predictor.fitted_m2(p).large_m2),
+            fitted_m2: predictor
+                .eigenvalues_m2(p)
+                .ok()
+                .map(|_| predictor.fitted_m2(p).large_m2),
         })
         .collect())
 }
 
-fn plot_sweep(path: &Path, title: &str, x_label: &str, points: &[SweepPoint]) -> Result<(), ReportError> {
+fn plot_sweep(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    points: &[SweepPoint],
+) -> Result<(), ReportError> {
     let err = write_err(path);
     let values: Vec<f64> = points
         .iter()
@@ -95,8 +103,14 @@ fn plot_sweep(path: &Path, title: &str, x_label: &str, points: &[SweepPoint]) ->
         .collect();
     let (lo, hi) = values
         .iter()
-        .fold((f64::INFINITY, 0.0_f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-    let (lo, hi) = if lo.is_finite() { (lo / 1.5, hi * 1.5) } else { (1e-8, 1e-3) };
+        .fold((f64::INFINITY, 0.0_f64), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    let (lo, hi) = if lo.is_finite() {
+        (lo / 1.5, hi * 1.5)
+    } else {
+        (1e-8, 1e-3)
+    };
     let x0 = points.first().map_or(0.0, |p| p.s_m);
     let x1 = points.last().map_or(1.0, |p| p.s_m);
     let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
@@ -116,10 +130,16 @@ fn plot_sweep(path: &Path, title: &str, x_label: &str, points: &[SweepPoint]) ->
         .draw()
         .map_err(|e| err(e.to_string()))?;
     let line = |f: fn(&SweepPoint) -> Option<f64>| -> Vec<(f64, f64)> {
-        points.iter().filter_map(|p| f(p).map(|v| (p.s_m, v))).collect()
+        points
+            .iter()
+            .filter_map(|p| f(p).map(|v| (p.s_m, v)))
+            .collect()
     };
     chart
-        .draw_series(LineSeries::new(line(|p| p.predicted_m2), RED.stroke_width(2)))
+        .draw_series(LineSeries::new(
+            line(|p| p.predicted_m2),
+            RED.stroke_width(2),
+        ))
         .map_err(|e| err(e.to_string()))?
         .label("predicted (with safety factor)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
@@ -129,7 +149,11 @@ fn plot_sweep(path: &Path, title: &str, x_label: &str, points: &[SweepPoint]) ->
         .label("fitted spline")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
     chart
-        .draw_series(line(|p| p.measured_m2).into_iter().map(|(x, y)| Circle::new((x, y), 3, BLACK.filled())))
+        .draw_series(
+            line(|p| p.measured_m2)
+                .into_iter()
+                .map(|(x, y)| Circle::new((x, y), 3, BLACK.filled())),
+        )
         .map_err(|e| err(e.to_string()))?
         .label("measured (simulator)")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
@@ -175,11 +199,27 @@ fn plot_directions(path: &Path, run: &Run, p95_deg: f64) -> Result<(), ReportErr
         }
         let p = Vector3::from(s.position).normalize();
         let v = Vector3::from(s.largest_eigenvector);
-        segments.push(([(x - half * p.x, z - half * p.z), (x + half * p.x, z + half * p.z)], RED.stroke_width(3)));
-        segments.push(([(x - half * v.x, z - half * v.z), (x + half * v.x, z + half * v.z)], BLACK.stroke_width(1)));
+        segments.push((
+            [
+                (x - half * p.x, z - half * p.z),
+                (x + half * p.x, z + half * p.z),
+            ],
+            RED.stroke_width(3),
+        ));
+        segments.push((
+            [
+                (x - half * v.x, z - half * v.z),
+                (x + half * v.x, z + half * v.z),
+            ],
+            BLACK.stroke_width(1),
+        ));
     }
     chart
-        .draw_series(segments.into_iter().map(|(pts, style)| PathElement::new(pts.to_vec(), style)))
+        .draw_series(
+            segments
+                .into_iter()
+                .map(|(pts, style)| PathElement::new(pts.to_vec(), style)),
+        )
         .map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))
 }
@@ -218,9 +258,19 @@ pub fn write(run: &Run, dir: &Path) -> Result<Written, ReportError> {
     .map_err(|e| write_err(&json_path)(e.to_string()))?;
     std::fs::write(&json_path, json).map_err(|e| write_err(&json_path)(e.to_string()))?;
     let depth_svg = dir.join("lambda_depth.svg");
-    plot_sweep(&depth_svg, "λ* straight below the camera (x = y = 0)", "depth z (m)", &depth)?;
+    plot_sweep(
+        &depth_svg,
+        "λ* straight below the camera (x = y = 0)",
+        "depth z (m)",
+        &depth,
+    )?;
     let lateral_svg = dir.join("lambda_lateral.svg");
-    plot_sweep(&lateral_svg, "λ* along x at depth 1 m (y = 0)", "x (m)", &lateral)?;
+    plot_sweep(
+        &lateral_svg,
+        "λ* along x at depth 1 m (y = 0)",
+        "x (m)",
+        &lateral,
+    )?;
     let directions_svg = dir.join("directions.svg");
     plot_directions(&directions_svg, run, c.validation.direction_error_deg.p95)?;
     Ok(Written {

@@ -29,7 +29,7 @@ pub enum SimError {
         value: f64,
     },
     /// The marker's position is not in front of the camera.
-    #[error("position ({:.4}, {:.4}, {:.4}) m is not in front of the camera (depth must be > 0)", .0[0], .0[1], .0[2])]
+    #[error("position ({:.4}, {:.4}, {:.4}) m is behind the camera (depth must be > 0)", .0[0], .0[1], .0[2])]
     BehindCamera([f64; 3]),
     /// OpenCV raised an exception.
     #[error(transparent)]
@@ -114,6 +114,12 @@ impl Outcome {
     }
 }
 
+/// Why a position cannot be simulated, with the offending corner's pixel.
+enum Rejected {
+    OutsideImage([f64; 2]),
+    BeyondUndistortion([f64; 2]),
+}
+
 /// Running sums of deviations from the true position (small numbers: no cancellation).
 #[derive(Default, Clone, Copy)]
 struct Sums {
@@ -194,22 +200,21 @@ impl Simulator {
     }
 
     /// The noise-free corner pixels, or why the marker cannot be simulated there.
-    fn clean_corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> Result<[[f64; 2]; 4], Outcome> {
-        let position = [p.x, p.y, p.z];
+    fn clean_corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> Result<[[f64; 2]; 4], Rejected> {
         let mut out = [[0.0; 2]; 4];
         for (slot, c) in out.iter_mut().zip(self.corners(p, yaw_rad)) {
-            let Some(px) = self.camera.project(&c).filter(|px| self.camera.contains(*px)) else {
-                return Err(Outcome::OutsideImage {
-                    position,
-                    corner_px: self.camera.project(&c).unwrap_or([f64::NAN; 2]),
-                });
+            let Some(px) = self
+                .camera
+                .project(&c)
+                .filter(|px| self.camera.contains(*px))
+            else {
+                return Err(Rejected::OutsideImage(
+                    self.camera.project(&c).unwrap_or([f64::NAN; 2]),
+                ));
             };
             let theta = c.xy().norm().atan2(c.z);
             if self.camera.theta_d(theta) >= core::f64::consts::FRAC_PI_2 {
-                return Err(Outcome::BeyondUndistortion {
-                    position,
-                    corner_px: px,
-                });
+                return Err(Rejected::BeyondUndistortion(px));
             }
             *slot = px;
         }
@@ -236,7 +241,12 @@ impl Simulator {
             return Err(SimError::InvalidParameter {
                 name: "position",
                 expected: "finite",
-                value: p.iter().chain([yaw_rad].iter()).copied().find(|v| !v.is_finite()).unwrap_or(f64::NAN),
+                value: p
+                    .iter()
+                    .chain([yaw_rad].iter())
+                    .copied()
+                    .find(|v| !v.is_finite())
+                    .unwrap_or(f64::NAN),
             });
         }
         if p.z <= 0.0 {
@@ -251,7 +261,18 @@ impl Simulator {
         }
         let clean = match self.clean_corners(p, yaw_rad) {
             Ok(c) => c,
-            Err(outcome) => return Ok(outcome),
+            Err(Rejected::OutsideImage(corner_px)) => {
+                return Ok(Outcome::OutsideImage {
+                    position,
+                    corner_px,
+                });
+            }
+            Err(Rejected::BeyondUndistortion(corner_px)) => {
+                return Ok(Outcome::BeyondUndistortion {
+                    position,
+                    corner_px,
+                });
+            }
         };
         let chunks = samples.div_ceil(CHUNK);
         let sums = (0..chunks)

@@ -17,9 +17,19 @@ fn cameras() -> Vec<FisheyeCamera> {
 
 /// Every 8th pixel of the image, both ways, plus the last row and column.
 fn pixel_grid(cam: &FisheyeCamera) -> Vec<[f64; 2]> {
-    let xs: Vec<f64> = (0..cam.width).step_by(8).chain([cam.width - 1]).map(f64::from).collect();
-    let ys: Vec<f64> = (0..cam.height).step_by(8).chain([cam.height - 1]).map(f64::from).collect();
-    ys.iter().flat_map(|&v| xs.iter().map(move |&u| [u, v])).collect()
+    let xs: Vec<f64> = (0..cam.width)
+        .step_by(8)
+        .chain([cam.width - 1])
+        .map(f64::from)
+        .collect();
+    let ys: Vec<f64> = (0..cam.height)
+        .step_by(8)
+        .chain([cam.height - 1])
+        .map(f64::from)
+        .collect();
+    ys.iter()
+        .flat_map(|&v| xs.iter().map(move |&u| [u, v]))
+        .collect()
 }
 
 #[test]
@@ -76,9 +86,14 @@ fn undistortion_agrees_with_opencv_over_the_whole_image() {
                 None => beyond += 1,
             }
         }
-        assert!(worst < 1e-6, "undistortion differs from OpenCV by {worst} px");
+        assert!(
+            worst < 1e-6,
+            "undistortion differs from OpenCV by {worst} px"
+        );
         // Only the image corners are past OpenCV's limit.
-        assert!(compared > 15_000 && beyond * 2 < compared, "{compared} / {beyond}");
+        assert!(
+            compared > 15_000 && beyond * 2 < compared,
+            "{compared} / {beyond}"
+        );
     }
 }
-

@@ -53,7 +53,9 @@ pub enum CalibrationError {
         detail: String,
     },
     /// A calibration of another schema version.
-    #[error("{origin}: schema `{found}` is not `{SCHEMA}`; regenerate it with `breadcrumb calibrate`")]
+    #[error(
+        "{origin}: schema `{found}` is not `{SCHEMA}`; regenerate it with `breadcrumb calibrate`"
+    )]
     Schema {
         /// The file.
         origin: String,
@@ -202,7 +204,8 @@ impl TensorSpline {
     pub fn basis(&self, q: [f64; 3]) -> [(usize, f64); 64] {
         let [n0, n1, n2] = self.basis_counts();
         let _ = n0;
-        let a = [0, 1, 2].map(|k| axis_weights(q[k], self.lower[k], self.upper[k], self.segments[k]));
+        let a =
+            [0, 1, 2].map(|k| axis_weights(q[k], self.lower[k], self.upper[k], self.segments[k]));
         let mut out = [(0, 0.0); 64];
         let mut m = 0;
         for (d0, w0) in a[0].1.iter().enumerate() {
@@ -436,10 +439,20 @@ impl Calibration {
             }
         }
         let d = &self.domain;
-        if !(d.depth_m[0] > 0.0 && d.depth_m[0] < d.depth_m[1] && d.x_m[0] < d.x_m[1] && d.y_m[0] < d.y_m[1]) {
-            return Err(field("domain", format!("is not a box in front of the camera: {d}")));
+        if !(d.depth_m[0] > 0.0
+            && d.depth_m[0] < d.depth_m[1]
+            && d.x_m[0] < d.x_m[1]
+            && d.y_m[0] < d.y_m[1])
+        {
+            return Err(field(
+                "domain",
+                format!("is not a box in front of the camera: {d}"),
+            ));
         }
-        for (name, fit) in [("lambda_max", &self.lambda_max), ("lambda_small", &self.lambda_small)] {
+        for (name, fit) in [
+            ("lambda_max", &self.lambda_max),
+            ("lambda_small", &self.lambda_small),
+        ] {
             let s = &fit.spline;
             if s.segments.contains(&0) {
                 return Err(field(name, "has a spline axis without segments".to_owned()));
@@ -455,7 +468,9 @@ impl Calibration {
                     ),
                 ));
             }
-            if (0..3).any(|k| !(s.lower[k] < s.upper[k])) {
+            if (0..3)
+                .any(|k| s.lower[k].partial_cmp(&s.upper[k]) != Some(core::cmp::Ordering::Less))
+            {
                 return Err(field(name, "has an empty spline box".to_owned()));
             }
             if let Some(bad) = s.coefficients.iter().find(|c| !c.is_finite()) {
@@ -614,14 +629,24 @@ mod tests {
 
     #[test]
     fn bad_files_get_one_line_naming_the_file() {
-        let e = Calibration::from_json_str("{\"schema\": \"breadcrumb.noise-calibration.v0\"}", "c.json")
+        let e = Calibration::from_json_str(
+            "{\"schema\": \"breadcrumb.noise-calibration.v0\"}",
+            "c.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("c.json: schema `breadcrumb.noise-calibration.v0`"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'));
+        let e = Calibration::from_json_str("[1, 2", "c.json")
             .unwrap_err()
             .to_string();
-        assert!(e.starts_with("c.json: schema `breadcrumb.noise-calibration.v0`"), "{e}");
-        assert!(!e.contains('\n'));
-        let e = Calibration::from_json_str("[1, 2", "c.json").unwrap_err().to_string();
         assert!(e.starts_with("c.json: not a noise calibration"), "{e}");
-        let e = Calibration::from_json_str("{}", "c.json").unwrap_err().to_string();
+        let e = Calibration::from_json_str("{}", "c.json")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("schema `(none)`"), "{e}");
 
         let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
@@ -632,7 +657,10 @@ mod tests {
         let e = Calibration::from_json_str(&v.to_string(), "c.json")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("`lambda_max`") && e.contains("coefficients"), "{e}");
+        assert!(
+            e.contains("`lambda_max`") && e.contains("coefficients"),
+            "{e}"
+        );
 
         let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
         v["pixel_noise_px"] = serde_json::json!(-0.15);
@@ -658,7 +686,10 @@ mod tests {
         for p in test.positions() {
             // Off the grid along every axis, so off it altogether.
             for (k, values) in axes.iter().enumerate() {
-                assert!(values.iter().all(|t| (t - p[k]).abs() > 1e-6), "{p:?} axis {k}");
+                assert!(
+                    values.iter().all(|t| (t - p[k]).abs() > 1e-6),
+                    "{p:?} axis {k}"
+                );
             }
             assert!(p.z > 0.25 && p.z < 2.0 && p.x.abs() < 1.5);
         }
@@ -672,7 +703,12 @@ mod tests {
             segments: [3, 4, 2],
             coefficients: vec![1.0; 6 * 7 * 5],
         };
-        for q in [[-1.0, -1.0, 0.0], [0.3, -0.7, 1.9], [1.0, 1.0, 2.0], [0.0, 0.0, 1.0]] {
+        for q in [
+            [-1.0, -1.0, 0.0],
+            [0.3, -0.7, 1.9],
+            [1.0, 1.0, 2.0],
+            [0.0, 0.0, 1.0],
+        ] {
             let total: f64 = s.basis(q).iter().map(|(_, w)| w).sum();
             assert!((total - 1.0).abs() < 1e-12);
             assert!((s.eval(q) - 1.0).abs() < 1e-12);
