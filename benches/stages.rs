@@ -1,27 +1,61 @@
-//! Stages of the localization loop that exist so far: the covariance prediction of one
-//! observation (Algorithm 3 + Eq. 1) and the fusion of N readings (information form).
+//! Stages of the localization loop that exist so far: undistortion + PnP of one marker's
+//! corners, the covariance prediction of one observation (Algorithm 3 + Eq. 1; the shipped
+//! calibration and the first-principles model) and the fusion of N readings (information form).
 //!
 //! `cargo bench -p breadcrumb-benches --bench stages`
 
 use std::hint::black_box;
 
+use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_fusion::{Reading, fuse};
 use breadcrumb_noise::{
-    DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, NoiseModel, certainty,
+    Calibration, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, NoiseModel,
+    certainty,
 };
+use breadcrumb_noise_calibration::Simulator;
+use breadcrumb_noise_calibration::cv::{CvCamera, SquareSolver};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use nalgebra::{Matrix3, Vector3};
 
-fn covariance_prediction(c: &mut Criterion) {
-    let model = NoiseModel::first_principles(443.19, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX)
-        .expect("valid parameters");
+fn undistort_pnp(c: &mut Criterion) {
+    let camera = FisheyeCamera::default_camera();
+    let sim = Simulator::new(
+        camera.clone(),
+        DEFAULT_MARKER_SIDE_M,
+        DEFAULT_PIXEL_NOISE_PX,
+    )
+    .expect("valid parameters");
     let p = Vector3::new(0.4, -0.3, 1.0);
-    c.bench_function("covariance_prediction", |b| {
+    let corners = sim
+        .corners(&p, 0.3)
+        .map(|x| camera.project(&x).expect("in front"));
+    let cv = CvCamera::new(&camera).expect("OpenCV matrices");
+    let mut solver = SquareSolver::new(DEFAULT_MARKER_SIDE_M).expect("OpenCV matrices");
+    c.bench_function("undistort_pnp", |b| {
+        b.iter(|| black_box(solver.solve(&cv, black_box(&corners)).expect("OpenCV runs")));
+    });
+}
+
+fn covariance_prediction(c: &mut Criterion) {
+    let mut group = c.benchmark_group("covariance_prediction");
+    let p = Vector3::new(0.4, -0.3, 1.0);
+    let calibrated = NoiseModel::new(Calibration::shipped().predictor());
+    group.bench_function("calibrated", |b| {
         b.iter(|| {
-            let pred = model.covariance(black_box(&p)).expect("in domain");
+            let pred = calibrated.covariance(black_box(&p)).expect("in domain");
             black_box(certainty(pred.lambda_max_m2, DEFAULT_ALPHA_M))
         });
     });
+    let analytic =
+        NoiseModel::first_principles(443.19, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX)
+            .expect("valid parameters");
+    group.bench_function("first_principles", |b| {
+        b.iter(|| {
+            let pred = analytic.covariance(black_box(&p)).expect("in domain");
+            black_box(certainty(pred.lambda_max_m2, DEFAULT_ALPHA_M))
+        });
+    });
+    group.finish();
 }
 
 fn fusion(c: &mut Criterion) {
@@ -44,5 +78,5 @@ fn fusion(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, covariance_prediction, fusion);
+criterion_group!(benches, undistort_pnp, covariance_prediction, fusion);
 criterion_main!(benches);

@@ -456,9 +456,19 @@ fn bad_simulate_noise_input_names_the_problem() {
 
 #[test]
 fn coverage_radius_reports_the_radius() {
+    // With the shipped calibration one marker still gives 0.92 at the edge of the calibrated
+    // domain (1.5 m sideways), so the domain is what limits the radius.
     let (json, _) = ok_json(&["coverage-radius", "--standoff", "1", "--certainty", "0.92"]);
     let r = f(&json["radius"]);
-    assert!(r > 1.0 && r < 1.5, "{r}");
+    assert!((r - 1.5).abs() < 1e-6, "{r}");
+    assert_eq!(json["limited_by"], "domain");
+    let (json, _) = ok_json(&["coverage-radius", "--standoff", "1.5"]);
+    assert!(f(&json["radius"]) < 1.2);
+    assert_eq!(json["limited_by"], "certainty");
+    let (json, _) = ok_json(&["coverage-radius", "--standoff", "0.3"]);
+    assert_eq!(json["limited_by"], "view");
+    let (json, _) = ok_json(&["coverage-radius", "--first-principles"]);
+    assert!((f(&json["radius"]) - 1.43607).abs() < 1e-4);
     fails(
         &["coverage-radius", "--standoff", "2"],
         1,

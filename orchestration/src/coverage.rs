@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_fusion::{PlacedMarker, downward_camera, flat_marker_in_image, predict_view};
 use breadcrumb_noise::{
-    DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, DEFAULT_REQUIRED_CERTAINTY,
-    DEFAULT_STANDOFF_M, FirstPrinciples, NoiseError, NoiseModel, NoisePredictor, coverage_radius,
+    CoverageLimit, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX,
+    DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, FirstPrinciples, NoiseError, NoiseModel,
+    NoisePredictor, coverage_limit, coverage_radius,
 };
 use clap::Args;
 use nalgebra::{Matrix3, Vector3};
@@ -266,6 +267,7 @@ struct RadiusOut {
     certainty: f64,
     alpha: f64,
     radius: f64,
+    limited_by: CoverageLimit,
 }
 
 /// Runs `breadcrumb coverage-radius`.
@@ -278,11 +280,20 @@ pub(crate) fn run_radius(a: &RadiusArgs) -> Result<Value, Failure> {
     let in_view = |p: &Vector3<f64>| flat_marker_in_image(&camera, p, marker_side_m);
     let radius = coverage_radius(&model, a.standoff, a.certainty, a.model.alpha, in_view)
         .map_err(|e| Failure::Run(format!("coverage-radius: {e}")))?;
+    let limited_by = coverage_limit(
+        &model,
+        a.standoff,
+        a.certainty,
+        a.model.alpha,
+        in_view,
+        radius,
+    );
     Ok(serde_json::to_value(RadiusOut {
         standoff: a.standoff,
         certainty: a.certainty,
         alpha: a.model.alpha,
         radius,
+        limited_by,
     })
     .expect("plain numbers serialize"))
 }

@@ -391,3 +391,129 @@ pub fn ascending_eigen(m: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
     let v = eig.eigenvectors.column(order[2]).normalize();
     (values, v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cv::CvCamera;
+
+    fn sim() -> Simulator {
+        Simulator::new(FisheyeCamera::default_camera(), 0.1143, 0.15).unwrap()
+    }
+
+    #[test]
+    fn same_seed_same_numbers_whatever_the_thread_count() {
+        let s = sim();
+        let p = Vector3::new(0.3, -0.2, 1.0);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| s.simulate(&p, 0.0, 700, 9, 3).unwrap())
+        };
+        let (a, b) = (run(1), run(3));
+        let (a, b) = (a.stats().unwrap(), b.stats().unwrap());
+        assert_eq!(a.covariance, b.covariance);
+        assert_eq!(a.samples, 700);
+        let other = s.simulate(&p, 0.0, 700, 9, 4).unwrap();
+        assert_ne!(
+            other.stats().unwrap().covariance,
+            a.covariance,
+            "streams differ"
+        );
+    }
+
+    /// The sampled covariance against first-order propagation of the pixel noise through the
+    /// same OpenCV pipeline, `Σ ≈ σ² J Jᵀ` with `J` the Jacobian of the recovered position with
+    /// respect to the eight corner coordinates (central differences): an independent check of
+    /// the sampling, the noise model and the statistics.
+    #[test]
+    fn sampled_covariance_matches_linear_propagation() {
+        let s = sim();
+        let p = Vector3::new(0.3, -0.2, 1.0);
+        let clean = match s.clean_corners(&p, 0.0) {
+            Ok(c) => c,
+            Err(_) => panic!("in view"),
+        };
+        let cv = CvCamera::new(s.camera()).unwrap();
+        let mut solver = SquareSolver::new(s.marker_side_m()).unwrap();
+        let h = 1e-3;
+        let mut j = nalgebra::SMatrix::<f64, 3, 8>::zeros();
+        for k in 0..8 {
+            let mut plus = clean;
+            let mut minus = clean;
+            plus[k / 2][k % 2] += h;
+            minus[k / 2][k % 2] -= h;
+            let a = solver.solve(&cv, &plus).unwrap().unwrap();
+            let b = solver.solve(&cv, &minus).unwrap().unwrap();
+            j.set_column(k, &((a - b) / (2.0 * h)));
+        }
+        let linear = j * j.transpose() * (0.15 * 0.15);
+        let (lin_eig, lin_v) = ascending_eigen(&linear);
+        let sampled = s.simulate(&p, 0.0, 6000, 2, 0).unwrap();
+        let st = sampled.stats().unwrap();
+        let ratio = st.eigenvalues[2] / lin_eig[2];
+        // Sampling error of λ* at 6000 samples is about 2 %.
+        assert!((ratio - 1.0).abs() < 0.08, "sampled / linear λ* = {ratio}");
+        let v = Vector3::from(st.largest_eigenvector);
+        assert!(v.dot(&lin_v).abs() > 0.999, "same direction");
+        // And the recovered positions are centred on the truth to well within one σ.
+        let bias = (Vector3::from(st.mean) - p).norm();
+        assert!(bias < 0.5 * st.eigenvalues[2].sqrt(), "bias {bias}");
+    }
+
+    #[test]
+    fn unusable_positions_are_reported_not_dropped() {
+        let s = sim();
+        let out = s
+            .simulate(&Vector3::new(0.0, 1.5, 0.25), 0.0, 100, 1, 0)
+            .unwrap();
+        assert!(matches!(out, Outcome::OutsideImage { .. }), "{out:?}");
+        assert!(matches!(
+            s.simulate(&Vector3::new(0.0, 0.0, -1.0), 0.0, 100, 1, 0),
+            Err(SimError::BehindCamera(_))
+        ));
+        assert!(
+            s.simulate(&Vector3::new(f64::NAN, 0.0, 1.0), 0.0, 100, 1, 0)
+                .is_err()
+        );
+        assert!(
+            s.simulate(&Vector3::new(0.0, 0.0, 1.0), 0.0, 1, 1, 0)
+                .is_err()
+        );
+        assert!(Simulator::new(FisheyeCamera::default_camera(), 0.1143, 0.0).is_err());
+        assert!(Simulator::new(FisheyeCamera::default_camera(), f64::NAN, 0.1).is_err());
+        // A corner past OpenCV's θd = π/2 limit: a camera whose image reaches that far.
+        let mut wide = FisheyeCamera::default_camera();
+        wide.fx = 300.0;
+        wide.fy = 300.0;
+        let s = Simulator::new(wide, 0.1143, 0.15).unwrap();
+        let out = s
+            .simulate(&Vector3::new(1.4, 0.0, 0.05), 0.0, 100, 1, 0)
+            .unwrap();
+        assert!(matches!(out, Outcome::BeyondUndistortion { .. }), "{out:?}");
+    }
+
+    #[test]
+    fn yaw_turns_the_corners_about_the_optical_axis() {
+        let s = sim();
+        let p = Vector3::new(0.2, 0.1, 1.0);
+        let c0 = s.corners(&p, 0.0);
+        let c90 = s.corners(&p, core::f64::consts::FRAC_PI_2);
+        for (a, b) in c0.iter().zip(&c90) {
+            let (da, db) = (a - p, b - p);
+            assert!(
+                (da.z).abs() < 1e-15 && (db.z).abs() < 1e-15,
+                "parallel to the image"
+            );
+            assert!((da.dot(&db)).abs() < 1e-12, "turned 90°");
+            assert!((da.norm() - 0.1143 / 2.0_f64.sqrt()).abs() < 1e-12);
+        }
+        // Yaw changes the noise only slightly (the square's orientation in the image).
+        let a = s.simulate(&p, 0.0, 3000, 1, 0).unwrap();
+        let b = s.simulate(&p, 0.7, 3000, 1, 0).unwrap();
+        let r = a.stats().unwrap().eigenvalues[2] / b.stats().unwrap().eigenvalues[2];
+        assert!((r - 1.0).abs() < 0.2, "{r}");
+    }
+}

@@ -489,6 +489,52 @@ pub fn coverage_radius<P: NoisePredictor>(
     Ok(radius)
 }
 
+/// What bounds a coverage radius: the first reason found just beyond it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CoverageLimit {
+    /// The certainty falls below the requirement.
+    Certainty,
+    /// The noise model's domain ends (a calibration is not extrapolated).
+    Domain,
+    /// The marker leaves the camera's usable image.
+    View,
+}
+
+/// Why coverage stops just beyond `radius_m` (as found by [`coverage_radius`] with the same
+/// arguments): probes 32 azimuths 0.1 mm further out and names the first failure's cause.
+pub fn coverage_limit<P: NoisePredictor>(
+    model: &NoiseModel<P>,
+    standoff_m: f64,
+    required_certainty: f64,
+    alpha_m: f64,
+    visible: impl Fn(&Vector3<f64>) -> bool,
+    radius_m: f64,
+) -> CoverageLimit {
+    let r = radius_m + 1e-4;
+    let mut saw_domain = false;
+    for a in 0..32 {
+        let azimuth = f64::from(a) * core::f64::consts::TAU / 32.0;
+        let p = Vector3::new(r * azimuth.cos(), r * azimuth.sin(), standoff_m);
+        if !visible(&p) {
+            return CoverageLimit::View;
+        }
+        match model.covariance(&p) {
+            Ok(pred) if certainty(pred.lambda_max_m2, alpha_m) < required_certainty => {
+                return CoverageLimit::Certainty;
+            }
+            Ok(_) => {}
+            Err(NoiseError::OutOfView(_)) => return CoverageLimit::View,
+            Err(_) => saw_domain = true,
+        }
+    }
+    if saw_domain {
+        CoverageLimit::Domain
+    } else {
+        CoverageLimit::Certainty
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -639,6 +685,10 @@ mod tests {
         let m = model();
         let fp = *m.predictor();
         let r = coverage_radius(&m, 1.0, 0.92, 0.02, |_| true).unwrap();
+        assert_eq!(
+            coverage_limit(&m, 1.0, 0.92, 0.02, |_| true, r),
+            CoverageLimit::Certainty
+        );
         // λ*(d) = κ (d² σ / (√2 f s))² = λ_req  =>  d⁴ = λ_req / (κ (σ / (√2 f s))²).
         let lambda_req = lambda_for_certainty(0.92, 0.02).unwrap();
         let k = fp.pixel_noise_px / (core::f64::consts::SQRT_2 * fp.focal_px * fp.marker_side_m);
