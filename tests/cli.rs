@@ -243,8 +243,10 @@ fn coverage_uses_the_shipped_calibration_by_default() {
         "/../services/noise/calibrations/flir_senko_tank.json"
     );
     assert_eq!(calibrated, lambda(&["--calibration", shipped]));
-    // The simulator measures 6.1e-6 m² 1 m below; the first-principles model says 8.8e-6.
-    assert!(calibrated > 6.1e-6 && calibrated < 9e-6, "{calibrated}");
+    // 1 m below, the simulated readings scatter by 6.1e-6 m² and are biased 2.5 mm short: their
+    // second moment about the truth, which the calibration bounds, is 1.26e-5 m². The
+    // first-principles model says 8.8e-6.
+    assert!(calibrated > 1.26e-5 && calibrated < 2.5e-5, "{calibrated}");
     let analytic = lambda(&["--first-principles"]);
     assert!((analytic - 8.8e-6).abs() < 0.1e-6, "{analytic}");
 }
@@ -283,6 +285,46 @@ fn bad_calibration_files_are_refused_in_one_line() {
         "/nonexistent/c.json",
     );
     fails(&["calibration", "show", &old], 2, "schema");
+    // A calibration whose domain reaches past its training grid would extrapolate: refused.
+    let mut wide: Value =
+        serde_json::from_str(breadcrumb_noise::calibration::SHIPPED_JSON).unwrap();
+    wide["domain"]["depth_m"] = serde_json::json!([0.25, 50.0]);
+    let wide = write("wide.json", &wide.to_string());
+    fails(&[&base[..], &[wide.as_str()]].concat(), 2, "extrapolated");
+    // calibrate refuses unwritable destinations before it starts.
+    let file = write("file.txt", "x");
+    let dir_s = dir.to_str().unwrap();
+    fails(
+        &["calibrate", "--pixel-noise", "0.15", "--out", dir_s],
+        2,
+        "is a directory",
+    );
+    fails(
+        &[
+            "calibrate",
+            "--pixel-noise",
+            "0.15",
+            "--out",
+            "/nonexistent/c.json",
+        ],
+        2,
+        "--out",
+    );
+    let out = dir.join("never.json");
+    fails(
+        &[
+            "calibrate",
+            "--pixel-noise",
+            "0.15",
+            "--out",
+            out.to_str().unwrap(),
+            "--report-dir",
+            &file,
+        ],
+        2,
+        "--report-dir",
+    );
+    assert!(!out.exists());
     fails(
         &[
             "coverage-radius",
@@ -742,7 +784,11 @@ fn calibrate_regenerates_the_shipped_calibration() {
     let mut large = Vec::new();
     let mut small_ev = Vec::new();
     for p in shipped.test_grid.positions() {
-        if !shipped.marker_in_view(&p) {
+        if shipped
+            .marker_view()
+            .flat_marker_px(&p, shipped.marker_side_m, 0.0)
+            .is_err()
+        {
             continue;
         }
         let (x, y) = (a.fitted_m2(&p), b.fitted_m2(&p));
@@ -765,6 +811,15 @@ fn calibrate_regenerates_the_shipped_calibration() {
     );
     let below = Vector3::new(0.0, 0.0, 1.0);
     assert!(a.fitted_m2(&below).large_m2 > 0.0);
+    // The safety factors agree within the small run's noise (its held-out ratios spread wider,
+    // so its factors are larger).
+    for (x, y) in [
+        (&small.lambda_max, &shipped.lambda_max),
+        (&small.lambda_small, &shipped.lambda_small),
+    ] {
+        assert!(y.safety_factor >= 1.05 && y.safety_factor <= x.safety_factor * 1.05);
+        assert_eq!(x.safety_bands.len(), y.safety_bands.len());
+    }
 
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("validation.json")).unwrap())
@@ -778,4 +833,80 @@ fn calibrate_regenerates_the_shipped_calibration() {
         );
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The shipped calibration's validation figures belong to the shipped predictor and to the
+/// simulator as it is: the report's test cases are the predictor's own predictions, a sample of
+/// them re-simulated with the recorded seed gives the recorded measurements, and the figures are
+/// what those cases give.
+#[test]
+fn shipped_validation_is_reproducible() {
+    use breadcrumb_noise::{Calibration, NoiseModel};
+    use breadcrumb_noise_calibration::Simulator;
+    use breadcrumb_noise_calibration::calibrate::TEST_STREAMS;
+    use nalgebra::Vector3;
+
+    let shipped = Calibration::shipped();
+    let report = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/calibration/validation.json"
+    );
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(report).unwrap()).unwrap();
+    let cases = report["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), shipped.validation.test_positions);
+    let model = NoiseModel::new(shipped.predictor());
+    let position = |c: &Value| {
+        Vector3::new(
+            f(&c["position"][0]),
+            f(&c["position"][1]),
+            f(&c["position"][2]),
+        )
+    };
+    let mut conservative = 0;
+    let mut tightness = Vec::new();
+    for c in cases {
+        let predicted = model.covariance(&position(c)).unwrap().lambda_max_m2;
+        let recorded = f(&c["predicted_lambda_m2"]);
+        assert!((predicted / recorded - 1.0).abs() < 1e-12, "{c}");
+        if f(&c["predicted_cstar"]) <= f(&c["measured_cstar"]) {
+            conservative += 1;
+        }
+        tightness.push(recorded / f(&c["measured_lambda_m2"]));
+    }
+    let v = &shipped.validation;
+    assert!((f64::from(conservative) / cases.len() as f64 - v.conservative_fraction).abs() < 1e-12);
+    tightness.sort_by(f64::total_cmp);
+    let mid = (tightness.len() - 1) as f64 / 2.0;
+    let median = 0.5 * (tightness[mid.floor() as usize] + tightness[mid.ceil() as usize]);
+    assert!(
+        (median - v.tightness_median).abs() < 1e-12,
+        "{median} vs {}",
+        v.tightness_median
+    );
+
+    let sim = Simulator::new(
+        shipped.camera.clone(),
+        shipped.marker_side_m,
+        shipped.pixel_noise_px,
+    )
+    .unwrap();
+    let grid = shipped.test_grid.positions();
+    for c in cases.iter().step_by(cases.len() / 8) {
+        let p = position(c);
+        let index = grid.iter().position(|g| (g - p).norm() < 1e-12).unwrap();
+        let again = sim
+            .simulate(
+                &grid[index],
+                0.0,
+                shipped.samples,
+                shipped.seed ^ TEST_STREAMS,
+                index as u64,
+            )
+            .unwrap();
+        let measured = again.stats().unwrap().eigenvalues[2];
+        assert!(
+            (measured / f(&c["measured_lambda_m2"]) - 1.0).abs() < 1e-12,
+            "{c}"
+        );
+    }
 }

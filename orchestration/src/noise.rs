@@ -124,9 +124,19 @@ pub(crate) fn run_simulate(a: &SimulateArgs) -> Result<Value, Failure> {
             corner_px[0],
             corner_px[1]
         ))),
-        Outcome::BeyondUndistortion { position, .. } => Err(Failure::Run(format!(
-            "simulate-noise: a marker at {} m has a corner past the angle OpenCV's fisheye undistortion handles (θd >= 90°)",
-            fmt(position)
+        Outcome::PastUsableAngle {
+            position,
+            corner_px,
+        } => Err(Failure::Run(format!(
+            "simulate-noise: a marker at {} m has a corner (pixel ({:.1}, {:.1})) past the lens model's usable angle (OpenCV's fisheye undistortion stops at θd = 90°, and the model must not fold)",
+            fmt(position),
+            corner_px[0],
+            corner_px[1]
+        ))),
+        Outcome::TooSmall { position, side_px } => Err(Failure::Run(format!(
+            "simulate-noise: a marker at {} m is only {side_px:.1} px across; it must be at least {:.1} px (10 px to be detected, 20 σ to be measured)",
+            fmt(position),
+            breadcrumb_noise::calibration::min_marker_side_px(a.sim.pixel_noise)
         ))),
         Outcome::PnpFailed {
             position,
@@ -175,6 +185,25 @@ pub(crate) fn summary(v: &Validation) -> Value {
     })
 }
 
+/// Whether a calibration can be written at `path`: not a directory, and its directory exists and
+/// takes a new file.
+fn check_writable(path: &Path) -> Result<(), String> {
+    if path.is_dir() {
+        return Err(format!("{} is a directory", path.display()));
+    }
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(format!("{}: no such directory", dir.display()));
+    }
+    let probe = dir.join(format!(".breadcrumb-write-probe-{}", std::process::id()));
+    std::fs::File::create(&probe)
+        .and_then(|_| std::fs::remove_file(&probe))
+        .map_err(|e| format!("cannot write in {}: {e}", dir.display()))
+}
+
 /// Writes `text` to `path` atomically: a temporary file beside it, synced, then renamed.
 fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     use std::io::Write;
@@ -199,14 +228,11 @@ fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
 /// Runs `breadcrumb calibrate`.
 pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
     let (camera, camera_name) = a.sim.camera()?;
-    // Refuse an unwritable destination before minutes of work.
-    if let Some(dir) = a.out.parent().filter(|p| !p.as_os_str().is_empty())
-        && !dir.is_dir()
-    {
-        return Err(Failure::bad(
-            "--out",
-            format!("{}: no such directory", dir.display()),
-        ));
+    // Refuse unwritable destinations before minutes of work.
+    check_writable(&a.out).map_err(|why| Failure::bad("--out", why))?;
+    if let Some(dir) = &a.report_dir {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| Failure::bad("--report-dir", format!("{}: {e}", dir.display())))?;
     }
     let mut settings = Settings::new(camera, &camera_name, a.sim.marker_size, a.sim.pixel_noise);
     settings.samples = a.samples as usize;
@@ -226,6 +252,7 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
             Stage::Test => "simulating test grid",
             Stage::Sweeps => "simulating sweeps",
             Stage::Fitting => "fitting",
+            Stage::WholeDomain => "simulating whole domain",
         };
         if bar.length() != Some(total as u64) || bar.message() != msg {
             bar.set_length(total as u64);
@@ -238,11 +265,18 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
         other => Failure::Run(format!("calibrate: {other}")),
     })?;
     let text = serde_json::to_string_pretty(&run.calibration).expect("plain data serializes");
+    // Never write a file that would not load back (a non-finite figure, say).
+    Calibration::from_json_str(&text, &a.out.display().to_string()).map_err(|e| {
+        Failure::Run(format!(
+            "calibrate: the result is not a valid calibration: {e}"
+        ))
+    })?;
     write_atomic(&a.out, &text)
         .map_err(|e| Failure::Run(format!("calibrate: {}: {e}", a.out.display())))?;
     if let Some(dir) = &a.report_dir {
         bar.set_message("simulating sweeps");
-        report::write(&run, dir).map_err(|e| {
+        let sweep_progress = |done: usize, total: usize| progress(Stage::Sweeps, done, total);
+        report::write(&run, dir, &sweep_progress).map_err(|e| {
             Failure::Run(format!(
                 "calibrate: the calibration is written to {}, but the report failed: {e}",
                 a.out.display()

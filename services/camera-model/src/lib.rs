@@ -213,13 +213,6 @@ impl FisheyeCamera {
         if let Some(bad) = d.iter().find(|v| !v.is_finite()) {
             return Err(field(d_name, format!("holds {bad}")));
         }
-        let (fx, skew, cx, fy, cy) = (k[0], k[1], k[2], k[4], k[5]);
-        if fx <= 0.0 || fy <= 0.0 {
-            return Err(field(
-                k_name,
-                format!("has non-positive focal lengths fx = {fx}, fy = {fy}"),
-            ));
-        }
         let last_row_ok = k[3] == 0.0 && k[6] == 0.0 && k[7] == 0.0 && k[8] == 1.0;
         if !last_row_ok {
             return Err(field(
@@ -227,25 +220,78 @@ impl FisheyeCamera {
                 "is not an upper-triangular K with K[2][2] = 1".to_owned(),
             ));
         }
-        if !(0.0..=f64::from(width)).contains(&cx) || !(0.0..=f64::from(height)).contains(&cy) {
-            return Err(field(
-                k_name,
-                format!(
-                    "puts the principal point ({cx}, {cy}) outside the {width} x {height} image"
-                ),
-            ));
-        }
         let camera = Self {
             width,
             height,
-            fx,
-            fy,
-            cx,
-            cy,
-            skew,
+            fx: k[0],
+            fy: k[4],
+            cx: k[2],
+            cy: k[5],
+            skew: k[1],
             k: [d[0], d[1], d[2], d[3]],
         };
+        camera
+            .validate()
+            .map_err(|problem| field(k_name, problem))?;
         Ok(camera)
+    }
+
+    /// Checks the intrinsics of a camera however it was built (a file, a calibration, code): a
+    /// non-empty image, finite values, positive focal lengths, the principal point inside the
+    /// image. Returns what is wrong.
+    ///
+    /// # Errors
+    /// A description of the first problem found.
+    pub fn validate(&self) -> Result<(), String> {
+        let (width, height) = (self.width, self.height);
+        if width == 0 || height == 0 {
+            return Err(format!("gives an empty image ({width} x {height})"));
+        }
+        let values = [self.fx, self.fy, self.cx, self.cy, self.skew];
+        if let Some(bad) = values.iter().chain(self.k.iter()).find(|v| !v.is_finite()) {
+            return Err(format!("holds {bad}"));
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(format!(
+                "has non-positive focal lengths fx = {}, fy = {}",
+                self.fx, self.fy
+            ));
+        }
+        if !(0.0..=f64::from(width)).contains(&self.cx)
+            || !(0.0..=f64::from(height)).contains(&self.cy)
+        {
+            return Err(format!(
+                "puts the principal point ({}, {}) outside the {width} x {height} image",
+                self.cx, self.cy
+            ));
+        }
+        Ok(())
+    }
+
+    /// The first angle off axis (radians, below π) where `θd(θ)` stops increasing, if any: past
+    /// it the lens model folds back and pixels have no unique ray. Scans in 1 mrad steps, then
+    /// bisects; callers that need it often should keep it.
+    #[must_use]
+    pub fn fold_angle_rad(&self) -> Option<f64> {
+        const STEP: f64 = 1e-3;
+        let mut lo = 0.0;
+        while lo + STEP < core::f64::consts::PI {
+            let hi = lo + STEP;
+            if self.theta_d_derivative(hi) <= 0.0 {
+                let (mut a, mut b) = (lo, hi);
+                for _ in 0..60 {
+                    let m = 0.5 * (a + b);
+                    if self.theta_d_derivative(m) <= 0.0 {
+                        b = m;
+                    } else {
+                        a = m;
+                    }
+                }
+                return Some(a);
+            }
+            lo = hi;
+        }
+        None
     }
 
     /// `θd(θ) = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`, the distorted angle of a ray `θ` off axis.
@@ -349,6 +395,150 @@ impl FisheyeCamera {
     }
 }
 
+/// The smallest side, in pixels, at which a square marker counts as seen: below about ten pixels
+/// an AprilTag 36h11 (eight cells across with its border) cannot be decoded.
+pub const MIN_MARKER_SIDE_PX: f64 = 10.0;
+
+/// The corners (camera frame) of a flat square marker of side `side_m` centred at `p`, parallel
+/// to the image plane and facing the camera, turned `yaw_rad` about the optical axis; in
+/// OpenCV `SOLVEPNP_IPPE_SQUARE`'s order (the marker's top-left, top-right, bottom-right,
+/// bottom-left, its x right and y up).
+#[must_use]
+pub fn flat_marker_corners(p: &Vector3<f64>, side_m: f64, yaw_rad: f64) -> [Vector3<f64>; 4] {
+    let h = side_m / 2.0;
+    let (sin, cos) = yaw_rad.sin_cos();
+    // Facing the camera, the marker's z is the camera's -z, so its y is the camera's -y.
+    [[-h, h], [h, h], [h, -h], [-h, -h]].map(|[x, y]| {
+        let (x, y) = (x, -y);
+        p + Vector3::new(cos * x - sin * y, sin * x + cos * y, 0.0)
+    })
+}
+
+/// Why a marker is not usably in view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ViewProblem {
+    /// A corner is not in front of the lens.
+    BehindCamera,
+    /// A corner falls outside the image (its pixel).
+    OutsideImage([f64; 2]),
+    /// A corner is past the usable angle: where the lens model folds back, or where the distorted
+    /// angle θd reaches π/2, which OpenCV's fisheye undistortion clamps (its pixel).
+    PastUsableAngle([f64; 2]),
+    /// The marker's shortest side in the image, pixels, is below the minimum.
+    TooSmall(f64),
+}
+
+impl core::fmt::Display for ViewProblem {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::BehindCamera => write!(f, "a corner is behind the camera"),
+            Self::OutsideImage(px) => {
+                write!(
+                    f,
+                    "a corner is outside the image (pixel ({:.1}, {:.1}))",
+                    px[0], px[1]
+                )
+            }
+            Self::PastUsableAngle(px) => write!(
+                f,
+                "a corner is past the lens model's usable angle (pixel ({:.1}, {:.1}))",
+                px[0], px[1]
+            ),
+            Self::TooSmall(side) => write!(f, "the marker is only {side:.1} px across"),
+        }
+    }
+}
+
+/// Decides whether a marker is usably in view of a camera: every corner in front, inside the
+/// image, short of the usable angle, and the marker big enough to detect.
+#[derive(Debug, Clone)]
+pub struct MarkerView {
+    camera: FisheyeCamera,
+    max_angle_rad: f64,
+    min_side_px: f64,
+}
+
+impl MarkerView {
+    /// The gate for `camera`, refusing markers whose shortest image side is below
+    /// `min_side_px`.
+    #[must_use]
+    pub fn new(camera: FisheyeCamera, min_side_px: f64) -> Self {
+        // θd(θ) is increasing up to the fold, so θd < π/2 is an angle bound below it.
+        let fold = camera.fold_angle_rad().unwrap_or(core::f64::consts::PI);
+        let (mut lo, mut hi) = (0.0, fold);
+        if camera.theta_d(fold) > core::f64::consts::FRAC_PI_2 {
+            for _ in 0..80 {
+                let m = 0.5 * (lo + hi);
+                if camera.theta_d(m) < core::f64::consts::FRAC_PI_2 {
+                    lo = m;
+                } else {
+                    hi = m;
+                }
+            }
+        } else {
+            lo = fold;
+        }
+        Self {
+            camera,
+            max_angle_rad: lo,
+            min_side_px,
+        }
+    }
+
+    /// The camera.
+    #[must_use]
+    pub fn camera(&self) -> &FisheyeCamera {
+        &self.camera
+    }
+
+    /// The largest usable angle off axis, radians.
+    #[must_use]
+    pub fn max_angle_rad(&self) -> f64 {
+        self.max_angle_rad
+    }
+
+    /// The corners' pixels, or why the marker is not usably in view.
+    ///
+    /// # Errors
+    /// The first [`ViewProblem`] found.
+    pub fn corners_px(&self, corners: &[Vector3<f64>; 4]) -> Result<[[f64; 2]; 4], ViewProblem> {
+        let mut px = [[0.0; 2]; 4];
+        for (slot, c) in px.iter_mut().zip(corners) {
+            let p = self.camera.project(c).ok_or(ViewProblem::BehindCamera)?;
+            if !self.camera.contains(p) {
+                return Err(ViewProblem::OutsideImage(p));
+            }
+            if c.xy().norm().atan2(c.z) >= self.max_angle_rad {
+                return Err(ViewProblem::PastUsableAngle(p));
+            }
+            *slot = p;
+        }
+        let side = (0..4)
+            .map(|i| {
+                let (a, b) = (px[i], px[(i + 1) % 4]);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .fold(f64::INFINITY, f64::min);
+        if side < self.min_side_px {
+            return Err(ViewProblem::TooSmall(side));
+        }
+        Ok(px)
+    }
+
+    /// [`Self::corners_px`] of a flat marker (see [`flat_marker_corners`]).
+    ///
+    /// # Errors
+    /// The first [`ViewProblem`] found.
+    pub fn flat_marker_px(
+        &self,
+        p: &Vector3<f64>,
+        side_m: f64,
+        yaw_rad: f64,
+    ) -> Result<[[f64; 2]; 4], ViewProblem> {
+        self.corners_px(&flat_marker_corners(p, side_m, yaw_rad))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,11 +603,55 @@ mod tests {
     }
 
     #[test]
+    fn marker_view_names_what_is_wrong() {
+        let view = MarkerView::new(FisheyeCamera::default_camera(), MIN_MARKER_SIDE_PX);
+        let side = 0.1143;
+        assert!(
+            view.flat_marker_px(&Vector3::new(0.0, 0.0, 1.0), side, 0.3)
+                .is_ok()
+        );
+        assert!(matches!(
+            view.flat_marker_px(&Vector3::new(0.0, 1.5, 0.25), side, 0.0),
+            Err(ViewProblem::OutsideImage(_))
+        ));
+        assert!(matches!(
+            view.flat_marker_px(&Vector3::new(0.0, 0.0, -1.0), side, 0.0),
+            Err(ViewProblem::BehindCamera)
+        ));
+        // 0.1143 m at 6 m is about 8 px across.
+        assert!(matches!(
+            view.flat_marker_px(&Vector3::new(0.0, 0.0, 6.0), side, 0.0),
+            Err(ViewProblem::TooSmall(s)) if s < 10.0
+        ));
+        // A lens that folds at 47°: a marker at 55° is past the usable angle, though in the image.
+        let mut folding = FisheyeCamera::default_camera();
+        folding.k = [-0.5, 0.0, 0.0, 0.0];
+        let view = MarkerView::new(folding, MIN_MARKER_SIDE_PX);
+        assert!(view.max_angle_rad() < 0.83);
+        assert!(matches!(
+            view.flat_marker_px(&Vector3::new(1.4, 0.0, 1.0), side, 0.0),
+            Err(ViewProblem::PastUsableAngle(_))
+        ));
+        // The corners lie on the marker's square, turned by the yaw.
+        let c = flat_marker_corners(&Vector3::new(0.2, 0.1, 1.0), side, 0.5);
+        for i in 0..4 {
+            let d = (c[i] - c[(i + 1) % 4]).norm();
+            assert!((d - side).abs() < 1e-12 && c[i].z == 1.0);
+        }
+    }
+
+    #[test]
     fn folded_lens_pixels_have_no_ray() {
         let mut cam = FisheyeCamera::default_camera();
         cam.k = [0.0, 0.0, 0.0, -0.05]; // dθd/dθ = 1 - 0.45 θ⁸ folds at θ ≈ 1.1 rad
         assert!(cam.unproject([cam.cx + 0.9 * cam.fx, cam.cy]).is_some());
         assert!(cam.unproject([cam.cx + 1.2 * cam.fx, cam.cy]).is_none());
+        let fold = cam.fold_angle_rad().unwrap();
+        assert!(
+            (fold - (1.0_f64 / 0.45).powf(1.0 / 8.0)).abs() < 1e-9,
+            "{fold}"
+        );
+        assert!(FisheyeCamera::default_camera().fold_angle_rad().unwrap() > 1.9);
     }
 
     #[test]

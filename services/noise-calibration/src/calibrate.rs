@@ -7,7 +7,7 @@ use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_fusion::fuse_covariances;
 use breadcrumb_noise::calibration::{
     Calibration, DirectionError, Excluded, FittedEigenvalue, Grid, SCHEMA, TensorSpline,
-    TwoWorstFusion, Validation, spline_coordinates,
+    TwoWorstFusion, Validation, WholeDomain, spline_box, spline_coordinates,
 };
 use breadcrumb_noise::{Domain, certainty, lambda_max};
 use nalgebra::{Matrix3, Vector3};
@@ -85,8 +85,8 @@ impl Settings {
             seed: 1,
             training: Grid::TRAINING,
             test: Grid::TRAINING.midpoints(),
-            segments_large: [10, 10, 4],
-            segments_small: [6, 6, 3],
+            segments_large: [16, 16, 4],
+            segments_small: [10, 10, 3],
             safety_quantile: 0.995,
             command_line: String::new(),
         }
@@ -108,7 +108,14 @@ pub enum Stage {
     Sweeps,
     /// Fitting.
     Fitting,
+    /// Simulating the whole-domain check.
+    WholeDomain,
 }
+
+/// The random streams of the test grid's positions start here (the training grid's at 0).
+pub const TEST_STREAMS: u64 = 0x7e57_0000_0000_0000;
+/// The random streams of the whole-domain check start here.
+pub const WHOLE_DOMAIN_STREAMS: u64 = 0x0d0a_0000_0000_0000;
 
 /// One test position compared.
 #[derive(Debug, Clone, Serialize)]
@@ -153,7 +160,8 @@ fn excluded(outcomes: &[Outcome]) -> Excluded {
     for o in outcomes {
         match o {
             Outcome::OutsideImage { .. } => e.outside_image += 1,
-            Outcome::BeyondUndistortion { .. } => e.beyond_undistortion += 1,
+            Outcome::PastUsableAngle { .. } => e.past_usable_angle += 1,
+            Outcome::TooSmall { .. } => e.too_small += 1,
             Outcome::PnpFailed { .. } => e.pnp_failed += 1,
             Outcome::Measured(s) if s.failed_samples > 0 => e.pnp_failed += 1,
             Outcome::Measured(_) => {}
@@ -171,21 +179,44 @@ fn usable(outcomes: &[Outcome]) -> impl Iterator<Item = &NoiseStats> {
 }
 
 fn template(domain: &Domain, segments: [usize; 3]) -> TensorSpline {
-    // θ off axis reaches atan(|(x, y)|max / zmin) in the box; the spline's box covers it.
-    let lateral = domain.x_m[1]
-        .abs()
-        .max(domain.x_m[0].abs())
-        .hypot(domain.y_m[1].abs().max(domain.y_m[0].abs()));
-    let theta_max = lateral
-        .atan2(domain.depth_m[0])
-        .min(core::f64::consts::FRAC_PI_2);
+    let (lower, upper) = spline_box(domain);
     TensorSpline {
-        lower: [-theta_max, -theta_max, domain.depth_m[0]],
-        upper: [theta_max, theta_max, domain.depth_m[1]],
+        lower,
+        upper,
         segments,
         coefficients: Vec::new(),
     }
 }
+
+/// Positions for the whole-domain check: `n` seeded uniform positions in the box and 36 on the
+/// optical axis, which the paper's test grid never reaches.
+#[must_use]
+pub fn whole_domain_positions(domain: &Domain, n: usize, seed: u64) -> Vec<Vector3<f64>> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x000d_0a11);
+    let mut out: Vec<Vector3<f64>> = (0..n)
+        .map(|_| {
+            Vector3::new(
+                rng.random_range(domain.x_m[0]..=domain.x_m[1]),
+                rng.random_range(domain.y_m[0]..=domain.y_m[1]),
+                rng.random_range(domain.depth_m[0]..=domain.depth_m[1]),
+            )
+        })
+        .collect();
+    let [z0, z1] = domain.depth_m;
+    out.extend((0..36).map(|i| Vector3::new(0.0, 0.0, z0 + (z1 - z0) * f64::from(i) / 35.0)));
+    out
+}
+
+/// Bands of the angle off axis, degrees, with their own safety factors: near the axis the
+/// reading's bias (and, closest to the lens, IPPE's fronto-parallel ambiguity) makes bumps a few
+/// degrees wide, narrower than the spline's knots.
+pub const SAFETY_BAND_EDGES_DEG: [f64; 6] = [1.0, 4.0, 10.0, 25.0, 50.0, 90.0];
+/// Depth bands, metres, splitting each angle band (the last one ends past any domain).
+pub const SAFETY_BAND_EDGES_DEPTH_M: [f64; 2] = [0.5, 1000.0];
+
+/// Random positions of the whole-domain check (plus the axis).
+pub const WHOLE_DOMAIN_POSITIONS: usize = 1000;
 
 /// Runs the calibration. `progress(stage, done, total)` is called as work finishes.
 ///
@@ -207,20 +238,21 @@ pub fn calibrate(
         settings.marker_side_m,
         settings.pixel_noise_px,
     )?;
-    let run_grid =
-        |stage: Stage, grid: &Grid, stream_base: u64| -> Result<Vec<Outcome>, SimError> {
-            let positions = grid.positions();
-            let total = positions.len();
-            let done = std::sync::atomic::AtomicUsize::new(0);
-            let tick = || {
-                let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                progress(stage, d, total);
-            };
-            let seed = settings.seed ^ stream_base;
-            sim.simulate_all(&positions, settings.samples, seed, &tick)
+    let run_grid = |stage: Stage,
+                    positions: &[Vector3<f64>],
+                    stream_base: u64|
+     -> Result<Vec<Outcome>, SimError> {
+        let total = positions.len();
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let tick = || {
+            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(stage, d, total);
         };
-    let training = run_grid(Stage::Training, &settings.training, 0)?;
-    let test = run_grid(Stage::Test, &settings.test, 0x7e57_0000_0000_0000)?;
+        let seed = settings.seed ^ stream_base;
+        sim.simulate_all(positions, settings.samples, seed, &tick)
+    };
+    let training = run_grid(Stage::Training, &settings.training.positions(), 0)?;
+    let test = run_grid(Stage::Test, &settings.test.positions(), TEST_STREAMS)?;
     progress(Stage::Fitting, 0, 2);
 
     let domain = Domain {
@@ -266,21 +298,33 @@ pub fn calibrate(
             folds: 5,
             safety_quantile: settings.safety_quantile,
             seed: settings.seed,
+            safety_band_edges_deg: SAFETY_BAND_EDGES_DEG.to_vec(),
+            safety_band_edges_depth_m: SAFETY_BAND_EDGES_DEPTH_M.to_vec(),
         };
         fit::fit(&fit_settings, &points).map_err(|source| CalibrateError::Fit { which, source })
     };
     let shapes = calibration.clone();
     calibration.lambda_max = fit_one("lambda_max", settings.segments_large, &|s, p| {
-        (s.eigenvalues[2] / shapes.large_shape_m2(p)).ln()
+        (s.second_moment_eigenvalues[2] / shapes.large_shape_m2(p)).ln()
     })?;
     progress(Stage::Fitting, 1, 2);
     calibration.lambda_small = fit_one("lambda_small", settings.segments_small, &|s, p| {
-        (s.eigenvalues[1] / shapes.small_shape_m2(p)).ln()
+        (s.second_moment_eigenvalues[1] / shapes.small_shape_m2(p)).ln()
     })?;
     progress(Stage::Fitting, 2, 2);
 
     let cases = compare(&calibration, &test);
+    if cases.len() < 2 {
+        return Err(CalibrateError::Settings(format!(
+            "only {} test positions could be measured: nothing to validate against",
+            cases.len()
+        )));
+    }
+    let whole_positions = whole_domain_positions(&domain, WHOLE_DOMAIN_POSITIONS, settings.seed);
+    let whole = run_grid(Stage::WholeDomain, &whole_positions, WHOLE_DOMAIN_STREAMS)?;
+    let whole_domain = whole_domain_check(&calibration, &whole);
     calibration.validation = validate(&cases, settings.alpha_m, start.elapsed().as_secs_f64());
+    calibration.validation.whole_domain = whole_domain;
     Ok(Run {
         calibration,
         training,
@@ -298,6 +342,7 @@ fn placeholder() -> FittedEigenvalue {
             coefficients: vec![0.0; 64],
         },
         safety_factor: 1.0,
+        safety_bands: Vec::new(),
         smoothing: 0.0,
         safety_quantile: 0.0,
         holdout_rms_log: 0.0,
@@ -324,8 +369,62 @@ fn empty_validation() -> Validation {
             predicted_cstar: f64::NAN,
             conservative: false,
         },
+        whole_domain: WholeDomain {
+            positions: 0,
+            out_of_view: 0,
+            conservative_fraction: f64::NAN,
+            lambda_conservative_fraction: f64::NAN,
+            worst_lambda_shortfall: f64::NAN,
+            worst_position: [f64::NAN; 3],
+            tightness_median: f64::NAN,
+        },
         test_positions: 0,
         seconds: 0.0,
+    }
+}
+
+/// The whole-domain check of a calibration against simulated outcomes (second moments about the
+/// truth).
+#[must_use]
+pub fn whole_domain_check(calibration: &Calibration, outcomes: &[Outcome]) -> WholeDomain {
+    let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
+    let mut ratios = Vec::new();
+    let (mut conservative, mut lambda_conservative, mut out_of_view) = (0, 0, 0);
+    let (mut worst, mut worst_position) = (0.0_f64, [f64::NAN; 3]);
+    for o in outcomes {
+        let Some(s) = o.stats().filter(|s| s.failed_samples == 0) else {
+            out_of_view += 1;
+            continue;
+        };
+        let p = Vector3::from(s.position);
+        let Ok(pred) = model.covariance(&p) else {
+            out_of_view += 1;
+            continue;
+        };
+        let measured = s.second_moment_eigenvalues[2];
+        let ratio = pred.lambda_max_m2 / measured;
+        ratios.push(ratio);
+        if certainty(pred.lambda_max_m2, calibration.alpha_m)
+            <= certainty(measured, calibration.alpha_m)
+        {
+            conservative += 1;
+        }
+        if ratio >= 1.0 {
+            lambda_conservative += 1;
+        } else if 1.0 - ratio > worst {
+            worst = 1.0 - ratio;
+            worst_position = s.position;
+        }
+    }
+    let n = ratios.len().max(1) as f64;
+    WholeDomain {
+        positions: ratios.len(),
+        out_of_view,
+        conservative_fraction: f64::from(conservative) / n,
+        lambda_conservative_fraction: f64::from(lambda_conservative) / n,
+        worst_lambda_shortfall: worst,
+        worst_position,
+        tightness_median: quantile(&ratios, 0.5),
     }
 }
 
@@ -427,6 +526,7 @@ pub fn validate(cases: &[TestCase], alpha_m: f64, seconds: f64) -> Validation {
         tightness_median: quantile(&tightness, 0.5),
         small_bound_fraction: small_ok as f64 / n,
         two_worst_fusion,
+        whole_domain: empty_validation().whole_domain,
         test_positions: cases.len(),
         seconds,
     }

@@ -147,12 +147,10 @@ impl SquareSolver {
     /// # Errors
     /// [`CvError`].
     pub fn new(side_m: f64) -> Result<Self, CvError> {
-        let h = side_m / 2.0;
         let object: Vector<Point3d> = square_corners(side_m)
             .iter()
             .map(|c| Point3d::new(c[0], c[1], 0.0))
             .collect();
-        debug_assert_eq!(object.get(0).map(|p| p.x).ok(), Some(-h));
         let identity = Mat::from_slice_2d(&[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
             .map_err(cv_err("Mat"))?;
         Ok(Self {
@@ -202,7 +200,8 @@ impl SquareSolver {
     }
 }
 
-/// The corners of a square of side `side_m` in its own frame, in `SOLVEPNP_IPPE_SQUARE`'s order.
+/// The corners of a square of side `side_m` in its own frame, in `SOLVEPNP_IPPE_SQUARE`'s order
+/// (the order of [`breadcrumb_camera_model::flat_marker_corners`]).
 #[must_use]
 pub fn square_corners(side_m: f64) -> [[f64; 2]; 4] {
     let h = side_m / 2.0;

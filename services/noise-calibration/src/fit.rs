@@ -1,7 +1,7 @@
 //! Regularized least-squares fit of a tensor-product B-spline (faer), with the smoothing weight
 //! and the safety factor chosen by k-fold cross-validation.
 
-use breadcrumb_noise::calibration::{FittedEigenvalue, TensorSpline};
+use breadcrumb_noise::calibration::{FittedEigenvalue, SafetyBand, TensorSpline};
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 use rand::SeedableRng;
@@ -59,6 +59,11 @@ pub struct FitSettings {
     pub safety_quantile: f64,
     /// Seed of the fold assignment.
     pub seed: u64,
+    /// Ends of the bands of `hypot(q0, q1)` (degrees; the angle off axis in breadcrumb's
+    /// coordinates) that get their own safety factors; empty for none.
+    pub safety_band_edges_deg: Vec<f64>,
+    /// Ends of the bands of `q2` (the depth, metres) that split each angle band.
+    pub safety_band_edges_depth_m: Vec<f64>,
 }
 
 /// Normal equations `BᵀB`, `Bᵀy` of a subset, and the penalty, kept apart so that the
@@ -116,11 +121,17 @@ fn penalty(template: &TensorSpline) -> Mat<f64> {
     p
 }
 
+/// Ridge towards zero on every coefficient. Coefficients that no data point touches (a part of
+/// the spline's box the camera cannot see) are otherwise set by the second-difference penalty
+/// alone, which extrapolates the slope at the edge of the data without bound; with the ridge they
+/// decay to zero, the first-principles shape, within a few knots. Data-backed coefficients carry
+/// Gram weights five orders of magnitude larger and do not notice it.
+pub const RIDGE: f64 = 1e-6;
+
 fn solve(normal: &Normal, penalty: &Mat<f64>, smoothing: f64) -> Result<Vec<f64>, FitError> {
     let n = normal.gram.nrows();
-    // A whisker of ridge keeps coefficients that no data point touches determined.
     let a = Mat::<f64>::from_fn(n, n, |i, j| {
-        normal.gram[(i, j)] + smoothing * penalty[(i, j)] + if i == j { 1e-9 } else { 0.0 }
+        normal.gram[(i, j)] + smoothing * penalty[(i, j)] + if i == j { RIDGE } else { 0.0 }
     });
     let llt = a
         .llt(Side::Lower)
@@ -220,6 +231,35 @@ pub fn fit(settings: &FitSettings, points: &[Point]) -> Result<FittedEigenvalue,
     })?;
     let ratios: Vec<f64> = residuals.iter().map(|r| r.exp()).collect();
     let safety_factor = quantile(&ratios, settings.safety_quantile).max(1.0);
+    let mut safety_bands = Vec::new();
+    let mut theta_start = 0.0;
+    for &theta_end in &settings.safety_band_edges_deg {
+        let mut depth_start = f64::NEG_INFINITY;
+        for &depth_end in &settings.safety_band_edges_depth_m {
+            let in_band: Vec<f64> = points
+                .iter()
+                .zip(&ratios)
+                .filter(|(p, _)| {
+                    let t = p.q[0].hypot(p.q[1]).to_degrees();
+                    (theta_start..theta_end).contains(&t)
+                        && (depth_start..depth_end).contains(&p.q[2])
+                })
+                .map(|(_, r)| *r)
+                .collect();
+            safety_bands.push(SafetyBand {
+                theta_max_deg: theta_end,
+                depth_max_m: depth_end,
+                factor: if in_band.is_empty() {
+                    1.0
+                } else {
+                    quantile(&in_band, settings.safety_quantile).max(1.0)
+                },
+                points: in_band.len(),
+            });
+            depth_start = depth_end;
+        }
+        theta_start = theta_end;
+    }
     let coefficients = solve(&full, &pen, smoothing)?;
     Ok(FittedEigenvalue {
         spline: TensorSpline {
@@ -227,6 +267,7 @@ pub fn fit(settings: &FitSettings, points: &[Point]) -> Result<FittedEigenvalue,
             ..template.clone()
         },
         safety_factor,
+        safety_bands,
         smoothing,
         safety_quantile: settings.safety_quantile,
         holdout_rms_log: rms,
@@ -267,6 +308,8 @@ mod tests {
             folds: 5,
             safety_quantile: 0.99,
             seed: 1,
+            safety_band_edges_deg: Vec::new(),
+            safety_band_edges_depth_m: Vec::new(),
         };
         let fitted = fit(&settings, &points).unwrap();
         for q in [[0.0, 0.0, 0.5], [0.7, -0.4, 0.2], [-0.9, 0.9, 0.9]] {
@@ -296,6 +339,8 @@ mod tests {
             folds: 5,
             safety_quantile: 0.99,
             seed: 1,
+            safety_band_edges_deg: Vec::new(),
+            safety_band_edges_depth_m: Vec::new(),
         };
         let few = vec![
             Point {

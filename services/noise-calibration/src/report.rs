@@ -229,7 +229,11 @@ fn plot_directions(path: &Path, run: &Run, p95_deg: f64) -> Result<(), ReportErr
 ///
 /// # Errors
 /// [`ReportError`].
-pub fn write(run: &Run, dir: &Path) -> Result<Written, ReportError> {
+pub fn write(
+    run: &Run,
+    dir: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Written, ReportError> {
     std::fs::create_dir_all(dir).map_err(|e| write_err(dir)(e.to_string()))?;
     let c = &run.calibration;
     let sim = Simulator::new(c.camera.clone(), c.marker_side_m, c.pixel_noise_px)?;
@@ -246,10 +250,14 @@ pub fn write(run: &Run, dir: &Path) -> Result<Written, ReportError> {
             (x, Vector3::new(x, 0.0, 1.0))
         })
         .collect();
+    let total = depth_points.len() + lateral_points.len();
+    progress(0, total);
     let depth = sweep(&sim, c, &depth_points, c.samples, c.seed ^ 0xd)?;
+    progress(depth_points.len(), total);
     let lateral = sweep(&sim, c, &lateral_points, c.samples, c.seed ^ 0x1a)?;
+    progress(total, total);
     let json_path = dir.join("validation.json");
-    let json = serde_json::to_string_pretty(&ReportFile {
+    let json = serde_json::to_string(&ReportFile {
         validation: &c.validation,
         depth_sweep: &depth,
         lateral_sweep: &lateral,

@@ -1,15 +1,17 @@
 //! The noise simulator (Sec. IV and V-C of the paper): how a flat marker's position reading
 //! scatters when its corners carry pixel noise.
 
-use breadcrumb_camera_model::FisheyeCamera;
-use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Vector3};
+use breadcrumb_camera_model::{
+    FisheyeCamera, MIN_MARKER_SIDE_PX, MarkerView, ViewProblem, flat_marker_corners,
+};
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::cv::{CvCamera, CvError, SquareSolver, square_corners};
+use crate::cv::{CvCamera, CvError, SquareSolver};
 
 /// Samples per independent random stream. Streams are fixed by `(seed, position, chunk)`, so a
 /// result does not depend on the number of threads.
@@ -40,8 +42,18 @@ pub enum SimError {
 #[derive(Debug, Clone)]
 pub struct Simulator {
     camera: FisheyeCamera,
+    view: MarkerView,
     marker_side_m: f64,
     pixel_noise_px: f64,
+}
+
+/// The smallest marker, in image pixels, the simulator measures for corner noise `σ`: a marker
+/// must be big enough to detect ([`MIN_MARKER_SIDE_PX`]) and at least 20 σ across, or PnP
+/// answers are dominated by the noise (biased, not Gaussian) rather than described by a
+/// covariance.
+#[must_use]
+pub fn min_marker_side_px(pixel_noise_px: f64) -> f64 {
+    MIN_MARKER_SIDE_PX.max(20.0 * pixel_noise_px)
 }
 
 /// The sample statistics of one position.
@@ -59,6 +71,12 @@ pub struct NoiseStats {
     pub largest_eigenvector: [f64; 3],
     /// Angle between that eigenvector and the line of sight `p`, degrees.
     pub angle_deg: f64,
+    /// Second moment of the recovered positions about the truth, `E[(t − p)(t − p)ᵀ]`, m²:
+    /// the covariance plus the bias `b bᵀ`. `C*` is about the distance from the truth, so this is
+    /// what the calibration bounds.
+    pub second_moment: [[f64; 3]; 3],
+    /// Its eigenvalues, ascending, m².
+    pub second_moment_eigenvalues: [f64; 3],
     /// Samples whose pose was recovered (the statistics use these).
     pub samples: usize,
     /// Samples where PnP found no pose.
@@ -76,6 +94,10 @@ impl NoiseStats {
 /// What the simulator found at one position.
 #[derive(Debug, Clone, Serialize)]
 #[serde(tag = "status", rename_all = "snake_case")]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "most outcomes are measurements; boxing them would add an allocation per position to save a few hundred bytes on the rare refusals"
+)]
 pub enum Outcome {
     /// Every sample gave a pose (or all but `failed_samples`, reported in the statistics).
     Measured(NoiseStats),
@@ -86,13 +108,22 @@ pub enum Outcome {
         /// The first corner outside, pixels (NaN when it does not project at all).
         corner_px: [f64; 2],
     },
-    /// A corner lies past the angle OpenCV's fisheye undistortion handles (it clamps the
-    /// distorted angle θd to π/2), so the pipeline under test would misread it.
-    BeyondUndistortion {
+    /// A corner lies past the lens model's usable angle: where OpenCV's fisheye undistortion
+    /// clamps the distorted angle θd to π/2, or where the model folds back; the pipeline under
+    /// test would misread it.
+    PastUsableAngle {
         /// The position, metres.
         position: [f64; 3],
         /// The first such corner, pixels.
         corner_px: [f64; 2],
+    },
+    /// The marker is too small in the image to be detected, or to be measured above the noise
+    /// (see [`min_marker_side_px`]).
+    TooSmall {
+        /// The position, metres.
+        position: [f64; 3],
+        /// Its shortest side in the image, pixels.
+        side_px: f64,
     },
     /// Fewer than two samples gave a pose: no covariance can be formed.
     PnpFailed {
@@ -112,12 +143,6 @@ impl Outcome {
             _ => None,
         }
     }
-}
-
-/// Why a position cannot be simulated, with the offending corner's pixel.
-enum Rejected {
-    OutsideImage([f64; 2]),
-    BeyondUndistortion([f64; 2]),
 }
 
 /// Running sums of deviations from the true position (small numbers: no cancellation).
@@ -164,6 +189,7 @@ impl Simulator {
             }
         }
         Ok(Self {
+            view: MarkerView::new(camera.clone(), min_marker_side_px(pixel_noise_px)),
             camera,
             marker_side_m,
             pixel_noise_px,
@@ -190,35 +216,15 @@ impl Simulator {
 
     /// The marker's four corners in the camera frame for its centre at `p` (camera frame),
     /// lying parallel to the image plane and facing the camera, turned by `yaw_rad` about the
-    /// optical axis. Corner order as [`square_corners`].
+    /// optical axis ([`flat_marker_corners`]).
     #[must_use]
     pub fn corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> [Vector3<f64>; 4] {
-        // Marker frame: x right, y up, z out of its face; facing the camera means its z is the
-        // camera's -z, so the marker's y is the camera's -y.
-        let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
-        square_corners(self.marker_side_m).map(|[x, y]| p + turn * Vector3::new(x, -y, 0.0))
+        flat_marker_corners(p, self.marker_side_m, yaw_rad)
     }
 
     /// The noise-free corner pixels, or why the marker cannot be simulated there.
-    fn clean_corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> Result<[[f64; 2]; 4], Rejected> {
-        let mut out = [[0.0; 2]; 4];
-        for (slot, c) in out.iter_mut().zip(self.corners(p, yaw_rad)) {
-            let Some(px) = self
-                .camera
-                .project(&c)
-                .filter(|px| self.camera.contains(*px))
-            else {
-                return Err(Rejected::OutsideImage(
-                    self.camera.project(&c).unwrap_or([f64::NAN; 2]),
-                ));
-            };
-            let theta = c.xy().norm().atan2(c.z);
-            if self.camera.theta_d(theta) >= core::f64::consts::FRAC_PI_2 {
-                return Err(Rejected::BeyondUndistortion(px));
-            }
-            *slot = px;
-        }
-        Ok(out)
+    fn clean_corners(&self, p: &Vector3<f64>, yaw_rad: f64) -> Result<[[f64; 2]; 4], ViewProblem> {
+        self.view.corners_px(&self.corners(p, yaw_rad))
     }
 
     /// Simulates `samples` readings of a marker at `p` (camera frame, metres; yaw about the
@@ -261,27 +267,39 @@ impl Simulator {
         }
         let clean = match self.clean_corners(p, yaw_rad) {
             Ok(c) => c,
-            Err(Rejected::OutsideImage(corner_px)) => {
+            Err(ViewProblem::OutsideImage(corner_px)) => {
                 return Ok(Outcome::OutsideImage {
                     position,
                     corner_px,
                 });
             }
-            Err(Rejected::BeyondUndistortion(corner_px)) => {
-                return Ok(Outcome::BeyondUndistortion {
+            Err(ViewProblem::BehindCamera) => {
+                return Ok(Outcome::OutsideImage {
+                    position,
+                    corner_px: [f64::NAN; 2],
+                });
+            }
+            Err(ViewProblem::PastUsableAngle(corner_px)) => {
+                return Ok(Outcome::PastUsableAngle {
                     position,
                     corner_px,
                 });
             }
+            Err(ViewProblem::TooSmall(side_px)) => {
+                return Ok(Outcome::TooSmall { position, side_px });
+            }
         };
         let chunks = samples.div_ceil(CHUNK);
-        let sums = (0..chunks)
+        // Chunk sums are collected in order and added in order, so the floating-point result
+        // does not depend on how rayon scheduled the chunks.
+        let parts: Vec<Sums> = (0..chunks)
             .into_par_iter()
             .map(|chunk| {
                 let n = CHUNK.min(samples - chunk * CHUNK);
                 self.run_chunk(p, &clean, n, rng_for(seed, stream, chunk as u64))
             })
-            .try_reduce(Sums::default, |a, b| Ok(a.merge(b)))?;
+            .collect::<Result<_, _>>()?;
+        let sums = parts.into_iter().fold(Sums::default(), Sums::merge);
         if sums.n < 2 {
             return Ok(Outcome::PnpFailed {
                 position,
@@ -363,6 +381,9 @@ fn stats(p: &Vector3<f64>, s: &Sums) -> NoiseStats {
     let cov = (s.outer - mean_dev * mean_dev.transpose() * n) / (n - 1.0);
     let cov = 0.5 * (cov + cov.transpose());
     let (eigenvalues, largest) = ascending_eigen(&cov);
+    let moment = s.outer / n;
+    let moment = 0.5 * (moment + moment.transpose());
+    let (second_moment_eigenvalues, _) = ascending_eigen(&moment);
     let mut v = largest;
     if v.dot(p) < 0.0 {
         v = -v;
@@ -374,6 +395,8 @@ fn stats(p: &Vector3<f64>, s: &Sums) -> NoiseStats {
         mean: [mean.x, mean.y, mean.z],
         covariance: [0, 1, 2].map(|r| [0, 1, 2].map(|c| cov[(r, c)])),
         eigenvalues,
+        second_moment: [0, 1, 2].map(|r| [0, 1, 2].map(|c| moment[(r, c)])),
+        second_moment_eigenvalues,
         largest_eigenvector: [v.x, v.y, v.z],
         angle_deg,
         samples: s.n,
@@ -488,11 +511,29 @@ mod tests {
         let mut wide = FisheyeCamera::default_camera();
         wide.fx = 300.0;
         wide.fy = 300.0;
-        let s = Simulator::new(wide, 0.1143, 0.15).unwrap();
-        let out = s
+        let w = Simulator::new(wide, 0.1143, 0.15).unwrap();
+        let out = w
             .simulate(&Vector3::new(1.4, 0.0, 0.05), 0.0, 100, 1, 0)
             .unwrap();
-        assert!(matches!(out, Outcome::BeyondUndistortion { .. }), "{out:?}");
+        assert!(matches!(out, Outcome::PastUsableAngle { .. }), "{out:?}");
+        // A lens that folds inside the image: past the fold, refused.
+        let mut folding = FisheyeCamera::default_camera();
+        folding.k = [-0.5, 0.0, 0.0, 0.0];
+        let f = Simulator::new(folding, 0.1143, 0.15).unwrap();
+        let out = f
+            .simulate(&Vector3::new(1.7, 0.0, 1.0), 0.0, 100, 1, 0)
+            .unwrap();
+        assert!(matches!(out, Outcome::PastUsableAngle { .. }), "{out:?}");
+        // Too small to detect, or too small for the noise.
+        let out = s
+            .simulate(&Vector3::new(0.0, 0.0, 500.0), 0.0, 100, 1, 0)
+            .unwrap();
+        assert!(matches!(out, Outcome::TooSmall { .. }), "{out:?}");
+        let noisy = Simulator::new(FisheyeCamera::default_camera(), 0.1143, 100.0).unwrap();
+        let out = noisy
+            .simulate(&Vector3::new(0.0, 0.0, 1.0), 0.0, 100, 1, 0)
+            .unwrap();
+        assert!(matches!(out, Outcome::TooSmall { .. }), "{out:?}");
     }
 
     #[test]

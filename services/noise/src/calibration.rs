@@ -19,8 +19,8 @@
 
 use std::path::Path;
 
-use breadcrumb_camera_model::FisheyeCamera;
-use nalgebra::{Rotation3, Vector3};
+use breadcrumb_camera_model::{FisheyeCamera, MIN_MARKER_SIDE_PX, MarkerView};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::{Domain, Eigenvalues, NoiseError, NoisePredictor};
@@ -236,6 +236,21 @@ impl TensorSpline {
     }
 }
 
+/// The box of spline coordinates a domain needs: `θ` up to the angle of the domain's farthest
+/// lateral corner at its smallest depth, and the domain's depths.
+#[must_use]
+pub fn spline_box(domain: &Domain) -> ([f64; 3], [f64; 3]) {
+    let lateral = domain.x_m[0]
+        .abs()
+        .max(domain.x_m[1].abs())
+        .hypot(domain.y_m[0].abs().max(domain.y_m[1].abs()));
+    let theta_max = lateral.atan2(domain.depth_m[0]);
+    (
+        [-theta_max, -theta_max, domain.depth_m[0]],
+        [theta_max, theta_max, domain.depth_m[1]],
+    )
+}
+
 /// The spline coordinates of a position: `(θ cos φ, θ sin φ, z)`.
 #[must_use]
 pub fn spline_coordinates(p: &Vector3<f64>) -> [f64; 3] {
@@ -254,14 +269,49 @@ pub fn spline_coordinates(p: &Vector3<f64>) -> [f64; 3] {
 pub struct FittedEigenvalue {
     /// The correction `S(q)` to the first-principles shape, natural log.
     pub spline: TensorSpline,
-    /// Safety factor `k` on the variance, chosen on held-out data.
+    /// Safety factor `k` on the variance, chosen on held-out data over the whole domain.
     pub safety_factor: f64,
+    /// Larger factors for cells of angle off axis and depth where the held-out ratios are worse
+    /// than overall (near the optical axis the reading's bias and IPPE's fronto-parallel
+    /// ambiguity make bumps narrower than the knots): the factor used at a position is the
+    /// larger of `safety_factor` and its cell's.
+    pub safety_bands: Vec<SafetyBand>,
     /// Weight of the second-difference penalty of the fit.
     pub smoothing: f64,
     /// Quantile of the held-out ratios `measured / fitted` that sets the safety factor.
     pub safety_quantile: f64,
     /// Root-mean-square held-out residual of the fit, natural log.
     pub holdout_rms_log: f64,
+}
+
+/// A cell of angle off axis and depth with its own safety factor: the positions with
+/// `θ < theta_max_deg` and `z < depth_max_m` not in an earlier cell (cells are listed row by row,
+/// angle outer, depth inner).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyBand {
+    /// End of the band, degrees off axis.
+    pub theta_max_deg: f64,
+    /// End of the band, depth in metres.
+    pub depth_max_m: f64,
+    /// The band's factor.
+    pub factor: f64,
+    /// Held-out points it was set from.
+    pub points: usize,
+}
+
+impl FittedEigenvalue {
+    /// The safety factor at spline coordinates `q`.
+    #[must_use]
+    pub fn safety_at(&self, q: [f64; 3]) -> f64 {
+        let theta_deg = q[0].hypot(q[1]).to_degrees();
+        let band = self
+            .safety_bands
+            .iter()
+            .find(|b| theta_deg < b.theta_max_deg && q[2] < b.depth_max_m)
+            .map_or(1.0, |b| b.factor);
+        self.safety_factor.max(band)
+    }
 }
 
 /// Median / 95th percentile / maximum, degrees.
@@ -315,10 +365,34 @@ pub struct Validation {
     pub small_bound_fraction: f64,
     /// The two-worst-cases fusion test.
     pub two_worst_fusion: TwoWorstFusion,
+    /// The whole-domain check.
+    pub whole_domain: WholeDomain,
     /// Test positions compared.
     pub test_positions: usize,
     /// Wall-clock time of the whole calibration, seconds.
     pub seconds: f64,
+}
+
+/// Validation over the whole domain, beyond the paper's protocol: seeded random positions
+/// anywhere in the box (its boundary shell included) and the optical axis, against the second
+/// moment about the truth (covariance plus bias), which is what `C*` is about.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WholeDomain {
+    /// Positions compared (in view).
+    pub positions: usize,
+    /// Positions out of view, left out.
+    pub out_of_view: usize,
+    /// Fraction where `C*(Σ*) <= C*(M)`, `M` the measured second moment about the truth.
+    pub conservative_fraction: f64,
+    /// Fraction where `λmax(Σ*) >= λmax(M)`.
+    pub lambda_conservative_fraction: f64,
+    /// Largest `1 − λmax(Σ*) / λmax(M)`: how far the bound falls short where it does.
+    pub worst_lambda_shortfall: f64,
+    /// Where that is, camera frame, metres.
+    pub worst_position: [f64; 3],
+    /// Median of `λmax(Σ*) / λmax(M)`.
+    pub tightness_median: f64,
 }
 
 /// Positions of a grid the simulator could not use, by reason.
@@ -327,8 +401,10 @@ pub struct Validation {
 pub struct Excluded {
     /// A corner outside the image.
     pub outside_image: usize,
-    /// A corner past OpenCV's undistortion limit.
-    pub beyond_undistortion: usize,
+    /// A corner past the lens model's usable angle (OpenCV's θd = π/2 limit or a fold).
+    pub past_usable_angle: usize,
+    /// The marker too small in the image (see [`min_marker_side_px`]).
+    pub too_small: usize,
     /// PnP failed on some sample.
     pub pnp_failed: usize,
 }
@@ -416,7 +492,11 @@ impl Calibration {
                 },
             });
         }
-        let calibration: Self = serde_json::from_value(value).map_err(parse)?;
+        let calibration: Self =
+            serde_path_to_error::deserialize(value).map_err(|e| CalibrationError::Parse {
+                origin: origin.to_owned(),
+                detail: format!("`{}`: {}", e.path(), e.inner()),
+            })?;
         calibration.check(origin)?;
         Ok(calibration)
     }
@@ -427,6 +507,9 @@ impl Calibration {
             field: field.to_owned(),
             problem,
         };
+        self.camera
+            .validate()
+            .map_err(|problem| field("camera", problem))?;
         for (name, v) in [
             ("marker_side_m", self.marker_side_m),
             ("pixel_noise_px", self.pixel_noise_px),
@@ -449,6 +532,20 @@ impl Calibration {
                 format!("is not a box in front of the camera: {d}"),
             ));
         }
+        let g = &self.training_grid;
+        if g.counts.iter().any(|&n| n < 2)
+            || d.x_m != [g.lower[0], g.upper[0]]
+            || d.y_m != [g.lower[1], g.upper[1]]
+            || d.depth_m != [g.lower[2], g.upper[2]]
+        {
+            return Err(field(
+                "domain",
+                format!(
+                    "{d} is not the training grid's box: predictions there would be extrapolated"
+                ),
+            ));
+        }
+        let needed = spline_box(d);
         for (name, fit) in [
             ("lambda_max", &self.lambda_max),
             ("lambda_small", &self.lambda_small),
@@ -473,8 +570,35 @@ impl Calibration {
             {
                 return Err(field(name, "has an empty spline box".to_owned()));
             }
-            if let Some(bad) = s.coefficients.iter().find(|c| !c.is_finite()) {
-                return Err(field(name, format!("has a coefficient {bad}")));
+            if let Some(bad) = s
+                .coefficients
+                .iter()
+                .find(|c| !c.is_finite() || c.abs() > 700.0)
+            {
+                return Err(field(
+                    name,
+                    format!("has a coefficient {bad}: e^{bad} would not be a finite correction"),
+                ));
+            }
+            if (0..3).any(|k| s.lower[k] > needed.0[k] + 1e-9 || s.upper[k] < needed.1[k] - 1e-9) {
+                return Err(field(
+                    name,
+                    "has a spline box that does not cover the domain: it would be extrapolated"
+                        .to_owned(),
+                ));
+            }
+            if let Some(b) = fit
+                .safety_bands
+                .iter()
+                .find(|b| !(b.factor.is_finite() && b.factor >= 1.0 && b.theta_max_deg.is_finite()))
+            {
+                return Err(field(
+                    name,
+                    format!(
+                        "has a safety band with factor {} up to {}°",
+                        b.factor, b.theta_max_deg
+                    ),
+                ));
             }
             if !(fit.safety_factor.is_finite() && fit.safety_factor >= 1.0) {
                 return Err(field(
@@ -490,6 +614,7 @@ impl Calibration {
     #[must_use]
     pub fn predictor(&self) -> Calibrated {
         Calibrated {
+            view: self.marker_view(),
             calibration: self.clone(),
         }
     }
@@ -509,34 +634,28 @@ impl Calibration {
         sd * sd
     }
 
-    /// Whether a flat marker centred at `p` (yaw 0) lies wholly in the usable image: every
-    /// corner inside the image and short of OpenCV's undistortion limit (θd < π/2). The
-    /// simulator used the same test, so it is exactly where the calibration has data.
+    /// The visibility gate the simulator used: a flat marker of the calibration's side wholly
+    /// in the usable image and at least [`min_marker_side_px`] across.
     #[must_use]
-    pub fn marker_in_view(&self, p: &Vector3<f64>) -> bool {
-        marker_in_view(&self.camera, self.marker_side_m, p, 0.0)
+    pub fn marker_view(&self) -> MarkerView {
+        MarkerView::new(self.camera.clone(), min_marker_side_px(self.pixel_noise_px))
     }
 }
 
-/// Whether a flat marker of side `side_m` centred at `p` (camera frame), facing the camera and
-/// turned `yaw_rad` about the optical axis, has all four corners inside the image and at
-/// distorted angles below π/2 (where OpenCV's fisheye undistortion is defined).
+/// The smallest marker, in image pixels, that is simulated and predicted for corner noise `σ`:
+/// big enough to detect ([`MIN_MARKER_SIDE_PX`]) and at least 20 σ across, below which PnP
+/// answers are dominated by the noise (biased, not Gaussian) rather than described by a
+/// covariance.
 #[must_use]
-pub fn marker_in_view(camera: &FisheyeCamera, side_m: f64, p: &Vector3<f64>, yaw_rad: f64) -> bool {
-    let h = side_m / 2.0;
-    let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
-    [[-h, h], [h, h], [h, -h], [-h, -h]].iter().all(|&[x, y]| {
-        let c = p + turn * Vector3::new(x, -y, 0.0);
-        let theta = c.xy().norm().atan2(c.z);
-        camera.project(&c).is_some_and(|px| camera.contains(px))
-            && camera.theta_d(theta) < core::f64::consts::FRAC_PI_2
-    })
+pub fn min_marker_side_px(pixel_noise_px: f64) -> f64 {
+    MIN_MARKER_SIDE_PX.max(20.0 * pixel_noise_px)
 }
 
 /// The calibrated predictor of a [`Calibration`].
 #[derive(Debug, Clone)]
 pub struct Calibrated {
     calibration: Calibration,
+    view: MarkerView,
 }
 
 impl Calibrated {
@@ -562,13 +681,16 @@ impl NoisePredictor for Calibrated {
     fn eigenvalues_m2(&self, p: &Vector3<f64>) -> Result<Eigenvalues, NoiseError> {
         let c = &self.calibration;
         c.domain.check(p)?;
-        if !c.marker_in_view(p) {
+        // Yaw 0, as trained: a detected marker of another yaw differs by a fraction of a pixel
+        // at the image edge.
+        if self.view.flat_marker_px(p, c.marker_side_m, 0.0).is_err() {
             return Err(NoiseError::OutOfView([p.x, p.y, p.z]));
         }
         let fitted = self.fitted_m2(p);
+        let q = spline_coordinates(p);
         Ok(Eigenvalues {
-            large_m2: fitted.large_m2 * c.lambda_max.safety_factor,
-            small_m2: fitted.small_m2 * c.lambda_small.safety_factor,
+            large_m2: fitted.large_m2 * c.lambda_max.safety_at(q),
+            small_m2: fitted.small_m2 * c.lambda_small.safety_at(q),
         })
     }
 
@@ -591,18 +713,18 @@ mod tests {
         assert_eq!(c.training_grid, Grid::TRAINING);
         assert_eq!(c.test_grid.len(), 5184);
         let model = NoiseModel::new(c.predictor());
-        // 1 m straight below: the simulator measures about 6.1e-6 m² (NOTES §7: about 6e-6,
-        // the authors' fit 6.8e-6). The axis is a narrow dip (8.1e-6 m² 15 cm to the side)
-        // that the spline smooths over, so the prediction sits above it by more than the
-        // safety factor alone.
+        // 1 m straight below: the simulator's scatter is 6.1e-6 m² (NOTES §7: about 6e-6, the
+        // authors' fit 6.8e-6), and the reading is biased 2.5 mm short there, so the second
+        // moment about the truth, which the calibration bounds, is 1.26e-5 m².
         let below = model.covariance(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
         let l = below.eigenvalues.large_m2;
-        assert!(l > 6.1e-6 && l < 9.0e-6, "{l}");
+        assert!(l > 1.26e-5 && l < 2.5e-5, "{l}");
         assert!(below.eigenvalues.small_m2 < l / 10.0, "nearly rank one");
         // Grows with range, roughly as |p|⁴.
-        let far = model.covariance(&Vector3::new(0.0, 0.0, 2.0)).unwrap();
-        let ratio = far.eigenvalues.large_m2 / l;
-        assert!(ratio > 12.0 && ratio < 20.0, "{ratio}");
+        let near = model.covariance(&Vector3::new(0.3, 0.2, 0.8)).unwrap();
+        let far = model.covariance(&Vector3::new(0.6, 0.4, 1.6)).unwrap();
+        let ratio = far.eigenvalues.large_m2 / near.eigenvalues.large_m2;
+        assert!(ratio > 10.0 && ratio < 22.0, "{ratio}");
     }
 
     #[test]
@@ -662,6 +784,28 @@ mod tests {
             "{e}"
         );
 
+        // The domain must be the training grid's box: a wider one would extrapolate.
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["domain"]["depth_m"] = serde_json::json!([0.25, 50.0]);
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`domain`") && e.contains("extrapolated"), "{e}");
+        // A wrong type names its field.
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["camera"]["fx"] = serde_json::json!("abc");
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("camera.fx"), "{e}");
+        // The camera is checked as a camera file would be.
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["camera"]["width"] = serde_json::json!(0);
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`camera`") && e.contains("empty image"), "{e}");
+
         let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
         v["pixel_noise_px"] = serde_json::json!(-0.15);
         let e = Calibration::from_json_str(&v.to_string(), "c.json")
@@ -692,6 +836,39 @@ mod tests {
                 );
             }
             assert!(p.z > 0.25 && p.z < 2.0 && p.x.abs() < 1.5);
+        }
+    }
+
+    #[test]
+    fn spline_reproduces_a_linear_function() {
+        // Uniform cubic B-splines reproduce linear functions with the coefficients at the
+        // Greville abscissae, here lower + (i − 1) h; a wrong basis or index order fails this.
+        let s0 = TensorSpline {
+            lower: [-1.0, 0.0, 0.5],
+            upper: [1.0, 3.0, 2.5],
+            segments: [4, 3, 5],
+            coefficients: Vec::new(),
+        };
+        let [n0, n1, n2] = s0.basis_counts();
+        let h = [0, 1, 2].map(|k| (s0.upper[k] - s0.lower[k]) / s0.segments[k] as f64);
+        let at = |k: usize, i: usize| s0.lower[k] + (i as f64 - 1.0) * h[k];
+        let f = |q: [f64; 3]| 0.5 + 2.0 * q[0] - 0.7 * q[1] + 3.0 * q[2];
+        let mut coefficients = Vec::new();
+        for i0 in 0..n0 {
+            for i1 in 0..n1 {
+                for i2 in 0..n2 {
+                    coefficients.push(f([at(0, i0), at(1, i1), at(2, i2)]));
+                }
+            }
+        }
+        let s = TensorSpline { coefficients, ..s0 };
+        for q in [
+            [-1.0, 0.0, 0.5],
+            [0.33, 1.7, 1.1],
+            [1.0, 3.0, 2.5],
+            [-0.5, 2.2, 2.0],
+        ] {
+            assert!((s.eval(q) - f(q)).abs() < 1e-12, "{q:?}");
         }
     }
 
