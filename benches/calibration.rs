@@ -37,7 +37,7 @@ fn main() {
             "bench": "calibration",
             "threads": threads,
             "samples_per_position": settings.samples,
-            "positions": settings.training.len() + settings.test.len(),
+            "positions": settings.training.len() + settings.test.len() + v.whole_domain.positions + v.whole_domain.out_of_view,
             "seconds": seconds,
             "conservative_fraction": v.conservative_fraction,
             "lambda_conservative_fraction": v.lambda_conservative_fraction,
