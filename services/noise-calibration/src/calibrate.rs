@@ -6,8 +6,8 @@ use std::time::Instant;
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_fusion::fuse_covariances;
 use breadcrumb_noise::calibration::{
-    Calibration, DirectionError, Excluded, FittedEigenvalue, Grid, SCHEMA, TensorSpline,
-    TwoWorstFusion, Validation, WholeDomain, spline_box, spline_coordinates,
+    AxisRefinement, Calibration, DirectionError, Excluded, FittedEigenvalue, Grid, SCHEMA,
+    TensorSpline, TwoWorstFusion, Validation, WholeDomain, spline_box, spline_coordinates,
 };
 use breadcrumb_noise::{Domain, certainty, lambda_max};
 use nalgebra::{Matrix3, Vector3};
@@ -56,6 +56,8 @@ pub struct Settings {
     pub training: Grid,
     /// Test grid.
     pub test: Grid,
+    /// Extra training positions around the optical axis.
+    pub axis_refinement: AxisRefinement,
     /// Spline segments for `λ*` along (θx, θy, depth).
     pub segments_large: [usize; 3],
     /// Spline segments for `λs`.
@@ -85,6 +87,7 @@ impl Settings {
             seed: 1,
             training: Grid::TRAINING,
             test: Grid::TRAINING.midpoints(),
+            axis_refinement: AxisRefinement::standard(),
             segments_large: [16, 16, 4],
             segments_small: [10, 10, 3],
             safety_quantile: 0.995,
@@ -251,15 +254,18 @@ pub fn calibrate(
         let seed = settings.seed ^ stream_base;
         sim.simulate_all(positions, settings.samples, seed, &tick)
     };
-    let training = run_grid(Stage::Training, &settings.training.positions(), 0)?;
-    let test = run_grid(Stage::Test, &settings.test.positions(), TEST_STREAMS)?;
-    progress(Stage::Fitting, 0, 2);
-
-    let domain = Domain {
+    let box_domain = Domain {
         x_m: [settings.training.lower[0], settings.training.upper[0]],
         y_m: [settings.training.lower[1], settings.training.upper[1]],
         depth_m: [settings.training.lower[2], settings.training.upper[2]],
     };
+    let mut training_positions = settings.training.positions();
+    training_positions.extend(settings.axis_refinement.positions(&box_domain));
+    let training = run_grid(Stage::Training, &training_positions, 0)?;
+    let test = run_grid(Stage::Test, &settings.test.positions(), TEST_STREAMS)?;
+    progress(Stage::Fitting, 0, 2);
+
+    let domain = box_domain;
     let mut calibration = Calibration {
         schema: SCHEMA.to_owned(),
         camera_name: settings.camera_name.clone(),
@@ -271,6 +277,7 @@ pub fn calibrate(
         seed: settings.seed,
         domain,
         training_grid: settings.training,
+        axis_refinement: settings.axis_refinement.clone(),
         test_grid: settings.test,
         training_excluded: excluded(&training),
         test_excluded: excluded(&test),

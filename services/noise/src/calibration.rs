@@ -147,6 +147,57 @@ impl Grid {
     }
 }
 
+/// Extra training positions around the optical axis, beyond the paper's grid: rings at
+/// `angles_deg` off axis, `azimuths` positions each (turned half a step from ring to ring), plus
+/// the axis itself, at `depths` depths evenly inside the box (none on the grid's depths). The
+/// grid has only its axis column within 3.6° of the axis, too few to set the safety factors of
+/// the near-axis cells, where the reading's bias makes a bump narrower than the knots.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisRefinement {
+    /// Depths, evenly spaced strictly inside the depth range.
+    pub depths: usize,
+    /// Ring angles off axis, degrees.
+    pub angles_deg: Vec<f64>,
+    /// Positions per ring.
+    pub azimuths: usize,
+}
+
+impl AxisRefinement {
+    /// The default refinement: 12 depths, rings at 0.5° to 8°, 4 per ring.
+    #[must_use]
+    pub fn standard() -> Self {
+        Self {
+            depths: 12,
+            angles_deg: vec![0.5, 1.5, 3.0, 4.5, 6.0, 8.0],
+            azimuths: 4,
+        }
+    }
+
+    /// The positions, inside `domain` (x, y clipped by construction: the rings are narrow).
+    #[must_use]
+    pub fn positions(&self, domain: &Domain) -> Vec<Vector3<f64>> {
+        let [z0, z1] = domain.depth_m;
+        let mut out = Vec::new();
+        for d in 0..self.depths {
+            let z = z0 + (z1 - z0) * (d as f64 + 0.5) / self.depths as f64;
+            out.push(Vector3::new(0.0, 0.0, z));
+            for (ring, &a) in self.angles_deg.iter().enumerate() {
+                let r = z * a.to_radians().tan();
+                for k in 0..self.azimuths {
+                    let phi = core::f64::consts::TAU * (k as f64 + 0.5 * (ring % 2) as f64)
+                        / self.azimuths as f64;
+                    let p = Vector3::new(r * phi.cos(), r * phi.sin(), z);
+                    if domain.contains(&p) {
+                        out.push(p);
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
 /// A tensor-product uniform cubic B-spline over the box `[lower, upper]` with `segments[i]`
 /// equal segments along axis `i`, hence `segments[i] + 3` basis functions along it.
 /// `coefficients` are indexed `(i0 * n1 + i1) * n2 + i2`.
@@ -433,9 +484,11 @@ pub struct Calibration {
     pub domain: Domain,
     /// The training grid.
     pub training_grid: Grid,
+    /// Extra training positions around the optical axis.
+    pub axis_refinement: AxisRefinement,
     /// The held-out test grid.
     pub test_grid: Grid,
-    /// Training positions left out, by reason.
+    /// Training positions (grid and axis refinement) left out, by reason.
     pub training_excluded: Excluded,
     /// Test positions left out, by reason.
     pub test_excluded: Excluded,
