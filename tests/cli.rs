@@ -910,3 +910,52 @@ fn shipped_validation_is_reproducible() {
         );
     }
 }
+
+#[test]
+fn structure_loads_validates_and_summarizes() {
+    let (json, raw) = ok_json(&["structure", "--structure", "pyramid:30,24,18"]);
+    assert!(
+        raw.starts_with(r#"{"structure":"pyramid:30,24,18","cell_size":0.4,"blocks":1800,"#),
+        "{raw}"
+    );
+    let layers: Vec<u64> = json["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["blocks"].as_u64().unwrap())
+        .collect();
+    assert_eq!(layers, [900, 576, 324]);
+    assert_eq!(json["markers"].as_array().unwrap().len(), 3);
+    let pallet = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../services/planner/structures/pallet4.json"
+    );
+    let (json, _) = ok_json(&["structure", "--structure", pallet, "--markers", "4"]);
+    assert_eq!(json["blocks"], 4);
+    assert_eq!(json["markers"][0], serde_json::json!([18, 12, 0]));
+    fails(
+        &["structure", "--structure", pallet, "--markers", "5"],
+        2,
+        "4 marker start slots for 5 markers",
+    );
+    fails(&["structure", "--structure", "pyramid:6,8"], 2, "overhang");
+    fails(
+        &["structure", "--structure", "/nonexistent/s.json"],
+        2,
+        "/nonexistent/s.json",
+    );
+    let dir = std::env::temp_dir().join(format!("breadcrumb-structure-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let split = dir.join("split.json");
+    std::fs::write(
+        &split,
+        r#"{"cell_side_length":0.4,"structure":[{"x":0,"y":0,"z":0,"block_type":"normal"},{"x":4,"y":0,"z":0,"block_type":"normal"}]}"#,
+    )
+    .unwrap();
+    fails(
+        &["structure", "--structure", split.to_str().unwrap()],
+        2,
+        "layer 0 has 2 separate parts",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -7,6 +7,7 @@
 mod args;
 mod coverage;
 mod noise;
+mod structure;
 mod walk;
 
 use std::io::Write;
@@ -40,6 +41,8 @@ enum Command {
     SimulateNoise(noise::SimulateArgs),
     /// Calibrate the noise model: simulate the paper's grids, fit λ*(p) and λs(p), validate.
     Calibrate(noise::CalibrateArgs),
+    /// Load and validate a structure to build; print its layers and the markers' start slots.
+    Structure(structure::StructureArgs),
     /// Inspect a noise calibration file.
     #[command(subcommand)]
     Calibration(noise::CalibrationCommand),
@@ -117,7 +120,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate or calibration (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration or structure (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -138,6 +141,7 @@ fn main() -> ExitCode {
         Command::SimulateNoise(a) => noise::run_simulate(a),
         Command::Calibrate(a) => noise::run_calibrate(a),
         Command::Calibration(c) => noise::run_calibration(c),
+        Command::Structure(a) => structure::run(a),
     };
     match result {
         Ok(value) => {

@@ -1,9 +1,13 @@
 //! Assembly planning (Sec. V of the paper).
 //!
 //! So far: [`walk`], the hopping gait (the paper's WalkToCoverage) that moves markers until a
-//! target is covered, keeping every marker covered by another at pick-up and at put-down.
+//! target is covered, keeping every marker covered by another at pick-up and at put-down; and
+//! [`structure`], the structure to build (the authors' files and generators) and its validation.
 
+pub mod structure;
 pub mod walk;
+
+pub use structure::{Slot, Structure, StructureError};
 
 pub use walk::{
     Coverage, Hop, IsotropicCoverage, Point, QuadraticCoverage, RadiusCoverage, Rest, Walk,
