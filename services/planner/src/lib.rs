@@ -4,6 +4,7 @@
 //! target is covered, keeping every marker covered by another at pick-up and at put-down; and
 //! [`structure`], the structure to build (the authors' files and generators) and its validation.
 
+pub mod cluster;
 pub mod structure;
 pub mod walk;
 

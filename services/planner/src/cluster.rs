@@ -1,0 +1,301 @@
+//! ClusterUntilRadius of Algorithm 2 (NOTES §5): split a layer into the fewest k-means clusters
+//! whose widths stay within the coverage radius and which each hold at least `m` slots.
+
+use linfa::DatasetBase;
+use linfa::traits::{Fit, Predict};
+use linfa_clustering::KMeans;
+use ndarray::Array2;
+use rand_xoshiro::Xoshiro256Plus;
+use rand_xoshiro::rand_core::SeedableRng;
+
+use crate::structure::Slot;
+
+/// Why a layer could not be clustered.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ClusterError {
+    /// Nothing to cluster.
+    #[error("layer has no slot to cluster")]
+    Empty,
+    /// A bad radius.
+    #[error("cluster width bound {0} m must be positive and finite")]
+    BadRadius(f64),
+    /// Not even one slot per cluster keeps the width within the bound (cannot happen for a
+    /// positive radius, kept for completeness of the search).
+    #[error("no clustering of the layer keeps every cluster within {radius_m} m")]
+    Unreachable {
+        /// The bound, metres.
+        radius_m: f64,
+    },
+    /// linfa refused.
+    #[error("k-means with {k} clusters failed: {detail}")]
+    KMeans {
+        /// Clusters asked for.
+        k: usize,
+        /// linfa's message.
+        detail: String,
+    },
+}
+
+/// A clustering of one layer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clusters {
+    /// The clusters' slots, each sorted; clusters in order of their smallest slot.
+    pub members: Vec<Vec<Slot>>,
+    /// Each cluster's width: the largest distance between two of its slot centres, metres.
+    pub widths_m: Vec<f64>,
+    /// Each cluster's centre: the mean of its slot centres (x, y), metres.
+    pub centres_m: Vec<[f64; 2]>,
+}
+
+/// The (x, y) centre of a slot's cube, metres.
+#[must_use]
+pub fn slot_centre_m(slot: Slot, cell_size_m: f64) -> [f64; 2] {
+    [
+        (f64::from(slot[0]) + 0.5) * cell_size_m,
+        (f64::from(slot[1]) + 0.5) * cell_size_m,
+    ]
+}
+
+/// The largest distance between two of `points`: over the convex hull's vertices (Andrew's
+/// monotone chain), so a cluster of n slots costs O(n log n + h²), not O(n²).
+#[must_use]
+pub fn width_m(points: &[[f64; 2]]) -> f64 {
+    let mut p: Vec<[f64; 2]> = points.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    p.dedup();
+    if p.len() < 3 {
+        return match p.as_slice() {
+            [a, b] => (a[0] - b[0]).hypot(a[1] - b[1]),
+            _ => 0.0,
+        };
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for &q in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop();
+    }
+    let mut best = 0.0_f64;
+    for (i, a) in hull.iter().enumerate() {
+        for b in &hull[i + 1..] {
+            best = best.max((a[0] - b[0]).hypot(a[1] - b[1]));
+        }
+    }
+    best
+}
+
+/// k-means of `slots` into `k` clusters (linfa, k-means++, seeded), widths computed from the
+/// labels.
+///
+/// # Errors
+/// [`ClusterError::KMeans`].
+pub fn kmeans(
+    slots: &[Slot],
+    cell_size_m: f64,
+    k: usize,
+    seed: u64,
+) -> Result<Clusters, ClusterError> {
+    let centres: Vec<[f64; 2]> = slots
+        .iter()
+        .map(|&s| slot_centre_m(s, cell_size_m))
+        .collect();
+    let data = Array2::from_shape_fn((slots.len(), 2), |(i, j)| centres[i][j]);
+    let dataset = DatasetBase::from(data.clone());
+    let model = KMeans::params_with_rng(k, Xoshiro256Plus::seed_from_u64(seed))
+        .n_runs(4)
+        .max_n_iterations(100)
+        .tolerance(1e-6)
+        .fit(&dataset)
+        .map_err(|e| ClusterError::KMeans {
+            k,
+            detail: e.to_string(),
+        })?;
+    let labels = model.predict(&data);
+    let mut members: Vec<Vec<Slot>> = vec![Vec::new(); k];
+    for (slot, &label) in slots.iter().zip(labels.iter()) {
+        members[label].push(*slot);
+    }
+    members.retain(|m| !m.is_empty());
+    for m in &mut members {
+        m.sort_unstable();
+    }
+    members.sort_unstable_by_key(|m| m[0]);
+    let points = |m: &Vec<Slot>| -> Vec<[f64; 2]> {
+        m.iter().map(|&s| slot_centre_m(s, cell_size_m)).collect()
+    };
+    let widths_m = members.iter().map(|m| width_m(&points(m))).collect();
+    let centres_m = members
+        .iter()
+        .map(|m| {
+            let p = points(m);
+            let n = p.len() as f64;
+            [
+                p.iter().map(|q| q[0]).sum::<f64>() / n,
+                p.iter().map(|q| q[1]).sum::<f64>() / n,
+            ]
+        })
+        .collect();
+    Ok(Clusters {
+        members,
+        widths_m,
+        centres_m,
+    })
+}
+
+/// ClusterUntilRadius: the smallest `k` (binary search) whose k-means clusters are all at most
+/// `radius_m` wide; then, from that `k` up, the first whose clusters also each hold at least
+/// `min_slots` slots (the two conditions pull apart, NOTES §5). If no `k` up to twice the
+/// first meets both (a layer of fewer than `min_slots` slots, say), the width-only clustering
+/// is returned: the size condition is a preference of the marker placement, the width a
+/// requirement of coverage.
+///
+/// # Errors
+/// [`ClusterError`].
+pub fn cluster_until_radius(
+    slots: &[Slot],
+    cell_size_m: f64,
+    radius_m: f64,
+    min_slots: usize,
+    seed: u64,
+) -> Result<Clusters, ClusterError> {
+    if slots.is_empty() {
+        return Err(ClusterError::Empty);
+    }
+    if !(radius_m.is_finite() && radius_m > 0.0) {
+        return Err(ClusterError::BadRadius(radius_m));
+    }
+    let fits = |c: &Clusters| c.widths_m.iter().all(|&w| w <= radius_m + 1e-9);
+    // Doubling from k = 1 to the first k that fits (k = n always does: every cluster one slot,
+    // width 0), then bisection below it: O(log k) k-means runs, none with far more clusters
+    // than needed.
+    let mut hi = 1;
+    let mut best = loop {
+        let c = kmeans(slots, cell_size_m, hi, seed)?;
+        if fits(&c) {
+            break Some(c);
+        }
+        if hi == slots.len() {
+            break None;
+        }
+        hi = (2 * hi).min(slots.len());
+    };
+    let mut lo = hi / 2 + 1;
+    if hi == 1 {
+        lo = 1;
+    }
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        let c = kmeans(slots, cell_size_m, mid, seed)?;
+        if fits(&c) {
+            hi = mid;
+            best = Some(c);
+        } else {
+            lo = mid + 1;
+        }
+    }
+    let lo = hi;
+    let first = match best {
+        Some(c) if c.members.len() <= lo => c,
+        _ => kmeans(slots, cell_size_m, lo, seed)?,
+    };
+    if !fits(&first) {
+        return Err(ClusterError::Unreachable { radius_m });
+    }
+    if first.members.iter().all(|m| m.len() >= min_slots) {
+        return Ok(first);
+    }
+    for k in lo + 1..=(2 * lo).min(slots.len()) {
+        let c = kmeans(slots, cell_size_m, k, seed)?;
+        if fits(&c) && c.members.iter().all(|m| m.len() >= min_slots) {
+            return Ok(c);
+        }
+    }
+    Ok(first)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(side: i32) -> Vec<Slot> {
+        (0..side)
+            .flat_map(|j| (0..side).map(move |i| [i, j, 0]))
+            .collect()
+    }
+
+    #[test]
+    fn width_is_the_largest_pairwise_distance() {
+        let pts = [
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [1.0, 1.0],
+            [0.0, 1.0],
+            [0.5, 0.5],
+            [0.2, 0.9],
+        ];
+        assert!((width_m(&pts) - 2.0_f64.sqrt()).abs() < 1e-12);
+        assert_eq!(width_m(&[[1.0, 1.0]]), 0.0);
+        assert!((width_m(&[[0.0, 0.0], [3.0, 4.0]]) - 5.0).abs() < 1e-12);
+        // Collinear points.
+        assert!((width_m(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn clusters_respect_the_radius_and_are_deterministic() {
+        let slots = square(20);
+        let a = cluster_until_radius(&slots, 0.4, 1.5, 3, 7).unwrap();
+        assert!(
+            a.widths_m.iter().all(|&w| w <= 1.5 + 1e-9),
+            "{:?}",
+            a.widths_m
+        );
+        assert!(a.members.iter().all(|m| m.len() >= 3));
+        assert_eq!(a.members.iter().map(Vec::len).sum::<usize>(), 400);
+        // Widths are measured from the members, not from linfa's centroids.
+        for (m, &w) in a.members.iter().zip(&a.widths_m) {
+            let p: Vec<[f64; 2]> = m.iter().map(|&s| slot_centre_m(s, 0.4)).collect();
+            assert_eq!(width_m(&p), w);
+        }
+        // An 8 m x 8 m layer in clusters at most 1.5 m wide needs at least (8 / 1.5)² / 2 of
+        // them (a set of diameter 1.5 covers less than a 1.5 m square).
+        assert!(a.members.len() >= 14, "{}", a.members.len());
+        // And the search found the smallest such k among its candidates: one fewer does not fit.
+        let fewer = kmeans(&slots, 0.4, a.members.len() - 1, 7).unwrap();
+        assert!(
+            fewer.widths_m.iter().any(|&w| w > 1.5 + 1e-9)
+                || fewer.members.iter().any(|m| m.len() < 3)
+        );
+        let b = cluster_until_radius(&slots, 0.4, 1.5, 3, 7).unwrap();
+        assert_eq!(a, b);
+        // One cluster when the layer fits in the radius.
+        let small = cluster_until_radius(&square(3), 0.4, 2.0, 3, 1).unwrap();
+        assert_eq!(small.members.len(), 1);
+    }
+
+    #[test]
+    fn bad_input_is_refused() {
+        assert_eq!(
+            cluster_until_radius(&[], 0.4, 1.0, 3, 1),
+            Err(ClusterError::Empty)
+        );
+        assert!(matches!(
+            cluster_until_radius(&square(2), 0.4, f64::NAN, 3, 1),
+            Err(ClusterError::BadRadius(_))
+        ));
+    }
+}
