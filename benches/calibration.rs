@@ -37,7 +37,11 @@ fn main() {
             "bench": "calibration",
             "threads": threads,
             "samples_per_position": settings.samples,
-            "positions": settings.training.len() + settings.test.len() + v.whole_domain.positions + v.whole_domain.out_of_view,
+            "positions": settings.training.len()
+                + run.calibration.axis_refinement.positions(&run.calibration.domain).len()
+                + settings.test.len()
+                + v.whole_domain.positions
+                + v.whole_domain.out_of_view,
             "seconds": seconds,
             "conservative_fraction": v.conservative_fraction,
             "lambda_conservative_fraction": v.lambda_conservative_fraction,
