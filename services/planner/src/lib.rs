@@ -6,6 +6,7 @@
 
 pub mod cluster;
 pub mod structure;
+pub mod tour;
 pub mod walk;
 
 pub use structure::{Slot, Structure, StructureError};
