@@ -952,10 +952,8 @@ fn structure_loads_validates_and_summarizes() {
         r#"{"cell_side_length":0.4,"structure":[{"x":0,"y":0,"z":0,"block_type":"normal"},{"x":4,"y":0,"z":0,"block_type":"normal"}]}"#,
     )
     .unwrap();
-    fails(
-        &["structure", "--structure", split.to_str().unwrap()],
-        2,
-        "layer 0 has 2 separate parts",
-    );
+    // A layer in two parts is a structure like any other (the planner walks between them).
+    let out = breadcrumb(&["structure", "--structure", split.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).unwrap();
 }

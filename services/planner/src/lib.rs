@@ -1,14 +1,22 @@
 //! Assembly planning (Sec. V of the paper).
 //!
-//! So far: [`walk`], the hopping gait (the paper's WalkToCoverage) that moves markers until a
-//! target is covered, keeping every marker covered by another at pick-up and at put-down; and
-//! [`structure`], the structure to build (the authors' files and generators) and its validation.
+//! - [`structure`]: the structure to build (the authors' files and generators) and its
+//!   validation.
+//! - [`walk`]: the hopping gait (the paper's WalkToCoverage) that moves markers until a target is
+//!   covered, keeping every marker covered by another at pick-up and at put-down.
+//! - [`cluster`] and [`tour`]: ClusterUntilRadius (linfa k-means) and FindTour.
+//! - [`assemble`]: Algorithm 2, the layer-by-layer traversal, emitting a [`plan::Plan`].
+//! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
 
+pub mod assemble;
 pub mod cluster;
+pub mod plan;
 pub mod structure;
 pub mod tour;
 pub mod walk;
 
+pub use assemble::{AssembleError, PlanOptions, Planned, plan};
+pub use plan::{Action, Plan, PlanError};
 pub use structure::{Slot, Structure, StructureError};
 
 pub use walk::{

@@ -116,24 +116,6 @@ pub enum StructureError {
         /// Markers asked for.
         need: usize,
     },
-    /// A layer in pieces: markers could be stranded (the paper's limitation).
-    #[error("{origin}: layer {layer} has {} separate parts ({}); markers cannot walk between them over the layer below", components.len(), describe_components(components))]
-    DisconnectedLayer {
-        /// The file or generator.
-        origin: String,
-        /// The layer, `k`.
-        layer: i32,
-        /// Each part: a slot in it and its size.
-        components: Vec<(Slot, usize)>,
-    },
-}
-
-fn describe_components(components: &[(Slot, usize)]) -> String {
-    components
-        .iter()
-        .map(|(slot, n)| format!("{n} blocks at {slot:?}"))
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// A validated structure.
@@ -332,7 +314,8 @@ impl Structure {
     }
 
     /// Validates and builds: no duplicate slot, every block at `k > 0` on a block, marker starts
-    /// on the foundation and off the blocks, every layer one edge-connected piece.
+    /// on the foundation and off the blocks. A layer may be in several separate parts: the planner
+    /// walks the markers between them, or names the parts it cannot reach.
     ///
     /// # Errors
     /// [`StructureError`] naming the slot or layer.
@@ -395,23 +378,12 @@ impl Structure {
                 });
             }
         }
-        let structure = Self {
+        Ok(Self {
             origin: origin_s,
             cell_size_m,
             blocks,
             marker_starts,
-        };
-        for (layer, slots) in structure.layers() {
-            let components = components(&slots);
-            if components.len() > 1 {
-                return Err(StructureError::DisconnectedLayer {
-                    origin: structure.origin,
-                    layer,
-                    components,
-                });
-            }
-        }
-        Ok(structure)
+        })
     }
 
     /// The structure with exactly `m` markers: the file's start slots (there must be at least
@@ -455,7 +427,7 @@ impl Structure {
 
 /// The edge-connected pieces of one layer: a slot of each (its smallest) and its size, largest
 /// piece first.
-fn components(slots: &[Slot]) -> Vec<(Slot, usize)> {
+pub fn components(slots: &[Slot]) -> Vec<(Slot, usize)> {
     let mut left: BTreeSet<Slot> = slots.iter().copied().collect();
     let mut out = Vec::new();
     while let Some(&start) = left.iter().next() {
@@ -561,14 +533,6 @@ mod tests {
             "s.json",
         ));
         assert!(msg.contains("marker start"), "{msg}");
-        let msg = e(Structure::from_json_str(
-            &file(&[b(1, 1, 0, "normal"), b(5, 5, 0, "normal")].join(",")),
-            "s.json",
-        ));
-        assert!(
-            msg.contains("layer 0 has 2 separate parts") && msg.contains("[5, 5, 0]"),
-            "{msg}"
-        );
         let msg = e(Structure::from_json_str(
             &file(&b(12, 1, 0, "normal")),
             "s.json",

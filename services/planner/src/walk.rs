@@ -120,6 +120,10 @@ pub struct WalkOptions {
     pub max_hops: usize,
     /// Resolution of the search for the edge of coverage, metres.
     pub tolerance_m: f64,
+    /// Only make hops after which the markers are still connected (each linked to the next by
+    /// coverage), so a walk that starts connected never strands a marker behind. Off by
+    /// default (the paper's gait); the assembly planner turns it on.
+    pub keep_connected: bool,
 }
 
 impl Default for WalkOptions {
@@ -127,6 +131,7 @@ impl Default for WalkOptions {
         Self {
             max_hops: 10_000,
             tolerance_m: 1e-9,
+            keep_connected: false,
         }
     }
 }
@@ -273,9 +278,24 @@ fn next_hop<const D: usize>(
         if others.is_empty() || !coverage.covers(&others, &at[mover]) {
             continue;
         }
+        // With `keep_connected`, the markers must stay linked with the mover at its new rest.
+        let linked_at = |p: &Point<D>| {
+            let mut after = at.to_vec();
+            after[mover] = *p;
+            connected(&after, coverage)
+        };
         let to = match rest {
-            Rest::Anywhere => edge_towards(&others, target, coverage, options.tolerance_m),
-            Rest::Among(points) => nearest_free(points, at, &others, target, coverage, options),
+            Rest::Anywhere => edge_towards(&others, target, coverage, options.tolerance_m)
+                .filter(|p| !options.keep_connected || linked_at(p)),
+            Rest::Among(points) => nearest_free(points, at, &others, target, coverage, options)
+                .filter(|_| !options.keep_connected)
+                .or_else(|| {
+                    if options.keep_connected {
+                        nearest_free_where(points, at, &others, target, coverage, options, linked_at)
+                    } else {
+                        None
+                    }
+                }),
         };
         if let Some(to) = to
             && (to - target).norm() < nearest - options.tolerance_m
@@ -288,6 +308,28 @@ fn next_hop<const D: usize>(
         }
     }
     None
+}
+
+/// True when every marker of `markers` reaches every other through markers that cover each
+/// other pairwise.
+pub fn connected<const D: usize>(markers: &[Point<D>], coverage: &impl Coverage<D>) -> bool {
+    let Some(first) = markers.first() else {
+        return true;
+    };
+    let mut reached = vec![false; markers.len()];
+    reached[0] = true;
+    let mut stack = vec![*first];
+    let mut count = 1;
+    while let Some(p) = stack.pop() {
+        for (i, q) in markers.iter().enumerate() {
+            if !reached[i] && coverage.covers(core::slice::from_ref(&p), q) {
+                reached[i] = true;
+                count += 1;
+                stack.push(*q);
+            }
+        }
+    }
+    count == markers.len()
 }
 
 /// The farthest point from the marker of `others` nearest the target, along the segment to the
@@ -351,6 +393,25 @@ fn nearest_free<const D: usize>(
         .iter()
         .filter(|p| at.iter().all(|m| (*m - *p).norm() > options.tolerance_m))
         .filter(|p| coverage.covers(others, p))
+        .min_by(|a, b| (*a - target).norm().total_cmp(&(*b - target).norm()))
+        .copied()
+}
+
+/// As [`nearest_free`], among the points that also pass `keep`.
+fn nearest_free_where<const D: usize>(
+    points: &[Point<D>],
+    at: &[Point<D>],
+    others: &[Point<D>],
+    target: &Point<D>,
+    coverage: &impl Coverage<D>,
+    options: WalkOptions,
+    keep: impl Fn(&Point<D>) -> bool,
+) -> Option<Point<D>> {
+    points
+        .iter()
+        .filter(|p| at.iter().all(|m| (*m - *p).norm() > options.tolerance_m))
+        .filter(|p| coverage.covers(others, p))
+        .filter(|p| keep(p))
         .min_by(|a, b| (*a - target).norm().total_cmp(&(*b - target).norm()))
         .copied()
 }

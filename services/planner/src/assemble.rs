@@ -1,0 +1,804 @@
+//! Algorithm 2 of the paper, the layer-by-layer traversal (NOTES §5).
+//!
+//! For each layer, bottom up: [`cluster_until_radius`] splits it into clusters at most `r` wide
+//! holding at least `m` slots; [`find_tour`] orders the clusters' centres; in each cluster `m`
+//! mutually farthest slots become the markers' destinations; the markers walk there by the
+//! hopping gait of [`walk_to_coverage`] over real rest positions (the foundation and the tops of
+//! placed blocks, never a slot a marker or block holds) and then hop onto the destinations; every
+//! other block of the cluster is placed; then each marker moves onto the nearest placed block of
+//! the cluster, one layer up, and a block is placed where it stood.
+//!
+//! The planner keeps its state in a [`Replay`], so every action it emits is checked against the
+//! plan's invariants as it is made, and the finished plan is validated again before it is
+//! returned: an invalid plan is never emitted.
+//!
+//! Beyond the paper: a layer of several separate parts is planned like any other (markers walk
+//! between the parts over whatever rest positions lie between, the foundation included); a
+//! part the markers cannot reach gets [`AssembleError::Stranded`] naming the layer and its parts.
+//! The gait only picks up a marker whose removal leaves the others linked by coverage, so no
+//! marker is left behind.
+
+use std::collections::HashSet;
+
+use serde_json::json;
+
+use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
+use crate::plan::{Action, MarkerStart, Plan, PlanError, Replay, SCHEMA, covers, describe};
+use crate::structure::{Slot, Structure, components};
+use crate::tour::find_tour;
+use crate::walk::{Point, Rest, WalkError, WalkOptions, walk_to_coverage};
+
+/// Parameters of a plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanOptions {
+    /// Coverage radius `r`, metres.
+    pub radius_m: f64,
+    /// Seed of k-means.
+    pub seed: u64,
+}
+
+/// One cluster as planned.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterPlan {
+    /// Its slots.
+    pub slots: Vec<Slot>,
+    /// Its centre (x, y), metres.
+    pub centre_m: [f64; 2],
+    /// Its width, metres.
+    pub width_m: f64,
+    /// The markers' destinations in it.
+    pub destinations: Vec<Slot>,
+    /// The plan's actions for it: `actions[start..end]`.
+    pub actions: core::ops::Range<usize>,
+}
+
+/// One layer as planned: its clusters in tour order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerPlan {
+    /// The layer, `k`.
+    pub k: i32,
+    /// Clusters, in the order they are built.
+    pub clusters: Vec<ClusterPlan>,
+}
+
+/// A plan with what the planner knows about how it was made (for the SVG and reports).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Planned {
+    /// The plan.
+    pub plan: Plan,
+    /// Per layer, bottom up.
+    pub layers: Vec<LayerPlan>,
+}
+
+/// Why no plan was made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AssembleError {
+    /// Fewer than two markers: a marker can only be moved while another localizes the vehicle.
+    #[error(
+        "{origin}: {markers} marker(s): a marker is picked up and put down while another localizes the vehicle, so at least 2 are needed"
+    )]
+    TooFewMarkers {
+        /// The structure.
+        origin: String,
+        /// Markers given.
+        markers: usize,
+    },
+    /// A bad radius.
+    #[error("coverage radius {0} m must be positive and finite")]
+    BadRadius(f64),
+    /// The cell is wider than the radius: neighbouring slots do not cover each other.
+    #[error(
+        "coverage radius {radius_m} m is smaller than the cell ({cell_size_m} m): markers one cell apart would not cover each other"
+    )]
+    RadiusBelowCell {
+        /// The radius.
+        radius_m: f64,
+        /// The cell.
+        cell_size_m: f64,
+    },
+    /// The start slots are not linked by coverage.
+    #[error(
+        "{origin}: the markers' start slots {starts:?} are not linked by coverage at r = {radius_m} m (each must be within r of another, all in one group)"
+    )]
+    StartsApart {
+        /// The structure.
+        origin: String,
+        /// The start slots.
+        starts: Vec<Slot>,
+        /// The radius.
+        radius_m: f64,
+    },
+    /// Clustering failed.
+    #[error("layer {layer}: {source}")]
+    Cluster {
+        /// The layer.
+        layer: i32,
+        /// Why.
+        source: ClusterError,
+    },
+    /// The markers cannot get where they must.
+    #[error("layer {layer}, cluster at {cluster:?}: {why}{}", parts_note(parts))]
+    Stranded {
+        /// The layer.
+        layer: i32,
+        /// A slot of the cluster.
+        cluster: Slot,
+        /// What failed.
+        why: String,
+        /// The layer's separate parts (a slot of each and its size), when there are several.
+        parts: Vec<(Slot, usize)>,
+    },
+    /// The plan broke an invariant: a bug in the planner, reported rather than emitted.
+    #[error("internal error, the plan would be invalid: {0}")]
+    Invalid(PlanError),
+}
+
+fn parts_note(parts: &[(Slot, usize)]) -> String {
+    if parts.len() < 2 {
+        return String::new();
+    }
+    let list: Vec<String> = parts
+        .iter()
+        .map(|(s, n)| format!("{n} blocks at {s:?}"))
+        .collect();
+    format!(
+        " (the layer has {} separate parts: {}; markers cannot walk between them at this radius)",
+        parts.len(),
+        list.join(", ")
+    )
+}
+
+/// The gait's coverage on rest points in metres (x, y, level height): the same rule as
+/// [`covers`], horizontal distance at most `r` and levels at most one cell apart.
+struct LevelCoverage {
+    radius_m: f64,
+    cell_size_m: f64,
+}
+
+impl crate::walk::Coverage<3> for LevelCoverage {
+    fn covers(&self, markers: &[Point<3>], point: &Point<3>) -> bool {
+        markers.iter().any(|m| {
+            (m.x - point.x).hypot(m.y - point.y) <= self.radius_m + 1e-9
+                && (m.z - point.z).abs() <= self.cell_size_m * 1.000_001
+        })
+    }
+}
+
+/// The planner's working state: the plan so far, replayed as it is made.
+struct Builder {
+    cell: f64,
+    radius: f64,
+    replay: Replay,
+    actions: Vec<Action>,
+    /// Columns a walk may use: the structure's footprint and a margin around it.
+    bounds: [i32; 4],
+}
+
+impl Builder {
+    fn act(&mut self, action: Action) -> Result<(), AssembleError> {
+        let fail = |violation| {
+            AssembleError::Invalid(PlanError::Violation {
+                index: self.actions.len(),
+                action: describe(&action),
+                violation,
+            })
+        };
+        if let Some(v) = self.replay.uncovered(&action) {
+            return Err(fail(v));
+        }
+        self.replay.apply(&action).map_err(fail)?;
+        self.actions.push(action);
+        Ok(())
+    }
+
+    fn point(&self, s: Slot) -> Point<3> {
+        Point::<3>::new(
+            (f64::from(s[0]) + 0.5) * self.cell,
+            (f64::from(s[1]) + 0.5) * self.cell,
+            f64::from(s[2]) * self.cell,
+        )
+    }
+
+    fn slot(&self, p: &Point<3>) -> Slot {
+        // Rest points are slot centres; rounding recovers the slot exactly.
+        #[allow(clippy::cast_possible_truncation)]
+        let r = |v: f64| v.round() as i32;
+        [
+            r(p.x / self.cell - 0.5),
+            r(p.y / self.cell - 0.5),
+            r(p.z / self.cell),
+        ]
+    }
+
+    fn move_marker(&mut self, marker: u32, to: Slot) -> Result<(), AssembleError> {
+        let from = self.replay.markers()[marker as usize];
+        self.act(Action::MoveMarker { marker, from, to })
+    }
+
+    /// True when the markers are linked by coverage once marker `i` rests at `to`.
+    fn linked_after(&self, i: u32, to: Slot) -> bool {
+        let mut after = self.replay.markers().to_vec();
+        after[i as usize] = to;
+        linked(&after, self.cell, self.radius)
+    }
+
+    /// Free rest points (column tops no marker holds) in a window around the markers and
+    /// `target`, within the walk's bounds.
+    fn rest_points(&self, target: Slot) -> Vec<Point<3>> {
+        let reach = (self.radius / self.cell).ceil() as i32 + 1;
+        let mut lo = [target[0], target[1]];
+        let mut hi = lo;
+        for m in self.replay.markers() {
+            lo = [lo[0].min(m[0]), lo[1].min(m[1])];
+            hi = [hi[0].max(m[0]), hi[1].max(m[1])];
+        }
+        let [bi0, bj0, bi1, bj1] = self.bounds;
+        let i0 = (lo[0] - reach).max(bi0);
+        let i1 = (hi[0] + reach).min(bi1);
+        let j0 = (lo[1] - reach).max(bj0);
+        let j1 = (hi[1] + reach).min(bj1);
+        let mut out = Vec::new();
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let top = self.replay.top([i, j]);
+                if self.replay.marker_at(top).is_none() {
+                    out.push(self.point(top));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// True when every slot of `markers` reaches every other through slots that cover each other.
+fn linked(markers: &[Slot], cell: f64, radius: f64) -> bool {
+    let points: Vec<Point<3>> = markers
+        .iter()
+        .map(|s| Point::<3>::new(f64::from(s[0]), f64::from(s[1]), f64::from(s[2])))
+        .collect();
+    crate::walk::connected(&points, &|a: &[Point<3>], b: &Point<3>| {
+        a.iter().any(|m| {
+            #[allow(clippy::cast_possible_truncation)]
+            let s = |p: &Point<3>| [p.x as i32, p.y as i32, p.z as i32];
+            covers(s(m), s(b), cell, radius)
+        })
+    })
+}
+
+/// `q` slots of `slots` as far from each other as possible: the subset maximising the smallest
+/// pairwise distance (ties: the larger sum, then the first found), exactly when there are at
+/// most 20 000 subsets, else greedily (farthest-point: start from the slot farthest from the
+/// centre, add the slot farthest from those chosen).
+#[must_use]
+pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
+    let n = slots.len();
+    let q = q.min(n);
+    if q == 0 {
+        return Vec::new();
+    }
+    let d = |a: Slot, b: Slot| f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]));
+    let subsets = (0..q).fold(1.0_f64, |acc, i| acc * (n - i) as f64 / (i + 1) as f64);
+    if subsets <= 20_000.0 {
+        let mut best: Option<(f64, f64, Vec<usize>)> = None;
+        let mut idx: Vec<usize> = (0..q).collect();
+        loop {
+            let mut min = f64::INFINITY;
+            let mut sum = 0.0;
+            for a in 0..q {
+                for b in a + 1..q {
+                    let v = d(slots[idx[a]], slots[idx[b]]);
+                    min = min.min(v);
+                    sum += v;
+                }
+            }
+            let better = best
+                .as_ref()
+                .is_none_or(|(bm, bs, _)| min > *bm + 1e-12 || (min > *bm - 1e-12 && sum > *bs + 1e-12));
+            if better {
+                best = Some((min, sum, idx.clone()));
+            }
+            // Next combination in lexicographic order.
+            let Some(pos) = (0..q).rev().find(|&p| idx[p] < n - q + p) else {
+                break;
+            };
+            idx[pos] += 1;
+            for p in pos + 1..q {
+                idx[p] = idx[p - 1] + 1;
+            }
+        }
+        return best.map_or_else(Vec::new, |(_, _, idx)| idx.iter().map(|&i| slots[i]).collect());
+    }
+    let cx = slots.iter().map(|s| f64::from(s[0])).sum::<f64>() / n as f64;
+    let cy = slots.iter().map(|s| f64::from(s[1])).sum::<f64>() / n as f64;
+    let first = slots
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            let da = (f64::from(a[0]) - cx).hypot(f64::from(a[1]) - cy);
+            let db = (f64::from(b[0]) - cx).hypot(f64::from(b[1]) - cy);
+            da.total_cmp(&db).then(b.cmp(a))
+        })
+        .unwrap_or(slots[0]);
+    let mut chosen = vec![first];
+    let mut nearest: Vec<f64> = slots.iter().map(|&s| d(s, first)).collect();
+    while chosen.len() < q {
+        let (i, _) = nearest
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+            .unwrap_or((0, &0.0));
+        chosen.push(slots[i]);
+        for (k, &s) in slots.iter().enumerate() {
+            nearest[k] = nearest[k].min(d(s, slots[i]));
+        }
+    }
+    chosen
+}
+
+/// Plans the assembly of `structure` (with its marker starts) by Algorithm 2.
+///
+/// # Errors
+/// [`AssembleError`] naming the layer and cluster where planning failed.
+pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, AssembleError> {
+    let m = structure.marker_starts.len();
+    let cell = structure.cell_size_m;
+    let radius = options.radius_m;
+    if m < 2 {
+        return Err(AssembleError::TooFewMarkers {
+            origin: structure.origin.clone(),
+            markers: m,
+        });
+    }
+    if !(radius.is_finite() && radius > 0.0) {
+        return Err(AssembleError::BadRadius(radius));
+    }
+    if radius < cell {
+        return Err(AssembleError::RadiusBelowCell {
+            radius_m: radius,
+            cell_size_m: cell,
+        });
+    }
+    if !linked(&structure.marker_starts, cell, radius) {
+        return Err(AssembleError::StartsApart {
+            origin: structure.origin.clone(),
+            starts: structure.marker_starts.clone(),
+            radius_m: radius,
+        });
+    }
+    let markers: Vec<MarkerStart> = structure
+        .marker_starts
+        .iter()
+        .enumerate()
+        .map(|(id, &slot)| MarkerStart {
+            id: id as u32,
+            slot,
+        })
+        .collect();
+    let mut plan = Plan {
+        schema: SCHEMA.to_owned(),
+        cell_size: cell,
+        coverage_radius: radius,
+        markers,
+        slots: structure.blocks.clone(),
+        actions: Vec::new(),
+        extra: serde_json::Map::new(),
+    };
+    let margin = (radius / cell).ceil() as i32 + 2;
+    let mut bounds = [i32::MAX, i32::MAX, i32::MIN, i32::MIN];
+    for s in structure.blocks.iter().chain(&structure.marker_starts) {
+        bounds = [
+            bounds[0].min(s[0] - margin),
+            bounds[1].min(s[1] - margin),
+            bounds[2].max(s[0] + margin),
+            bounds[3].max(s[1] + margin),
+        ];
+    }
+    let mut b = Builder {
+        cell,
+        radius,
+        replay: Replay::new(&plan).map_err(AssembleError::Invalid)?,
+        actions: Vec::with_capacity(structure.blocks.len() * 5 / 4),
+        bounds,
+    };
+    let mut layers = Vec::new();
+    for (k, slots) in structure.layers() {
+        let clusters = cluster_until_radius(&slots, cell, radius, m, options.seed)
+            .map_err(|source| AssembleError::Cluster { layer: k, source })?;
+        let parts = components(&slots);
+        let from = centroid_m(b.replay.markers(), cell);
+        let order = find_tour(&clusters.centres_m, from);
+        let mut planned = Vec::with_capacity(order.len());
+        for &c in &order {
+            planned.push(build_cluster(&mut b, &clusters, c, k, &parts)?);
+        }
+        layers.push(LayerPlan {
+            k,
+            clusters: planned,
+        });
+    }
+    b.replay.finish().map_err(AssembleError::Invalid)?;
+    plan.actions = b.actions;
+    plan.extra.insert(
+        "planner".to_owned(),
+        json!({"structure": structure.origin, "seed": options.seed, "markers": m}),
+    );
+    plan.validate().map_err(AssembleError::Invalid)?;
+    Ok(Planned { plan, layers })
+}
+
+fn centroid_m(slots: &[Slot], cell: f64) -> [f64; 2] {
+    let n = slots.len().max(1) as f64;
+    let mut c = [0.0, 0.0];
+    for &s in slots {
+        let p = slot_centre_m(s, cell);
+        c[0] += p[0] / n;
+        c[1] += p[1] / n;
+    }
+    c
+}
+
+fn build_cluster(
+    b: &mut Builder,
+    clusters: &Clusters,
+    c: usize,
+    k: i32,
+    parts: &[(Slot, usize)],
+) -> Result<ClusterPlan, AssembleError> {
+    let slots = &clusters.members[c];
+    let start = b.actions.len();
+    let m = b.replay.markers().len();
+    let stranded = |why: String| AssembleError::Stranded {
+        layer: k,
+        cluster: slots[0],
+        why,
+        parts: parts.to_vec(),
+    };
+    let mut destinations = farthest_slots(slots, m);
+    if destinations.len() < m {
+        // A cluster smaller than the markers (the size condition could not be met): the other
+        // markers wait beside it, each where it covers the whole cluster, so they stay linked
+        // to the ones on it while those step off.
+        let extra = beside(b, slots, m - destinations.len());
+        destinations.extend(extra);
+    }
+
+    // Walk: the gait brings the markers until one covers the destination nearest them.
+    let centre = centroid_m(b.replay.markers(), b.cell);
+    let first = *destinations
+        .iter()
+        .min_by(|x, y| {
+            let d = |s: &Slot| {
+                let p = slot_centre_m(*s, b.cell);
+                (p[0] - centre[0]).hypot(p[1] - centre[1])
+            };
+            d(x).total_cmp(&d(y))
+        })
+        .unwrap_or(&slots[0]);
+    let coverage = LevelCoverage {
+        radius_m: b.radius,
+        cell_size_m: b.cell,
+    };
+    let rest = b.rest_points(first);
+    let at: Vec<Point<3>> = b.replay.markers().iter().map(|&s| b.point(s)).collect();
+    let walk = walk_to_coverage(
+        &at,
+        &b.point(first),
+        &coverage,
+        Rest::Among(&rest),
+        WalkOptions {
+            keep_connected: true,
+            ..WalkOptions::default()
+        },
+    )
+    .map_err(|e| match e {
+        WalkError::Stranded { hops } => stranded(format!(
+            "the markers cannot walk to {first:?}: stranded after {hops} hops"
+        )),
+        other => stranded(format!("the walk to {first:?} failed: {other}")),
+    })?;
+    for hop in &walk.hops {
+        let to = b.slot(&hop.to);
+        b.move_marker(hop.marker as u32, to)?;
+    }
+
+    // Then each marker not on a destination hops onto one: a marker whose pick-up is covered
+    // and whose removal leaves the others linked, onto a destination the others cover.
+    loop {
+        let open: Vec<Slot> = destinations
+            .iter()
+            .copied()
+            .filter(|&d| b.replay.marker_at(d).is_none())
+            .collect();
+        if open.is_empty() {
+            break;
+        }
+        let markers = b.replay.markers().to_vec();
+        let mut movers: Vec<u32> = (0..m as u32)
+            .filter(|&i| !destinations.contains(&markers[i as usize]))
+            .collect();
+        if movers.is_empty() {
+            break; // fewer destinations than markers: the rest stay where they are
+        }
+        let far = |i: u32| {
+            open.iter()
+                .map(|d| dist(markers[i as usize], *d))
+                .fold(f64::INFINITY, f64::min)
+        };
+        movers.sort_by(|&x, &y| far(y).total_cmp(&far(x)).then(x.cmp(&y)));
+        let hop = movers.iter().find_map(|&i| {
+            if !b.replay.covered(markers[i as usize], Some(i)) {
+                return None;
+            }
+            open.iter()
+                .copied()
+                .filter(|&d| {
+                    b.replay.covered(d, Some(i))
+                        && b.replay.rest_problem(d, i).is_none()
+                        && b.linked_after(i, d)
+                })
+                .min_by(|x, y| dist(markers[i as usize], *x).total_cmp(&dist(markers[i as usize], *y)))
+                .map(|d| (i, d))
+        });
+        let Some((i, d)) = hop else {
+            return Err(stranded(format!(
+                "no marker can hop onto the destinations {open:?} (markers at {markers:?})"
+            )));
+        };
+        b.move_marker(i, d)?;
+    }
+
+    // Place every block of the cluster not under a marker.
+    for &s in slots {
+        if b.replay.marker_at(s).is_none() {
+            b.act(Action::PlaceBlock { slot: s })?;
+        }
+    }
+
+    // Each marker on the cluster moves onto the nearest placed block of the cluster, one layer
+    // up (or, when none is free, the nearest covered rest position off the cluster), and a block
+    // is placed where it stood.
+    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
+    loop {
+        let markers = b.replay.markers().to_vec();
+        let waiting: Vec<u32> = (0..m as u32)
+            .filter(|&i| in_cluster.contains(&markers[i as usize]))
+            .collect();
+        if waiting.is_empty() {
+            break;
+        }
+        let step = waiting.iter().find_map(|&i| {
+            let at = markers[i as usize];
+            if !b.replay.covered(at, Some(i)) {
+                return None;
+            }
+            step_up_target(b, i, at, &in_cluster).map(|to| (i, at, to))
+        });
+        let Some((i, at, to)) = step else {
+            return Err(stranded(format!(
+                "the markers at {:?} cannot step off the cluster",
+                waiting.iter().map(|&i| markers[i as usize]).collect::<Vec<_>>()
+            )));
+        };
+        b.move_marker(i, to)?;
+        b.act(Action::PlaceBlock { slot: at })?;
+    }
+    Ok(ClusterPlan {
+        slots: slots.clone(),
+        centre_m: clusters.centres_m[c],
+        width_m: clusters.widths_m[c],
+        destinations,
+        actions: start..b.actions.len(),
+    })
+}
+
+/// Up to `n` free rest positions off the cluster's slots, each covering every slot of the
+/// cluster (at its level and one up), nearest the cluster's centre first.
+fn beside(b: &Builder, slots: &[Slot], n: usize) -> Vec<Slot> {
+    let reach = (b.radius / b.cell).ceil() as i32 + 1;
+    let (mut lo, mut hi) = ([i32::MAX; 2], [i32::MIN; 2]);
+    for s in slots {
+        lo = [lo[0].min(s[0]), lo[1].min(s[1])];
+        hi = [hi[0].max(s[0]), hi[1].max(s[1])];
+    }
+    let centre = centroid_m(slots, b.cell);
+    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
+    let mut found: Vec<(f64, Slot)> = Vec::new();
+    for j in lo[1] - reach..=hi[1] + reach {
+        for i in lo[0] - reach..=hi[0] + reach {
+            let top = b.replay.top([i, j]);
+            if in_cluster.contains(&top) || b.replay.rest_problem(top, u32::MAX).is_some() {
+                continue;
+            }
+            let all = slots.iter().all(|&s| {
+                covers(top, s, b.cell, b.radius) && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
+            });
+            if all {
+                let p = slot_centre_m(top, b.cell);
+                found.push(((p[0] - centre[0]).hypot(p[1] - centre[1]), top));
+            }
+        }
+    }
+    found.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    found.into_iter().take(n).map(|(_, s)| s).collect()
+}
+
+fn dist(a: Slot, b: Slot) -> f64 {
+    f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]))
+}
+
+/// Where marker `i` at `at` steps off the cluster: the nearest free top of a placed block of
+/// the cluster (one layer up); failing that, the nearest free rest position off the cluster's
+/// unplaced slots. Either must be covered by the other markers.
+fn step_up_target(b: &Builder, i: u32, at: Slot, in_cluster: &HashSet<Slot>) -> Option<Slot> {
+    let reach = 2 * ((b.radius / b.cell).ceil() as i32) + 1;
+    let mut best: Option<(u8, f64, Slot)> = None;
+    for j in at[1] - reach..=at[1] + reach {
+        for ii in at[0] - reach..=at[0] + reach {
+            let top = b.replay.top([ii, j]);
+            if top == at || b.replay.rest_problem(top, i).is_some() {
+                continue;
+            }
+            let on_cluster = in_cluster.contains(&[ii, j, at[2]]) && top[2] == at[2] + 1;
+            if !on_cluster && in_cluster.contains(&top) {
+                continue; // an unplaced slot of this cluster
+            }
+            if !b.replay.covered(top, Some(i)) {
+                continue;
+            }
+            // Off the cluster, prefer a rest that keeps the markers linked, at the layer's level
+            // or one up (the markers still on the cluster will rise one level, and a marker
+            // below would lose them), and that covers the whole cluster: the markers still on
+            // it step off later onto its tops, and their blocks are placed, covered by this one.
+            let linked_after = b.linked_after(i, top);
+            let rank = if on_cluster && linked_after {
+                0
+            } else {
+                let level_ok = top[2] >= at[2];
+                let covers_all = in_cluster.iter().all(|&s| {
+                    covers(top, s, b.cell, b.radius)
+                        && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
+                });
+                match (linked_after, level_ok, covers_all) {
+                    (true, true, true) => 1,
+                    (true, true, false) => 2,
+                    (true, false, _) => 3,
+                    (false, _, _) => 4,
+                }
+            };
+            let key = (rank, dist(at, top), top);
+            if best.as_ref().is_none_or(|bk| {
+                (key.0, key.1) < (bk.0, bk.1) || ((key.0, key.1) == (bk.0, bk.1) && key.2 < bk.2)
+            }) {
+                best = Some(key);
+            }
+        }
+    }
+    best.map(|(_, _, s)| s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn planned(spec: &str, m: usize, r: f64) -> Planned {
+        let s = Structure::from_arg(spec)
+            .and_then(|s| s.with_markers(m))
+            .unwrap_or_else(|e| panic!("{spec}: {e}"));
+        let p = plan(&s, PlanOptions { radius_m: r, seed: 7 }).unwrap_or_else(|e| panic!("{spec} r={r}: {e}"));
+        // `plan` validates; validate again through a JSON round trip.
+        let back = Plan::from_json_str(&p.plan.to_json(), spec).unwrap_or_else(|e| panic!("{e}"));
+        back.validate().unwrap_or_else(|e| panic!("{spec}: {e}"));
+        assert_eq!(back, p.plan);
+        assert_eq!(p.plan.block_placements(), s.blocks.len());
+        p
+    }
+
+    #[test]
+    fn every_generated_shape_plans_validly() {
+        for spec in ["pyramid:10,8,6", "box:6,5,3", "wall:12,4", "pyramid:3,1", "box:1,1,1", "box:2,1,1"] {
+            for r in [1.0, 1.5, 2.0, 2.5] {
+                for m in [2, 3, 4] {
+                    planned(spec, m, r);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_authors_structures_plan_validly() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("structures");
+        for name in ["pallet4.json", "pallet12.json", "stack4.json"] {
+            let s = Structure::from_file(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"));
+            let m = s.marker_starts.len().min(3);
+            let s = s.with_markers(m).unwrap_or_else(|e| panic!("{e}"));
+            if name == "pallet4.json" {
+                // Its markers start 1.2 m apart: at r = 1 they cannot cover each other.
+                let e = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).map(|_| ()).unwrap_err();
+                assert!(matches!(e, AssembleError::StartsApart { .. }), "{e}");
+            }
+            for r in [1.5, 2.0, 2.5] {
+                let p = plan(&s, PlanOptions { radius_m: r, seed: 1 })
+                    .unwrap_or_else(|e| panic!("{name} r={r}: {e}"));
+                assert_eq!(p.plan.block_placements(), s.blocks.len());
+            }
+        }
+    }
+
+    #[test]
+    fn a_layer_in_parts_is_walked_between_or_named() {
+        // Two pads on the foundation 3 m apart: layer 0 in two parts, the markers walk over the
+        // foundation between them.
+        let mut blocks = Vec::new();
+        for (i, j) in [(2, 2), (3, 2), (2, 3), (3, 3), (10, 2), (11, 2), (10, 3), (11, 3)] {
+            blocks.push([i, j, 0]);
+        }
+        let s = Structure::new("pads", 0.4, blocks.clone(), vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let p = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(p.layers[0].clusters.len(), 2);
+        // Two towers four high, 4 m apart: from a tower's top the markers cannot step down (one
+        // cell at a time) to reach the other; the error names the layer and its parts.
+        let mut towers = Vec::new();
+        for k in 0..4 {
+            for (i, j) in [(2, 2), (3, 2), (2, 3), (3, 3), (14, 2), (15, 2), (14, 3), (15, 3)] {
+                towers.push([i, j, k]);
+            }
+        }
+        let s = Structure::new("towers", 0.4, towers, vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let e = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("layer ") && e.contains("2 separate parts"), "{e}");
+    }
+
+    #[test]
+    fn random_supported_structures_plan_validly() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut planned_ok = 0;
+        for case in 0..40 {
+            // Random heights over a random footprint: columns are supported by construction.
+            let (w, h) = (rng.random_range(1..8), rng.random_range(1..8));
+            let mut blocks = Vec::new();
+            for j in 0..h {
+                for i in 0..w {
+                    if rng.random_bool(0.8) {
+                        for k in 0..rng.random_range(1..4) {
+                            blocks.push([i + 3, j + 3, k]);
+                        }
+                    }
+                }
+            }
+            if blocks.is_empty() {
+                continue;
+            }
+            let m = rng.random_range(2..5);
+            let r = [1.0, 1.5, 2.0][case % 3];
+            let s = Structure::new("random", 0.4, blocks, Vec::new())
+                .and_then(|s| s.with_markers(m))
+                .unwrap_or_else(|e| panic!("{e}"));
+            match plan(&s, PlanOptions { radius_m: r, seed: case as u64 }) {
+                // `plan` validated it; check once more from the file.
+                Ok(p) => {
+                    Plan::from_json_str(&p.plan.to_json(), "random")
+                        .and_then(|p| p.validate())
+                        .unwrap_or_else(|e| panic!("case {case}: {e}"));
+                    planned_ok += 1;
+                }
+                // A refusal must name where and why; never a bug.
+                Err(AssembleError::Stranded { .. }) => {}
+                Err(e) => panic!("case {case}: {e}"),
+            }
+        }
+        assert!(planned_ok >= 30, "{planned_ok} of 40 planned");
+    }
+
+    #[test]
+    fn table_one_steps_fall_as_r_grows() {
+        let steps: Vec<usize> = [1.0, 1.5, 2.0, 2.5]
+            .iter()
+            .map(|&r| planned("pyramid:10,8,6", 3, r).plan.actions.len())
+            .collect();
+        assert!(steps.windows(2).all(|w| w[1] <= w[0]), "{steps:?}");
+        assert!(steps[0] > steps[3], "{steps:?}");
+    }
+}
