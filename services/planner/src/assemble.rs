@@ -492,7 +492,10 @@ fn build_cluster(
     )
     .map_err(|e| match e {
         WalkError::Stranded { hops } => stranded(format!(
-            "the markers cannot walk to {first:?}: stranded after {hops} hops"
+            "the markers cannot walk to {first:?}: stranded after {hops} hops at {:?} (each hop \
+             must land within {} m of another marker and at most one level from it)",
+            b.replay.markers(),
+            b.radius
         )),
         other => stranded(format!("the walk to {first:?} failed: {other}")),
     })?;
@@ -707,7 +710,14 @@ mod tests {
     #[test]
     fn the_authors_structures_plan_validly() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("structures");
-        for name in ["pallet4.json", "pallet12.json", "stack4.json"] {
+        // stack4.json is one column four high: from the foundation no marker gets within one
+        // level of its third block, so it is refused, naming the layer.
+        let stack = Structure::from_file(&dir.join("stack4.json"))
+            .and_then(|s| s.with_markers(3))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let e = plan(&stack, PlanOptions { radius_m: 1.5, seed: 1 }).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("layer 2") && e.contains("one level"), "{e}");
+        for name in ["pallet4.json", "pallet12.json"] {
             let s = Structure::from_file(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"));
             let m = s.marker_starts.len().min(3);
             let s = s.with_markers(m).unwrap_or_else(|e| panic!("{e}"));
