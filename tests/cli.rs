@@ -954,6 +954,10 @@ fn structure_loads_validates_and_summarizes() {
     .unwrap();
     // A layer in two parts is a structure like any other (the planner walks between them).
     let out = breadcrumb(&["structure", "--structure", split.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -20,8 +20,10 @@
 
 use std::collections::HashSet;
 
+use rayon::prelude::*;
 use serde_json::json;
 
+use crate::check::segment_blocked;
 use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
 use crate::plan::{Action, MarkerStart, Plan, PlanError, Replay, SCHEMA, covers, describe};
 use crate::structure::{Slot, Structure, components};
@@ -35,6 +37,35 @@ pub struct PlanOptions {
     pub radius_m: f64,
     /// Seed of k-means.
     pub seed: u64,
+    /// When the markers on a cluster step up onto its blocks.
+    pub step_up: StepUp,
+    /// Camera height above the surface worked on, metres: the planner prefers hops and rests
+    /// where a covering marker is in the camera's line of sight from there.
+    pub standoff_m: f64,
+}
+
+impl PlanOptions {
+    /// Radius `r`, seed 0, early step-up.
+    #[must_use]
+    pub fn new(radius_m: f64) -> Self {
+        Self {
+            radius_m,
+            seed: 0,
+            step_up: StepUp::Early,
+            standoff_m: breadcrumb_noise::DEFAULT_STANDOFF_M,
+        }
+    }
+}
+
+/// When the markers standing on a cluster's slots step up onto its placed blocks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StepUp {
+    /// As soon as there are placed blocks for them to step onto; then the cluster's other blocks
+    /// (the default: markers sunk among placed blocks are hidden from most vantage points).
+    #[default]
+    Early,
+    /// After every other block of the cluster is placed (Algorithm 2 as written).
+    AfterCluster,
 }
 
 /// One cluster as planned.
@@ -150,16 +181,24 @@ fn parts_note(parts: &[(Slot, usize)]) -> String {
 
 /// The gait's coverage on rest points in metres (x, y, level height): the same rule as
 /// [`covers`], horizontal distance at most `r` and levels at most one cell apart.
-struct LevelCoverage {
+/// With `sight`, a marker only covers a point when the camera above the point (at the
+/// standoff) sees it past the placed blocks.
+struct LevelCoverage<'a> {
     radius_m: f64,
     cell_size_m: f64,
+    sight: Option<(&'a Replay, f64)>,
 }
 
-impl crate::walk::Coverage<3> for LevelCoverage {
+impl crate::walk::Coverage<3> for LevelCoverage<'_> {
     fn covers(&self, markers: &[Point<3>], point: &Point<3>) -> bool {
         markers.iter().any(|m| {
             (m.x - point.x).hypot(m.y - point.y) <= self.radius_m + 1e-9
                 && (m.z - point.z).abs() <= self.cell_size_m * 1.000_001
+                && self.sight.is_none_or(|(replay, standoff)| {
+                    let eye = nalgebra::Vector3::new(point.x, point.y, point.z + standoff);
+                    let face = nalgebra::Vector3::new(m.x, m.y, m.z + 1e-6);
+                    !segment_blocked(|s| replay.is_placed(s), &eye, &face, self.cell_size_m)
+                })
         })
     }
 }
@@ -172,6 +211,7 @@ struct Builder {
     actions: Vec<Action>,
     /// Columns a walk may use: the structure's footprint and a margin around it.
     bounds: [i32; 4],
+    standoff: f64,
 }
 
 impl Builder {
@@ -213,6 +253,25 @@ impl Builder {
     fn move_marker(&mut self, marker: u32, to: Slot) -> Result<(), AssembleError> {
         let from = self.replay.markers()[marker as usize];
         self.act(Action::MoveMarker { marker, from, to })
+    }
+
+    /// True when the camera above `point` sees the marker resting at `marker`.
+    fn sees(&self, point: Slot, marker: Slot) -> bool {
+        let p = self.point(point);
+        let m = self.point(marker);
+        let eye = nalgebra::Vector3::new(p.x, p.y, p.z + self.standoff);
+        let face = nalgebra::Vector3::new(m.x, m.y, m.z + 1e-6);
+        !segment_blocked(|s| self.replay.is_placed(s), &eye, &face, self.cell)
+    }
+
+    /// Coverage of `point` by a resting marker other than `except`, seen from above `point`
+    /// when `seen`.
+    fn covered(&self, point: Slot, except: Option<u32>, seen: bool) -> bool {
+        self.replay.markers().iter().enumerate().any(|(id, &m)| {
+            Some(id as u32) != except
+                && covers(m, point, self.cell, self.radius)
+                && (!seen || self.sees(point, m))
+        })
     }
 
     /// True when the markers are linked by coverage once marker `i` rests at `to`.
@@ -291,9 +350,9 @@ pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
                     sum += v;
                 }
             }
-            let better = best
-                .as_ref()
-                .is_none_or(|(bm, bs, _)| min > *bm + 1e-12 || (min > *bm - 1e-12 && sum > *bs + 1e-12));
+            let better = best.as_ref().is_none_or(|(bm, bs, _)| {
+                min > *bm + 1e-12 || (min > *bm - 1e-12 && sum > *bs + 1e-12)
+            });
             if better {
                 best = Some((min, sum, idx.clone()));
             }
@@ -306,7 +365,9 @@ pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
                 idx[p] = idx[p - 1] + 1;
             }
         }
-        return best.map_or_else(Vec::new, |(_, _, idx)| idx.iter().map(|&i| slots[i]).collect());
+        return best.map_or_else(Vec::new, |(_, _, idx)| {
+            idx.iter().map(|&i| slots[i]).collect()
+        });
     }
     let cx = slots.iter().map(|s| f64::from(s[0])).sum::<f64>() / n as f64;
     let cy = slots.iter().map(|s| f64::from(s[1])).sum::<f64>() / n as f64;
@@ -399,17 +460,33 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
         replay: Replay::new(&plan).map_err(AssembleError::Invalid)?,
         actions: Vec::with_capacity(structure.blocks.len() * 5 / 4),
         bounds,
+        standoff: options.standoff_m,
     };
+    // Clustering a layer does not depend on the plan so far: all layers at once, in parallel.
+    let clustered: Vec<(i32, Vec<Slot>, Result<Clusters, ClusterError>)> = structure
+        .layers()
+        .into_par_iter()
+        .map(|(k, slots)| {
+            let c = cluster_until_radius(&slots, cell, radius, m, options.seed);
+            (k, slots, c)
+        })
+        .collect();
     let mut layers = Vec::new();
-    for (k, slots) in structure.layers() {
-        let clusters = cluster_until_radius(&slots, cell, radius, m, options.seed)
-            .map_err(|source| AssembleError::Cluster { layer: k, source })?;
+    for (k, slots, clusters) in clustered {
+        let clusters = clusters.map_err(|source| AssembleError::Cluster { layer: k, source })?;
         let parts = components(&slots);
         let from = centroid_m(b.replay.markers(), cell);
         let order = find_tour(&clusters.centres_m, from);
         let mut planned = Vec::with_capacity(order.len());
         for &c in &order {
-            planned.push(build_cluster(&mut b, &clusters, c, k, &parts)?);
+            planned.push(build_cluster(
+                &mut b,
+                &clusters,
+                c,
+                k,
+                &parts,
+                options.step_up,
+            )?);
         }
         layers.push(LayerPlan {
             k,
@@ -443,6 +520,7 @@ fn build_cluster(
     c: usize,
     k: i32,
     parts: &[(Slot, usize)],
+    step_up: StepUp,
 ) -> Result<ClusterPlan, AssembleError> {
     let slots = &clusters.members[c];
     let start = b.actions.len();
@@ -474,23 +552,29 @@ fn build_cluster(
             d(x).total_cmp(&d(y))
         })
         .unwrap_or(&slots[0]);
-    let coverage = LevelCoverage {
-        radius_m: b.radius,
-        cell_size_m: b.cell,
-    };
     let rest = b.rest_points(first);
     let at: Vec<Point<3>> = b.replay.markers().iter().map(|&s| b.point(s)).collect();
-    let walk = walk_to_coverage(
-        &at,
-        &b.point(first),
-        &coverage,
-        Rest::Among(&rest),
-        WalkOptions {
-            keep_connected: true,
-            ..WalkOptions::default()
-        },
-    )
-    .map_err(|e| match e {
+    let walk_with = |sight| {
+        let coverage = LevelCoverage {
+            radius_m: b.radius,
+            cell_size_m: b.cell,
+            sight,
+        };
+        walk_to_coverage(
+            &at,
+            &b.point(first),
+            &coverage,
+            Rest::Among(&rest),
+            WalkOptions {
+                keep_connected: true,
+                ..WalkOptions::default()
+            },
+        )
+    };
+    // Prefer a walk whose every hop is covered by a marker in sight; else by radius alone.
+    let walk = walk_with(Some((&b.replay, b.standoff)))
+        .or_else(|_| walk_with(None))
+        .map_err(|e| match e {
         WalkError::Stranded { hops } => stranded(format!(
             "the markers cannot walk to {first:?}: stranded after {hops} hops at {:?} (each hop \
              must land within {} m of another marker and at most one level from it)",
@@ -528,20 +612,25 @@ fn build_cluster(
                 .fold(f64::INFINITY, f64::min)
         };
         movers.sort_by(|&x, &y| far(y).total_cmp(&far(x)).then(x.cmp(&y)));
-        let hop = movers.iter().find_map(|&i| {
-            if !b.replay.covered(markers[i as usize], Some(i)) {
-                return None;
-            }
-            open.iter()
-                .copied()
-                .filter(|&d| {
-                    b.replay.covered(d, Some(i))
-                        && b.replay.rest_problem(d, i).is_none()
-                        && b.linked_after(i, d)
-                })
-                .min_by(|x, y| dist(markers[i as usize], *x).total_cmp(&dist(markers[i as usize], *y)))
-                .map(|d| (i, d))
-        });
+        let try_hop = |seen: bool| {
+            movers.iter().find_map(|&i| {
+                if !b.covered(markers[i as usize], Some(i), seen) {
+                    return None;
+                }
+                open.iter()
+                    .copied()
+                    .filter(|&d| {
+                        b.covered(d, Some(i), seen)
+                            && b.replay.rest_problem(d, i).is_none()
+                            && b.linked_after(i, d)
+                    })
+                    .min_by(|x, y| {
+                        dist(markers[i as usize], *x).total_cmp(&dist(markers[i as usize], *y))
+                    })
+                    .map(|d| (i, d))
+            })
+        };
+        let hop = try_hop(true).or_else(|| try_hop(false));
         let Some((i, d)) = hop else {
             return Err(stranded(format!(
                 "no marker can hop onto the destinations {open:?} (markers at {markers:?})"
@@ -550,11 +639,41 @@ fn build_cluster(
         b.move_marker(i, d)?;
     }
 
-    // Place every block of the cluster not under a marker.
-    for &s in slots {
-        if b.replay.marker_at(s).is_none() {
-            b.act(Action::PlaceBlock { slot: s })?;
-        }
+    // Place the blocks of the cluster not under a marker, farthest from the markers first
+    // (the paper leaves the order open): a block between a slot and the marker nearest it is
+    // nearer that marker, so it is placed later, and the nearest marker is never hidden by this
+    // cluster's blocks.
+    let mut order: Vec<(f64, Slot)> = slots
+        .iter()
+        .copied()
+        .filter(|&s| b.replay.marker_at(s).is_none())
+        .map(|s| {
+            let near = b
+                .replay
+                .markers()
+                .iter()
+                .map(|&m| dist(m, s))
+                .fold(f64::INFINITY, f64::min);
+            (near, s)
+        })
+        .collect();
+    order.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+    let on_cluster = b
+        .replay
+        .markers()
+        .iter()
+        .filter(|m| slots.contains(m))
+        .count();
+    // Paper order: every block, then the markers step up. Early step-up: only as many blocks
+    // as there are markers on the cluster, then the markers step up onto them, then the rest:
+    // a marker left on the layer's level among placed blocks is hidden from all but straight
+    // above, so the paper order leaves the first pick-up blind (the checker measures this).
+    let before = match step_up {
+        StepUp::AfterCluster => order.len(),
+        StepUp::Early => on_cluster.min(order.len()),
+    };
+    for &(_, s) in &order[..before] {
+        b.act(Action::PlaceBlock { slot: s })?;
     }
 
     // Each marker on the cluster moves onto the nearest placed block of the cluster, one layer
@@ -569,21 +688,30 @@ fn build_cluster(
         if waiting.is_empty() {
             break;
         }
-        let step = waiting.iter().find_map(|&i| {
-            let at = markers[i as usize];
-            if !b.replay.covered(at, Some(i)) {
-                return None;
-            }
-            step_up_target(b, i, at, &in_cluster).map(|to| (i, at, to))
-        });
+        let try_step = |seen: bool| {
+            waiting.iter().find_map(|&i| {
+                let at = markers[i as usize];
+                if !b.covered(at, Some(i), seen) {
+                    return None;
+                }
+                step_up_target(b, i, at, &in_cluster).map(|to| (i, at, to))
+            })
+        };
+        let step = try_step(true).or_else(|| try_step(false));
         let Some((i, at, to)) = step else {
             return Err(stranded(format!(
                 "the markers at {:?} cannot step off the cluster",
-                waiting.iter().map(|&i| markers[i as usize]).collect::<Vec<_>>()
+                waiting
+                    .iter()
+                    .map(|&i| markers[i as usize])
+                    .collect::<Vec<_>>()
             )));
         };
         b.move_marker(i, to)?;
         b.act(Action::PlaceBlock { slot: at })?;
+    }
+    for &(_, s) in &order[before..] {
+        b.act(Action::PlaceBlock { slot: s })?;
     }
     Ok(ClusterPlan {
         slots: slots.clone(),
@@ -613,7 +741,8 @@ fn beside(b: &Builder, slots: &[Slot], n: usize) -> Vec<Slot> {
                 continue;
             }
             let all = slots.iter().all(|&s| {
-                covers(top, s, b.cell, b.radius) && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
+                covers(top, s, b.cell, b.radius)
+                    && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
             });
             if all {
                 let p = slot_centre_m(top, b.cell);
@@ -645,9 +774,10 @@ fn step_up_target(b: &Builder, i: u32, at: Slot, in_cluster: &HashSet<Slot>) -> 
             if !on_cluster && in_cluster.contains(&top) {
                 continue; // an unplaced slot of this cluster
             }
-            if !b.replay.covered(top, Some(i)) {
+            if !b.covered(top, Some(i), false) {
                 continue;
             }
+            let unseen = !b.covered(top, Some(i), true);
             // Off the cluster, prefer a rest that keeps the markers linked, at the layer's level
             // or one up (the markers still on the cluster will rise one level, and a marker
             // below would lose them), and that covers the whole cluster: the markers still on
@@ -668,7 +798,7 @@ fn step_up_target(b: &Builder, i: u32, at: Slot, in_cluster: &HashSet<Slot>) -> 
                     (false, _, _) => 4,
                 }
             };
-            let key = (rank, dist(at, top), top);
+            let key = (rank + u8::from(unseen) * 8, dist(at, top), top);
             if best.as_ref().is_none_or(|bk| {
                 (key.0, key.1) < (bk.0, bk.1) || ((key.0, key.1) == (bk.0, bk.1) && key.2 < bk.2)
             }) {
@@ -687,7 +817,14 @@ mod tests {
         let s = Structure::from_arg(spec)
             .and_then(|s| s.with_markers(m))
             .unwrap_or_else(|e| panic!("{spec}: {e}"));
-        let p = plan(&s, PlanOptions { radius_m: r, seed: 7 }).unwrap_or_else(|e| panic!("{spec} r={r}: {e}"));
+        let p = plan(
+            &s,
+            PlanOptions {
+                seed: 7,
+                ..PlanOptions::new(r)
+            },
+        )
+        .unwrap_or_else(|e| panic!("{spec} r={r}: {e}"));
         // `plan` validates; validate again through a JSON round trip.
         let back = Plan::from_json_str(&p.plan.to_json(), spec).unwrap_or_else(|e| panic!("{e}"));
         back.validate().unwrap_or_else(|e| panic!("{spec}: {e}"));
@@ -698,7 +835,14 @@ mod tests {
 
     #[test]
     fn every_generated_shape_plans_validly() {
-        for spec in ["pyramid:10,8,6", "box:6,5,3", "wall:12,4", "pyramid:3,1", "box:1,1,1", "box:2,1,1"] {
+        for spec in [
+            "pyramid:10,8,6",
+            "box:6,5,3",
+            "wall:12,4",
+            "pyramid:3,1",
+            "box:1,1,1",
+            "box:2,1,1",
+        ] {
             for r in [1.0, 1.5, 2.0, 2.5] {
                 for m in [2, 3, 4] {
                     planned(spec, m, r);
@@ -715,7 +859,16 @@ mod tests {
         let stack = Structure::from_file(&dir.join("stack4.json"))
             .and_then(|s| s.with_markers(3))
             .unwrap_or_else(|e| panic!("{e}"));
-        let e = plan(&stack, PlanOptions { radius_m: 1.5, seed: 1 }).map(|_| ()).unwrap_err().to_string();
+        let e = plan(
+            &stack,
+            PlanOptions {
+                seed: 1,
+                ..PlanOptions::new(1.5)
+            },
+        )
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("layer 2") && e.contains("one level"), "{e}");
         for name in ["pallet4.json", "pallet12.json"] {
             let s = Structure::from_file(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"));
@@ -723,12 +876,26 @@ mod tests {
             let s = s.with_markers(m).unwrap_or_else(|e| panic!("{e}"));
             if name == "pallet4.json" {
                 // Its markers start 1.2 m apart: at r = 1 they cannot cover each other.
-                let e = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).map(|_| ()).unwrap_err();
+                let e = plan(
+                    &s,
+                    PlanOptions {
+                        seed: 1,
+                        ..PlanOptions::new(1.0)
+                    },
+                )
+                .map(|_| ())
+                .unwrap_err();
                 assert!(matches!(e, AssembleError::StartsApart { .. }), "{e}");
             }
             for r in [1.5, 2.0, 2.5] {
-                let p = plan(&s, PlanOptions { radius_m: r, seed: 1 })
-                    .unwrap_or_else(|e| panic!("{name} r={r}: {e}"));
+                let p = plan(
+                    &s,
+                    PlanOptions {
+                        seed: 1,
+                        ..PlanOptions::new(r)
+                    },
+                )
+                .unwrap_or_else(|e| panic!("{name} r={r}: {e}"));
                 assert_eq!(p.plan.block_placements(), s.blocks.len());
             }
         }
@@ -739,25 +906,67 @@ mod tests {
         // Two pads on the foundation 3 m apart: layer 0 in two parts, the markers walk over the
         // foundation between them.
         let mut blocks = Vec::new();
-        for (i, j) in [(2, 2), (3, 2), (2, 3), (3, 3), (10, 2), (11, 2), (10, 3), (11, 3)] {
+        for (i, j) in [
+            (2, 2),
+            (3, 2),
+            (2, 3),
+            (3, 3),
+            (10, 2),
+            (11, 2),
+            (10, 3),
+            (11, 3),
+        ] {
             blocks.push([i, j, 0]);
         }
-        let s = Structure::new("pads", 0.4, blocks.clone(), vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]])
-            .unwrap_or_else(|e| panic!("{e}"));
-        let p = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).unwrap_or_else(|e| panic!("{e}"));
+        let s = Structure::new(
+            "pads",
+            0.4,
+            blocks.clone(),
+            vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let p = plan(
+            &s,
+            PlanOptions {
+                seed: 1,
+                ..PlanOptions::new(1.0)
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p.layers[0].clusters.len(), 2);
         // Two towers four high, 4 m apart: from a tower's top the markers cannot step down (one
         // cell at a time) to reach the other; the error names the layer and its parts.
         let mut towers = Vec::new();
         for k in 0..4 {
-            for (i, j) in [(2, 2), (3, 2), (2, 3), (3, 3), (14, 2), (15, 2), (14, 3), (15, 3)] {
+            for (i, j) in [
+                (2, 2),
+                (3, 2),
+                (2, 3),
+                (3, 3),
+                (14, 2),
+                (15, 2),
+                (14, 3),
+                (15, 3),
+            ] {
                 towers.push([i, j, k]);
             }
         }
         let s = Structure::new("towers", 0.4, towers, vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]])
             .unwrap_or_else(|e| panic!("{e}"));
-        let e = plan(&s, PlanOptions { radius_m: 1.0, seed: 1 }).map(|_| ()).unwrap_err().to_string();
-        assert!(e.contains("layer ") && e.contains("2 separate parts"), "{e}");
+        let e = plan(
+            &s,
+            PlanOptions {
+                seed: 1,
+                ..PlanOptions::new(1.0)
+            },
+        )
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("layer ") && e.contains("2 separate parts"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -786,7 +995,13 @@ mod tests {
             let s = Structure::new("random", 0.4, blocks, Vec::new())
                 .and_then(|s| s.with_markers(m))
                 .unwrap_or_else(|e| panic!("{e}"));
-            match plan(&s, PlanOptions { radius_m: r, seed: case as u64 }) {
+            match plan(
+                &s,
+                PlanOptions {
+                    seed: case as u64,
+                    ..PlanOptions::new(r)
+                },
+            ) {
                 // `plan` validated it; check once more from the file.
                 Ok(p) => {
                     Plan::from_json_str(&p.plan.to_json(), "random")

@@ -3,7 +3,7 @@
 
 use linfa::DatasetBase;
 use linfa::traits::{Fit, Predict};
-use linfa_clustering::KMeans;
+use linfa_clustering::{KMeans, KMeansInit};
 use ndarray::Array2;
 use rand_xoshiro::Xoshiro256Plus;
 use rand_xoshiro::rand_core::SeedableRng;
@@ -99,8 +99,50 @@ pub fn width_m(points: &[[f64; 2]]) -> f64 {
     best
 }
 
-/// k-means of `slots` into `k` clusters (linfa, k-means++, seeded), widths computed from the
-/// labels.
+/// The farthest-point traversal (Gonzalez) of `points` from a seeded first point: `order[..k]`
+/// are `k` well-spread centres for any `k`, and `radii[k - 1]` is the largest distance from a
+/// point to its nearest of them. Stops once that radius is at most `stop_radius_m`.
+///
+/// Two facts the search uses: the first `k` centres plus the farthest remaining point are `k + 1`
+/// points pairwise more than `radii[k - 1]` apart, so if any `k` clusters of width at most `r`
+/// exist, two of them share a cluster and `radii[k - 1] <= r`; and seeding k-means with them
+/// makes it deterministic and O(n k) to start (k-means++ costs O(n k²)).
+#[must_use]
+pub fn farthest_point_order(
+    points: &[[f64; 2]],
+    seed: u64,
+    stop_radius_m: f64,
+) -> (Vec<usize>, Vec<f64>) {
+    let n = points.len();
+    if n == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    let mut rng = Xoshiro256Plus::seed_from_u64(seed);
+    let first = (rand_xoshiro::rand_core::RngCore::next_u64(&mut rng) % n as u64) as usize;
+    let d = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let mut nearest: Vec<f64> = points.iter().map(|&p| d(p, points[first])).collect();
+    let mut order = vec![first];
+    let mut radii = Vec::new();
+    loop {
+        let (far, &r) = nearest
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+            .unwrap_or((0, &0.0));
+        radii.push(r);
+        if r <= stop_radius_m || order.len() == n {
+            return (order, radii);
+        }
+        order.push(far);
+        let q = points[far];
+        for (k, p) in points.iter().enumerate() {
+            nearest[k] = nearest[k].min(d(*p, q));
+        }
+    }
+}
+
+/// k-means of `slots` into `k` clusters (linfa), started from the first `k` points of the
+/// seeded farthest-point traversal, widths computed from the labels.
 ///
 /// # Errors
 /// [`ClusterError::KMeans`].
@@ -114,10 +156,23 @@ pub fn kmeans(
         .iter()
         .map(|&s| slot_centre_m(s, cell_size_m))
         .collect();
+    let (order, _) = farthest_point_order(&centres, seed, 0.0);
+    kmeans_from(slots, &centres, &order[..k.min(order.len())], seed)
+}
+
+fn kmeans_from(
+    slots: &[Slot],
+    centres: &[[f64; 2]],
+    init: &[usize],
+    seed: u64,
+) -> Result<Clusters, ClusterError> {
+    let k = init.len();
     let data = Array2::from_shape_fn((slots.len(), 2), |(i, j)| centres[i][j]);
+    let start = Array2::from_shape_fn((k, 2), |(i, j)| centres[init[i]][j]);
     let dataset = DatasetBase::from(data.clone());
     let model = KMeans::params_with_rng(k, Xoshiro256Plus::seed_from_u64(seed))
-        .n_runs(4)
+        .init_method(KMeansInit::Precomputed(start))
+        .n_runs(1)
         .max_n_iterations(100)
         .tolerance(1e-6)
         .fit(&dataset)
@@ -127,22 +182,25 @@ pub fn kmeans(
         })?;
     let labels = model.predict(&data);
     let mut members: Vec<Vec<Slot>> = vec![Vec::new(); k];
-    for (slot, &label) in slots.iter().zip(labels.iter()) {
-        members[label].push(*slot);
+    let mut points: Vec<Vec<[f64; 2]>> = vec![Vec::new(); k];
+    for (i, &label) in labels.iter().enumerate() {
+        members[label].push(slots[i]);
+        points[label].push(centres[i]);
     }
-    members.retain(|m| !m.is_empty());
-    for m in &mut members {
-        m.sort_unstable();
-    }
-    members.sort_unstable_by_key(|m| m[0]);
-    let points = |m: &Vec<Slot>| -> Vec<[f64; 2]> {
-        m.iter().map(|&s| slot_centre_m(s, cell_size_m)).collect()
-    };
-    let widths_m = members.iter().map(|m| width_m(&points(m))).collect();
-    let centres_m = members
+    let mut clusters: Vec<(Vec<Slot>, Vec<[f64; 2]>)> = members
+        .into_iter()
+        .zip(points)
+        .filter(|(m, _)| !m.is_empty())
+        .map(|(mut m, p)| {
+            m.sort_unstable();
+            (m, p)
+        })
+        .collect();
+    clusters.sort_unstable_by_key(|(m, _)| m[0]);
+    let widths_m = clusters.iter().map(|(_, p)| width_m(p)).collect();
+    let centres_m = clusters
         .iter()
-        .map(|m| {
-            let p = points(m);
+        .map(|(_, p)| {
             let n = p.len() as f64;
             [
                 p.iter().map(|q| q[0]).sum::<f64>() / n,
@@ -151,7 +209,7 @@ pub fn kmeans(
         })
         .collect();
     Ok(Clusters {
-        members,
+        members: clusters.into_iter().map(|(m, _)| m).collect(),
         widths_m,
         centres_m,
     })
@@ -163,6 +221,9 @@ pub fn kmeans(
 /// first meets both (a layer of fewer than `min_slots` slots, say), the width-only clustering
 /// is returned: the size condition is a preference of the marker placement, the width a
 /// requirement of coverage.
+///
+/// The search starts at the first `k` whose farthest-point radius is at most `radius_m` (no
+/// smaller `k` can fit, see [`farthest_point_order`]), doubles until k-means fits, then bisects.
 ///
 /// # Errors
 /// [`ClusterError`].
@@ -179,28 +240,36 @@ pub fn cluster_until_radius(
     if !(radius_m.is_finite() && radius_m > 0.0) {
         return Err(ClusterError::BadRadius(radius_m));
     }
+    let n = slots.len();
+    let centres: Vec<[f64; 2]> = slots
+        .iter()
+        .map(|&s| slot_centre_m(s, cell_size_m))
+        .collect();
+    let (order, radii) = farthest_point_order(&centres, seed, 0.0);
     let fits = |c: &Clusters| c.widths_m.iter().all(|&w| w <= radius_m + 1e-9);
-    // Doubling from k = 1 to the first k that fits (k = n always does: every cluster one slot,
-    // width 0), then bisection below it: O(log k) k-means runs, none with far more clusters
-    // than needed.
-    let mut hi = 1;
+    let run = |k: usize| kmeans_from(slots, &centres, &order[..k.min(order.len())], seed);
+    let k_lo = radii
+        .iter()
+        .position(|&r| r <= radius_m + 1e-9)
+        .map_or(n, |i| i + 1);
+    // Doubling from k_lo to the first k that fits (k = n always does: one slot each, width 0),
+    // then bisection below it.
+    let mut hi = k_lo;
+    let mut lo = k_lo;
     let mut best = loop {
-        let c = kmeans(slots, cell_size_m, hi, seed)?;
+        let c = run(hi)?;
         if fits(&c) {
             break Some(c);
         }
-        if hi == slots.len() {
+        if hi >= n {
             break None;
         }
-        hi = (2 * hi).min(slots.len());
+        lo = hi + 1;
+        hi = (2 * hi).min(n);
     };
-    let mut lo = hi / 2 + 1;
-    if hi == 1 {
-        lo = 1;
-    }
     while lo < hi {
         let mid = lo + (hi - lo) / 2;
-        let c = kmeans(slots, cell_size_m, mid, seed)?;
+        let c = run(mid)?;
         if fits(&c) {
             hi = mid;
             best = Some(c);
@@ -208,10 +277,9 @@ pub fn cluster_until_radius(
             lo = mid + 1;
         }
     }
-    let lo = hi;
     let first = match best {
-        Some(c) if c.members.len() <= lo => c,
-        _ => kmeans(slots, cell_size_m, lo, seed)?,
+        Some(c) => c,
+        None => run(hi)?,
     };
     if !fits(&first) {
         return Err(ClusterError::Unreachable { radius_m });
@@ -219,8 +287,8 @@ pub fn cluster_until_radius(
     if first.members.iter().all(|m| m.len() >= min_slots) {
         return Ok(first);
     }
-    for k in lo + 1..=(2 * lo).min(slots.len()) {
-        let c = kmeans(slots, cell_size_m, k, seed)?;
+    for k in hi + 1..=(2 * hi).min(n) {
+        let c = run(k)?;
         if fits(&c) && c.members.iter().all(|m| m.len() >= min_slots) {
             return Ok(c);
         }

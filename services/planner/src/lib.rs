@@ -7,8 +7,10 @@
 //! - [`cluster`] and [`tour`]: ClusterUntilRadius (linfa k-means) and FindTour.
 //! - [`assemble`]: Algorithm 2, the layer-by-layer traversal, emitting a [`plan::Plan`].
 //! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
+//! - [`check`]: the plan checker: occlusion, fused predicted covariance, P(success).
 
 pub mod assemble;
+pub mod check;
 pub mod cluster;
 pub mod plan;
 pub mod structure;
@@ -16,6 +18,7 @@ pub mod tour;
 pub mod walk;
 
 pub use assemble::{AssembleError, PlanOptions, Planned, plan};
+pub use check::{CheckOptions, CheckReport, check};
 pub use plan::{Action, Plan, PlanError};
 pub use structure::{Slot, Structure, StructureError};
 

@@ -121,7 +121,10 @@ pub enum PlanError {
         violation: Violation,
     },
     /// The plan ends with slots never placed.
-    #[error("the plan ends with {} of {total} slots unplaced, first {first:?}", missing)]
+    #[error(
+        "the plan ends with {} of {total} slots unplaced, first {first:?}",
+        missing
+    )]
     Incomplete {
         /// Slots never placed.
         missing: usize,
@@ -282,7 +285,10 @@ impl Plan {
             if m.id as usize != index {
                 return Err(field(
                     "markers",
-                    format!("entry {index} has id {}; ids must be 0, 1, 2, ... in order", m.id),
+                    format!(
+                        "entry {index} has id {}; ids must be 0, 1, 2, ... in order",
+                        m.id
+                    ),
                 ));
             }
         }
@@ -456,13 +462,13 @@ impl Replay {
     pub fn uncovered(&self, action: &Action) -> Option<Violation> {
         let radius_m = self.radius_m;
         match *action {
-            Action::PlaceBlock { slot } => (!self.covered(slot, None)).then_some(
-                Violation::Uncovered {
+            Action::PlaceBlock { slot } => {
+                (!self.covered(slot, None)).then_some(Violation::Uncovered {
                     what: "block placement",
                     slot,
                     radius_m,
-                },
-            ),
+                })
+            }
             Action::MoveMarker { marker, from, to } => {
                 if !self.covered(from, Some(marker)) {
                     Some(Violation::Uncovered {

@@ -54,29 +54,42 @@ pub fn find_tour(points: &[[f64; 2]], from: [f64; 2]) -> Vec<usize> {
                 }
             }
         }
-        // Or-opt: move a run of 1 to 3 stops elsewhere (either direction kept as is).
+        // Or-opt: move a run of 1 to 3 stops elsewhere (its direction kept). Each move is
+        // priced in O(1) from the edges it removes and adds, so a sweep is O(n²).
         for len in 1..=3 {
             let mut i = 1;
             while i + len <= n {
-                let run: Vec<usize> = order[i..i + len].to_vec();
-                let mut rest: Vec<usize> = order[..i].to_vec();
-                rest.extend_from_slice(&order[i + len..]);
-                let base = path_length(points, &order);
+                let first = points[order[i]];
+                let last = points[order[i + len - 1]];
+                let prev = points[order[i - 1]];
+                let next = order.get(i + len).map(|&k| points[k]);
+                let gain = dist(prev, first) + next.map_or(0.0, |q| dist(last, q) - dist(prev, q));
+                // `rest` is `order` without the run; rest[p] = order[p] for p < i, else
+                // order[p + len].
+                let rest = |p: usize| if p < i { order[p] } else { order[p + len] };
+                let rest_len = n - len;
                 let mut best: Option<(f64, usize)> = None;
-                for at in 1..=rest.len() {
-                    let mut candidate = rest[..at].to_vec();
-                    candidate.extend_from_slice(&run);
-                    candidate.extend_from_slice(&rest[at..]);
-                    let l = path_length(points, &candidate);
-                    if l + eps < base && best.is_none_or(|(b, _)| l < b) {
-                        best = Some((l, at));
+                for at in 1..=rest_len {
+                    if at == i {
+                        continue; // where it already is
+                    }
+                    let a = points[rest(at - 1)];
+                    let cost = if at < rest_len {
+                        let b = points[rest(at)];
+                        dist(a, first) + dist(last, b) - dist(a, b)
+                    } else {
+                        dist(a, first)
+                    };
+                    if cost + eps < gain && best.is_none_or(|(c, _)| cost < c) {
+                        best = Some((cost, at));
                     }
                 }
                 if let Some((_, at)) = best {
-                    let mut candidate = rest[..at].to_vec();
-                    candidate.extend_from_slice(&run);
-                    candidate.extend_from_slice(&rest[at..]);
-                    order = candidate;
+                    let run: Vec<usize> = order[i..i + len].to_vec();
+                    order.drain(i..i + len);
+                    for (o, &k) in run.iter().enumerate() {
+                        order.insert(at + o, k);
+                    }
                     improved = true;
                 }
                 i += 1;

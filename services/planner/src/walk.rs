@@ -291,7 +291,9 @@ fn next_hop<const D: usize>(
                 .filter(|_| !options.keep_connected)
                 .or_else(|| {
                     if options.keep_connected {
-                        nearest_free_where(points, at, &others, target, coverage, options, linked_at)
+                        nearest_free_where(
+                            points, at, &others, target, coverage, options, linked_at,
+                        )
                     } else {
                         None
                     }

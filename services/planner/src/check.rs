@@ -1,0 +1,440 @@
+//! The plan checker (NOTES §6): replays a plan state by state and predicts how well the vehicle
+//! is localized at every step.
+//!
+//! At each step the camera is at the working standoff above the slot being worked on (the
+//! block's slot for a placement; the pick-up and the put-down slots for a marker move), looking
+//! straight down. A marker counts when the segment from the camera to its centre passes through
+//! no placed block (segment against box, exactly), its four corners are in the image and the
+//! noise model covers its relative position; the counted markers' predicted covariances are
+//! rotated into the world frame and fused ([`breadcrumb_fusion::predict_view`]). A step's
+//! certainty is `C*` of that fused covariance (a move: pick-up times put-down, since both must
+//! succeed), and P(success) is the product over the steps.
+//!
+//! A step is infeasible when no marker counts from a vantage point, or when it breaks the
+//! plan's coverage invariant (no other resting marker within the radius). Occupancy
+//! violations (a block into a marker's slot, say) are not steps of a plan at all: the check
+//! fails with the action named.
+
+use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_noise::{NoiseModel, NoisePredictor};
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::plan::{Action, Plan, PlanError, Replay, describe, rest_point_m};
+use crate::structure::Slot;
+
+/// How steps are judged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CheckOptions {
+    /// Camera height above the surface being worked on, metres.
+    pub standoff_m: f64,
+    /// Acceptance radius α of Eq. 1, metres.
+    pub alpha_m: f64,
+    /// Certainty a step needs (steps below it are counted, not made infeasible).
+    pub required_certainty: f64,
+    /// Marker side, metres.
+    pub marker_side_m: f64,
+}
+
+/// A step that cannot be carried out.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Infeasible {
+    /// Index of the action.
+    pub step: usize,
+    /// The action.
+    pub action: String,
+    /// Why.
+    pub why: String,
+}
+
+/// One step's prediction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepCertainty {
+    /// `C*` of the step (a move: pick-up times put-down), 0 when infeasible.
+    pub certainty: f64,
+    /// Markers counted (a move: the fewer of its two vantage points).
+    pub visible: usize,
+    /// Markers hidden behind placed blocks (a move: both vantage points together).
+    pub occluded: usize,
+}
+
+/// What [`check`] finds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckReport {
+    /// Actions.
+    pub steps: usize,
+    /// `place_block` actions.
+    pub block_placements: usize,
+    /// `move_marker` actions.
+    pub marker_moves: usize,
+    /// Product of the steps' certainties.
+    pub p_success: f64,
+    /// Smallest step certainty.
+    pub min_certainty: f64,
+    /// Fraction of block placements with at least two markers counted.
+    pub steps_with_two_markers_visible: f64,
+    /// Steps that cannot be carried out, with why.
+    pub infeasible_steps: Vec<Infeasible>,
+    /// Camera-to-marker lines of sight blocked by placed blocks, over all vantage points.
+    pub occluded_sightlines: usize,
+    /// Steps whose certainty is below the requirement.
+    pub steps_below_required: usize,
+    /// The requirement.
+    pub required_certainty: f64,
+    /// Per step.
+    #[serde(skip)]
+    pub per_step: Vec<StepCertainty>,
+}
+
+/// Placed blocks as a dense grid over the plan's bounding box, for exact line-of-sight tests.
+struct Occupancy {
+    lo: Slot,
+    dims: [i32; 3],
+    filled: Vec<bool>,
+    cell: f64,
+}
+
+impl Occupancy {
+    fn new(slots: &[Slot], cell: f64) -> Self {
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        for s in slots {
+            for a in 0..3 {
+                lo[a] = lo[a].min(s[a]);
+                hi[a] = hi[a].max(s[a]);
+            }
+        }
+        let dims = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
+        let len = dims.iter().map(|&d| d.max(0) as usize).product();
+        Self {
+            lo,
+            dims,
+            filled: vec![false; len],
+            cell,
+        }
+    }
+
+    fn index(&self, s: Slot) -> Option<usize> {
+        let mut idx = 0usize;
+        for a in (0..3).rev() {
+            let v = s[a] - self.lo[a];
+            if v < 0 || v >= self.dims[a] {
+                return None;
+            }
+            idx = idx * self.dims[a] as usize + v as usize;
+        }
+        Some(idx)
+    }
+
+    fn set(&mut self, s: Slot) {
+        if let Some(i) = self.index(s) {
+            self.filled[i] = true;
+        }
+    }
+
+    fn get(&self, s: Slot) -> bool {
+        self.index(s).is_some_and(|i| self.filled[i])
+    }
+
+    /// True when the segment `a`–`b` passes through the interior of a placed block.
+    fn blocks(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
+        segment_blocked(|s| self.get(s), a, b, self.cell)
+    }
+}
+
+/// True when the segment `a`–`b` passes through the interior of a block `placed` says is
+/// there: every cell of the segment's bounding box is tested exactly ([`segment_enters_box`]).
+pub fn segment_blocked(
+    placed: impl Fn(Slot) -> bool,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    cell: f64,
+) -> bool {
+    #[allow(clippy::cast_possible_truncation)]
+    let cell_of = |v: f64| (v / cell).floor() as i32;
+    let lo = [0, 1, 2].map(|ax| cell_of(a[ax].min(b[ax])));
+    let hi = [0, 1, 2].map(|ax| cell_of(a[ax].max(b[ax])));
+    for k in lo[2].max(0)..=hi[2] {
+        for j in lo[1]..=hi[1] {
+            for i in lo[0]..=hi[0] {
+                if placed([i, j, k]) && segment_enters_box(a, b, [i, j, k], cell) {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
+
+/// Slab test: the segment `a`–`b` runs through the open box of `slot` for a positive length
+/// (touching a face, as a marker lying on a block does, is not blocking).
+pub fn segment_enters_box(a: &Vector3<f64>, b: &Vector3<f64>, slot: Slot, cell: f64) -> bool {
+    const EPS: f64 = 1e-9;
+    let d = b - a;
+    let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
+    for ax in 0..3 {
+        let lo = f64::from(slot[ax]) * cell + EPS;
+        let hi = f64::from(slot[ax] + 1) * cell - EPS;
+        if d[ax].abs() < 1e-15 {
+            if a[ax] <= lo || a[ax] >= hi {
+                return false;
+            }
+        } else {
+            let (mut ta, mut tb) = ((lo - a[ax]) / d[ax], (hi - a[ax]) / d[ax]);
+            if ta > tb {
+                core::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta);
+            t1 = t1.min(tb);
+            if t0 >= t1 {
+                return false;
+            }
+        }
+    }
+    t1 - t0 > EPS
+}
+
+/// What a camera above `slot` would fuse from the resting markers other than `except`.
+struct Vantage {
+    certainty: f64,
+    visible: usize,
+    occluded: Vec<u32>,
+    unusable: Vec<u32>,
+}
+
+struct Checker<'a, P> {
+    model: &'a NoiseModel<P>,
+    camera: &'a FisheyeCamera,
+    options: CheckOptions,
+    cell: f64,
+}
+
+impl<P: NoisePredictor> Checker<'_, P> {
+    fn vantage(
+        &self,
+        slot: Slot,
+        replay: &Replay,
+        occupancy: &Occupancy,
+        except: Option<u32>,
+    ) -> Vantage {
+        let p = rest_point_m(slot, self.cell);
+        let eye = Vector3::new(p[0], p[1], p[2] + self.options.standoff_m);
+        let mut seen = Vec::new();
+        let mut occluded = Vec::new();
+        for (id, &m) in replay.markers().iter().enumerate() {
+            let id = id as u32;
+            if Some(id) == except {
+                continue;
+            }
+            let q = rest_point_m(m, self.cell);
+            // The marker's face, a hair above the block it lies on.
+            let centre = Vector3::new(q[0], q[1], q[2] + 1e-6);
+            if occupancy.blocks(&eye, &centre) {
+                occluded.push(id);
+            } else {
+                seen.push(PlacedMarker {
+                    id,
+                    position_world_m: centre,
+                    yaw_rad: 0.0,
+                });
+            }
+        }
+        let view = predict_view(
+            self.model,
+            self.camera,
+            &eye,
+            &downward_camera(0.0),
+            &seen,
+            self.options.marker_side_m,
+            self.options.alpha_m,
+        );
+        match view {
+            Ok(view) => {
+                let unusable = view
+                    .markers
+                    .iter()
+                    .filter(|m| m.prediction.is_err())
+                    .map(|m| m.id)
+                    .collect();
+                let visible = view.markers.iter().filter(|m| m.prediction.is_ok()).count();
+                Vantage {
+                    certainty: view.fused.map_or(0.0, |(_, c)| c),
+                    visible,
+                    occluded,
+                    unusable,
+                }
+            }
+            Err(_) => Vantage {
+                certainty: 0.0,
+                visible: 0,
+                occluded,
+                unusable: seen.iter().map(|m| m.id).collect(),
+            },
+        }
+    }
+}
+
+fn no_marker_why(slot: Slot, what: &str, v: &Vantage) -> String {
+    let mut why = format!("no marker in view from above {slot:?} ({what})");
+    if !v.occluded.is_empty() {
+        why += &format!("; hidden behind placed blocks: {:?}", v.occluded);
+    }
+    if !v.unusable.is_empty() {
+        why += &format!(
+            "; out of the camera's view or the noise model's domain: {:?}",
+            v.unusable
+        );
+    }
+    why
+}
+
+/// Replays `plan` and predicts every step's certainty with `model` for `camera`.
+///
+/// # Errors
+/// [`PlanError::Violation`] for an action that breaks occupancy (not a coverage shortfall, which
+/// is reported as an infeasible step), [`PlanError::Incomplete`] for a plan that leaves slots
+/// unplaced.
+pub fn check<P: NoisePredictor>(
+    plan: &Plan,
+    model: &NoiseModel<P>,
+    camera: &FisheyeCamera,
+    options: CheckOptions,
+) -> Result<CheckReport, PlanError> {
+    let checker = Checker {
+        model,
+        camera,
+        options,
+        cell: plan.cell_size,
+    };
+    let mut replay = Replay::new(plan)?;
+    let mut occupancy = Occupancy::new(&plan.slots, plan.cell_size);
+    let mut per_step = Vec::with_capacity(plan.actions.len());
+    let mut infeasible = Vec::new();
+    let (mut placements, mut with_two) = (0usize, 0usize);
+    let mut occluded_sightlines = 0;
+    for (index, action) in plan.actions.iter().enumerate() {
+        let mut whys = Vec::new();
+        if let Some(v) = replay.uncovered(action) {
+            whys.push(v.to_string());
+        }
+        let step = match *action {
+            Action::PlaceBlock { slot } => {
+                let v = checker.vantage(slot, &replay, &occupancy, None);
+                placements += 1;
+                if v.visible >= 2 {
+                    with_two += 1;
+                }
+                if v.visible == 0 {
+                    whys.push(no_marker_why(slot, "block placement", &v));
+                }
+                StepCertainty {
+                    certainty: v.certainty,
+                    visible: v.visible,
+                    occluded: v.occluded.len(),
+                }
+            }
+            Action::MoveMarker { marker, from, to } => {
+                let pick = checker.vantage(from, &replay, &occupancy, Some(marker));
+                let put = checker.vantage(to, &replay, &occupancy, Some(marker));
+                if pick.visible == 0 {
+                    whys.push(no_marker_why(from, "pick-up", &pick));
+                }
+                if put.visible == 0 {
+                    whys.push(no_marker_why(to, "put-down", &put));
+                }
+                StepCertainty {
+                    certainty: pick.certainty * put.certainty,
+                    visible: pick.visible.min(put.visible),
+                    occluded: pick.occluded.len() + put.occluded.len(),
+                }
+            }
+        };
+        occluded_sightlines += step.occluded;
+        if !whys.is_empty() {
+            infeasible.push(Infeasible {
+                step: index,
+                action: describe(action),
+                why: whys.join("; "),
+            });
+        }
+        replay
+            .apply(action)
+            .map_err(|violation| PlanError::Violation {
+                index,
+                action: describe(action),
+                violation,
+            })?;
+        if let Action::PlaceBlock { slot } = *action {
+            occupancy.set(slot);
+        }
+        per_step.push(step);
+    }
+    replay.finish()?;
+    let p_success = per_step.iter().map(|s| s.certainty).product();
+    let min_certainty = per_step
+        .iter()
+        .map(|s| s.certainty)
+        .fold(f64::INFINITY, f64::min);
+    let steps_below_required = per_step
+        .iter()
+        .filter(|s| s.certainty < options.required_certainty)
+        .count();
+    Ok(CheckReport {
+        steps: plan.actions.len(),
+        block_placements: placements,
+        marker_moves: plan.actions.len() - placements,
+        p_success,
+        min_certainty: if per_step.is_empty() {
+            1.0
+        } else {
+            min_certainty
+        },
+        steps_with_two_markers_visible: if placements == 0 {
+            0.0
+        } else {
+            with_two as f64 / placements as f64
+        },
+        infeasible_steps: infeasible,
+        occluded_sightlines,
+        steps_below_required,
+        required_certainty: options.required_certainty,
+        per_step,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_segment_touching_a_face_is_not_blocked_but_one_through_is() {
+        let cell = 0.4;
+        // A marker lying on block [0,0,0]: the ray ends on its top face.
+        let eye = Vector3::new(0.2, 0.2, 1.4);
+        let on_top = Vector3::new(0.2, 0.2, 0.4 + 1e-6);
+        assert!(!segment_enters_box(&eye, &on_top, [0, 0, 0], cell));
+        // A ray from above to the foundation beside a block, passing through it.
+        let eye = Vector3::new(-0.2, 0.2, 1.0);
+        let beyond = Vector3::new(0.6, 0.2, 0.0);
+        assert!(segment_enters_box(&eye, &beyond, [0, 0, 0], cell));
+        // Grazing an edge exactly: not blocked.
+        let a = Vector3::new(-0.2, 0.4, 0.2);
+        let b = Vector3::new(0.6, 0.4, 0.2);
+        assert!(!segment_enters_box(&a, &b, [0, 0, 0], cell));
+    }
+
+    #[test]
+    fn occupancy_finds_the_block_in_the_way() {
+        let slots = [[0, 0, 0], [1, 0, 0], [1, 0, 1]];
+        let mut occ = Occupancy::new(&slots, 0.4);
+        let eye = Vector3::new(0.2, 0.2, 1.0);
+        let marker = Vector3::new(1.0, 0.2, 1e-6);
+        assert!(!occ.blocks(&eye, &marker));
+        occ.set([1, 0, 1]);
+        assert!(
+            occ.blocks(&eye, &marker),
+            "the tall block hides the far marker"
+        );
+    }
+}
