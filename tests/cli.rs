@@ -961,3 +961,151 @@ fn structure_loads_validates_and_summarizes() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn plan_check_and_sweep_end_to_end() {
+    let dir = std::env::temp_dir().join(format!("breadcrumb-plan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let plan = dir.join("plan.json");
+    let svg = dir.join("plan.svg");
+    let (summary, _) = ok_json(&[
+        "plan",
+        "--structure",
+        "pyramid:10,8,6",
+        "--markers",
+        "3",
+        "--radius",
+        "1.5",
+        "--out",
+        plan.to_str().unwrap(),
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(summary["blocks"], 200);
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // The file has the issue's shape and replays under every invariant.
+    let text = std::fs::read_to_string(&plan).unwrap();
+    let file: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(file["schema"], "breadcrumb.plan.v1");
+    assert_eq!(file["cell_size"], 0.4);
+    assert_eq!(file["coverage_radius"], 1.5);
+    assert_eq!(file["slots"].as_array().unwrap().len(), 200);
+    assert_eq!(file["actions"][0]["kind"], "move_marker");
+    breadcrumb_planner::Plan::from_json_str(&text, "plan.json")
+        .and_then(|p| p.validate())
+        .unwrap();
+
+    let (report, _) = ok_json(&["check", plan.to_str().unwrap()]);
+    for key in [
+        "steps",
+        "block_placements",
+        "marker_moves",
+        "p_success",
+        "min_certainty",
+        "steps_with_two_markers_visible",
+        "infeasible_steps",
+    ] {
+        assert!(report.get(key).is_some(), "check prints {key}");
+    }
+    assert_eq!(report["block_placements"], 200);
+    assert_eq!(report["steps"], summary["steps"]);
+    let p = report["p_success"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&p));
+    // An infeasible step makes P(success) zero, and is named with why.
+    if let Some(first) = report["infeasible_steps"].as_array().unwrap().first() {
+        assert_eq!(p, 0.0);
+        assert!(
+            first["why"].as_str().unwrap().contains("no marker in view"),
+            "{first}"
+        );
+    }
+
+    // Table I trend on the 200-block pyramid: fewer steps as r grows, never more certainty,
+    // and occlusion (hidden lines of sight) counted.
+    let (rows, _) = ok_json(&[
+        "sweep",
+        "--structure",
+        "pyramid:10,8,6",
+        "--markers",
+        "3",
+        "--radius",
+        "1.0,1.5,2.0,2.5",
+        "--json",
+    ]);
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    let steps: Vec<u64> = rows.iter().map(|r| r["steps"].as_u64().unwrap()).collect();
+    let ps: Vec<f64> = rows
+        .iter()
+        .map(|r| r["p_success"].as_f64().unwrap())
+        .collect();
+    assert!(steps.windows(2).all(|w| w[1] < w[0]), "{steps:?}");
+    assert!(ps.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{ps:?}");
+    assert!(ps[0] > 0.5, "r = 1 is feasible: {ps:?}");
+    assert!(
+        rows.iter()
+            .all(|r| r["occluded_sightlines"].as_u64().unwrap() > 0)
+    );
+    let md = breadcrumb(&[
+        "sweep",
+        "--structure",
+        "pyramid:10,8,6",
+        "--radius",
+        "1.0,2.5",
+    ]);
+    let md = String::from_utf8(md.stdout).unwrap();
+    assert!(md.contains("| r (m) | P(success) | steps |"), "{md}");
+
+    // Bad plan files are refused by name.
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, r#"{"schema":"breadcrumb.plan.v0"}"#).unwrap();
+    fails(&["check", bad.to_str().unwrap()], 2, "breadcrumb.plan.v0");
+    let mut broken: Value = file.clone();
+    broken["actions"][0]["from"] = serde_json::json!([40, 40, 0]);
+    std::fs::write(&bad, broken.to_string()).unwrap();
+    fails(&["check", bad.to_str().unwrap()], 1, "action 0");
+    let mut broken: Value = file;
+    broken["cell_size"] = serde_json::json!("wide");
+    std::fs::write(&bad, broken.to_string()).unwrap();
+    fails(&["check", bad.to_str().unwrap()], 2, "cell_size");
+    fails(
+        &[
+            "plan",
+            "--structure",
+            "pyramid:10,8,6",
+            "--radius",
+            "0.2",
+            "--out",
+            plan.to_str().unwrap(),
+        ],
+        1,
+        "smaller than the cell",
+    );
+    fails(
+        &[
+            "plan",
+            "--structure",
+            "pyramid:10,8,6",
+            "--radius",
+            "nan",
+            "--out",
+            plan.to_str().unwrap(),
+        ],
+        2,
+        "--radius",
+    );
+    fails(
+        &[
+            "plan",
+            "--structure",
+            "pyramid:10,8,6",
+            "--radius",
+            "1.5",
+            "--out",
+            "/nonexistent/p.json",
+        ],
+        2,
+        "--out",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,12 +1,13 @@
 //! `breadcrumb`: the command line of the breadcrumb system.
 //!
-//! Every subcommand prints JSON on stdout. On bad input it exits with status 2 and one line on
+//! Every subcommand prints JSON on stdout (`sweep` prints a markdown table unless `--json`). On bad input it exits with status 2 and one line on
 //! stderr naming the bad argument; on a failure of the work itself (a walk that cannot reach its
 //! target), status 1 and one line.
 
 mod args;
 mod coverage;
 mod noise;
+mod plan;
 mod structure;
 mod walk;
 
@@ -43,6 +44,12 @@ enum Command {
     Calibrate(noise::CalibrateArgs),
     /// Load and validate a structure to build; print its layers and the markers' start slots.
     Structure(structure::StructureArgs),
+    /// Plan the assembly of a structure (Algorithm 2): write a `breadcrumb.plan.v1` file.
+    Plan(plan::PlanArgs),
+    /// Check a plan: occlusion, the fused predicted covariance at every step, P(success).
+    Check(plan::CheckArgs),
+    /// The paper's Table I for a structure: plan and check at several coverage radii.
+    Sweep(plan::SweepArgs),
     /// Inspect a noise calibration file.
     #[command(subcommand)]
     Calibration(noise::CalibrationCommand),
@@ -120,7 +127,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration or structure (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check or sweep (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -142,10 +149,16 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => noise::run_calibrate(a),
         Command::Calibration(c) => noise::run_calibration(c),
         Command::Structure(a) => structure::run(a),
+        Command::Plan(a) => plan::run_plan(a),
+        Command::Check(a) => plan::run_check(a),
+        Command::Sweep(a) => plan::run_sweep(a),
     };
     match result {
         Ok(value) => {
-            let text = if cli.pretty {
+            let text = if let serde_json::Value::String(text) = &value {
+                // A text report (`sweep`'s markdown table), printed as is.
+                text.trim_end().to_owned()
+            } else if cli.pretty {
                 let mut text = String::new();
                 pretty(&value, 0, &mut text);
                 text

@@ -187,7 +187,7 @@ pub(crate) fn summary(v: &Validation) -> Value {
 
 /// Whether a calibration can be written at `path`: not a directory, and its directory exists and
 /// takes a new file.
-fn check_writable(path: &Path) -> Result<(), String> {
+pub(crate) fn check_writable(path: &Path) -> Result<(), String> {
     if path.is_dir() {
         return Err(format!("{} is a directory", path.display()));
     }
@@ -205,7 +205,7 @@ fn check_writable(path: &Path) -> Result<(), String> {
 }
 
 /// Writes `text` to `path` atomically: a temporary file beside it, synced, then renamed.
-fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
+pub(crate) fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     use std::io::Write;
     let dir = path
         .parent()

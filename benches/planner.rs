@@ -1,0 +1,81 @@
+//! The assembly planner: plan + check of the paper's 1800-block pyramid (criterion), and how
+//! planning time grows with the number of blocks up to 20 000 (timed once per size, printed:
+//! the large sizes take seconds, not a criterion subject), with the process's peak memory.
+//!
+//! `cargo bench -p breadcrumb-benches --bench planner`
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
+use breadcrumb_planner::{CheckOptions, PlanOptions, Structure, check, plan};
+use criterion::{BenchmarkId, Criterion};
+
+fn structure(spec: &str) -> Structure {
+    Structure::from_arg(spec)
+        .and_then(|s| s.with_markers(3))
+        .expect("a valid generator")
+}
+
+/// Peak resident memory of this process so far, MiB (Linux `VmHWM`).
+fn peak_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1).map(str::to_owned))
+        })
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn main() {
+    let calibration = Calibration::shipped();
+    let model = NoiseModel::new(calibration.predictor());
+    let options = CheckOptions {
+        standoff_m: DEFAULT_STANDOFF_M,
+        alpha_m: calibration.alpha_m,
+        required_certainty: DEFAULT_REQUIRED_CERTAINTY,
+        marker_side_m: calibration.marker_side_m,
+    };
+    let pyramid = structure("pyramid:30,24,18");
+    let mut c = Criterion::default().configure_from_args().sample_size(20);
+    let mut group = c.benchmark_group("planner");
+    group.bench_function(
+        BenchmarkId::new("plan_and_check", "pyramid:30,24,18"),
+        |b| {
+            b.iter(|| {
+                let p = plan(black_box(&pyramid), PlanOptions::new(1.5)).expect("plans");
+                black_box(check(&p.plan, &model, &calibration.camera, options).expect("checks"))
+            });
+        },
+    );
+    group.finish();
+    c.final_summary();
+
+    println!("\nscaling (3 markers, r = 1.5 m; one run each):");
+    println!("| structure | blocks | steps | plan s | check s | peak MiB |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for spec in [
+        "box:10,10,2",
+        "pyramid:30,24,18",
+        "box:40,40,2",
+        "box:50,50,4",
+        "box:50,50,8",
+    ] {
+        let s = structure(spec);
+        let t = Instant::now();
+        let p = plan(&s, PlanOptions::new(1.5)).expect("plans");
+        let plan_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let r = check(&p.plan, &model, &calibration.camera, options).expect("checks");
+        let check_s = t.elapsed().as_secs_f64();
+        println!(
+            "| {spec} | {} | {} | {plan_s:.3} | {check_s:.3} | {:.0} |",
+            s.blocks.len(),
+            r.steps,
+            peak_mib()
+        );
+    }
+}

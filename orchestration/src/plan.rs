@@ -1,0 +1,397 @@
+//! `breadcrumb plan`, `breadcrumb check` and `breadcrumb sweep`: Algorithm 2, the plan checker
+//! and the paper's Table I.
+
+use std::path::{Path, PathBuf};
+
+use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
+use breadcrumb_planner::assemble::StepUp;
+use breadcrumb_planner::{CheckOptions, CheckReport, Plan, PlanOptions, Planned, Structure};
+use clap::Args;
+use serde_json::{Value, json};
+
+use crate::Failure;
+
+/// What a plan is made of: the structure, the markers and the radius.
+#[derive(Debug, Args)]
+pub(crate) struct PlanInput {
+    /// The structure: a file in the authors' JSON format, or a generator (`pyramid:30,24,18`,
+    /// `box:X,Y,Z`, `wall:L,H`).
+    #[arg(long, value_name = "FILE|GENERATOR", required = true)]
+    structure: String,
+    /// Markers (the file's first M start slots, or M generated ones) [default: the file's
+    /// start slots, or 3].
+    #[arg(long, value_name = "M", value_parser = clap::value_parser!(u32).range(2..=64))]
+    markers: Option<u32>,
+    /// Seed of k-means.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Step the markers up after every block of a cluster, as Algorithm 2 is written (default:
+    /// as soon as there are blocks to step onto, which keeps them in sight).
+    #[arg(long)]
+    paper_order: bool,
+}
+
+impl PlanInput {
+    fn structure(&self) -> Result<Structure, Failure> {
+        let s = Structure::from_arg(&self.structure).map_err(|e| Failure::bad("--structure", e))?;
+        let m = self.markers.map_or_else(
+            || {
+                if s.marker_starts.is_empty() {
+                    3
+                } else {
+                    s.marker_starts.len()
+                }
+            },
+            |m| m as usize,
+        );
+        s.with_markers(m).map_err(|e| Failure::bad("--markers", e))
+    }
+
+    fn plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, Failure> {
+        let options = PlanOptions {
+            seed: self.seed,
+            step_up: if self.paper_order {
+                StepUp::AfterCluster
+            } else {
+                StepUp::Early
+            },
+            ..PlanOptions::new(radius_m)
+        };
+        breadcrumb_planner::plan(structure, options).map_err(|e| Failure::Run(e.to_string()))
+    }
+}
+
+/// Arguments of `breadcrumb plan`.
+#[derive(Debug, Args)]
+pub(crate) struct PlanArgs {
+    #[command(flatten)]
+    input: PlanInput,
+    /// Coverage radius r, metres (`breadcrumb coverage-radius` gives it for a certainty).
+    #[arg(long, value_name = "R", required = true)]
+    radius: f64,
+    /// Where to write the plan (`breadcrumb.plan.v1` JSON).
+    #[arg(long, value_name = "FILE", required = true)]
+    out: PathBuf,
+    /// Also draw the plan: per layer, the slots by cluster, the tour and the marker hops.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+}
+
+/// Which noise model judges a plan.
+#[derive(Debug, Args)]
+pub(crate) struct JudgeArgs {
+    /// Noise calibration [default: the shipped calibration of the tank camera at 0.15 px].
+    #[arg(long, value_name = "FILE")]
+    calibration: Option<PathBuf>,
+    /// Camera height above the surface being worked on, metres.
+    #[arg(long, value_name = "M", default_value_t = DEFAULT_STANDOFF_M)]
+    standoff: f64,
+    /// Certainty a step needs (steps below it are counted).
+    #[arg(long, value_name = "C", default_value_t = DEFAULT_REQUIRED_CERTAINTY)]
+    required_certainty: f64,
+}
+
+impl JudgeArgs {
+    fn judge(&self) -> Result<Judge, Failure> {
+        if !(self.standoff.is_finite() && self.standoff > 0.0) {
+            return Err(Failure::bad(
+                "--standoff",
+                format!("{} must be positive", self.standoff),
+            ));
+        }
+        if !(self.required_certainty > 0.0 && self.required_certainty < 1.0) {
+            return Err(Failure::bad(
+                "--required-certainty",
+                format!(
+                    "{} must lie strictly between 0 and 1",
+                    self.required_certainty
+                ),
+            ));
+        }
+        let (calibration, _) =
+            crate::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
+        Ok(Judge {
+            model: NoiseModel::new(calibration.predictor()),
+            options: CheckOptions {
+                standoff_m: self.standoff,
+                alpha_m: calibration.alpha_m,
+                required_certainty: self.required_certainty,
+                marker_side_m: calibration.marker_side_m,
+            },
+            calibration,
+        })
+    }
+}
+
+struct Judge {
+    calibration: Calibration,
+    model: NoiseModel<breadcrumb_noise::Calibrated>,
+    options: CheckOptions,
+}
+
+impl Judge {
+    fn check(&self, plan: &Plan) -> Result<CheckReport, Failure> {
+        breadcrumb_planner::check(plan, &self.model, &self.calibration.camera, self.options)
+            .map_err(|e| Failure::Run(e.to_string()))
+    }
+}
+
+/// Arguments of `breadcrumb check`.
+#[derive(Debug, Args)]
+pub(crate) struct CheckArgs {
+    /// The plan (`breadcrumb.plan.v1`).
+    #[arg(value_name = "PLAN")]
+    plan: PathBuf,
+    #[command(flatten)]
+    judge: JudgeArgs,
+}
+
+/// Arguments of `breadcrumb sweep`.
+#[derive(Debug, Args)]
+pub(crate) struct SweepArgs {
+    #[command(flatten)]
+    input: PlanInput,
+    /// Radii to plan for, metres, comma-separated.
+    #[arg(long, value_name = "R,R,...", value_delimiter = ',', required = true)]
+    radius: Vec<f64>,
+    #[command(flatten)]
+    judge: JudgeArgs,
+    /// Print JSON `[{"r":..,"p_success":..,"steps":..}, ...]` instead of the markdown table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn check_radius(r: f64) -> Result<f64, Failure> {
+    if r.is_finite() && r > 0.0 {
+        Ok(r)
+    } else {
+        Err(Failure::bad("--radius", format!("{r} must be positive")))
+    }
+}
+
+/// Runs `breadcrumb plan`.
+pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
+    let radius = check_radius(a.radius)?;
+    crate::noise::check_writable(&a.out).map_err(|e| Failure::bad("--out", e))?;
+    if let Some(svg) = &a.svg {
+        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+    }
+    let structure = a.input.structure()?;
+    let started = std::time::Instant::now();
+    let planned = a.input.plan(&structure, radius)?;
+    let seconds = started.elapsed().as_secs_f64();
+    crate::noise::write_atomic(&a.out, &planned.plan.to_json())
+        .map_err(|e| Failure::Run(format!("cannot write {}: {e}", a.out.display())))?;
+    if let Some(svg) = &a.svg {
+        draw(&planned, svg)
+            .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
+    }
+    let clusters: usize = planned.layers.iter().map(|l| l.clusters.len()).sum();
+    Ok(json!({
+        "out": a.out.display().to_string(),
+        "structure": structure.origin,
+        "blocks": planned.plan.block_placements(),
+        "marker_moves": planned.plan.marker_moves(),
+        "steps": planned.plan.actions.len(),
+        "layers": planned.layers.len(),
+        "clusters": clusters,
+        "plan_seconds": seconds,
+    }))
+}
+
+/// The report as the issue's JSON (plus the counts behind it).
+fn report_json(r: &CheckReport) -> Value {
+    json!({
+        "steps": r.steps,
+        "block_placements": r.block_placements,
+        "marker_moves": r.marker_moves,
+        "p_success": r.p_success,
+        "min_certainty": r.min_certainty,
+        "steps_with_two_markers_visible": r.steps_with_two_markers_visible,
+        "infeasible_steps": r.infeasible_steps,
+        "occluded_sightlines": r.occluded_sightlines,
+        "steps_below_required": r.steps_below_required,
+        "required_certainty": r.required_certainty,
+    })
+}
+
+/// Runs `breadcrumb check`.
+pub(crate) fn run_check(a: &CheckArgs) -> Result<Value, Failure> {
+    let plan = Plan::from_file(&a.plan).map_err(|e| Failure::bad("PLAN", e))?;
+    let judge = a.judge.judge()?;
+    Ok(report_json(&judge.check(&plan)?))
+}
+
+/// Runs `breadcrumb sweep`: a markdown table (as a JSON string, printed raw) or JSON rows.
+pub(crate) fn run_sweep(a: &SweepArgs) -> Result<Value, Failure> {
+    let radii: Vec<f64> = a
+        .radius
+        .iter()
+        .map(|&r| check_radius(r))
+        .collect::<Result<_, _>>()?;
+    let structure = a.input.structure()?;
+    let judge = a.judge.judge()?;
+    let mut rows = Vec::new();
+    for &r in &radii {
+        let row = match a.input.plan(&structure, r) {
+            Ok(planned) => {
+                let rep = judge.check(&planned.plan)?;
+                json!({
+                    "r": r,
+                    "p_success": rep.p_success,
+                    "steps": rep.steps,
+                    "marker_moves": rep.marker_moves,
+                    "min_certainty": rep.min_certainty,
+                    "infeasible_steps": rep.infeasible_steps.len(),
+                    "occluded_sightlines": rep.occluded_sightlines,
+                    "steps_with_two_markers_visible": rep.steps_with_two_markers_visible,
+                })
+            }
+            // No plan at this radius (the markers cannot reach): P(success) 0, no steps.
+            Err(Failure::Run(why)) => {
+                json!({"r": r, "p_success": 0.0, "steps": Value::Null, "error": why})
+            }
+            Err(e) => return Err(e),
+        };
+        rows.push(row);
+    }
+    if a.json {
+        return Ok(Value::Array(rows));
+    }
+    let mut md = format!(
+        "Table I for {} ({} blocks, {} markers; calibration {}, standoff {} m)\n\n",
+        structure.origin,
+        structure.blocks.len(),
+        structure.marker_starts.len(),
+        judge.calibration.camera_name,
+        judge.options.standoff_m
+    );
+    md += "| r (m) | P(success) | steps | marker moves | min certainty | infeasible steps | occluded sightlines |\n";
+    md += "|---:|---:|---:|---:|---:|---:|---:|\n";
+    for row in &rows {
+        let f = |k: &str| {
+            row.get(k).map_or_else(
+                || "-".to_owned(),
+                |v| match v {
+                    Value::Number(n) => n.as_f64().map_or_else(
+                        || n.to_string(),
+                        |x| {
+                            if x.fract() == 0.0 && k != "r" {
+                                format!("{x:.0}")
+                            } else {
+                                format!("{x:.3}")
+                            }
+                        },
+                    ),
+                    Value::Null => "-".to_owned(),
+                    other => other.to_string(),
+                },
+            )
+        };
+        md += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            f("r"),
+            f("p_success"),
+            f("steps"),
+            f("marker_moves"),
+            f("min_certainty"),
+            f("infeasible_steps"),
+            f("occluded_sightlines")
+        );
+        if let Some(Value::String(e)) = row.get("error") {
+            md += &format!("\nr = {}: no plan: {e}\n", f("r"));
+        }
+    }
+    Ok(Value::String(md))
+}
+
+/// Draws the plan: one panel per layer (slots coloured by cluster, the tour through the cluster
+/// centres, the marker hops as arrows).
+fn draw(planned: &Planned, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    let cell = planned.plan.cell_size;
+    let layers = &planned.layers;
+    let cols = layers.len().clamp(1, 3);
+    let rows = layers.len().div_ceil(cols);
+    let panel = 420u32;
+    let root =
+        SVGBackend::new(path, (panel * cols as u32, panel * rows as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for s in planned
+        .plan
+        .slots
+        .iter()
+        .chain(planned.plan.markers.iter().map(|m| &m.slot))
+    {
+        for a in 0..2 {
+            lo[a] = lo[a].min(f64::from(s[a]) * cell);
+            hi[a] = hi[a].max(f64::from(s[a] + 1) * cell);
+        }
+    }
+    let pad = 2.0 * cell;
+    let span = (hi[0] - lo[0]).max(hi[1] - lo[1]) + 2.0 * pad;
+    let areas = root.split_evenly((rows, cols));
+    for (layer, area) in layers.iter().zip(areas.iter()) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(
+                format!("layer {} ({} clusters)", layer.k, layer.clusters.len()),
+                ("sans-serif", 16),
+            )
+            .margin(8)
+            .x_label_area_size(24)
+            .y_label_area_size(32)
+            .build_cartesian_2d(
+                lo[0] - pad..lo[0] - pad + span,
+                lo[1] - pad..lo[1] - pad + span,
+            )?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .draw()?;
+        for (ci, c) in layer.clusters.iter().enumerate() {
+            let colour = Palette99::pick(ci).mix(0.55);
+            chart.draw_series(c.slots.iter().map(|s| {
+                let x = f64::from(s[0]) * cell;
+                let y = f64::from(s[1]) * cell;
+                Rectangle::new(
+                    [(x + 0.02, y + 0.02), (x + cell - 0.02, y + cell - 0.02)],
+                    colour.filled(),
+                )
+            }))?;
+            chart.draw_series(c.destinations.iter().map(|s| {
+                let p = breadcrumb_planner::cluster::slot_centre_m(*s, cell);
+                Circle::new((p[0], p[1]), 3, BLACK.filled())
+            }))?;
+        }
+        chart.draw_series(std::iter::once(PathElement::new(
+            layer
+                .clusters
+                .iter()
+                .map(|c| (c.centre_m[0], c.centre_m[1]))
+                .collect::<Vec<_>>(),
+            BLACK.stroke_width(2),
+        )))?;
+        for c in &layer.clusters {
+            for action in &planned.plan.actions[c.actions.clone()] {
+                if let breadcrumb_planner::Action::MoveMarker { from, to, .. } = action {
+                    let a = breadcrumb_planner::cluster::slot_centre_m(*from, cell);
+                    let b = breadcrumb_planner::cluster::slot_centre_m(*to, cell);
+                    chart.draw_series(std::iter::once(PathElement::new(
+                        vec![(a[0], a[1]), (b[0], b[1])],
+                        RED.mix(0.7).stroke_width(1),
+                    )))?;
+                    chart.draw_series(std::iter::once(Circle::new(
+                        (b[0], b[1]),
+                        2,
+                        RED.filled(),
+                    )))?;
+                }
+            }
+        }
+    }
+    root.present()?;
+    Ok(())
+}
