@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
-use breadcrumb_planner::assemble::StepUp;
+use breadcrumb_planner::assemble::{AssembleError, StepUp};
 use breadcrumb_planner::{CheckOptions, CheckReport, Plan, PlanOptions, Planned, Structure};
 use clap::Args;
 use serde_json::{Value, json};
@@ -48,6 +48,11 @@ impl PlanInput {
     }
 
     fn plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, Failure> {
+        self.try_plan(structure, radius_m)
+            .map_err(|e| Failure::Run(e.to_string()))
+    }
+
+    fn try_plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, AssembleError> {
         let options = PlanOptions {
             seed: self.seed,
             step_up: if self.paper_order {
@@ -57,7 +62,7 @@ impl PlanInput {
             },
             ..PlanOptions::new(radius_m)
         };
-        breadcrumb_planner::plan(structure, options).map_err(|e| Failure::Run(e.to_string()))
+        breadcrumb_planner::plan(structure, options)
     }
 }
 
@@ -233,7 +238,7 @@ pub(crate) fn run_sweep(a: &SweepArgs) -> Result<Value, Failure> {
     let judge = a.judge.judge()?;
     let mut rows = Vec::new();
     for &r in &radii {
-        let row = match a.input.plan(&structure, r) {
+        let row = match a.input.try_plan(&structure, r) {
             Ok(planned) => {
                 let rep = judge.check(&planned.plan)?;
                 json!({
@@ -248,10 +253,13 @@ pub(crate) fn run_sweep(a: &SweepArgs) -> Result<Value, Failure> {
                 })
             }
             // No plan at this radius (the markers cannot reach): P(success) 0, no steps.
-            Err(Failure::Run(why)) => {
-                json!({"r": r, "p_success": 0.0, "steps": Value::Null, "error": why})
-            }
-            Err(e) => return Err(e),
+            Err(
+                e @ (AssembleError::Stranded { .. }
+                | AssembleError::StartsApart { .. }
+                | AssembleError::RadiusBelowCell { .. }),
+            ) => json!({"r": r, "p_success": 0.0, "steps": Value::Null, "error": e.to_string()}),
+            // Bad input or an internal error: not a row of the table.
+            Err(e) => return Err(Failure::Run(e.to_string())),
         };
         rows.push(row);
     }

@@ -30,6 +30,10 @@ use crate::structure::{Slot, Structure, components};
 use crate::tour::find_tour;
 use crate::walk::{Point, Rest, WalkError, WalkOptions, walk_to_coverage};
 
+/// Largest coverage radius accepted, metres: far beyond any marker's reach (the shipped
+/// calibration's domain ends 2.1 m from the camera), and a bound on the planner's search windows.
+pub const MAX_RADIUS_M: f64 = 20.0;
+
 /// Parameters of a plan.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanOptions {
@@ -115,7 +119,7 @@ pub enum AssembleError {
         markers: usize,
     },
     /// A bad radius.
-    #[error("coverage radius {0} m must be positive and finite")]
+    #[error("coverage radius {0} m must be positive and at most {MAX_RADIUS_M} m")]
     BadRadius(f64),
     /// The cell is wider than the radius: neighbouring slots do not cover each other.
     #[error(
@@ -410,7 +414,7 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
             markers: m,
         });
     }
-    if !(radius.is_finite() && radius > 0.0) {
+    if !(radius.is_finite() && radius > 0.0 && radius <= MAX_RADIUS_M) {
         return Err(AssembleError::BadRadius(radius));
     }
     if radius < cell {

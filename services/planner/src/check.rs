@@ -118,8 +118,8 @@ impl Occupancy {
     fn index(&self, s: Slot) -> Option<usize> {
         let mut idx = 0usize;
         for a in (0..3).rev() {
-            let v = s[a] - self.lo[a];
-            if v < 0 || v >= self.dims[a] {
+            let v = i64::from(s[a]) - i64::from(self.lo[a]);
+            if v < 0 || v >= i64::from(self.dims[a]) {
                 return None;
             }
             idx = idx * self.dims[a] as usize + v as usize;
@@ -139,7 +139,9 @@ impl Occupancy {
 
     /// True when the segment `a`–`b` passes through the interior of a placed block.
     fn blocks(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
-        segment_blocked(|s| self.get(s), a, b, self.cell)
+        // Only the part of the segment's box inside the grid can hold blocks.
+        let hi = [0, 1, 2].map(|ax| self.lo[ax] + self.dims[ax] - 1);
+        segment_blocked_within(|s| self.get(s), a, b, self.cell, Some((self.lo, hi)))
     }
 }
 
@@ -151,10 +153,24 @@ pub fn segment_blocked(
     b: &Vector3<f64>,
     cell: f64,
 ) -> bool {
+    segment_blocked_within(placed, a, b, cell, None)
+}
+
+fn segment_blocked_within(
+    placed: impl Fn(Slot) -> bool,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    cell: f64,
+    clip: Option<(Slot, Slot)>,
+) -> bool {
     #[allow(clippy::cast_possible_truncation)]
     let cell_of = |v: f64| (v / cell).floor() as i32;
-    let lo = [0, 1, 2].map(|ax| cell_of(a[ax].min(b[ax])));
-    let hi = [0, 1, 2].map(|ax| cell_of(a[ax].max(b[ax])));
+    let mut lo = [0, 1, 2].map(|ax| cell_of(a[ax].min(b[ax])));
+    let mut hi = [0, 1, 2].map(|ax| cell_of(a[ax].max(b[ax])));
+    if let Some((clo, chi)) = clip {
+        lo = [0, 1, 2].map(|ax| lo[ax].max(clo[ax]));
+        hi = [0, 1, 2].map(|ax| hi[ax].min(chi[ax]));
+    }
     for k in lo[2].max(0)..=hi[2] {
         for j in lo[1]..=hi[1] {
             for i in lo[0]..=hi[0] {
@@ -175,7 +191,7 @@ pub fn segment_enters_box(a: &Vector3<f64>, b: &Vector3<f64>, slot: Slot, cell: 
     let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
     for ax in 0..3 {
         let lo = f64::from(slot[ax]) * cell + EPS;
-        let hi = f64::from(slot[ax] + 1) * cell - EPS;
+        let hi = (f64::from(slot[ax]) + 1.0) * cell - EPS;
         if d[ax].abs() < 1e-15 {
             if a[ax] <= lo || a[ax] >= hi {
                 return false;

@@ -31,6 +31,12 @@ pub const SCHEMA: &str = "breadcrumb.plan.v1";
 /// their square roots are not.
 const EPS_M: f64 = 1e-9;
 
+/// Largest |i|, |j| and k of a slot in a plan file (a bound against garbage coordinates).
+pub const MAX_COORD: i32 = 100_000;
+
+/// Largest bounding box of a plan's slots, in cells (the checker keeps a dense grid of it).
+pub const MAX_BOX_CELLS: u64 = 200_000_000;
+
 /// A marker and where it starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MarkerStart {
@@ -217,9 +223,10 @@ pub fn rest_point_m(slot: Slot, cell_size_m: f64) -> [f64; 3] {
 /// horizontal distance is at most `radius_m` and their levels differ by at most one cell.
 #[must_use]
 pub fn covers(marker: Slot, point: Slot, cell_size_m: f64, radius_m: f64) -> bool {
-    let di = f64::from(marker[0] - point[0]);
-    let dj = f64::from(marker[1] - point[1]);
-    (marker[2] - point[2]).abs() <= 1 && di.hypot(dj) * cell_size_m <= radius_m + EPS_M
+    let di = f64::from(marker[0]) - f64::from(point[0]);
+    let dj = f64::from(marker[1]) - f64::from(point[1]);
+    (f64::from(marker[2]) - f64::from(point[2])).abs() <= 1.0
+        && di.hypot(dj) * cell_size_m <= radius_m + EPS_M
 }
 
 impl Plan {
@@ -296,10 +303,42 @@ impl Plan {
             return Err(field("slots", "is empty".to_owned()));
         }
         let mut seen = HashSet::with_capacity(self.slots.len());
+        let starts = self.markers.iter().map(|m| &m.slot);
+        for (name, s) in self
+            .slots
+            .iter()
+            .map(|s| ("slots", s))
+            .chain(starts.map(|s| ("markers", s)))
+        {
+            if s[0].unsigned_abs() > MAX_COORD.unsigned_abs()
+                || s[1].unsigned_abs() > MAX_COORD.unsigned_abs()
+                || !(0..=MAX_COORD).contains(&s[2])
+            {
+                return Err(field(
+                    name,
+                    format!(
+                        "has slot {s:?}: i and j must lie within ±{MAX_COORD}, k within 0..={MAX_COORD}"
+                    ),
+                ));
+            }
+        }
         for s in &self.slots {
             if !seen.insert(*s) {
                 return Err(field("slots", format!("lists {s:?} twice")));
             }
+        }
+        let span = |a: usize| {
+            let (lo, hi) = self.slots.iter().fold((i32::MAX, i32::MIN), |(lo, hi), s| {
+                (lo.min(s[a]), hi.max(s[a]))
+            });
+            (i64::from(hi) - i64::from(lo) + 1) as u64
+        };
+        let volume = span(0) * span(1) * span(2);
+        if volume > MAX_BOX_CELLS {
+            return Err(field(
+                "slots",
+                format!("span a box of {volume} cells; at most {MAX_BOX_CELLS} are checked"),
+            ));
         }
         Ok(())
     }
@@ -577,5 +616,44 @@ impl Replay {
             total: self.slots.len(),
             first: missing[0],
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(slots: &str, markers: &str) -> String {
+        format!(
+            r#"{{"schema":"breadcrumb.plan.v1","cell_size":0.4,"coverage_radius":1.5,"markers":{markers},"slots":{slots},"actions":[]}}"#
+        )
+    }
+
+    #[test]
+    fn garbage_coordinates_are_refused_by_field() {
+        let m = r#"[{"id":0,"slot":[0,0,0]}]"#;
+        for (slots, markers, names) in [
+            ("[[0,0,-1]]", m, "slots"),
+            ("[[2147483647,0,0]]", m, "slots"),
+            (
+                "[[0,0,0]]",
+                r#"[{"id":0,"slot":[-2147483648,0,0]}]"#,
+                "markers",
+            ),
+            ("[[0,0,0],[100000,100000,0]]", m, "box of"),
+            ("[[0,0,0]]", r#"[{"id":1,"slot":[0,1,0]}]"#, "ids must be"),
+        ] {
+            let e = Plan::from_json_str(&file(slots, markers), "p.json")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(names), "{slots} {markers}: {e}");
+        }
+        // An empty plan of one slot is well formed but incomplete.
+        let p =
+            Plan::from_json_str(&file("[[0,0,0]]", m), "p.json").unwrap_or_else(|e| panic!("{e}"));
+        assert!(matches!(
+            p.validate(),
+            Err(PlanError::Incomplete { missing: 1, .. })
+        ));
     }
 }
