@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
 use breadcrumb_planner::assemble::{AssembleError, StepUp};
+use breadcrumb_planner::refine::worst_distance_m;
 use breadcrumb_planner::{CheckOptions, CheckReport, Plan, PlanOptions, Planned, Structure};
 use clap::Args;
 use serde_json::{Value, json};
@@ -29,6 +30,10 @@ pub(crate) struct PlanInput {
     /// as soon as there are blocks to step onto, which keeps them in sight).
     #[arg(long)]
     paper_order: bool,
+    /// Refine each cluster's marker destinations by a second-order cone program (clarabel):
+    /// the worst distance from a slot to its marker, minimised with the markers kept linked.
+    #[arg(long)]
+    refine: bool,
 }
 
 impl PlanInput {
@@ -53,7 +58,17 @@ impl PlanInput {
     }
 
     fn try_plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, AssembleError> {
+        self.try_plan_with(structure, radius_m, self.refine)
+    }
+
+    fn try_plan_with(
+        &self,
+        structure: &Structure,
+        radius_m: f64,
+        refine: bool,
+    ) -> Result<Planned, AssembleError> {
         let options = PlanOptions {
+            refine,
             seed: self.seed,
             step_up: if self.paper_order {
                 StepUp::AfterCluster
@@ -80,6 +95,9 @@ pub(crate) struct PlanArgs {
     /// Also draw the plan: per layer, the slots by cluster, the tour and the marker hops.
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
+    /// The noise model that judges the refinement (with `--refine`).
+    #[command(flatten)]
+    judge: JudgeArgs,
 }
 
 /// Which noise model judges a plan.
@@ -192,7 +210,13 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
             .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
     }
     let clusters: usize = planned.layers.iter().map(|l| l.clusters.len()).sum();
+    let refine = if a.input.refine {
+        refine_report(a, &structure, radius, &planned)?
+    } else {
+        Value::Null
+    };
     Ok(json!({
+        "refine": refine,
         "out": a.out.display().to_string(),
         "structure": structure.origin,
         "blocks": planned.plan.block_placements(),
@@ -201,6 +225,80 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
         "layers": planned.layers.len(),
         "clusters": clusters,
         "plan_seconds": seconds,
+    }))
+}
+
+/// What `--refine` gains against the farthest-point destinations: the same structure planned
+/// without it, both plans checked with the same noise model.
+fn refine_report(
+    a: &PlanArgs,
+    structure: &Structure,
+    radius: f64,
+    refined: &Planned,
+) -> Result<Value, Failure> {
+    let judge = a.judge.judge()?;
+    let farthest = a
+        .input
+        .try_plan_with(structure, radius, false)
+        .map_err(|e| Failure::Run(format!("planning without --refine for comparison: {e}")))?;
+    let (mut before, mut after) = (Vec::new(), Vec::new());
+    let (mut adopted, mut failed, mut refinable) = (0, Vec::new(), 0);
+    for (layer, c) in refined
+        .layers
+        .iter()
+        .flat_map(|l| l.clusters.iter().map(move |c| (l.k, c)))
+    {
+        match &c.refinement {
+            Some(Ok(r)) => {
+                refinable += 1;
+                adopted += usize::from(r.adopted);
+                before.push(r.worst_before_m);
+                after.push(r.worst_after_m);
+            }
+            Some(Err(e)) => {
+                refinable += 1;
+                failed.push(json!({"layer": layer, "cluster": c.slots[0], "why": e.to_string()}));
+                let w = worst_distance_m(&c.slots, &c.destinations, refined.plan.cell_size);
+                before.push(w);
+                after.push(w);
+            }
+            None => {
+                let w = worst_distance_m(&c.slots, &c.destinations, refined.plan.cell_size);
+                before.push(w);
+                after.push(w);
+            }
+        }
+    }
+    let stats = |w: &[f64]| {
+        json!({
+            "max": w.iter().copied().fold(0.0, f64::max),
+            "mean": w.iter().sum::<f64>() / w.len().max(1) as f64,
+        })
+    };
+    let rf = judge.check(&refined.plan)?;
+    let fp = judge.check(&farthest.plan)?;
+    let mean_block_certainty = |r: &CheckReport, p: &Plan| {
+        let c: Vec<f64> = p
+            .actions
+            .iter()
+            .zip(&r.per_step)
+            .filter(|(act, _)| matches!(act, breadcrumb_planner::Action::PlaceBlock { .. }))
+            .map(|(_, s)| s.certainty)
+            .collect();
+        c.iter().sum::<f64>() / c.len().max(1) as f64
+    };
+    let side = |f: &dyn Fn(&CheckReport, &Plan) -> Value| json!({"farthest_point": f(&fp, &farthest.plan), "refined": f(&rf, &refined.plan)});
+    Ok(json!({
+        "clusters_refinable": refinable,
+        "clusters_refined": adopted,
+        "clusters_failed": failed,
+        "worst_distance_m": {"farthest_point": stats(&before), "refined": stats(&after)},
+        "p_success": side(&|r, _| json!(r.p_success)),
+        "min_certainty": side(&|r, _| json!(r.min_certainty)),
+        "mean_block_certainty": side(&|r, p| json!(mean_block_certainty(r, p))),
+        "steps": side(&|r, _| json!(r.steps)),
+        "infeasible_steps": side(&|r, _| json!(r.infeasible_steps.len())),
+        "steps_below_required": side(&|r, _| json!(r.steps_below_required)),
     }))
 }
 

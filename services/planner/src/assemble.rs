@@ -26,6 +26,7 @@ use serde_json::json;
 use crate::check::segment_blocked;
 use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
 use crate::plan::{Action, MarkerStart, Plan, PlanError, Replay, SCHEMA, covers, describe};
+use crate::refine::{RefineError, Refinement, refine_destinations};
 use crate::structure::{Slot, Structure, components};
 use crate::tour::find_tour;
 use crate::walk::{Point, Rest, WalkError, WalkOptions, walk_to_coverage};
@@ -46,6 +47,8 @@ pub struct PlanOptions {
     /// Camera height above the surface worked on, metres: the planner prefers hops and rests
     /// where a covering marker is in the camera's line of sight from there.
     pub standoff_m: f64,
+    /// Refine each cluster's destinations by the cone program of [`crate::refine`].
+    pub refine: bool,
 }
 
 impl PlanOptions {
@@ -57,6 +60,7 @@ impl PlanOptions {
             seed: 0,
             step_up: StepUp::Early,
             standoff_m: breadcrumb_noise::DEFAULT_STANDOFF_M,
+            refine: false,
         }
     }
 }
@@ -83,6 +87,9 @@ pub struct ClusterPlan {
     pub width_m: f64,
     /// The markers' destinations in it.
     pub destinations: Vec<Slot>,
+    /// What the convex refinement did (with [`PlanOptions::refine`], for clusters of more slots
+    /// than markers); on an error the farthest-point destinations were kept.
+    pub refinement: Option<Result<Refinement, RefineError>>,
     /// The plan's actions for it: `actions[start..end]`.
     pub actions: core::ops::Range<usize>,
 }
@@ -314,7 +321,7 @@ impl Builder {
 }
 
 /// True when every slot of `markers` reaches every other through slots that cover each other.
-fn linked(markers: &[Slot], cell: f64, radius: f64) -> bool {
+pub(crate) fn linked(markers: &[Slot], cell: f64, radius: f64) -> bool {
     let points: Vec<Point<3>> = markers
         .iter()
         .map(|s| Point::<3>::new(f64::from(s[0]), f64::from(s[1]), f64::from(s[2])))
@@ -483,14 +490,7 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
         let order = find_tour(&clusters.centres_m, from);
         let mut planned = Vec::with_capacity(order.len());
         for &c in &order {
-            planned.push(build_cluster(
-                &mut b,
-                &clusters,
-                c,
-                k,
-                &parts,
-                options.step_up,
-            )?);
+            planned.push(build_cluster(&mut b, &clusters, c, k, &parts, options)?);
         }
         layers.push(LayerPlan {
             k,
@@ -524,8 +524,9 @@ fn build_cluster(
     c: usize,
     k: i32,
     parts: &[(Slot, usize)],
-    step_up: StepUp,
+    options: PlanOptions,
 ) -> Result<ClusterPlan, AssembleError> {
+    let step_up = options.step_up;
     let slots = &clusters.members[c];
     let start = b.actions.len();
     let m = b.replay.markers().len();
@@ -536,6 +537,14 @@ fn build_cluster(
         parts: parts.to_vec(),
     };
     let mut destinations = farthest_slots(slots, m);
+    let mut refinement = None;
+    if options.refine && destinations.len() == m && slots.len() > m {
+        let r = refine_destinations(slots, &destinations, b.cell, b.radius);
+        if let Ok(r) = &r {
+            destinations.clone_from(&r.destinations);
+        }
+        refinement = Some(r);
+    }
     if destinations.len() < m {
         // A cluster smaller than the markers (the size condition could not be met): the other
         // markers wait beside it, each where it covers the whole cluster, so they stay linked
@@ -722,6 +731,7 @@ fn build_cluster(
         centre_m: clusters.centres_m[c],
         width_m: clusters.widths_m[c],
         destinations,
+        refinement,
         actions: start..b.actions.len(),
     })
 }

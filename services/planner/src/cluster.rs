@@ -60,14 +60,25 @@ pub fn slot_centre_m(slot: Slot, cell_size_m: f64) -> [f64; 2] {
 /// monotone chain), so a cluster of n slots costs O(n log n + h²), not O(n²).
 #[must_use]
 pub fn width_m(points: &[[f64; 2]]) -> f64 {
+    let hull = convex_hull(points);
+    let mut best = 0.0_f64;
+    for (i, a) in hull.iter().enumerate() {
+        for b in &hull[i + 1..] {
+            best = best.max((a[0] - b[0]).hypot(a[1] - b[1]));
+        }
+    }
+    best
+}
+
+/// The convex hull of `points` (Andrew's monotone chain): its vertices counter-clockwise, without
+/// collinear ones; one or two points when all of `points` coincide or lie on a line.
+#[must_use]
+pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let mut p: Vec<[f64; 2]> = points.to_vec();
     p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
     p.dedup();
     if p.len() < 3 {
-        return match p.as_slice() {
-            [a, b] => (a[0] - b[0]).hypot(a[1] - b[1]),
-            _ => 0.0,
-        };
+        return p;
     }
     let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
         (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
@@ -90,13 +101,7 @@ pub fn width_m(points: &[[f64; 2]]) -> f64 {
         }
         hull.pop();
     }
-    let mut best = 0.0_f64;
-    for (i, a) in hull.iter().enumerate() {
-        for b in &hull[i + 1..] {
-            best = best.max((a[0] - b[0]).hypot(a[1] - b[1]));
-        }
-    }
-    best
+    hull
 }
 
 /// The farthest-point traversal (Gonzalez) of `points` from a seeded first point: `order[..k]`

@@ -7,12 +7,14 @@
 //! - [`cluster`] and [`tour`]: ClusterUntilRadius (linfa k-means) and FindTour.
 //! - [`assemble`]: Algorithm 2, the layer-by-layer traversal, emitting a [`plan::Plan`].
 //! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
+//! - [`refine`]: the convex refinement of marker destinations (clarabel SOCP).
 //! - [`check`]: the plan checker: occlusion, fused predicted covariance, P(success).
 
 pub mod assemble;
 pub mod check;
 pub mod cluster;
 pub mod plan;
+pub mod refine;
 pub mod structure;
 pub mod tour;
 pub mod walk;
