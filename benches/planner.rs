@@ -39,6 +39,7 @@ fn main() {
         required_certainty: DEFAULT_REQUIRED_CERTAINTY,
         marker_side_m: calibration.marker_side_m,
     };
+    let options_check = options;
     let pyramid = structure("pyramid:30,24,18");
     let mut c = Criterion::default().configure_from_args().sample_size(20);
     let mut group = c.benchmark_group("planner");
@@ -48,6 +49,21 @@ fn main() {
             b.iter(|| {
                 let p = plan(black_box(&pyramid), PlanOptions::new(1.5)).expect("plans");
                 black_box(check(&p.plan, &model, &calibration.camera, options).expect("checks"))
+            });
+        },
+    );
+    group.bench_function(
+        BenchmarkId::new("plan_refined_and_check", "pyramid:30,24,18"),
+        |b| {
+            b.iter(|| {
+                let options = PlanOptions {
+                    refine: true,
+                    ..PlanOptions::new(1.5)
+                };
+                let p = plan(black_box(&pyramid), options).expect("plans");
+                black_box(
+                    check(&p.plan, &model, &calibration.camera, options_check).expect("checks"),
+                )
             });
         },
     );

@@ -1042,6 +1042,11 @@ fn plan_check_and_sweep_end_to_end() {
     assert!(steps.windows(2).all(|w| w[1] < w[0]), "{steps:?}");
     assert!(ps.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{ps:?}");
     assert!(ps[0] > 0.5, "r = 1 is feasible: {ps:?}");
+    // The gait and the step-up keep a covering marker in sight: no blind step at any radius.
+    for r in rows {
+        assert_eq!(r["infeasible_steps"], 0, "{r}");
+        assert!(r["p_success"].as_f64().unwrap() > 0.0, "{r}");
+    }
     assert!(
         rows.iter()
             .all(|r| r["occluded_sightlines"].as_u64().unwrap() > 0)
@@ -1055,6 +1060,53 @@ fn plan_check_and_sweep_end_to_end() {
     ]);
     let md = String::from_utf8(md.stdout).unwrap();
     assert!(md.contains("| r (m) | P(success) | steps |"), "{md}");
+
+    // Every step's certainty on request; their product is P(success).
+    let (steps, _) = ok_json(&["check", plan.to_str().unwrap(), "--per-step"]);
+    let per_step = steps["per_step"].as_array().unwrap();
+    assert_eq!(per_step.len() as u64, summary["steps"].as_u64().unwrap());
+    let product: f64 = per_step.iter().map(|s| f(&s["certainty"])).product();
+    assert!(
+        (product - p).abs() <= 1e-9 * p.max(1e-300),
+        "{product} vs {p}"
+    );
+
+    // --refine: the same plan file, plus what the cone program gained.
+    let refined = dir.join("refined.json");
+    let (summary, _) = ok_json(&[
+        "plan",
+        "--structure",
+        "pyramid:10,8,6",
+        "--radius",
+        "1.5",
+        "--refine",
+        "--out",
+        refined.to_str().unwrap(),
+    ]);
+    let gain = &summary["refine"];
+    assert!(gain["clusters_refined"].as_u64().unwrap() > 0, "{gain}");
+    let wd = &gain["worst_distance_m"];
+    assert!(
+        f(&wd["refined"]["max"]) <= f(&wd["farthest_point"]["max"]),
+        "{gain}"
+    );
+    assert!(
+        f(&wd["refined"]["mean"]) < f(&wd["farthest_point"]["mean"]),
+        "{gain}"
+    );
+    for key in [
+        "p_success",
+        "min_certainty",
+        "mean_block_certainty",
+        "steps",
+    ] {
+        assert!(gain[key]["farthest_point"].is_number(), "{key}: {gain}");
+        assert!(gain[key]["refined"].is_number(), "{key}: {gain}");
+    }
+    let text = std::fs::read_to_string(&refined).unwrap();
+    breadcrumb_planner::Plan::from_json_str(&text, "refined.json")
+        .and_then(|p| p.validate())
+        .unwrap();
 
     // Bad plan files are refused by name.
     let bad = dir.join("bad.json");

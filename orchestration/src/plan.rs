@@ -167,6 +167,9 @@ pub(crate) struct CheckArgs {
     plan: PathBuf,
     #[command(flatten)]
     judge: JudgeArgs,
+    /// Also print every step's certainty, markers counted and markers occluded (`per_step`).
+    #[arg(long)]
+    per_step: bool,
 }
 
 /// Arguments of `breadcrumb sweep`.
@@ -210,13 +213,7 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
             .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
     }
     let clusters: usize = planned.layers.iter().map(|l| l.clusters.len()).sum();
-    let refine = if a.input.refine {
-        refine_report(a, &structure, radius, &planned)?
-    } else {
-        Value::Null
-    };
-    Ok(json!({
-        "refine": refine,
+    let mut out = json!({
         "out": a.out.display().to_string(),
         "structure": structure.origin,
         "blocks": planned.plan.block_placements(),
@@ -225,7 +222,11 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
         "layers": planned.layers.len(),
         "clusters": clusters,
         "plan_seconds": seconds,
-    }))
+    });
+    if a.input.refine {
+        out["refine"] = refine_report(a, &structure, radius, &planned)?;
+    }
+    Ok(out)
 }
 
 /// What `--refine` gains against the farthest-point destinations: the same structure planned
@@ -322,7 +323,12 @@ fn report_json(r: &CheckReport) -> Value {
 pub(crate) fn run_check(a: &CheckArgs) -> Result<Value, Failure> {
     let plan = Plan::from_file(&a.plan).map_err(|e| Failure::bad("PLAN", e))?;
     let judge = a.judge.judge()?;
-    Ok(report_json(&judge.check(&plan)?))
+    let report = judge.check(&plan)?;
+    let mut out = report_json(&report);
+    if a.per_step {
+        out["per_step"] = json!(report.per_step);
+    }
+    Ok(out)
 }
 
 /// Runs `breadcrumb sweep`: a markdown table (as a JSON string, printed raw) or JSON rows.

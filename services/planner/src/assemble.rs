@@ -20,6 +20,7 @@
 
 use std::collections::HashSet;
 
+use breadcrumb_noise::Domain;
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -47,6 +48,9 @@ pub struct PlanOptions {
     /// Camera height above the surface worked on, metres: the planner prefers hops and rests
     /// where a covering marker is in the camera's line of sight from there.
     pub standoff_m: f64,
+    /// Where the noise model can see a marker, in the camera's frame (downward camera, heading
+    /// along world x): the planner's line of sight also requires the marker inside it.
+    pub sight_domain: Domain,
     /// Refine each cluster's destinations by the cone program of [`crate::refine`].
     pub refine: bool,
 }
@@ -60,6 +64,7 @@ impl PlanOptions {
             seed: 0,
             step_up: StepUp::Early,
             standoff_m: breadcrumb_noise::DEFAULT_STANDOFF_M,
+            sight_domain: Domain::default(),
             refine: false,
         }
     }
@@ -197,7 +202,39 @@ fn parts_note(parts: &[(Slot, usize)]) -> String {
 struct LevelCoverage<'a> {
     radius_m: f64,
     cell_size_m: f64,
-    sight: Option<(&'a Replay, f64)>,
+    sight: Option<Sight<'a>>,
+}
+
+/// What the camera above a point can see: markers in the noise model's domain, past the placed
+/// blocks.
+#[derive(Clone, Copy)]
+struct Sight<'a> {
+    replay: &'a Replay,
+    cell: f64,
+    standoff: f64,
+    domain: Domain,
+    /// A slot treated as placed too (a block about to be placed).
+    extra: Option<Slot>,
+}
+
+impl Sight<'_> {
+    /// True when the camera above `point` (at the standoff) sees the marker resting at `marker`.
+    fn sees(&self, point: &Point<3>, marker: &Point<3>) -> bool {
+        let eye = nalgebra::Vector3::new(point.x, point.y, point.z + self.standoff);
+        let (dx, dy, depth) = (marker.x - eye.x, marker.y - eye.y, eye.z - marker.z);
+        let d = &self.domain;
+        let inside = |v: f64, r: [f64; 2]| v >= r[0] && v <= r[1];
+        // Camera x along world x, camera y along -world y (heading 0).
+        inside(dx, d.x_m)
+            && inside(-dy, d.y_m)
+            && inside(depth, d.depth_m)
+            && !segment_blocked(
+                |s| self.replay.is_placed(s) || self.extra == Some(s),
+                &eye,
+                &nalgebra::Vector3::new(marker.x, marker.y, marker.z + 1e-6),
+                self.cell,
+            )
+    }
 }
 
 impl crate::walk::Coverage<3> for LevelCoverage<'_> {
@@ -205,11 +242,7 @@ impl crate::walk::Coverage<3> for LevelCoverage<'_> {
         markers.iter().any(|m| {
             (m.x - point.x).hypot(m.y - point.y) <= self.radius_m + 1e-9
                 && (m.z - point.z).abs() <= self.cell_size_m * 1.000_001
-                && self.sight.is_none_or(|(replay, standoff)| {
-                    let eye = nalgebra::Vector3::new(point.x, point.y, point.z + standoff);
-                    let face = nalgebra::Vector3::new(m.x, m.y, m.z + 1e-6);
-                    !segment_blocked(|s| replay.is_placed(s), &eye, &face, self.cell_size_m)
-                })
+                && self.sight.is_none_or(|sight| sight.sees(point, m))
         })
     }
 }
@@ -223,9 +256,41 @@ struct Builder {
     /// Columns a walk may use: the structure's footprint and a margin around it.
     bounds: [i32; 4],
     standoff: f64,
+    domain: Domain,
 }
 
 impl Builder {
+    fn sight(&self) -> Sight<'_> {
+        Sight {
+            replay: &self.replay,
+            cell: self.cell,
+            standoff: self.standoff,
+            domain: self.domain,
+            extra: None,
+        }
+    }
+
+    /// Coverage of `point` by a marker of `markers` other than `except` that the camera above
+    /// `point` sees, with `extra` placed as well.
+    fn seen_among(
+        &self,
+        markers: &[Slot],
+        point: Slot,
+        except: Option<u32>,
+        extra: Option<Slot>,
+    ) -> bool {
+        let sight = Sight {
+            extra,
+            ..self.sight()
+        };
+        let p = self.point(point);
+        markers.iter().enumerate().any(|(id, &m)| {
+            Some(id as u32) != except
+                && covers(m, point, self.cell, self.radius)
+                && sight.sees(&p, &self.point(m))
+        })
+    }
+
     fn act(&mut self, action: Action) -> Result<(), AssembleError> {
         let fail = |violation| {
             AssembleError::Invalid(PlanError::Violation {
@@ -268,17 +333,24 @@ impl Builder {
 
     /// True when the camera above `point` sees the marker resting at `marker`.
     fn sees(&self, point: Slot, marker: Slot) -> bool {
-        let p = self.point(point);
-        let m = self.point(marker);
-        let eye = nalgebra::Vector3::new(p.x, p.y, p.z + self.standoff);
-        let face = nalgebra::Vector3::new(m.x, m.y, m.z + 1e-6);
-        !segment_blocked(|s| self.replay.is_placed(s), &eye, &face, self.cell)
+        self.sight().sees(&self.point(point), &self.point(marker))
     }
 
     /// Coverage of `point` by a resting marker other than `except`, seen from above `point`
     /// when `seen`.
     fn covered(&self, point: Slot, except: Option<u32>, seen: bool) -> bool {
-        self.replay.markers().iter().enumerate().any(|(id, &m)| {
+        self.covered_among(self.replay.markers(), point, except, seen)
+    }
+
+    /// [`Self::covered`] with the markers at `markers` (the placed blocks as they are).
+    fn covered_among(
+        &self,
+        markers: &[Slot],
+        point: Slot,
+        except: Option<u32>,
+        seen: bool,
+    ) -> bool {
+        markers.iter().enumerate().any(|(id, &m)| {
             Some(id as u32) != except
                 && covers(m, point, self.cell, self.radius)
                 && (!seen || self.sees(point, m))
@@ -472,6 +544,7 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
         actions: Vec::with_capacity(structure.blocks.len() * 5 / 4),
         bounds,
         standoff: options.standoff_m,
+        domain: options.sight_domain,
     };
     // Clustering a layer does not depend on the plan so far: all layers at once, in parallel.
     let clustered: Vec<(i32, Vec<Slot>, Result<Clusters, ClusterError>)> = structure
@@ -585,7 +658,7 @@ fn build_cluster(
         )
     };
     // Prefer a walk whose every hop is covered by a marker in sight; else by radius alone.
-    let walk = walk_with(Some((&b.replay, b.standoff)))
+    let walk = walk_with(Some(b.sight()))
         .or_else(|_| walk_with(None))
         .map_err(|e| match e {
         WalkError::Stranded { hops } => stranded(format!(
@@ -602,7 +675,14 @@ fn build_cluster(
     }
 
     // Then each marker not on a destination hops onto one: a marker whose pick-up is covered
-    // and whose removal leaves the others linked, onto a destination the others cover.
+    // and whose removal leaves the others linked, onto a destination the others cover. First a
+    // small search for an order in which every pick-up and put-down has a covering marker in
+    // sight (a greedy order can leave the last marker's pick-up blind); else greedily.
+    if let Some(hops) = seen_hops(b, &destinations) {
+        for (i, d) in hops {
+            b.move_marker(i, d)?;
+        }
+    }
     loop {
         let open: Vec<Slot> = destinations
             .iter()
@@ -652,6 +732,18 @@ fn build_cluster(
         b.move_marker(i, d)?;
     }
 
+    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
+    if step_up == StepUp::Early {
+        // One marker at a time: place a block beside it, step it up onto the block and place a
+        // block where it stood, choosing the block so that all three steps keep a covering
+        // marker in sight. What this cannot do in sight is left to the general order below.
+        while let Some((i, at, t)) = seen_step_up(b, slots, &in_cluster) {
+            b.act(Action::PlaceBlock { slot: t })?;
+            b.move_marker(i, [t[0], t[1], t[2] + 1])?;
+            b.act(Action::PlaceBlock { slot: at })?;
+        }
+    }
+
     // Place the blocks of the cluster not under a marker, farthest from the markers first
     // (the paper leaves the order open): a block between a slot and the marker nearest it is
     // nearer that marker, so it is placed later, and the nearest marker is never hidden by this
@@ -659,7 +751,7 @@ fn build_cluster(
     let mut order: Vec<(f64, Slot)> = slots
         .iter()
         .copied()
-        .filter(|&s| b.replay.marker_at(s).is_none())
+        .filter(|&s| b.replay.marker_at(s).is_none() && !b.replay.is_placed(s))
         .map(|s| {
             let near = b
                 .replay
@@ -692,7 +784,6 @@ fn build_cluster(
     // Each marker on the cluster moves onto the nearest placed block of the cluster, one layer
     // up (or, when none is free, the nearest covered rest position off the cluster), and a block
     // is placed where it stood.
-    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
     loop {
         let markers = b.replay.markers().to_vec();
         let waiting: Vec<u32> = (0..m as u32)
@@ -736,6 +827,125 @@ fn build_cluster(
     })
 }
 
+/// Nodes the search of [`seen_hops`] may visit.
+const SEEN_HOPS_BUDGET: usize = 200_000;
+
+/// Intermediate rest positions the search of [`seen_hops`] tries per hop.
+const SEEN_HOPS_WAYPOINTS: usize = 10;
+
+/// Hops that bring a marker onto every free destination, each pick-up and put-down covered by
+/// a marker in the camera's sight and the markers linked after each hop: depth-first over
+/// movers and targets, the targets being the free destinations and, as waypoints, the free rest
+/// positions nearest them (a marker parked where the last one still sees it, then moved on),
+/// the fewest hops first (iterative deepening), at most `2 m + 1` hops and [`SEEN_HOPS_BUDGET`]
+/// nodes in all.
+fn seen_hops(b: &Builder, destinations: &[Slot]) -> Option<Vec<(u32, Slot)>> {
+    struct Search<'a> {
+        b: &'a Builder,
+        destinations: &'a [Slot],
+        waypoints: Vec<Slot>,
+        budget: usize,
+        depth: usize,
+    }
+    impl Search<'_> {
+        fn go(&mut self, markers: &mut Vec<Slot>, hops: &mut Vec<(u32, Slot)>) -> bool {
+            let b = self.b;
+            let open: Vec<Slot> = self
+                .destinations
+                .iter()
+                .copied()
+                .filter(|d| !markers.contains(d))
+                .collect();
+            let movers: Vec<u32> = (0..markers.len() as u32)
+                .filter(|&i| !self.destinations.contains(&markers[i as usize]))
+                .collect();
+            if open.is_empty() || movers.is_empty() {
+                return true;
+            }
+            if hops.len() >= self.depth {
+                return false;
+            }
+            for &i in &movers {
+                let from = markers[i as usize];
+                if !b.covered_among(markers, from, Some(i), true) {
+                    continue;
+                }
+                let mut targets = open.clone();
+                targets.sort_by(|x, y| dist(from, *x).total_cmp(&dist(from, *y)));
+                // A marker parked on a waypoint goes on to a destination, not to another waypoint.
+                if !self.waypoints.contains(&from) {
+                    targets.extend(
+                        self.waypoints
+                            .iter()
+                            .copied()
+                            .filter(|w| !markers.contains(w)),
+                    );
+                }
+                for d in targets {
+                    if self.budget == 0 {
+                        return false;
+                    }
+                    self.budget -= 1;
+                    if !b.covered_among(markers, d, Some(i), true)
+                        || b.replay.rest_problem(d, i).is_some()
+                    {
+                        continue;
+                    }
+                    markers[i as usize] = d;
+                    if linked(markers, b.cell, b.radius) {
+                        hops.push((i, d));
+                        if self.go(markers, hops) {
+                            return true;
+                        }
+                        hops.pop();
+                    }
+                    markers[i as usize] = from;
+                }
+            }
+            false
+        }
+    }
+    let mut markers = b.replay.markers().to_vec();
+    let open: Vec<Slot> = destinations
+        .iter()
+        .copied()
+        .filter(|d| !markers.contains(d))
+        .collect();
+    let first = *open.first()?;
+    let near_open = |s: Slot| {
+        open.iter()
+            .map(|&d| dist(s, d))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut waypoints: Vec<Slot> = b
+        .rest_points(first)
+        .iter()
+        .map(|p| b.slot(p))
+        .filter(|s| !destinations.contains(s))
+        .collect();
+    waypoints.sort_by(|x, y| near_open(*x).total_cmp(&near_open(*y)).then(x.cmp(y)));
+    waypoints.truncate(SEEN_HOPS_WAYPOINTS);
+    // Iterative deepening: the fewest hops first (one per free destination, then waypoints).
+    let mut search = Search {
+        b,
+        destinations,
+        waypoints,
+        budget: SEEN_HOPS_BUDGET,
+        depth: 0,
+    };
+    for depth in open.len()..=2 * markers.len() + 1 {
+        search.depth = depth;
+        let mut hops = Vec::new();
+        if search.go(&mut markers, &mut hops) {
+            return Some(hops);
+        }
+        if search.budget == 0 {
+            break;
+        }
+    }
+    None
+}
+
 /// Up to `n` free rest positions off the cluster's slots, each covering every slot of the
 /// cluster (at its level and one up), nearest the cluster's centre first.
 fn beside(b: &Builder, slots: &[Slot], n: usize) -> Vec<Slot> {
@@ -775,6 +985,52 @@ fn dist(a: Slot, b: Slot) -> f64 {
 /// Where marker `i` at `at` steps off the cluster: the nearest free top of a placed block of
 /// the cluster (one layer up); failing that, the nearest free rest position off the cluster's
 /// unplaced slots. Either must be covered by the other markers.
+/// A marker on the cluster, a free slot `t` of the cluster beside it, such that placing `t`,
+/// stepping the marker onto it and placing a block where it stood each have a covering marker in
+/// sight (the nearest such `t`, markers in index order).
+fn seen_step_up(
+    b: &Builder,
+    slots: &[Slot],
+    in_cluster: &HashSet<Slot>,
+) -> Option<(u32, Slot, Slot)> {
+    let markers = b.replay.markers().to_vec();
+    for (i, &at) in markers.iter().enumerate() {
+        let i = i as u32;
+        if !in_cluster.contains(&at) {
+            continue;
+        }
+        let mut free: Vec<Slot> = slots
+            .iter()
+            .copied()
+            .filter(|&t| {
+                t != at
+                    && !b.replay.is_placed(t)
+                    && b.replay.marker_at(t).is_none()
+                    && dist(at, t) <= b.radius
+            })
+            .collect();
+        free.sort_by(|x, y| dist(at, *x).total_cmp(&dist(at, *y)).then(x.cmp(y)));
+        for t in free {
+            let up = [t[0], t[1], t[2] + 1];
+            if b.replay.marker_at(up).is_some() || !b.seen_among(&markers, t, None, None) {
+                continue;
+            }
+            if !b.seen_among(&markers, at, Some(i), Some(t))
+                || !b.seen_among(&markers, up, Some(i), Some(t))
+                || !b.linked_after(i, up)
+            {
+                continue;
+            }
+            let mut after = markers.clone();
+            after[i as usize] = up;
+            if b.seen_among(&after, at, None, Some(t)) {
+                return Some((i, at, t));
+            }
+        }
+    }
+    None
+}
+
 fn step_up_target(b: &Builder, i: u32, at: Slot, in_cluster: &HashSet<Slot>) -> Option<Slot> {
     let reach = 2 * ((b.radius / b.cell).ceil() as i32) + 1;
     let mut best: Option<(u8, f64, Slot)> = None;
@@ -828,6 +1084,10 @@ mod tests {
     use super::*;
 
     fn planned(spec: &str, m: usize, r: f64) -> Planned {
+        planned_with(spec, m, r, false)
+    }
+
+    fn planned_with(spec: &str, m: usize, r: f64, refine: bool) -> Planned {
         let s = Structure::from_arg(spec)
             .and_then(|s| s.with_markers(m))
             .unwrap_or_else(|e| panic!("{spec}: {e}"));
@@ -835,10 +1095,11 @@ mod tests {
             &s,
             PlanOptions {
                 seed: 7,
+                refine,
                 ..PlanOptions::new(r)
             },
         )
-        .unwrap_or_else(|e| panic!("{spec} r={r}: {e}"));
+        .unwrap_or_else(|e| panic!("{spec} r={r} refine={refine}: {e}"));
         // `plan` validates; validate again through a JSON round trip.
         let back = Plan::from_json_str(&p.plan.to_json(), spec).unwrap_or_else(|e| panic!("{e}"));
         back.validate().unwrap_or_else(|e| panic!("{spec}: {e}"));
@@ -860,6 +1121,14 @@ mod tests {
             for r in [1.0, 1.5, 2.0, 2.5] {
                 for m in [2, 3, 4] {
                     planned(spec, m, r);
+                    let refined = planned_with(spec, m, r, true);
+                    // Refinement never makes a cluster's worst slot-to-marker distance worse.
+                    for c in refined.layers.iter().flat_map(|l| &l.clusters) {
+                        if let Some(Ok(x)) = &c.refinement {
+                            assert!(x.worst_after_m <= x.worst_before_m + 1e-12, "{spec}: {x:?}");
+                            assert_eq!(x.destinations, c.destinations);
+                        }
+                    }
                 }
             }
         }
