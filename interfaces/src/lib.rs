@@ -19,6 +19,7 @@
 //!   axis, so a marker's depth is its z).
 
 pub mod messages;
+pub mod process;
 pub mod topics;
 
 pub use messages::*;

@@ -455,6 +455,72 @@ impl Default for VehicleAttitude {
 }
 
 // ---------------------------------------------------------------------------------------------
+// The simulated world
+
+/// Most placed blocks a [`SimWorld`] carries.
+pub const MAX_SIM_BLOCKS: usize = 4096;
+
+/// A rigid pose in the world: position and `world_from_body` rotation.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("breadcrumb.WorldPose.v1")]
+pub struct WorldPose {
+    /// Position, world frame, metres.
+    pub position_m: [f64; 3],
+    /// `world_from_body`, unit quaternion `[w, x, y, z]`.
+    pub orientation: [f64; 4],
+}
+
+impl Default for WorldPose {
+    fn default() -> Self {
+        Self {
+            position_m: [0.0; 3],
+            orientation: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+}
+
+/// The simulated world's ground truth: the vehicle, the markers as they really lie (or ride in
+/// the gripper), and the placed blocks. Published by the simulator; the `sim` camera renders
+/// from it, and tests and reports compare estimates against it.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.SimWorld.v1")]
+pub struct SimWorld {
+    /// When this state held, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// Incremented whenever a marker or block changes (not when only the vehicle moves).
+    pub version: u64,
+    /// The vehicle (its body frame is the camera's mount: see the camera configuration).
+    pub vehicle: WorldPose,
+    /// Grid cell of the foundation and the blocks, metres.
+    pub cell_size_m: f64,
+    /// Side of the markers' black square, metres.
+    pub marker_side_m: f64,
+    /// Every marker: true pose; `in_gripper` while the vehicle carries it.
+    pub markers: StaticVec<MarkerMapEntry, MAX_MAP_MARKERS>,
+    /// Placed blocks, at most [`MAX_SIM_BLOCKS`].
+    pub blocks: StaticVec<Slot, MAX_SIM_BLOCKS>,
+}
+
+/// The ground truth of one camera frame: the pose the `sim` camera rendered it from.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.FrameTruth.v1")]
+pub struct FrameTruth {
+    /// The frame's sequence number.
+    pub frame_seq: u64,
+    /// The frame's stamp, ns of `CLOCK_MONOTONIC`.
+    pub source_stamp_ns: u64,
+    /// The camera's pose in the world when the frame was taken (`world_from_camera`).
+    pub camera: WorldPose,
+    /// The vehicle's pose then.
+    pub vehicle: WorldPose,
+    /// The [`SimWorld::version`] rendered.
+    pub world_version: u64,
+}
+
+// ---------------------------------------------------------------------------------------------
 // Plans and missions
 
 /// A grid slot `[i, j, k]`: the cube `[i c, (i+1) c] x [j c, (j+1) c] x [k c, (k+1) c]` for a

@@ -23,8 +23,9 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 
 use crate::messages::{
-    FrameHeader, MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionStatus,
-    ObservationCovariances, PlanAction, PlanHeader, PoseEstimate, VehicleAttitude,
+    FrameHeader, FrameTruth, MarkerMap, MarkerObservations, MarkerReply, MarkerRequest,
+    MissionStatus, ObservationCovariances, PlanAction, PlanHeader, PoseEstimate, SimWorld,
+    VehicleAttitude,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -225,6 +226,34 @@ pub const PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
 );
 /// Progress of the mission.
 pub const MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
+
+/// The simulated world's ground truth, published by the simulator as the vehicle moves; a late
+/// subscriber gets the current state at once.
+pub const SIM_WORLD: Topic<SimWorld> = Topic::new("sim/world", STATE_QOS);
+/// The ground truth of each frame the `sim` camera renders. Buffered deeper than sensor data:
+/// reports and tests pair every pose with its frame's truth.
+pub const FRAME_TRUTH: Topic<FrameTruth> = Topic::new(
+    "camera/frame_truth",
+    PubSubQos {
+        subscriber_max_buffer_size: 64,
+        ..SENSOR_QOS
+    },
+);
+
+/// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
+/// status`).
+pub const ALL_TOPIC_NAMES: [&str; 10] = [
+    FRAMES.name,
+    FRAME_TRUTH.name,
+    OBSERVATIONS.name,
+    COVARIANCES.name,
+    POSE.name,
+    MARKER_MAP.name,
+    ATTITUDE.name,
+    SIM_WORLD.name,
+    PLAN.name,
+    MISSION_STATUS.name,
+];
 
 /// Marker pick-up and put-down requests to the bookkeeping service.
 pub const MARKER_REQUESTS: RequestTopic<MarkerRequest, MarkerReply> =

@@ -1,0 +1,1 @@
+//! Marker bookkeeping (skeleton; being written).

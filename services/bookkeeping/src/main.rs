@@ -1,0 +1,2 @@
+//! `breadcrumb-bookkeeping` (skeleton; being written).
+fn main() {}
