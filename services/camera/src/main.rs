@@ -1,0 +1,2 @@
+//! `breadcrumb-camera` (being written).
+fn main() {}

@@ -1,0 +1,1 @@
+//! Fiducial detection (being written).

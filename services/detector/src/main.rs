@@ -1,0 +1,2 @@
+//! `breadcrumb-detector` (being written).
+fn main() {}

@@ -1,0 +1,2 @@
+//! `breadcrumb-sim` (being written).
+fn main() {}

@@ -1,0 +1,13 @@
+//! The simulated world of breadcrumb and what its camera sees.
+//!
+//! - [`world`]: the foundation, block columns, markers and the vehicle; conversion to and from
+//!   the [`SimWorld`](breadcrumb_interfaces::SimWorld) message.
+//! - [`tags`]: marker images from the tag36h11 family's own codes.
+//! - [`render`]: the downward fisheye's view, ray cast through the Kannala-Brandt model.
+
+pub mod render;
+pub mod tags;
+pub mod world;
+
+pub use render::{RenderError, RenderOptions, RenderStats, Renderer};
+pub use world::{Marker, World, WorldError};
