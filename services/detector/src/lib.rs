@@ -1,1 +1,279 @@
-//! Fiducial detection (being written).
+//! Fiducial detection: AprilTag run directly on a borrowed frame (the shared-memory sample the
+//! camera wrote, never copied), then each tag's corners undistorted through the fisheye model
+//! and its pose solved by OpenCV's `SOLVEPNP_IPPE_SQUARE` ([`pose`]).
+
+pub mod pose;
+
+use core::ptr::NonNull;
+
+use apriltag::{DetectorBuilder, Family};
+use apriltag_sys as sys;
+use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_interfaces::MarkerObservation;
+
+pub use pose::{CvCamera, CvError, SquareSolver};
+
+/// Detector settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorConfig {
+    /// Tag family name as the AprilTag library spells it (`tag36h11`, `tag25h9`, `tag16h5`,
+    /// `tagStandard41h12`, ...).
+    pub family: String,
+    /// Bits the decoder may correct (more finds more tags and more false ones; 36h11 has
+    /// minimum Hamming distance 11).
+    pub max_bits_corrected: usize,
+    /// Quad detection on an image decimated by this factor (1: full resolution). The corners are
+    /// refined on the full image either way.
+    pub decimate: f32,
+    /// Worker threads of the AprilTag library.
+    pub threads: u8,
+    /// Gaussian blur before quad detection, pixels (0: none).
+    pub sigma_px: f32,
+    /// Detections below this decision margin are dropped.
+    pub min_decision_margin: f32,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            family: "tag36h11".to_owned(),
+            max_bits_corrected: 1,
+            decimate: 2.0,
+            threads: 2,
+            sigma_px: 0.0,
+            min_decision_margin: 20.0,
+        }
+    }
+}
+
+/// Why detection failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    /// Unknown tag family.
+    #[error("unknown tag family {0:?} (try tag36h11)")]
+    Family(String),
+    /// A setting out of range.
+    #[error("{what} = {value} is out of range: {why}")]
+    Setting {
+        /// The setting.
+        what: &'static str,
+        /// Its value.
+        value: String,
+        /// The range.
+        why: &'static str,
+    },
+    /// The AprilTag library failed.
+    #[error("the AprilTag library: {0}")]
+    Library(String),
+    /// The frame and its declared size disagree.
+    #[error("frame of {len} bytes cannot hold {width} x {height} with stride {stride}")]
+    Frame {
+        /// Bytes.
+        len: usize,
+        /// Width.
+        width: usize,
+        /// Height.
+        height: usize,
+        /// Stride.
+        stride: usize,
+    },
+    /// OpenCV failed.
+    #[error(transparent)]
+    Cv(#[from] CvError),
+}
+
+/// One tag found in a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TagDetection {
+    /// Tag id.
+    pub id: u32,
+    /// Bits corrected.
+    pub hamming: u32,
+    /// Decision margin.
+    pub decision_margin: f32,
+    /// Corners in distorted pixels, in `SOLVEPNP_IPPE_SQUARE`'s order: the tag's top-left,
+    /// top-right, bottom-right, bottom-left (its x right, y up, seen from its front).
+    pub corners_px: [[f64; 2]; 4],
+}
+
+/// An AprilTag detector.
+pub struct MarkerDetector {
+    /// The detector, owned for its `Drop`; `raw` points into it.
+    _owner: apriltag::Detector,
+    raw: NonNull<sys::apriltag_detector_t>,
+    min_decision_margin: f32,
+}
+
+// SAFETY: the detector is only used through `&mut self`; the AprilTag library keeps no
+// thread-local state, and its worker pool is its own.
+unsafe impl Send for MarkerDetector {}
+
+impl core::fmt::Debug for MarkerDetector {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("MarkerDetector").finish_non_exhaustive()
+    }
+}
+
+impl MarkerDetector {
+    /// A detector with `config`.
+    ///
+    /// # Errors
+    /// [`DetectError`] for an unknown family or a setting out of range.
+    pub fn new(config: &DetectorConfig) -> Result<Self, DetectError> {
+        let family: Family = config
+            .family
+            .parse()
+            .map_err(|_| DetectError::Family(config.family.clone()))?;
+        if !(config.decimate.is_finite() && config.decimate >= 1.0) {
+            return Err(DetectError::Setting {
+                what: "decimate",
+                value: config.decimate.to_string(),
+                why: "a factor of at least 1",
+            });
+        }
+        if config.threads == 0 {
+            return Err(DetectError::Setting {
+                what: "threads",
+                value: "0".to_owned(),
+                why: "at least 1",
+            });
+        }
+        if !(config.sigma_px.is_finite() && config.sigma_px >= 0.0) {
+            return Err(DetectError::Setting {
+                what: "sigma",
+                value: config.sigma_px.to_string(),
+                why: "0 or more pixels",
+            });
+        }
+        let mut detector = DetectorBuilder::new()
+            .add_family_bits(family, config.max_bits_corrected)
+            .build()
+            .map_err(|e| DetectError::Library(e.to_string()))?;
+        detector.set_decimation(config.decimate);
+        detector.set_thread_number(config.threads);
+        detector.set_sigma(config.sigma_px);
+        detector.set_refine_edges(true);
+        // Keep the owner for Drop; take the raw pointer for zero-copy calls.
+        let raw = detector.into_raw();
+        // SAFETY: `raw` came from `into_raw` just above and is owned again by `owner`.
+        let owner = unsafe { apriltag::Detector::from_raw(raw.as_ptr()) };
+        Ok(Self {
+            _owner: owner,
+            raw,
+            min_decision_margin: config.min_decision_margin,
+        })
+    }
+
+    /// Detects tags in a mono8 frame borrowed as is (`pixels`: `height` rows of `stride` bytes),
+    /// without copying it.
+    ///
+    /// # Errors
+    /// [`DetectError::Frame`] if `pixels` is too short for the declared size.
+    pub fn detect(
+        &mut self,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Vec<TagDetection>, DetectError> {
+        let needed = if height == 0 {
+            0
+        } else {
+            stride * (height - 1) + width
+        };
+        let too_big = [width, height, stride]
+            .iter()
+            .any(|&v| i32::try_from(v).is_err());
+        if width == 0 || height == 0 || stride < width || pixels.len() < needed || too_big {
+            return Err(DetectError::Frame {
+                len: pixels.len(),
+                width,
+                height,
+                stride,
+            });
+        }
+        // The library takes a mutable image but only reads the input (a decimated or blurred
+        // copy is its own), so the read-only shared-memory frame can be lent directly.
+        let mut image = sys::image_u8_t {
+            width: width as i32,
+            height: height as i32,
+            stride: stride as i32,
+            buf: pixels.as_ptr().cast_mut(),
+        };
+        // SAFETY: `image` describes `pixels`, which outlives the call; the detector is valid.
+        let detections = unsafe {
+            let array = sys::apriltag_detector_detect(self.raw.as_ptr(), &raw mut image);
+            if array.is_null() {
+                return Err(DetectError::Library(
+                    "detection returned nothing".to_owned(),
+                ));
+            }
+            let array = apriltag::ZArray::<*mut sys::apriltag_detection_t>::from_raw(array);
+            array
+                .iter()
+                .map(|&d| apriltag::Detection::from_raw(d))
+                .collect::<Vec<_>>()
+        };
+        Ok(detections
+            .iter()
+            .filter(|d| d.decision_margin() >= self.min_decision_margin)
+            .map(|d| {
+                // AprilTag puts pixel centres at half-integers, OpenCV (and the camera model) at
+                // integers.
+                let p = d.corners().map(|[u, v]| [u - 0.5, v - 0.5]);
+                TagDetection {
+                    id: d.id() as u32,
+                    hamming: d.hamming() as u32,
+                    decision_margin: d.decision_margin(),
+                    // AprilTag's corners are the tag's bottom-left, bottom-right, top-right,
+                    // top-left; IPPE_SQUARE wants top-left first, clockwise as seen.
+                    corners_px: [p[3], p[2], p[1], p[0]],
+                }
+            })
+            .collect())
+    }
+}
+
+/// The marker pose stage: undistortion and IPPE square PnP for markers of one size.
+pub struct PoseStage {
+    camera: CvCamera,
+    solver: SquareSolver,
+}
+
+impl core::fmt::Debug for PoseStage {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("PoseStage").finish_non_exhaustive()
+    }
+}
+
+impl PoseStage {
+    /// The stage for `camera` and markers whose black square has side `marker_side_m`.
+    ///
+    /// # Errors
+    /// [`CvError`] if OpenCV cannot build its matrices.
+    pub fn new(camera: &FisheyeCamera, marker_side_m: f64) -> Result<Self, CvError> {
+        Ok(Self {
+            camera: CvCamera::new(camera)?,
+            solver: SquareSolver::new(marker_side_m)?,
+        })
+    }
+
+    /// The observation of a detected tag, or `None` when PnP finds no pose in front of the
+    /// camera.
+    ///
+    /// # Errors
+    /// [`CvError`] for an OpenCV exception.
+    pub fn observe(&mut self, tag: &TagDetection) -> Result<Option<MarkerObservation>, CvError> {
+        let Some((p, q)) = self.solver.solve_pose(&self.camera, &tag.corners_px)? else {
+            return Ok(None);
+        };
+        let q = q.quaternion();
+        Ok(Some(MarkerObservation {
+            id: tag.id,
+            decision_margin: tag.decision_margin,
+            corners_px: tag.corners_px,
+            position_camera_m: [p.x, p.y, p.z],
+            orientation_camera: [q.w, q.i, q.j, q.k],
+        }))
+    }
+}

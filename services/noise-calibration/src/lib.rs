@@ -2,7 +2,7 @@
 //! simulator (OpenCV), the fit of the calibrated noise model, and its validation.
 
 pub mod calibrate;
-pub mod cv;
+pub use breadcrumb_detector::pose as cv;
 pub mod fit;
 pub mod report;
 pub mod simulate;

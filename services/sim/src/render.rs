@@ -162,8 +162,16 @@ impl Scene<'_> {
         } else {
             (next_boundary(j, step_j) - o[1]) / d[1]
         };
-        let t_delta_x = if d[0].abs() < 1e-15 { f64::INFINITY } else { c / d[0].abs() };
-        let t_delta_y = if d[1].abs() < 1e-15 { f64::INFINITY } else { c / d[1].abs() };
+        let t_delta_x = if d[0].abs() < 1e-15 {
+            f64::INFINITY
+        } else {
+            c / d[0].abs()
+        };
+        let t_delta_y = if d[1].abs() < 1e-15 {
+            f64::INFINITY
+        } else {
+            c / d[1].abs()
+        };
         let mut ta = t_start;
         // Which face the ray entered the current cell through (None: the first cell).
         let mut entered_x: Option<bool> = None;
@@ -222,7 +230,10 @@ impl Scene<'_> {
                 }
             }
             Surface::Flat(p, on_block) => {
-                let cell = ((p[0] / self.cell).floor() as i32, (p[1] / self.cell).floor() as i32);
+                let cell = (
+                    (p[0] / self.cell).floor() as i32,
+                    (p[1] / self.cell).floor() as i32,
+                );
                 if let Some(list) = self.marker_cells.get(&cell) {
                     for &k in list {
                         let m = &self.markers[k];
@@ -332,7 +343,11 @@ impl Renderer {
             j1 = j1.max(j);
             max_h = max_h.max(h);
         }
-        let (ni, nj) = if max_h > 0 { (i1 - i0 + 1, j1 - j0 + 1) } else { (0, 0) };
+        let (ni, nj) = if max_h > 0 {
+            (i1 - i0 + 1, j1 - j0 + 1)
+        } else {
+            (0, 0)
+        };
         let mut heights = vec![0; (ni.max(0) * nj.max(0)) as usize];
         for ((i, j), h) in world.columns() {
             heights[((j - j0) * ni + (i - i0)) as usize] = h;
@@ -462,8 +477,9 @@ impl Renderer {
                     .take(v1 - v0)
                     .collect();
                 rows.into_par_iter().for_each(|(v, row)| {
-                    let mut rng =
-                        SplitMix::new(seed ^ 0x5555 ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+                    let mut rng = SplitMix::new(
+                        seed ^ 0x5555 ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407),
+                    );
                     for (u, px) in row.iter_mut().enumerate().take(u1).skip(u0) {
                         if rays[v * w + u][0].is_nan() {
                             continue;
@@ -589,11 +605,15 @@ mod tests {
         let eye = Point3::new(m.x_m, m.y_m, 1.0);
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut img = vec![0u8; w * h];
-        let stats = r.render(&world, &eye, &down(), 0, &mut img, w).expect("renders");
+        let stats = r
+            .render(&world, &eye, &down(), 0, &mut img, w)
+            .expect("renders");
         assert!(stats.supersampled_px > 1000);
         // The marker's centre projects to the principal point: a black tag border around it,
         // white quiet zone beyond, foundation further out.
-        let centre = camera.project(&Vector3::new(0.0, 0.0, 1.0)).expect("on axis");
+        let centre = camera
+            .project(&Vector3::new(0.0, 0.0, 1.0))
+            .expect("on axis");
         let at = |dx_m: f64| {
             let px = camera
                 .project(&Vector3::new(dx_m, 0.0, 1.0))
@@ -602,8 +622,16 @@ mod tests {
         };
         let half_black = world.marker_side_m / 2.0;
         let cell = world.marker_side_m / 8.0;
-        assert_eq!(at(half_black - cell / 2.0), grey::TAG_BLACK as u8, "black border");
-        assert_eq!(at(half_black + cell / 2.0), grey::TAG_WHITE as u8, "white quiet zone");
+        assert_eq!(
+            at(half_black - cell / 2.0),
+            grey::TAG_BLACK as u8,
+            "black border"
+        );
+        assert_eq!(
+            at(half_black + cell / 2.0),
+            grey::TAG_WHITE as u8,
+            "white quiet zone"
+        );
         assert_eq!(at(0.3), grey::FOUNDATION as u8, "foundation");
         assert!(centre[0] > 0.0);
     }
@@ -625,12 +653,17 @@ mod tests {
         let eye = Point3::new(0.2, 0.2, 2.0);
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut img = vec![0u8; w * h];
-        r.render(&world, &eye, &down(), 0, &mut img, w).expect("renders");
+        r.render(&world, &eye, &down(), 0, &mut img, w)
+            .expect("renders");
         let px = camera.project(&Vector3::new(0.0, 0.0, 1.0)).expect("axis");
-        assert_eq!(img[px[1].round() as usize * w + px[0].round() as usize], grey::BLOCK_TOP as u8);
+        assert_eq!(
+            img[px[1].round() as usize * w + px[0].round() as usize],
+            grey::BLOCK_TOP as u8
+        );
         // Looking at the column from the side: the side face, darker than the foundation.
         let side = Point3::new(1.2, 0.2, 0.5);
-        r.render(&world, &side, &down(), 0, &mut img, w).expect("renders");
+        r.render(&world, &side, &down(), 0, &mut img, w)
+            .expect("renders");
         // Ray towards the column's +x face at 0.4 m, height 0.3 m: direction (-0.8, 0, -0.2).
         let dir = Vector3::new(-0.8, 0.0, -0.2);
         let pc = down().inverse() * dir;

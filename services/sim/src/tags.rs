@@ -51,7 +51,7 @@ pub fn tag36h11(id: u32) -> Result<TagImage, TagError> {
             return Err(TagError::Library { id });
         }
         let black_size = usize::try_from((*family).width_at_border).unwrap_or(8);
-        let image = sys::apriltag_to_image(family, id);
+        let image = sys::apriltag_to_image(family, id as core::ffi::c_int);
         if image.is_null() {
             sys::tag36h11_destroy(family);
             return Err(TagError::Library { id });
@@ -61,7 +61,9 @@ pub fn tag36h11(id: u32) -> Result<TagImage, TagError> {
         let mut cells = Vec::with_capacity(size * size);
         if w == h && size > 0 {
             for row in 0..size {
-                let start = (*image).buf.add(row * usize::try_from(stride).unwrap_or(size));
+                let start = (*image)
+                    .buf
+                    .add(row * usize::try_from(stride).unwrap_or(size));
                 cells.extend_from_slice(core::slice::from_raw_parts(start, size));
             }
         }
@@ -115,7 +117,10 @@ mod tests {
             assert_eq!(t.cells[10 + i], 0, "top black border");
             assert_eq!(t.cells[i * 10 + 1], 0, "left black border");
         }
-        let data: Vec<u8> = (2..8).flat_map(|r| (2..8).map(move |c| (r, c))).map(|(r, c)| t.cells[r * 10 + c]).collect();
+        let data: Vec<u8> = (2..8)
+            .flat_map(|r| (2..8).map(move |c| (r, c)))
+            .map(|(r, c)| t.cells[r * 10 + c])
+            .collect();
         assert!(data.contains(&0) && data.contains(&255), "data bits vary");
         assert_ne!(tag36h11(1).expect("tag 1").cells, t.cells);
         assert_eq!(tag36h11(587), Err(TagError::UnknownId { id: 587 }));

@@ -130,7 +130,10 @@ impl World {
                 return Err(WorldError::DuplicateMarker(m.id));
             }
             let p = m.pose;
-            if ![p.x_m, p.y_m, p.z_m, p.yaw_rad].iter().all(|v| v.is_finite()) {
+            if ![p.x_m, p.y_m, p.z_m, p.yaw_rad]
+                .iter()
+                .all(|v| v.is_finite())
+            {
                 return Err(WorldError::BadMarkerPose(m.id));
             }
         }
@@ -174,7 +177,10 @@ impl World {
 
     /// Every column with at least one block: `((i, j), height)`.
     pub fn columns(&self) -> impl Iterator<Item = ((i32, i32), i32)> + '_ {
-        self.columns.iter().map(|(&k, &h)| (k, h)).filter(|&(_, h)| h > 0)
+        self.columns
+            .iter()
+            .map(|(&k, &h)| (k, h))
+            .filter(|&(_, h)| h > 0)
     }
 
     /// Number of blocks.
@@ -213,14 +219,24 @@ impl World {
                     in_gripper: m.in_gripper,
                     pose: m.pose,
                 })
-                .map_err(|_| too_many("markers", self.markers.len(), breadcrumb_interfaces::MAX_MAP_MARKERS))?;
+                .map_err(|_| {
+                    too_many(
+                        "markers",
+                        self.markers.len(),
+                        breadcrumb_interfaces::MAX_MAP_MARKERS,
+                    )
+                })?;
         }
         let mut cols: Vec<_> = self.columns().collect();
         cols.sort_unstable();
         for ((i, j), h) in cols {
             for k in 0..h {
                 msg.blocks.push([i, j, k]).map_err(|_| {
-                    too_many("blocks", self.block_count(), breadcrumb_interfaces::MAX_SIM_BLOCKS)
+                    too_many(
+                        "blocks",
+                        self.block_count(),
+                        breadcrumb_interfaces::MAX_SIM_BLOCKS,
+                    )
                 })?;
             }
         }
@@ -284,7 +300,10 @@ mod tests {
         let mut w = World::marker_field(3, 2, 3);
         w.place_block([0, 0, 0]).expect("on the foundation");
         w.place_block([0, 0, 1]).expect("on a block");
-        assert_eq!(w.place_block([5, 5, 1]), Err(WorldError::Floating([5, 5, 1])));
+        assert_eq!(
+            w.place_block([5, 5, 1]),
+            Err(WorldError::Floating([5, 5, 1]))
+        );
         w.vehicle.position_m = [1.0, 2.0, 1.5];
         let msg = w.to_message(7).expect("fits");
         assert_eq!(msg.blocks.len(), 2);

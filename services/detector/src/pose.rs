@@ -1,5 +1,7 @@
-//! The OpenCV calls of the simulator: `cv::fisheye` projection and undistortion, and
-//! `solvePnP` with `SOLVEPNP_IPPE_SQUARE`.
+//! The OpenCV calls of marker pose estimation: `cv::fisheye` projection and undistortion, and
+//! `solvePnP` with `SOLVEPNP_IPPE_SQUARE`. The detector service runs them on detected corners;
+//! the noise calibration runs the same calls on simulated corners, so the calibrated noise is
+//! the noise of this pipeline.
 //!
 //! OpenCV's `fisheye::undistortPoints` ignores the skew entry `K[0][1]` (its `projectPoints`
 //! takes skew as a separate `alpha`), so pixels are deskewed in Rust first
@@ -7,7 +9,7 @@
 //! checked against the pure-Rust model in this crate's tests.
 
 use breadcrumb_camera_model::FisheyeCamera;
-use nalgebra::Vector3;
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use opencv::calib3d;
 use opencv::core::{Mat, Point2d, Point3d, TermCriteria, TermCriteria_Type, Vec3d, Vector};
 use opencv::prelude::*;
@@ -174,6 +176,19 @@ impl SquareSolver {
         camera: &CvCamera,
         corners_px: &[[f64; 2]; 4],
     ) -> Result<Option<Vector3<f64>>, CvError> {
+        Ok(self.solve_pose(camera, corners_px)?.map(|(p, _)| p))
+    }
+
+    /// The marker's pose in the camera frame from its four distorted corner pixels: its
+    /// centre (metres) and `camera_from_marker`; `None` as for [`Self::solve`].
+    ///
+    /// # Errors
+    /// [`CvError`] for an OpenCV exception.
+    pub fn solve_pose(
+        &mut self,
+        camera: &CvCamera,
+        corners_px: &[[f64; 2]; 4],
+    ) -> Result<Option<(Vector3<f64>, UnitQuaternion<f64>)>, CvError> {
         self.distorted.clear();
         for &px in corners_px {
             let [u, v] = camera.camera.deskew(px);
@@ -196,7 +211,16 @@ impl SquareSolver {
         }
         let t = |i: i32| self.tvec.at::<f64>(i).copied().map_err(cv_err("solvePnP"));
         let p = Vector3::new(t(0)?, t(1)?, t(2)?);
-        Ok((p.iter().all(|v| v.is_finite()) && p.z > 0.0).then_some(p))
+        let r = |i: i32| self.rvec.at::<f64>(i).copied().map_err(cv_err("solvePnP"));
+        let axis_angle = Vector3::new(r(0)?, r(1)?, r(2)?);
+        if !(p.iter().all(|v| v.is_finite())
+            && p.z > 0.0
+            && axis_angle.iter().all(|v| v.is_finite()))
+        {
+            return Ok(None);
+        }
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::new(axis_angle));
+        Ok(Some((p, rotation)))
     }
 }
 
