@@ -13,7 +13,7 @@
 use std::io::Write;
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{NodeBuilder, NodeName, ipc};
+use iceoryx2::prelude::{LogLevel, NodeBuilder, NodeName, ipc, set_log_level_from_env_or};
 
 use crate::topics::{Namespace, TransportError};
 
@@ -40,6 +40,9 @@ pub fn namespace_from_env() -> Result<Namespace, TransportError> {
 /// # Errors
 /// [`TransportError::Open`] naming the node.
 pub fn node(service: &str) -> Result<Node<ipc::Service>, TransportError> {
+    // iceoryx2 warns on every start that it runs on its default configuration, which is how
+    // breadcrumb runs it; its errors still reach stderr (`IOX2_LOG_LEVEL` overrides).
+    set_log_level_from_env_or(LogLevel::Error);
     let name = NodeName::new(service).map_err(|e| TransportError::InvalidName {
         name: service.to_owned(),
         detail: format!("{e:?}"),

@@ -633,6 +633,19 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 's
             .receive()
             .map_err(|e| io_error(&self.topic, "receive", e))
     }
+
+    /// The newest buffered sample, releasing the older ones (a consumer that fell behind
+    /// works on the newest frame).
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<Sample<S, [T], H>>, TransportError> {
+        let mut newest = None;
+        while let Some(sample) = self.receive()? {
+            newest = Some(sample);
+        }
+        Ok(newest)
+    }
 }
 
 /// A request-response service with `Req` requests and `Resp` replies.

@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// The authors' tank calibration of the FLIR Blackfly + Senko fisheye (1440 x 1080).
@@ -393,6 +393,16 @@ impl FisheyeCamera {
         (0.0..f64::from(self.width)).contains(&px[0])
             && (0.0..f64::from(self.height)).contains(&px[1])
     }
+}
+
+/// `vehicle_from_camera` of the vehicle's downward camera (the authors' mount): camera z along
+/// the vehicle's −z (down), camera x along the vehicle's x (forward), camera y along its −y;
+/// the camera sits at the vehicle's origin, so the vehicle's position is the camera's.
+#[must_use]
+pub fn vehicle_from_downward_camera() -> Rotation3<f64> {
+    Rotation3::from_matrix_unchecked(Matrix3::new(
+        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+    ))
 }
 
 /// The smallest side, in pixels, at which a square marker counts as seen: below about ten pixels

@@ -12,6 +12,8 @@
 //!
 //! Numerical failures are values ([`FusionError`]), never panics.
 
+pub mod localize;
+
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_noise::{NoiseError, NoiseModel, NoisePredictor, certainty, lambda_max};
 use nalgebra::{Matrix3, Rotation3, Vector3};

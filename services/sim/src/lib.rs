@@ -3,10 +3,12 @@
 //! - [`world`]: the foundation, block columns, markers and the vehicle; conversion to and from
 //!   the [`SimWorld`](breadcrumb_interfaces::SimWorld) message.
 //! - [`tags`]: marker images from the tag36h11 family's own codes.
+//! - [`vehicle`]: the paths the simulated vehicle flies.
 //! - [`render`]: the downward fisheye's view, ray cast through the Kannala-Brandt model.
 
 pub mod render;
 pub mod tags;
+pub mod vehicle;
 pub mod world;
 
 pub use render::{RenderError, RenderOptions, RenderStats, Renderer};

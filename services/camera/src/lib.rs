@@ -1,0 +1,409 @@
+//! Frame sources of the camera service. Each writes a mono8 frame straight into a buffer the
+//! caller owns (the service passes its loaned shared-memory sample), so a frame is written
+//! once and never copied after.
+//!
+//! - `sim`: [`SimSource`] renders what the downward fisheye sees of the simulated world.
+//! - `opencv:DEVICE|FILE|PIPELINE`: [`OpencvSource`], OpenCV `VideoCapture` converted to mono8.
+//! - `images:DIR`: [`ImagesSource`], PNG or JPEG frames of a folder in name order (looping),
+//!   with the ground truth of each frame if the folder has a `truth.jsonl` (as `--record`
+//!   writes it).
+
+use std::path::{Path, PathBuf};
+
+use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_interfaces::{FrameTruth, SimWorld, WorldPose};
+use breadcrumb_sim::world::{pose_from_nalgebra, pose_to_nalgebra};
+use breadcrumb_sim::{RenderOptions, Renderer, World};
+use breadcrumb_camera_model::vehicle_from_downward_camera;
+use nalgebra::UnitQuaternion;
+use opencv::core::{Mat, Vector};
+use opencv::prelude::*;
+use opencv::{imgcodecs, imgproc, videoio};
+use serde::{Deserialize, Serialize};
+
+/// Why a frame could not be produced.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// A bad `--source`.
+    #[error("source {0:?}: expected sim, opencv:DEVICE|FILE|PIPELINE or images:DIR")]
+    Spec(String),
+    /// The simulator's world is not usable.
+    #[error("the simulated world: {0}")]
+    World(String),
+    /// Rendering failed.
+    #[error("rendering: {0}")]
+    Render(#[from] breadcrumb_sim::RenderError),
+    /// OpenCV failed or the device is gone.
+    #[error("{what}: {detail}")]
+    Capture {
+        /// What was read.
+        what: String,
+        /// Why it failed.
+        detail: String,
+    },
+    /// A frame of the wrong size.
+    #[error("{what}: frame of {width} x {height}, the camera is {expected_width} x {expected_height}")]
+    WrongSize {
+        /// The frame's origin.
+        what: String,
+        /// Its width.
+        width: u32,
+        /// Its height.
+        height: u32,
+        /// The camera's width.
+        expected_width: u32,
+        /// The camera's height.
+        expected_height: u32,
+    },
+    /// A folder without frames, or unreadable.
+    #[error("{dir}: {detail}")]
+    Folder {
+        /// The folder.
+        dir: String,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// The simulator as a camera.
+#[derive(Debug)]
+pub struct SimSource {
+    renderer: Renderer,
+    world: Option<World>,
+    world_version: u64,
+    stamp_ns: u64,
+}
+
+impl SimSource {
+    /// A source rendering through `camera`.
+    #[must_use]
+    pub fn new(camera: FisheyeCamera, options: RenderOptions) -> Self {
+        Self {
+            renderer: Renderer::new(camera, options),
+            world: None,
+            world_version: u64::MAX,
+            stamp_ns: 0,
+        }
+    }
+
+    /// Takes in the simulator's latest state (the world is rebuilt only when its version
+    /// changes; the vehicle pose always).
+    ///
+    /// # Errors
+    /// [`SourceError::World`] if the message describes an invalid world.
+    pub fn update(&mut self, msg: &SimWorld) -> Result<(), SourceError> {
+        if self.world.is_none() || msg.version != self.world_version {
+            self.world =
+                Some(World::from_message(msg).map_err(|e| SourceError::World(e.to_string()))?);
+            self.world_version = msg.version;
+        }
+        if let Some(w) = &mut self.world {
+            w.vehicle = msg.vehicle;
+        }
+        self.stamp_ns = msg.stamp_ns;
+        Ok(())
+    }
+
+    /// True once a world has been received.
+    #[must_use]
+    pub fn has_world(&self) -> bool {
+        self.world.is_some()
+    }
+
+    /// Renders frame `seq` into `out` (rows of `stride` bytes) from the vehicle's current pose;
+    /// returns the frame's ground truth, stamped with the instant the simulator's state held
+    /// (the frame's exposure, so the attitude at that stamp is the one it was rendered with).
+    ///
+    /// # Errors
+    /// [`SourceError`] without a world yet, or from the renderer.
+    pub fn render(&mut self, seq: u64, out: &mut [u8], stride: usize) -> Result<FrameTruth, SourceError> {
+        let world = self
+            .world
+            .as_ref()
+            .ok_or_else(|| SourceError::World("no world received yet".to_owned()))?;
+        let (p, q) = pose_to_nalgebra(&world.vehicle);
+        let world_from_camera = q.to_rotation_matrix() * vehicle_from_downward_camera();
+        self.renderer
+            .render(world, &p, &world_from_camera, seq, out, stride)?;
+        let camera = pose_from_nalgebra(&p, &UnitQuaternion::from_rotation_matrix(&world_from_camera));
+        Ok(FrameTruth {
+            frame_seq: seq,
+            source_stamp_ns: self.stamp_ns,
+            camera,
+            vehicle: world.vehicle,
+            world_version: world.version,
+        })
+    }
+}
+
+fn cv(what: &str) -> impl Fn(opencv::Error) -> SourceError + '_ {
+    move |e| SourceError::Capture {
+        what: what.to_owned(),
+        detail: e.message,
+    }
+}
+
+/// Copies a mono8 `Mat` into `out`, checking its size against the camera's.
+fn mat_into(
+    gray: &Mat,
+    what: &str,
+    width: u32,
+    height: u32,
+    out: &mut [u8],
+    stride: usize,
+) -> Result<(), SourceError> {
+    let (w, h) = (gray.cols(), gray.rows());
+    if w != width as i32 || h != height as i32 {
+        return Err(SourceError::WrongSize {
+            what: what.to_owned(),
+            width: w.max(0) as u32,
+            height: h.max(0) as u32,
+            expected_width: width,
+            expected_height: height,
+        });
+    }
+    for row in 0..h {
+        let src = gray.at_row::<u8>(row).map_err(cv(what))?;
+        let start = row as usize * stride;
+        out[start..start + width as usize].copy_from_slice(&src[..width as usize]);
+    }
+    Ok(())
+}
+
+/// Converts any OpenCV frame to mono8.
+fn to_gray(frame: &Mat, what: &str) -> Result<Mat, SourceError> {
+    match frame.channels() {
+        1 => Ok(frame.clone()),
+        3 | 4 => {
+            let mut gray = Mat::default();
+            let code = if frame.channels() == 3 {
+                imgproc::COLOR_BGR2GRAY
+            } else {
+                imgproc::COLOR_BGRA2GRAY
+            };
+            imgproc::cvt_color_def(frame, &mut gray, code).map_err(cv(what))?;
+            Ok(gray)
+        }
+        n => Err(SourceError::Capture {
+            what: what.to_owned(),
+            detail: format!("{n} channels: expected 1, 3 or 4"),
+        }),
+    }
+}
+
+/// An OpenCV `VideoCapture`: a V4L2 device (`opencv:0` or `opencv:/dev/video0`), a video file or
+/// a GStreamer pipeline.
+pub struct OpencvSource {
+    capture: videoio::VideoCapture,
+    frame: Mat,
+    what: String,
+}
+
+impl core::fmt::Debug for OpencvSource {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("OpencvSource").field("what", &self.what).finish_non_exhaustive()
+    }
+}
+
+impl OpencvSource {
+    /// Opens `spec` (a device index, a path or a pipeline).
+    ///
+    /// # Errors
+    /// [`SourceError::Capture`] if OpenCV cannot open it.
+    pub fn open(spec: &str) -> Result<Self, SourceError> {
+        let what = format!("opencv:{spec}");
+        let capture = if let Ok(index) = spec.parse::<i32>() {
+            videoio::VideoCapture::new(index, videoio::CAP_ANY)
+        } else {
+            videoio::VideoCapture::from_file(spec, videoio::CAP_ANY)
+        }
+        .map_err(cv(&what))?;
+        if !capture.is_opened().map_err(cv(&what))? {
+            return Err(SourceError::Capture {
+                what,
+                detail: "cannot be opened".to_owned(),
+            });
+        }
+        Ok(Self {
+            capture,
+            frame: Mat::default(),
+            what,
+        })
+    }
+
+    /// Reads the next frame into `out`.
+    ///
+    /// # Errors
+    /// [`SourceError`] if the stream ended or failed, or the frame has the wrong size.
+    pub fn read(&mut self, width: u32, height: u32, out: &mut [u8], stride: usize) -> Result<(), SourceError> {
+        if !self.capture.read(&mut self.frame).map_err(cv(&self.what))? || self.frame.empty() {
+            return Err(SourceError::Capture {
+                what: self.what.clone(),
+                detail: "no frame (end of stream or device gone)".to_owned(),
+            });
+        }
+        let gray = to_gray(&self.frame, &self.what)?;
+        mat_into(&gray, &self.what, width, height, out, stride)
+    }
+}
+
+/// One line of `truth.jsonl`: the ground truth of a recorded frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecordedTruth {
+    /// The frame's file name index (0-based).
+    pub index: u64,
+    /// Camera position, metres.
+    pub camera_position_m: [f64; 3],
+    /// Camera orientation `world_from_camera`, `[w, x, y, z]`.
+    pub camera_orientation: [f64; 4],
+    /// Vehicle position, metres.
+    pub vehicle_position_m: [f64; 3],
+    /// Vehicle orientation, `[w, x, y, z]`.
+    pub vehicle_orientation: [f64; 4],
+}
+
+impl RecordedTruth {
+    /// The truth of a rendered frame.
+    #[must_use]
+    pub fn of(index: u64, t: &FrameTruth) -> Self {
+        Self {
+            index,
+            camera_position_m: t.camera.position_m,
+            camera_orientation: t.camera.orientation,
+            vehicle_position_m: t.vehicle.position_m,
+            vehicle_orientation: t.vehicle.orientation,
+        }
+    }
+
+    /// Back to a [`FrameTruth`] for frame `seq`.
+    #[must_use]
+    pub fn frame_truth(&self, seq: u64) -> FrameTruth {
+        FrameTruth {
+            frame_seq: seq,
+            source_stamp_ns: 0,
+            camera: WorldPose {
+                position_m: self.camera_position_m,
+                orientation: self.camera_orientation,
+            },
+            vehicle: WorldPose {
+                position_m: self.vehicle_position_m,
+                orientation: self.vehicle_orientation,
+            },
+            world_version: 0,
+        }
+    }
+}
+
+/// Frames from a folder, in name order, looping.
+#[derive(Debug)]
+pub struct ImagesSource {
+    files: Vec<PathBuf>,
+    truth: Vec<Option<RecordedTruth>>,
+    next: usize,
+}
+
+impl ImagesSource {
+    /// The PNG and JPEG files of `dir` (and its `truth.jsonl`, if any).
+    ///
+    /// # Errors
+    /// [`SourceError::Folder`] if the folder cannot be read, holds no frames, or its
+    /// `truth.jsonl` is malformed (naming the line).
+    pub fn open(dir: &Path) -> Result<Self, SourceError> {
+        let folder = |detail: String| SourceError::Folder {
+            dir: dir.display().to_string(),
+            detail,
+        };
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| folder(e.to_string()))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(folder("no PNG or JPEG frames".to_owned()));
+        }
+        let mut truth = vec![None; files.len()];
+        let truth_file = dir.join("truth.jsonl");
+        if truth_file.exists() {
+            let text = std::fs::read_to_string(&truth_file).map_err(|e| folder(e.to_string()))?;
+            for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+                let t: RecordedTruth = serde_json::from_str(line)
+                    .map_err(|e| folder(format!("truth.jsonl line {}: {e}", n + 1)))?;
+                if let Some(slot) = truth.get_mut(t.index as usize) {
+                    *slot = Some(t);
+                }
+            }
+        }
+        Ok(Self {
+            files,
+            truth,
+            next: 0,
+        })
+    }
+
+    /// Frames in the folder.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    /// True without frames (never, once opened).
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.files.is_empty()
+    }
+
+    /// Reads the next frame into `out`; returns its recorded truth, if any.
+    ///
+    /// # Errors
+    /// [`SourceError`] for an unreadable file or a frame of the wrong size (naming the file).
+    pub fn read(
+        &mut self,
+        width: u32,
+        height: u32,
+        out: &mut [u8],
+        stride: usize,
+    ) -> Result<Option<RecordedTruth>, SourceError> {
+        let i = self.next;
+        self.next = (self.next + 1) % self.files.len();
+        let path = &self.files[i];
+        let what = path.display().to_string();
+        let image = imgcodecs::imread(&what, imgcodecs::IMREAD_GRAYSCALE).map_err(cv(&what))?;
+        if image.empty() {
+            return Err(SourceError::Capture {
+                what,
+                detail: "not a readable PNG or JPEG".to_owned(),
+            });
+        }
+        mat_into(&image, &what, width, height, out, stride)?;
+        Ok(self.truth[i])
+    }
+}
+
+/// Writes `frame` (mono8, `width x height`, rows of `stride` bytes) as `dir/frame_NNNNNN.png`.
+///
+/// # Errors
+/// [`SourceError::Capture`] if OpenCV cannot write it.
+pub fn record_png(dir: &Path, index: u64, frame: &[u8], width: u32, height: u32, stride: usize) -> Result<(), SourceError> {
+    let path = dir.join(format!("frame_{index:06}.png"));
+    let what = path.display().to_string();
+    let mut rows = Vec::with_capacity(width as usize * height as usize);
+    for r in 0..height as usize {
+        rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
+    }
+    let mat = Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(cv(&what))?;
+    let ok = imgcodecs::imwrite(&what, &mat, &Vector::new()).map_err(cv(&what))?;
+    if ok {
+        Ok(())
+    } else {
+        Err(SourceError::Capture {
+            what,
+            detail: "OpenCV did not write it".to_owned(),
+        })
+    }
+}
