@@ -6,9 +6,14 @@
 
 mod args;
 mod coverage;
+mod graph;
+mod localize;
 mod noise;
 mod plan;
+mod status;
 mod structure;
+mod supervisor;
+mod up;
 mod walk;
 
 use std::io::Write;
@@ -53,6 +58,13 @@ enum Command {
     /// Inspect a noise calibration file.
     #[command(subcommand)]
     Calibration(noise::CalibrationCommand),
+    /// Start a graph of services (a TOML file) and supervise it until SIGINT or SIGTERM.
+    Up(up::UpArgs),
+    /// The services of a running graph and the rate of every topic.
+    Status(status::StatusArgs),
+    /// Run the localization loop on the simulated world and measure it: a live line, then a
+    /// JSON summary (rate, RMS error against the truth, NEES, frames with two markers, latency).
+    Localize(localize::LocalizeArgs),
 }
 
 /// A failure, reported as one line.
@@ -127,7 +139,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check or sweep (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up or status (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -152,6 +164,9 @@ fn main() -> ExitCode {
         Command::Plan(a) => plan::run_plan(a),
         Command::Check(a) => plan::run_check(a),
         Command::Sweep(a) => plan::run_sweep(a),
+        Command::Up(a) => up::run(a),
+        Command::Status(a) => status::run(a),
+        Command::Localize(a) => localize::run(a),
     };
     match result {
         Ok(value) => {

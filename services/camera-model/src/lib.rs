@@ -400,9 +400,7 @@ impl FisheyeCamera {
 /// the camera sits at the vehicle's origin, so the vehicle's position is the camera's.
 #[must_use]
 pub fn vehicle_from_downward_camera() -> Rotation3<f64> {
-    Rotation3::from_matrix_unchecked(Matrix3::new(
-        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
-    ))
+    Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0))
 }
 
 /// The smallest side, in pixels, at which a square marker counts as seen: below about ten pixels

@@ -11,10 +11,10 @@
 use std::path::{Path, PathBuf};
 
 use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::vehicle_from_downward_camera;
 use breadcrumb_interfaces::{FrameTruth, SimWorld, WorldPose};
 use breadcrumb_sim::world::{pose_from_nalgebra, pose_to_nalgebra};
 use breadcrumb_sim::{RenderOptions, Renderer, World};
-use breadcrumb_camera_model::vehicle_from_downward_camera;
 use nalgebra::UnitQuaternion;
 use opencv::core::{Mat, Vector};
 use opencv::prelude::*;
@@ -42,7 +42,9 @@ pub enum SourceError {
         detail: String,
     },
     /// A frame of the wrong size.
-    #[error("{what}: frame of {width} x {height}, the camera is {expected_width} x {expected_height}")]
+    #[error(
+        "{what}: frame of {width} x {height}, the camera is {expected_width} x {expected_height}"
+    )]
     WrongSize {
         /// The frame's origin.
         what: String,
@@ -116,7 +118,12 @@ impl SimSource {
     ///
     /// # Errors
     /// [`SourceError`] without a world yet, or from the renderer.
-    pub fn render(&mut self, seq: u64, out: &mut [u8], stride: usize) -> Result<FrameTruth, SourceError> {
+    pub fn render(
+        &mut self,
+        seq: u64,
+        out: &mut [u8],
+        stride: usize,
+    ) -> Result<FrameTruth, SourceError> {
         let world = self
             .world
             .as_ref()
@@ -125,7 +132,10 @@ impl SimSource {
         let world_from_camera = q.to_rotation_matrix() * vehicle_from_downward_camera();
         self.renderer
             .render(world, &p, &world_from_camera, seq, out, stride)?;
-        let camera = pose_from_nalgebra(&p, &UnitQuaternion::from_rotation_matrix(&world_from_camera));
+        let camera = pose_from_nalgebra(
+            &p,
+            &UnitQuaternion::from_rotation_matrix(&world_from_camera),
+        );
         Ok(FrameTruth {
             frame_seq: seq,
             source_stamp_ns: self.stamp_ns,
@@ -201,7 +211,9 @@ pub struct OpencvSource {
 
 impl core::fmt::Debug for OpencvSource {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("OpencvSource").field("what", &self.what).finish_non_exhaustive()
+        f.debug_struct("OpencvSource")
+            .field("what", &self.what)
+            .finish_non_exhaustive()
     }
 }
 
@@ -235,7 +247,13 @@ impl OpencvSource {
     ///
     /// # Errors
     /// [`SourceError`] if the stream ended or failed, or the frame has the wrong size.
-    pub fn read(&mut self, width: u32, height: u32, out: &mut [u8], stride: usize) -> Result<(), SourceError> {
+    pub fn read(
+        &mut self,
+        width: u32,
+        height: u32,
+        out: &mut [u8],
+        stride: usize,
+    ) -> Result<(), SourceError> {
         if !self.capture.read(&mut self.frame).map_err(cv(&self.what))? || self.frame.empty() {
             return Err(SourceError::Capture {
                 what: self.what.clone(),
@@ -318,9 +336,9 @@ impl ImagesSource {
             .filter_map(Result::ok)
             .map(|e| e.path())
             .filter(|p| {
-                p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")
+                })
             })
             .collect();
         files.sort();
@@ -331,7 +349,11 @@ impl ImagesSource {
         let truth_file = dir.join("truth.jsonl");
         if truth_file.exists() {
             let text = std::fs::read_to_string(&truth_file).map_err(|e| folder(e.to_string()))?;
-            for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            for (n, line) in text
+                .lines()
+                .enumerate()
+                .filter(|(_, l)| !l.trim().is_empty())
+            {
                 let t: RecordedTruth = serde_json::from_str(line)
                     .map_err(|e| folder(format!("truth.jsonl line {}: {e}", n + 1)))?;
                 if let Some(slot) = truth.get_mut(t.index as usize) {
@@ -389,14 +411,22 @@ impl ImagesSource {
 ///
 /// # Errors
 /// [`SourceError::Capture`] if OpenCV cannot write it.
-pub fn record_png(dir: &Path, index: u64, frame: &[u8], width: u32, height: u32, stride: usize) -> Result<(), SourceError> {
+pub fn record_png(
+    dir: &Path,
+    index: u64,
+    frame: &[u8],
+    width: u32,
+    height: u32,
+    stride: usize,
+) -> Result<(), SourceError> {
     let path = dir.join(format!("frame_{index:06}.png"));
     let what = path.display().to_string();
     let mut rows = Vec::with_capacity(width as usize * height as usize);
     for r in 0..height as usize {
         rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
     }
-    let mat = Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(cv(&what))?;
+    let mat =
+        Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(cv(&what))?;
     let ok = imgcodecs::imwrite(&what, &mat, &Vector::new()).map_err(cv(&what))?;
     if ok {
         Ok(())

@@ -8,10 +8,12 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use breadcrumb_camera::{ImagesSource, OpencvSource, RecordedTruth, SimSource, SourceError, record_png};
+use breadcrumb_camera::{
+    ImagesSource, OpencvSource, RecordedTruth, SimSource, SourceError, record_png,
+};
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
-use breadcrumb_interfaces::topics::{FRAMES, FRAME_TRUTH, SIM_WORLD};
+use breadcrumb_interfaces::topics::{FRAME_TRUTH, FRAMES, SIM_WORLD};
 use breadcrumb_interfaces::{FrameHeader, monotonic_now_ns};
 use breadcrumb_sim::RenderOptions;
 use clap::Parser;
@@ -59,7 +61,10 @@ struct Complaints {
 
 impl Complaints {
     fn say(&mut self, e: &SourceError) {
-        if self.last.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+        if self
+            .last
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
             let more = if self.suppressed > 0 {
                 format!(" ({} more since the last report)", self.suppressed)
             } else {
@@ -83,7 +88,8 @@ fn main() -> Result<()> {
         bail!("--noise-sigma {} must be 0 or more", args.noise_sigma);
     }
     let camera = match &args.camera {
-        Some(path) => FisheyeCamera::from_file(path).with_context(|| format!("--camera {}", path.display()))?,
+        Some(path) => FisheyeCamera::from_file(path)
+            .with_context(|| format!("--camera {}", path.display()))?,
         None => FisheyeCamera::default_camera(),
     };
     let (width, height) = (camera.width, camera.height);
@@ -130,7 +136,10 @@ fn main() -> Result<()> {
         .attach_interval(Duration::from_secs_f64(1.0 / args.rate_hz))
         .context("cannot attach the frame tick")?;
     announce_ready();
-    eprintln!("camera: {} at {} Hz, {width} x {height} mono8", args.source, args.rate_hz);
+    eprintln!(
+        "camera: {} at {} Hz, {width} x {height} mono8",
+        args.source, args.rate_hz
+    );
 
     let mut seq: u64 = 0;
     let mut complaints = Complaints {
@@ -178,7 +187,11 @@ fn main() -> Result<()> {
             }
             if let (Some(log), Some(t)) = (&mut truth_log, &frame_truth) {
                 use std::io::Write;
-                writeln!(log, "{}", serde_json::to_string(&RecordedTruth::of(seq, t))?)?;
+                writeln!(
+                    log,
+                    "{}",
+                    serde_json::to_string(&RecordedTruth::of(seq, t))?
+                )?;
             }
         }
         // A rendered frame is stamped with the simulated instant it shows (its exposure).

@@ -96,7 +96,10 @@ fn main() -> Result<()> {
         };
         if let Some(p) = problem {
             // Say it once per kind of problem, not once per frame.
-            let kind = p.split_once(':').map_or(p.as_str(), |(_, rest)| rest).to_owned();
+            let kind = p
+                .split_once(':')
+                .map_or(p.as_str(), |(_, rest)| rest)
+                .to_owned();
             if last_complaint.as_deref() != Some(kind.as_str()) {
                 eprintln!("detector: {p}");
                 last_complaint = Some(kind);

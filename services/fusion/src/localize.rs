@@ -150,7 +150,10 @@ mod tests {
     fn two_markers_locate_the_camera_and_unknown_ones_are_ignored() {
         let r = downward_camera(0.3);
         let camera = Vector3::new(1.0, 2.0, 1.0);
-        let markers = [(0, Vector3::new(0.8, 2.1, 0.0)), (1, Vector3::new(1.3, 1.7, 0.0))];
+        let markers = [
+            (0, Vector3::new(0.8, 2.1, 0.0)),
+            (1, Vector3::new(1.3, 1.7, 0.0)),
+        ];
         let sigma = Matrix3::from_diagonal(&Vector3::new(4e-6, 1e-6, 1e-6));
         let mut readings: Vec<CameraReading> = markers
             .iter()
@@ -184,7 +187,10 @@ mod tests {
         h.push(200, q(0.2));
         let mid = h.at(150, 1000).expect("between");
         assert!((mid.angle_to(&q(0.1))).abs() < 1e-12);
-        assert!(h.at(1300, 1000).is_none(), "a second after the last sample is stale");
+        assert!(
+            h.at(1300, 1000).is_none(),
+            "a second after the last sample is stale"
+        );
         assert!(h.at(250, 1000).is_some());
         h.push(150, q(5.0)); // out of order: dropped
         assert!((h.at(200, 0).expect("exact").angle_to(&q(0.2))).abs() < 1e-12);

@@ -11,8 +11,8 @@ use std::collections::VecDeque;
 
 use anyhow::{Context, Result, bail};
 use breadcrumb_camera_model::vehicle_from_downward_camera;
-use breadcrumb_fusion::localize::{AttitudeHistory, CameraReading, LocalizeError, localize};
 use breadcrumb_fusion::FusionError;
+use breadcrumb_fusion::localize::{AttitudeHistory, CameraReading, LocalizeError, localize};
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
 use breadcrumb_interfaces::topics::{ATTITUDE, COVARIANCES, MARKER_MAP, OBSERVATIONS, POSE};
 use breadcrumb_interfaces::{
@@ -91,7 +91,8 @@ fn estimate(
         out.status = FusionStatus::NoAttitude;
         return out;
     };
-    let world_from_camera = world_from_vehicle.to_rotation_matrix() * vehicle_from_downward_camera();
+    let world_from_camera =
+        world_from_vehicle.to_rotation_matrix() * vehicle_from_downward_camera();
     let readings: Vec<CameraReading> = cov
         .entries
         .as_slice()
@@ -177,7 +178,10 @@ fn main() -> Result<()> {
         while let Some(a) = attitudes.receive()? {
             if let Attitude::Ahrs(h) = &mut attitude {
                 let [w, x, y, z] = a.world_from_vehicle;
-                h.push(a.stamp_ns, UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)));
+                h.push(
+                    a.stamp_ns,
+                    UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+                );
             }
         }
         while let Some(o) = observations.receive()? {

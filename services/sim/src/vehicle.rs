@@ -63,13 +63,21 @@ impl Path {
 
 /// The lanes' corner points, there and back (closed).
 fn lawnmower(from: [f64; 2], to: [f64; 2], lane: f64) -> Vec<[f64; 2]> {
-    let lane = if lane.is_finite() && lane > 0.0 { lane } else { 1.0 };
+    let lane = if lane.is_finite() && lane > 0.0 {
+        lane
+    } else {
+        1.0
+    };
     let lanes = (((to[1] - from[1]).abs() / lane).floor() as usize).min(10_000) + 1;
     let dy = if to[1] >= from[1] { lane } else { -lane };
     let mut out = Vec::with_capacity(4 * lanes);
     for k in 0..lanes {
         let y = from[1] + dy * k as f64;
-        let (a, b) = if k % 2 == 0 { (from[0], to[0]) } else { (to[0], from[0]) };
+        let (a, b) = if k % 2 == 0 {
+            (from[0], to[0])
+        } else {
+            (to[0], from[0])
+        };
         out.push([a, y]);
         out.push([b, y]);
     }
@@ -125,6 +133,9 @@ mod tests {
         let (p2, _) = path.pose_at(28.0);
         assert!((p2 - p0).norm() < 1e-9, "closed loop: {p2}");
         let (p3, _) = path.pose_at(14.0);
-        assert!((p3 - Point3::new(2.0, 1.0, 1.2)).norm() < 1e-9, "far corner: {p3}");
+        assert!(
+            (p3 - Point3::new(2.0, 1.0, 1.2)).norm() < 1e-9,
+            "far corner: {p3}"
+        );
     }
 }

@@ -9,9 +9,9 @@ use anyhow::{Context, Result, bail};
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
 use breadcrumb_interfaces::topics::{ATTITUDE, SIM_WORLD};
 use breadcrumb_interfaces::{VehicleAttitude, monotonic_now_ns};
+use breadcrumb_sim::World;
 use breadcrumb_sim::vehicle::Path;
 use breadcrumb_sim::world::pose_from_nalgebra;
-use breadcrumb_sim::World;
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use iceoryx2::waitset::WaitSetRunResult;
@@ -126,9 +126,15 @@ fn path(args: &Args, w: &World) -> Result<Path> {
             [x, y, z, yaw] => ([*x, *y, *z], *yaw),
             _ => bail!("--path {:?}: expected hover:X,Y,Z[,YAW]", args.path),
         };
-        return Ok(Path::Hover { at_m: at, yaw_rad: yaw });
+        return Ok(Path::Hover {
+            at_m: at,
+            yaw_rad: yaw,
+        });
     }
-    bail!("--path {:?}: expected lawnmower or hover:X,Y,Z[,YAW]", args.path)
+    bail!(
+        "--path {:?}: expected lawnmower or hover:X,Y,Z[,YAW]",
+        args.path
+    )
 }
 
 /// A small Gaussian generator for the AHRS noise (Box-Muller on SplitMix64).

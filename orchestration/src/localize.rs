@@ -1,0 +1,298 @@
+//! `breadcrumb localize`: the localization loop on the simulated world, watched from outside:
+//! every pose of `fusion/pose` paired with its frame's ground truth (`camera/frame_truth`),
+//! a live line, and a JSON summary (rate, RMS error, NEES, frames with two markers, latency).
+
+use std::collections::{HashMap, VecDeque};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::Failure;
+use crate::graph::{BinarySearch, Graph};
+use crate::supervisor::{self, SupervisorOptions};
+
+use breadcrumb_interfaces::process::node;
+use breadcrumb_interfaces::topics::{FRAME_TRUTH, POSE};
+use breadcrumb_interfaces::{FrameTruth, FusionStatus, Namespace, monotonic_now_ns};
+use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
+use nalgebra::{Matrix3, Vector3};
+use serde::Serialize;
+
+/// What the loop did while it was watched.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub(crate) struct Summary {
+    /// Poses received (one per processed frame, whatever their status).
+    pub frames: usize,
+    /// Poses per second.
+    pub rate_hz: f64,
+    /// RMS of the position error against the truth, over poses with a position, metres.
+    pub pose_rmse_m: Option<f64>,
+    /// Mean NEES `eᵀ Σ⁻¹ e` over poses with a position (3 for an honest covariance).
+    pub nees_mean: Option<f64>,
+    /// Fraction of those poses whose truth lies inside the 3-sigma ellipsoid (NEES <= 14.16,
+    /// the chi-square(3) 99.7 % point).
+    pub within_3_sigma: Option<f64>,
+    /// Fraction of poses fused from two markers or more.
+    pub frames_with_two_markers: f64,
+    /// RMS error over the poses fused from two markers or more, metres.
+    pub pose_rmse_two_markers_m: Option<f64>,
+    /// Poses with a position.
+    pub frames_localized: usize,
+    /// Frame stamp (exposure) to pose received, milliseconds.
+    pub loop_latency_ms: Latency,
+}
+
+/// Latency percentiles, milliseconds.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub(crate) struct Latency {
+    /// Median.
+    pub p50: Option<f64>,
+    /// 99th percentile.
+    pub p99: Option<f64>,
+}
+
+/// The chi-square(3) point below which 99.7 % (3 sigma) of an honest NEES falls.
+const CHI2_3DOF_3SIGMA: f64 = 14.16;
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted.get(i).copied()
+}
+
+#[derive(Default)]
+struct Tally {
+    frames: usize,
+    errors2: Vec<f64>,
+    errors2_two: Vec<f64>,
+    nees: Vec<f64>,
+    two_markers: usize,
+    latencies_ms: Vec<f64>,
+}
+
+/// Watches namespace `ns` for `seconds`, printing a live line on stderr when `live`.
+///
+/// # Errors
+/// A transport error, as one line.
+pub(crate) fn watch(
+    ns: &Namespace,
+    seconds: f64,
+    live: bool,
+    cancel: &AtomicBool,
+) -> Result<Summary, String> {
+    let node = node(&format!("localize-{}", std::process::id())).map_err(|e| e.to_string())?;
+    let poses = POSE.subscriber(&node, ns).map_err(|e| e.to_string())?;
+    let truths = FRAME_TRUTH
+        .subscriber(&node, ns)
+        .map_err(|e| e.to_string())?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| format!("cannot create the WaitSet: {e:?}"))?;
+    let g_pose = waitset
+        .attach_notification(poses.listener())
+        .map_err(|e| format!("{e:?}"))?;
+    let g_truth = waitset
+        .attach_notification(truths.listener())
+        .map_err(|e| format!("{e:?}"))?;
+    let start = Instant::now();
+    let mut last_line = Instant::now();
+    let mut truth_by_seq: HashMap<u64, FrameTruth> = HashMap::new();
+    let mut truth_order: VecDeque<u64> = VecDeque::new();
+    let mut t = Tally::default();
+    let mut first_pose: Option<Instant> = None;
+    let mut last = (0usize, 0.0f64, f64::NAN);
+    while start.elapsed().as_secs_f64() < seconds && !cancel.load(Ordering::Relaxed) {
+        let left = Duration::from_secs_f64((seconds - start.elapsed().as_secs_f64()).max(0.0));
+        let mut error = None;
+        let r = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_event_from(&g_pose) || id.has_event_from(&g_truth) {
+                    return CallbackProgression::Stop;
+                }
+                CallbackProgression::Continue
+            },
+            left.min(Duration::from_millis(500)),
+        );
+        if let Err(e) = r {
+            return Err(format!("the WaitSet failed: {e:?}"));
+        }
+        let _ = poses.drain_notifications();
+        let _ = truths.drain_notifications();
+        loop {
+            match truths.receive() {
+                Ok(Some(s)) => {
+                    truth_by_seq.insert(s.frame_seq, *s);
+                    truth_order.push_back(s.frame_seq);
+                    if truth_order.len() > 256
+                        && let Some(old) = truth_order.pop_front()
+                    {
+                        truth_by_seq.remove(&old);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    error = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        loop {
+            match poses.receive() {
+                Ok(Some(p)) => {
+                    let now = monotonic_now_ns();
+                    first_pose.get_or_insert_with(Instant::now);
+                    t.frames += 1;
+                    t.latencies_ms
+                        .push(now.saturating_sub(p.source_stamp_ns) as f64 / 1e6);
+                    let n = p.marker_ids.len();
+                    if p.status != FusionStatus::Ok {
+                        last = (0, 0.0, f64::NAN);
+                        continue;
+                    }
+                    if n >= 2 {
+                        t.two_markers += 1;
+                    }
+                    let Some(truth) = truth_by_seq.get(&p.frame_seq) else {
+                        continue;
+                    };
+                    let e =
+                        Vector3::from(p.position_world_m) - Vector3::from(truth.camera.position_m);
+                    let c = p.covariance_world_m2;
+                    let cov = Matrix3::from_fn(|r, k| c[r][k]);
+                    let e2 = e.norm_squared();
+                    t.errors2.push(e2);
+                    if n >= 2 {
+                        t.errors2_two.push(e2);
+                    }
+                    if let Some(inv) = cov.try_inverse() {
+                        t.nees.push((e.transpose() * inv * e)[(0, 0)]);
+                    }
+                    last = (n, p.certainty, e2.sqrt());
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    error = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        if let Some(e) = error {
+            return Err(e);
+        }
+        if live && last_line.elapsed() >= Duration::from_millis(250) {
+            last_line = Instant::now();
+            let rate = first_pose.map_or(0.0, |f| {
+                t.frames as f64 / f.elapsed().as_secs_f64().max(1e-9)
+            });
+            let mut err = std::io::stderr().lock();
+            let _ = write!(
+                err,
+                "\r{:5.1} s  {:5.1} Hz  markers {}  C* {:.4}  error {:6.2} mm  frames {}   ",
+                start.elapsed().as_secs_f64(),
+                rate,
+                last.0,
+                last.1,
+                last.2 * 1e3,
+                t.frames
+            );
+            let _ = err.flush();
+        }
+    }
+    if live {
+        eprintln!();
+    }
+    let rms = |v: &[f64]| (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64).sqrt());
+    let mut lat = t.latencies_ms.clone();
+    lat.sort_by(f64::total_cmp);
+    let localized = t.errors2.len();
+    Ok(Summary {
+        frames: t.frames,
+        rate_hz: first_pose.map_or(0.0, |f| {
+            t.frames as f64 / f.elapsed().as_secs_f64().max(1e-9)
+        }),
+        pose_rmse_m: rms(&t.errors2),
+        nees_mean: (!t.nees.is_empty()).then(|| t.nees.iter().sum::<f64>() / t.nees.len() as f64),
+        within_3_sigma: (!t.nees.is_empty()).then(|| {
+            t.nees.iter().filter(|&&v| v <= CHI2_3DOF_3SIGMA).count() as f64 / t.nees.len() as f64
+        }),
+        frames_with_two_markers: if t.frames == 0 {
+            0.0
+        } else {
+            t.two_markers as f64 / t.frames as f64
+        },
+        pose_rmse_two_markers_m: rms(&t.errors2_two),
+        frames_localized: localized,
+        loop_latency_ms: Latency {
+            p50: percentile(&lat, 0.5),
+            p99: percentile(&lat, 0.99),
+        },
+    })
+}
+
+/// The built-in graph of `breadcrumb localize` (`orchestration/graphs/localize.toml`).
+pub(crate) const LOCALIZE_GRAPH: &str = include_str!("../graphs/localize.toml");
+
+/// `breadcrumb localize`: run the loop on the simulated world and measure it.
+#[derive(Debug, clap::Args)]
+pub(crate) struct LocalizeArgs {
+    /// The graph to run [default: the built-in one, `orchestration/graphs/localize.toml`].
+    #[arg(long, value_name = "FILE")]
+    graph: Option<PathBuf>,
+    /// How long to watch the loop, seconds (after every service is ready).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    /// Namespace of the run [default: `localize-<pid>`, so it never meets another graph].
+    #[arg(long, value_name = "NS")]
+    namespace: Option<String>,
+    /// No live line on stderr.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Runs `breadcrumb localize`.
+pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    if !(a.seconds.is_finite() && a.seconds > 0.0) {
+        return Err(Failure::bad(
+            "--seconds",
+            format!("{} must be positive", a.seconds),
+        ));
+    }
+    let graph = match &a.graph {
+        Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
+        None => Graph::parse(
+            LOCALIZE_GRAPH,
+            Path::new("built-in localize.toml"),
+            &BinarySearch::from_env(),
+        )
+        .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
+    };
+    let ns_text = a
+        .namespace
+        .clone()
+        .unwrap_or_else(|| format!("localize-{}", std::process::id()));
+    let ns = Namespace::new(&ns_text).map_err(|e| Failure::bad("--namespace", e))?;
+    let mut options =
+        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::bad("--namespace", e))?;
+    let cancel = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&cancel))
+            .map_err(|e| Failure::Run(format!("cannot handle SIGINT and SIGTERM: {e}")))?;
+    }
+    options.cancel = Some(Arc::clone(&cancel));
+    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let summary = watch(&ns, a.seconds, !a.quiet, &cancel);
+    let states = running.shutdown();
+    let summary = summary.map_err(Failure::Run)?;
+    let mut out = serde_json::to_value(&summary)
+        .map_err(|e| Failure::Run(format!("cannot print the summary: {e}")))?;
+    out["namespace"] = Value::String(ns_text);
+    out["restarts"] = Value::from(states.iter().map(|s| u64::from(s.restarts)).sum::<u64>());
+    Ok(out)
+}

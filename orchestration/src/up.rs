@@ -1,0 +1,113 @@
+//! `breadcrumb up GRAPH.toml`: runs a graph until SIGINT or SIGTERM.
+//!
+//! Prints one JSON line once every service is ready, `{"namespace", "run_dir", "status_file",
+//! "services": [{"name", "pid"}]}`, then blocks; on SIGINT or SIGTERM it stops the services in
+//! reverse order and prints a second line with their final states, `{"namespace", "stopped":
+//! true, "services": [{"name", "state", "restarts", "last_exit"}]}`. The services' own output
+//! and the supervisor's log go to standard error.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use breadcrumb_interfaces::Namespace;
+use serde_json::{Value, json};
+use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
+
+use crate::Failure;
+use crate::graph::Graph;
+use crate::supervisor::{self, SupervisorOptions};
+
+fn namespace_arg(s: &str) -> Result<Namespace, String> {
+    Namespace::new(s).map_err(|e| e.to_string())
+}
+
+/// `breadcrumb up`: start a graph of services and supervise it.
+#[derive(Debug, clap::Args)]
+pub(crate) struct UpArgs {
+    /// The graph file (TOML): services, binaries, arguments, order, restart policy.
+    #[arg(value_name = "GRAPH.toml")]
+    graph: PathBuf,
+    /// The namespace of the graph's topics; overrides the graph file's (default `breadcrumb`).
+    #[arg(long, value_name = "NS", value_parser = namespace_arg)]
+    namespace: Option<Namespace>,
+}
+
+/// Runs `breadcrumb up`.
+pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
+    // iceoryx2's warnings (no config file: defaults used) are noise here; IOX2_LOG_LEVEL wins.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let graph = Graph::load(&args.graph).map_err(|e| Failure::Usage(e.to_string()))?;
+    let namespace = args
+        .namespace
+        .clone()
+        .or_else(|| graph.namespace.clone())
+        .unwrap_or_default();
+    let mut options = SupervisorOptions::for_namespace(namespace).map_err(|e| {
+        if args.namespace.is_some() {
+            Failure::bad("--namespace", e)
+        } else {
+            Failure::Usage(format!("{}: {e}", args.graph.display()))
+        }
+    })?;
+
+    // Before any child exists: a signal during the start stops what was started.
+    let cancel = Arc::new(AtomicBool::new(false));
+    let mut signals = Signals::new([SIGINT, SIGTERM])
+        .map_err(|e| Failure::Run(format!("cannot handle SIGINT and SIGTERM: {e}")))?;
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&cancel))
+            .map_err(|e| Failure::Run(format!("cannot handle SIGINT and SIGTERM: {e}")))?;
+    }
+    options.cancel = Some(cancel);
+
+    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let services: Vec<Value> = running
+        .services()
+        .iter()
+        .map(|s| json!({"name": s.name, "pid": s.pid}))
+        .collect();
+    let ready = json!({
+        "namespace": running.namespace().as_str(),
+        "graph": std::path::absolute(&graph.path)
+            .unwrap_or_else(|_| graph.path.clone())
+            .display()
+            .to_string(),
+        "run_dir": running.run_dir().display().to_string(),
+        "status_file": running.status_file().map(|p| p.display().to_string()),
+        "services": services,
+    });
+    {
+        let mut out = std::io::stdout().lock();
+        // A reader that went away does not stop the graph.
+        let _ = writeln!(out, "{ready}");
+        let _ = out.flush();
+    }
+
+    let signal = signals.forever().next();
+    let name = match signal {
+        Some(SIGINT) => "SIGINT",
+        Some(SIGTERM) => "SIGTERM",
+        _ => "a signal",
+    };
+    {
+        let mut err = std::io::stderr().lock();
+        let _ = writeln!(err, "[supervisor] {name}: stopping the graph");
+    }
+    let namespace = running.namespace().as_str().to_owned();
+    let stopped: Vec<Value> = running
+        .shutdown()
+        .iter()
+        .map(|s| {
+            json!({
+                "name": s.name,
+                "state": s.state,
+                "restarts": s.restarts,
+                "last_exit": s.last_exit,
+            })
+        })
+        .collect();
+    Ok(json!({"namespace": namespace, "stopped": true, "services": stopped}))
+}
