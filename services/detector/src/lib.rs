@@ -31,6 +31,10 @@ pub struct DetectorConfig {
     pub sigma_px: f32,
     /// Detections below this decision margin are dropped.
     pub min_decision_margin: f32,
+    /// Smallest grey-level difference between a region's white and black for it to be
+    /// segmented (the library's default is 5; sensor noise then makes every flat patch a
+    /// candidate and detection several times slower).
+    pub min_white_black_diff: u8,
 }
 
 impl Default for DetectorConfig {
@@ -38,10 +42,11 @@ impl Default for DetectorConfig {
         Self {
             family: "tag36h11".to_owned(),
             max_bits_corrected: 1,
-            decimate: 2.0,
+            decimate: 1.0,
             threads: 2,
             sigma_px: 0.0,
             min_decision_margin: 20.0,
+            min_white_black_diff: 15,
         }
     }
 }
@@ -155,6 +160,10 @@ impl MarkerDetector {
         detector.set_refine_edges(true);
         // Keep the owner for Drop; take the raw pointer for zero-copy calls.
         let raw = detector.into_raw();
+        // SAFETY: `raw` is a valid detector; the quad thresholds are plain data read at detection.
+        unsafe {
+            (*raw.as_ptr()).qtp.min_white_black_diff = i32::from(config.min_white_black_diff);
+        }
         // SAFETY: `raw` came from `into_raw` just above and is owned again by `owner`.
         let owner = unsafe { apriltag::Detector::from_raw(raw.as_ptr()) };
         Ok(Self {

@@ -26,8 +26,9 @@ struct Args {
     /// Tag family.
     #[arg(long, default_value = "tag36h11")]
     family: String,
-    /// Quad detection on a frame decimated by this factor.
-    #[arg(long, default_value_t = 2.0)]
+    /// Quad detection on a frame decimated by this factor (2 halves the time and loses the
+    /// small, far markers).
+    #[arg(long, default_value_t = 1.0)]
     decimate: f32,
     /// Threads of the AprilTag library.
     #[arg(long, default_value_t = 2)]
@@ -38,6 +39,10 @@ struct Args {
     /// Detections below this decision margin are dropped.
     #[arg(long, default_value_t = 20.0)]
     min_margin: f32,
+    /// Smallest white-black grey difference of a candidate region (AprilTag's default 5 makes
+    /// sensor noise a candidate everywhere).
+    #[arg(long, default_value_t = 15)]
+    min_white_black_diff: u8,
 }
 
 fn main() -> Result<()> {
@@ -55,6 +60,7 @@ fn main() -> Result<()> {
         decimate: args.decimate,
         threads: args.threads,
         min_decision_margin: args.min_margin,
+        min_white_black_diff: args.min_white_black_diff,
         ..DetectorConfig::default()
     })?;
     let mut pose = PoseStage::new(&camera, args.marker_side)?;

@@ -34,6 +34,8 @@ fn rendered_markers_are_found_with_their_pose() {
     );
 
     let mut stage = PoseStage::new(&camera, world.marker_side_m).expect("opencv");
+    let calibration = breadcrumb_noise::Calibration::shipped();
+    let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
     let camera_from_world = r.inverse();
     for tag in &tags {
         let m = world
@@ -73,7 +75,18 @@ fn rendered_markers_are_found_with_their_pose() {
         let obs = stage.observe(tag).expect("opencv").expect("a pose");
         let p = Vector3::from(obs.position_camera_m);
         let err = (p - truth).norm();
-        assert!(err < 0.006, "marker {} position off by {err} m", tag.id);
+        // Within what the calibrated noise model predicts there (4 sigma: a Mahalanobis
+        // distance squared under 16), and within a centimetre.
+        assert!(err < 0.01, "marker {} position off by {err} m", tag.id);
+        if let Ok(pred) = model.covariance(&truth) {
+            let d = p - truth;
+            let m2 = (d.transpose() * pred.covariance_m2.try_inverse().expect("SPD") * d)[(0, 0)];
+            assert!(
+                m2 < 16.0,
+                "marker {}: error {err} m is {m2:.1} in squared sigmas",
+                tag.id
+            );
+        }
         // Orientation: camera_from_marker = camera_from_world * Rz(yaw).
         let [qw, qx, qy, qz] = obs.orientation_camera;
         let got = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));

@@ -109,8 +109,14 @@ struct Scene<'a> {
     ni: i32,
     nj: i32,
     max_height_m: f64,
-    /// Markers by grid cell.
-    marker_cells: HashMap<(i32, i32), Vec<usize>>,
+    /// Markers by grid cell, dense over `[mi0, mi0 + mni) x [mj0, mj0 + mnj)`: the markers of
+    /// cell `c` are `marker_list[marker_start[c]..marker_start[c + 1]]`.
+    marker_start: Vec<u32>,
+    marker_list: Vec<u16>,
+    mi0: i32,
+    mj0: i32,
+    mni: i32,
+    mnj: i32,
     markers: Vec<DrawnMarker>,
     tags: Vec<&'a TagImage>,
 }
@@ -230,13 +236,18 @@ impl Scene<'_> {
                 }
             }
             Surface::Flat(p, on_block) => {
-                let cell = (
-                    (p[0] / self.cell).floor() as i32,
-                    (p[1] / self.cell).floor() as i32,
+                let (ci, cj) = (
+                    (p[0] / self.cell).floor() as i32 - self.mi0,
+                    (p[1] / self.cell).floor() as i32 - self.mj0,
                 );
-                if let Some(list) = self.marker_cells.get(&cell) {
-                    for &k in list {
-                        let m = &self.markers[k];
+                if ci >= 0 && cj >= 0 && ci < self.mni && cj < self.mnj {
+                    let c = (cj * self.mni + ci) as usize;
+                    let (a, b) = (
+                        self.marker_start[c] as usize,
+                        self.marker_start[c + 1] as usize,
+                    );
+                    for &k in &self.marker_list[a..b] {
+                        let m = &self.markers[usize::from(k)];
                         if (p[2] - m.centre[2]).abs() > 1e-3 {
                             continue;
                         }
@@ -355,7 +366,7 @@ impl Renderer {
         let mut tag_index: HashMap<u32, usize> = HashMap::new();
         let mut tags: Vec<&TagImage> = Vec::new();
         let mut markers = Vec::new();
-        let mut marker_cells: HashMap<(i32, i32), Vec<usize>> = HashMap::new();
+        let mut marker_cells: Vec<((i32, i32), u16)> = Vec::new();
         for m in world.markers.iter().filter(|m| !m.in_gripper) {
             let Some(tag) = self.tags.get(&m.id) else {
                 continue;
@@ -381,9 +392,36 @@ impl Renderer {
             let hi_j = ((m.pose.y_m + r) / c).floor() as i32;
             for j in lo_j..=hi_j {
                 for i in lo..=hi {
-                    marker_cells.entry((i, j)).or_default().push(k);
+                    marker_cells.push(((i, j), k as u16));
                 }
             }
+        }
+        let (mut mi0, mut mj0, mut mi1, mut mj1) = (0, 0, -1, -1);
+        if let Some(((i, j), _)) = marker_cells.first() {
+            (mi0, mj0, mi1, mj1) = (*i, *j, *i, *j);
+        }
+        for ((i, j), _) in &marker_cells {
+            mi0 = mi0.min(*i);
+            mj0 = mj0.min(*j);
+            mi1 = mi1.max(*i);
+            mj1 = mj1.max(*j);
+        }
+        let (mni, mnj) = ((mi1 - mi0 + 1).max(0), (mj1 - mj0 + 1).max(0));
+        let cells = (mni * mnj) as usize;
+        let index = |(i, j): (i32, i32)| ((j - mj0) * mni + (i - mi0)) as usize;
+        let mut counts = vec![0u32; cells + 1];
+        for (c, _) in &marker_cells {
+            counts[index(*c) + 1] += 1;
+        }
+        for c in 0..cells {
+            counts[c + 1] += counts[c];
+        }
+        let mut fill = counts.clone();
+        let mut marker_list = vec![0u16; marker_cells.len()];
+        for (c, k) in &marker_cells {
+            let slot = &mut fill[index(*c)];
+            marker_list[*slot as usize] = *k;
+            *slot += 1;
         }
         Scene {
             cell: c,
@@ -393,7 +431,12 @@ impl Renderer {
             ni,
             nj,
             max_height_m: f64::from(max_h) * c,
-            marker_cells,
+            marker_start: counts,
+            marker_list,
+            mi0,
+            mj0,
+            mni,
+            mnj,
             markers,
             tags,
         }
@@ -450,9 +493,9 @@ impl Renderer {
             }
             d
         };
+        // The scene, noiseless.
         let rows: Vec<(usize, &mut [u8])> = out.chunks_mut(stride).take(h).enumerate().collect();
         rows.into_par_iter().for_each(|(v, row)| {
-            let mut rng = SplitMix::new(seed ^ (v as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
             for u in 0..w {
                 let ray = &rays[v * w + u];
                 let value = if ray[0].is_nan() {
@@ -460,49 +503,79 @@ impl Renderer {
                 } else {
                     scene.shade(scene.trace(&o, &rotate(ray)))
                 };
-                row[u] = quantize(value + sigma * rng.gaussian());
+                row[u] = quantize(value);
             }
         });
-        // Anti-aliasing near markers: average supersample² rays per pixel.
+        // Anti-aliasing near markers: the pixels whose neighbourhood is not uniform (an edge
+        // runs through them) average supersample² rays.
         let n = options.supersample.max(1);
         let mut stats = RenderStats::default();
         if n > 1 {
             let me = &*self;
             for (u0, v0, u1, v1) in supersample_boxes {
-                stats.supersampled_px += (u1 - u0) * (v1 - v0);
+                let (bw, bh) = (u1 - u0, v1 - v0);
+                if bw < 3 || bh < 3 {
+                    continue;
+                }
+                let mut snapshot = vec![0u8; bw * bh];
+                for (r, dst) in snapshot.chunks_mut(bw).enumerate() {
+                    let start = (v0 + r) * stride + u0;
+                    dst.copy_from_slice(&out[start..start + bw]);
+                }
+                let edge = |bu: usize, bv: usize| {
+                    let c = snapshot[bv * bw + bu];
+                    (bv.saturating_sub(1)..(bv + 2).min(bh)).any(|y| {
+                        (bu.saturating_sub(1)..(bu + 2).min(bw)).any(|x| snapshot[y * bw + x] != c)
+                    })
+                };
                 let rows: Vec<(usize, &mut [u8])> = out
                     .chunks_mut(stride)
                     .enumerate()
                     .skip(v0)
-                    .take(v1 - v0)
+                    .take(bh)
                     .collect();
-                rows.into_par_iter().for_each(|(v, row)| {
-                    let mut rng = SplitMix::new(
-                        seed ^ 0x5555 ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407),
-                    );
-                    for (u, px) in row.iter_mut().enumerate().take(u1).skip(u0) {
-                        if rays[v * w + u][0].is_nan() {
-                            continue;
-                        }
-                        let mut acc = 0.0f32;
-                        let mut count = 0.0f32;
-                        for sy in 0..n {
-                            for sx in 0..n {
-                                let du = (f64::from(sx) + 0.5) / f64::from(n) - 0.5;
-                                let dv = (f64::from(sy) + 0.5) / f64::from(n) - 0.5;
-                                if let Some(ray) = me.ray_at(u as f64 + du, v as f64 + dv) {
-                                    let d = world_from_camera * ray;
-                                    acc += scene.shade(scene.trace(&o, &[d.x, d.y, d.z]));
-                                    count += 1.0;
+                let counts: Vec<usize> = rows
+                    .into_par_iter()
+                    .map(|(v, row)| {
+                        let mut done = 0;
+                        for u in u0..u1 {
+                            if rays[v * w + u][0].is_nan() || !edge(u - u0, v - v0) {
+                                continue;
+                            }
+                            let mut acc = 0.0f32;
+                            let mut count = 0.0f32;
+                            for sy in 0..n {
+                                for sx in 0..n {
+                                    let du = (f64::from(sx) + 0.5) / f64::from(n) - 0.5;
+                                    let dv = (f64::from(sy) + 0.5) / f64::from(n) - 0.5;
+                                    if let Some(ray) = me.ray_at(u as f64 + du, v as f64 + dv) {
+                                        let d = world_from_camera * ray;
+                                        acc += scene.shade(scene.trace(&o, &[d.x, d.y, d.z]));
+                                        count += 1.0;
+                                    }
                                 }
                             }
+                            if count > 0.0 {
+                                row[u] = quantize(acc / count);
+                                done += 1;
+                            }
                         }
-                        if count > 0.0 {
-                            *px = quantize(acc / count + sigma * rng.gaussian());
-                        }
-                    }
-                });
+                        done
+                    })
+                    .collect();
+                stats.supersampled_px += counts.iter().sum::<usize>();
             }
+        }
+        // Sensor noise.
+        if sigma > 0.0 {
+            let rows: Vec<(usize, &mut [u8])> =
+                out.chunks_mut(stride).take(h).enumerate().collect();
+            rows.into_par_iter().for_each(|(v, row)| {
+                let mut rng = SplitMix::new(seed ^ (v as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
+                for px in row.iter_mut().take(w) {
+                    *px = quantize(f32::from(*px) + sigma * rng.gaussian());
+                }
+            });
         }
         Ok(stats)
     }

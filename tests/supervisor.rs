@@ -1,0 +1,627 @@
+//! `breadcrumb up` and `breadcrumb status` against stand-in services: shell one-liners that
+//! follow the process contract (print `BREADCRUMB_READY`, stop on SIGTERM).
+//!
+//! Every test has its own namespace and its own run directory (`XDG_RUNTIME_DIR` points into a
+//! temporary directory), and a guard stops its supervisor even when the test fails.
+
+// A failed unwrap here is the test failing, which is what it should do.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use tempfile::TempDir;
+
+/// Generous: a loaded CI machine may be slow to fork.
+const START_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A test's namespace and directories.
+struct Setup {
+    dir: TempDir,
+    ns: String,
+}
+
+impl Setup {
+    fn new(test: &str) -> Self {
+        Self {
+            dir: tempfile::tempdir().unwrap(),
+            ns: format!("sup-{test}-{}", std::process::id()),
+        }
+    }
+
+    fn runtime_dir(&self) -> PathBuf {
+        self.dir.path().join("runtime")
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.runtime_dir().join("breadcrumb-run").join(&self.ns)
+    }
+
+    fn status_file(&self) -> PathBuf {
+        self.run_dir().join("status.json")
+    }
+
+    fn command(&self, args: &[&str]) -> Command {
+        std::fs::create_dir_all(self.runtime_dir()).unwrap();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_breadcrumb"));
+        cmd.args(args).env("XDG_RUNTIME_DIR", self.runtime_dir());
+        cmd
+    }
+
+    fn write_graph(&self, text: &str) -> PathBuf {
+        let path = self.dir.path().join("graph.toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// Runs `breadcrumb up` on a graph that must be refused; returns its output.
+    fn up_output(&self, graph: &str) -> Output {
+        let path = self.write_graph(graph);
+        self.command(&["up", path.to_str().unwrap(), "--namespace", &self.ns])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    }
+
+    /// Starts `breadcrumb up` and waits for its ready line.
+    fn up(&self, graph: &str) -> Up {
+        let path = self.write_graph(graph);
+        let mut child = self
+            .command(&["up", path.to_str().unwrap(), "--namespace", &self.ns])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let lines = lines_of(child.stdout.take().unwrap());
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let mut pipe = child.stderr.take().unwrap();
+        let sink = Arc::clone(&stderr);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = pipe.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        let up = Up {
+            child,
+            lines,
+            stderr,
+        };
+        let ready = up.next_line(START_TIMEOUT);
+        up.ready_check(ready)
+    }
+
+    fn status_json(&self) -> Value {
+        let out = self
+            .command(&["status", "--namespace", &self.ns, "--seconds", "0.2"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "status failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
+    fn status_file_json(&self) -> Option<Value> {
+        let text = std::fs::read_to_string(self.status_file()).ok()?;
+        Some(serde_json::from_str(&text).unwrap())
+    }
+
+    /// The status file's entry for `service`.
+    fn service_status(&self, service: &str) -> Option<Value> {
+        let status = self.status_file_json()?;
+        status["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == service)
+            .cloned()
+    }
+
+    fn read_run_file(&self, name: &str) -> String {
+        std::fs::read_to_string(self.run_dir().join(name))
+            .unwrap()
+            .trim()
+            .to_owned()
+    }
+}
+
+fn lines_of(pipe: impl Read + Send + 'static) -> Receiver<String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(pipe).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// A running `breadcrumb up`: stopped (SIGTERM, then SIGKILL) when dropped.
+struct Up {
+    child: Child,
+    lines: Receiver<String>,
+    stderr: Arc<Mutex<String>>,
+}
+
+impl Up {
+    fn stderr(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    fn next_line(&self, timeout: Duration) -> Result<String, RecvTimeoutError> {
+        self.lines.recv_timeout(timeout)
+    }
+
+    fn ready_check(self, line: Result<String, RecvTimeoutError>) -> Self {
+        match line {
+            Ok(line) => {
+                let json: Value = serde_json::from_str(&line).unwrap();
+                assert!(json["services"].is_array(), "{line}");
+                self
+            }
+            Err(e) => panic!("no ready line ({e:?}); stderr:\n{}", self.stderr()),
+        }
+    }
+
+    fn signal(&self, sig: rustix::process::Signal) {
+        let pid = rustix::process::Pid::from_child(&self.child);
+        rustix::process::kill_process(pid, sig).unwrap();
+    }
+
+    /// Waits for the supervisor to exit.
+    fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the supervisor did not exit; stderr:\n{}",
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let pid = rustix::process::Pid::from_child(&self.child);
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Whether the process runs: a zombie (exited, not yet reaped by whoever inherited it) does not.
+fn alive(pid: u64) -> bool {
+    let raw = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
+    if rustix::process::test_kill_process(raw).is_err() {
+        return false;
+    }
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let state = stat
+        .rsplit_once(')')
+        .and_then(|(_, rest)| rest.split_whitespace().next())
+        .unwrap_or("");
+    state != "Z" && state != "X"
+}
+
+fn wait_until(timeout: Duration, mut done: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if done() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    done()
+}
+
+/// A `[[service]]` running `sh -c script`.
+fn service(name: &str, after: &[&str], script: &str, extra: &str) -> String {
+    let after: Vec<String> = after.iter().map(|a| format!("\"{a}\"")).collect();
+    format!(
+        "[[service]]\nname = \"{name}\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", '{script}']\nafter = [{}]\n{extra}\n",
+        after.join(", ")
+    )
+}
+
+/// A stand-in service: records its pid and namespace in the run directory, checks the services
+/// it starts after are ready, announces itself ready and sleeps until signalled.
+fn stand_in(name: &str, after: &[&str]) -> String {
+    let checks: String = after
+        .iter()
+        .map(|a| format!("test -f \"{{run_dir}}/{a}.ready\" || exit 3; "))
+        .collect();
+    service(
+        name,
+        after,
+        &format!(
+            "{checks}echo $$ > \"{{run_dir}}/{name}.pid\"; echo \"$BREADCRUMB_NAMESPACE\" > \"{{run_dir}}/{name}.ns\"; touch \"{{run_dir}}/{name}.ready\"; echo {name} starting >&2; echo BREADCRUMB_READY; exec sleep 1000"
+        ),
+        "",
+    )
+}
+
+/// Three stand-ins in a chain: a, then b, then c.
+fn chain() -> String {
+    format!(
+        "[defaults]\nstop_timeout_s = 2\n{}{}{}",
+        stand_in("c", &["b"]),
+        stand_in("a", &[]),
+        stand_in("b", &["a"])
+    )
+}
+
+/// pid of each service, by name, from the status file.
+fn pids(setup: &Setup) -> Vec<(String, u64)> {
+    let status = setup.status_file_json().expect("a status file");
+    status["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["name"].as_str().unwrap().to_owned(),
+                s["pid"].as_u64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// A refused command: `code`, stderr one line naming every one of `names`, nothing on stdout.
+fn assert_refused(out: &Output, code: i32, names: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "one line: {stderr:?}");
+    assert!(stderr.starts_with("error: "), "{stderr}");
+    for name in names {
+        assert!(stderr.contains(name), "{stderr:?} should name {name}");
+    }
+    assert!(out.stdout.is_empty(), "nothing on stdout");
+}
+
+#[test]
+fn a_graph_starts_in_order_and_status_lists_every_service_ready() {
+    let setup = Setup::new("start");
+    let up = setup.up(&chain());
+    let status = setup.status_json();
+    assert_eq!(status["namespace"], setup.ns.as_str());
+    let services = status["services"].as_array().unwrap();
+    let names: Vec<&str> = services
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["a", "b", "c"], "start order");
+    for s in services {
+        assert_eq!(s["state"], "ready", "{s}");
+        assert_eq!(s["restarts"], 0, "{s}");
+        assert!(alive(s["pid"].as_u64().unwrap()), "{s}");
+    }
+    let topics = status["topics"].as_array().unwrap();
+    assert_eq!(topics.len(), 10, "{status}");
+    assert!(
+        topics
+            .iter()
+            .any(|t| t["name"] == "camera/frames" && t["rate_hz"] == 0.0),
+        "{status}"
+    );
+    // The namespace reaches every service, and `{run_dir}` is the namespace's run directory.
+    for name in ["a", "b", "c"] {
+        assert_eq!(setup.read_run_file(&format!("{name}.ns")), setup.ns);
+    }
+    let stderr = up.stderr();
+    assert!(stderr.contains("[a] a starting"), "forwarded: {stderr}");
+    assert!(stderr.contains("dead node(s)"), "{stderr}");
+
+    // A bad graph, or a second graph in the namespace, leaves the running one alone.
+    let before = pids(&setup);
+    let cycle = format!("{}{}", stand_in("x", &["y"]), stand_in("y", &["x"]));
+    assert_refused(&setup.up_output(&cycle), 2, &["dependency cycle"]);
+    let again = setup.up_output(&chain());
+    assert_eq!(again.status.code(), Some(1));
+    let again_err = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        again_err.contains("already has a running graph"),
+        "{again_err}"
+    );
+    assert_eq!(pids(&setup), before);
+    assert!(before.iter().all(|(_, pid)| alive(*pid)));
+    drop(up);
+}
+
+#[test]
+fn a_killed_service_is_restarted_within_two_seconds_and_the_others_keep_running() {
+    let setup = Setup::new("restart");
+    let up = setup.up(&chain());
+    let before = pids(&setup);
+    let old_b = before.iter().find(|(n, _)| n == "b").unwrap().1;
+    let killed_at = Instant::now();
+    let pid = rustix::process::Pid::from_raw(i32::try_from(old_b).unwrap()).unwrap();
+    rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
+    let restarted = wait_until(Duration::from_secs(2), || {
+        setup
+            .service_status("b")
+            .is_some_and(|s| s["state"] == "ready" && s["pid"].as_u64().is_some_and(|p| p != old_b))
+    });
+    let took = killed_at.elapsed();
+    assert!(
+        restarted,
+        "b not ready again within 2 s: {:?}; stderr:\n{}",
+        setup.status_file_json(),
+        up.stderr()
+    );
+    let b = setup.service_status("b").unwrap();
+    assert_eq!(b["restarts"], 1, "{b}");
+    assert_eq!(b["last_exit"], "signal 9 (SIGKILL)", "{b}");
+    for (name, pid) in &before {
+        if name != "b" {
+            let s = setup.service_status(name).unwrap();
+            assert_eq!(s["pid"].as_u64(), Some(*pid), "{name} kept its process");
+            assert_eq!(s["restarts"], 0, "{s}");
+            assert!(alive(*pid));
+        }
+    }
+    assert!(!alive(old_b));
+    eprintln!("restarted in {took:?}");
+}
+
+#[test]
+fn the_helpers_of_a_crashed_service_die_with_it() {
+    let setup = Setup::new("helpers");
+    let graph = service(
+        "parent",
+        &[],
+        "sleep 1000 & echo $! > \"{run_dir}/helper.pid\"; echo BREADCRUMB_READY; wait",
+        "",
+    );
+    let up = setup.up(&graph);
+    let helper: u64 = setup.read_run_file("helper.pid").parse().unwrap();
+    let parent = pids(&setup)[0].1;
+    assert!(alive(helper));
+    let pid = rustix::process::Pid::from_raw(i32::try_from(parent).unwrap()).unwrap();
+    rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
+    assert!(
+        wait_until(Duration::from_secs(2), || !alive(helper)),
+        "the helper outlived its service; stderr:\n{}",
+        up.stderr()
+    );
+    assert!(
+        wait_until(Duration::from_secs(2), || {
+            setup
+                .service_status("parent")
+                .is_some_and(|s| s["state"] == "ready" && s["restarts"] == 1)
+        }),
+        "{:?}",
+        setup.status_file_json()
+    );
+}
+
+#[test]
+fn sigterm_stops_every_service_and_exits_0() {
+    let setup = Setup::new("sigterm");
+    // One service ignores SIGTERM: it is killed after its stop timeout.
+    let stubborn = service(
+        "stubborn",
+        &[],
+        "trap \"\" TERM; echo $$ > \"{run_dir}/stubborn.pid\"; echo BREADCRUMB_READY; while :; do sleep 0.1; done",
+        "stop_timeout_s = 0.5",
+    );
+    let mut up = setup.up(&format!("{}{stubborn}", chain()));
+    let before = pids(&setup);
+    assert_eq!(before.len(), 4);
+    up.signal(rustix::process::Signal::TERM);
+    let status = up.wait_exit(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}; stderr:\n{}", up.stderr());
+    for (name, pid) in &before {
+        assert!(!alive(*pid), "{name} (pid {pid}) is still running");
+    }
+    assert!(!setup.status_file().exists(), "status file removed");
+    let summary: Value =
+        serde_json::from_str(&up.next_line(Duration::from_secs(5)).unwrap()).unwrap();
+    assert_eq!(summary["stopped"], true);
+    let stopped = summary["services"].as_array().unwrap();
+    assert!(stopped.iter().all(|s| s["state"] == "stopped"), "{summary}");
+    let last_exit =
+        |name: &str| stopped.iter().find(|s| s["name"] == name).unwrap()["last_exit"].clone();
+    assert_eq!(last_exit("stubborn"), "signal 9 (SIGKILL)", "{summary}");
+    assert_eq!(last_exit("a"), "signal 15 (SIGTERM)", "{summary}");
+    // Stopped in reverse start order: c before b before a.
+    let stderr = up.stderr();
+    let at = |needle: &str| stderr.find(needle).unwrap_or(usize::MAX);
+    assert!(
+        at("stopped c") < at("stopped b") && at("stopped b") < at("stopped a"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_services_with_it() {
+    let setup = Setup::new("supkill");
+    let mut up = setup.up(&chain());
+    let before = pids(&setup);
+    up.signal(rustix::process::Signal::KILL);
+    up.wait_exit(Duration::from_secs(5));
+    // The services get SIGTERM from the kernel (parent-death signal) and exit.
+    for (name, pid) in &before {
+        assert!(
+            wait_until(Duration::from_secs(5), || !alive(*pid)),
+            "{name} (pid {pid}) outlived its supervisor"
+        );
+    }
+    // The status file it left behind is recognised as stale.
+    let out = setup
+        .command(&["status", "--namespace", &setup.ns])
+        .output()
+        .unwrap();
+    assert_refused(&out, 1, &["not running"]);
+    // And a new supervisor takes the namespace over.
+    let again = setup.up(&chain());
+    assert_eq!(setup.status_json()["services"][0]["state"], "ready");
+    drop(again);
+}
+
+#[test]
+fn status_without_a_running_graph_fails_with_one_line() {
+    let setup = Setup::new("nostatus");
+    let out = setup
+        .command(&["status", "--namespace", &setup.ns])
+        .output()
+        .unwrap();
+    assert_refused(&out, 1, &["no graph is running", &setup.ns]);
+    // A status file left by a supervisor that is gone.
+    let mut gone = Command::new("true").spawn().unwrap();
+    let gone_pid = gone.id();
+    gone.wait().unwrap();
+    std::fs::create_dir_all(setup.run_dir()).unwrap();
+    std::fs::write(
+        setup.status_file(),
+        format!(
+            r#"{{"namespace":"{}","supervisor_pid":{gone_pid},"started_unix_s":0.0,"services":[]}}"#,
+            setup.ns
+        ),
+    )
+    .unwrap();
+    let out = setup
+        .command(&["status", "--namespace", &setup.ns])
+        .output()
+        .unwrap();
+    assert_refused(&out, 1, &["not running", &gone_pid.to_string()]);
+    let out = setup
+        .command(&["status", "--seconds", "0"])
+        .output()
+        .unwrap();
+    assert_refused(&out, 2, &["--seconds"]);
+}
+
+#[test]
+fn a_cycle_is_refused_and_nothing_starts() {
+    let setup = Setup::new("cycle");
+    let graph = format!(
+        "{}{}{}",
+        stand_in("free", &[]),
+        stand_in("a", &["b"]),
+        stand_in("b", &["a"])
+    );
+    let out = setup.up_output(&graph);
+    assert_refused(&out, 2, &["graph.toml", "dependency cycle: a -> b -> a"]);
+    assert!(
+        !setup.run_dir().join("free.pid").exists(),
+        "nothing started"
+    );
+}
+
+#[test]
+fn a_missing_binary_is_refused_naming_the_service_and_the_binary() {
+    let setup = Setup::new("missing");
+    let graph = format!(
+        "{}[[service]]\nname = \"camera\"\nbinary = \"breadcrumb-no-such-camera\"\n",
+        stand_in("free", &[])
+    );
+    let out = setup.up_output(&graph);
+    assert_refused(
+        &out,
+        2,
+        &["camera", "breadcrumb-no-such-camera", "not found"],
+    );
+    assert!(
+        !setup.run_dir().join("free.pid").exists(),
+        "nothing started"
+    );
+    let out = setup.up_output("[[service]]\nname = \"x\"\nbinary = \"./bin/x\"\n");
+    assert_refused(&out, 2, &["service x", "./bin/x"]);
+    let graph = setup.write_graph(&stand_in("free", &[]));
+    let out = setup
+        .command(&["up", graph.to_str().unwrap(), "--namespace", "/bad"])
+        .output()
+        .unwrap();
+    assert_refused(&out, 2, &["--namespace"]);
+}
+
+#[test]
+fn an_unknown_field_is_refused_naming_it() {
+    let setup = Setup::new("field");
+    let graph = format!("{}restrat = \"always\"\n", stand_in("cam", &[]));
+    assert_refused(&setup.up_output(&graph), 2, &["service cam", "restrat"]);
+    let graph = format!("colour = \"blue\"\n{}", stand_in("cam", &[]));
+    assert_refused(&setup.up_output(&graph), 2, &["colour"]);
+    let out = setup
+        .command(&["up", "/no/such/graph.toml"])
+        .output()
+        .unwrap();
+    assert_refused(&out, 2, &["/no/such/graph.toml"]);
+}
+
+#[test]
+fn a_service_that_never_becomes_ready_fails_the_start_and_stops_the_others() {
+    let setup = Setup::new("neverready");
+    let graph = format!(
+        "{}{}",
+        stand_in("first", &[]),
+        service(
+            "mute",
+            &["first"],
+            "echo $$ > \"{run_dir}/mute.pid\"; echo waiting for a camera >&2; exec sleep 1000",
+            "ready_timeout_s = 0.5",
+        )
+    );
+    let started = Instant::now();
+    let out = setup.up_output(&graph);
+    let took = started.elapsed();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(out.stdout.is_empty(), "no ready line");
+    let last = stderr.lines().last().unwrap();
+    assert!(
+        last.starts_with("error: service mute did not become ready: not ready within 0.5 s")
+            && last.contains("waiting for a camera"),
+        "{last}"
+    );
+    assert!(took < Duration::from_secs(10), "{took:?}");
+    for name in ["first", "mute"] {
+        let pid: u64 = setup.read_run_file(&format!("{name}.pid")).parse().unwrap();
+        assert!(!alive(pid), "{name} was stopped");
+    }
+    assert!(!setup.status_file().exists());
+}
+
+#[test]
+fn a_service_that_exits_before_it_is_ready_fails_the_start() {
+    let setup = Setup::new("exits");
+    let graph = service("broken", &[], "echo no config file >&2; exit 4", "");
+    let out = setup.up_output(&graph);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let last = stderr.lines().last().unwrap();
+    assert_eq!(
+        last,
+        "error: service broken did not become ready: exit status 4; last stderr: no config file"
+    );
+}
