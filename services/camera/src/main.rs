@@ -108,7 +108,7 @@ fn main() -> Result<()> {
     } else if let Some(dir) = args.source.strip_prefix("images:") {
         Source::Images(ImagesSource::open(std::path::Path::new(dir))?)
     } else {
-        return Err(SourceError::Spec(args.source.clone()).into());
+        return Err(SourceError::Spec(args.source).into());
     };
     if let Some(dir) = &args.record {
         std::fs::create_dir_all(dir).with_context(|| format!("--record {}", dir.display()))?;
@@ -141,20 +141,23 @@ fn main() -> Result<()> {
         args.source, args.rate_hz
     );
 
-    let mut seq: u64 = 0;
+    // Sequence numbers start at the start's monotonic microseconds, so a restarted camera never
+    // reuses one (consumers pair messages by frame).
+    let mut seq: u64 = monotonic_now_ns() / 1_000;
+    let mut recorded: u64 = 0;
     let mut complaints = Complaints {
         last: None,
         suppressed: 0,
     };
     let mut failure: Option<anyhow::Error> = None;
-    let mut frame = |seq: u64| -> Result<Result<(), SourceError>> {
+    let mut frame = |seq: u64, recorded: &mut u64| -> Result<Result<(), SourceError>> {
         let stamp_ns = monotonic_now_ns();
         if let (Source::Sim(sim), Some(sub)) = (&mut source, &world) {
             sub.drain_notifications()?;
-            if let Some(sample) = sub.latest()? {
-                if let Err(e) = sim.update(&sample) {
-                    return Ok(Err(e));
-                }
+            if let Some(sample) = sub.latest()?
+                && let Err(e) = sim.update(&sample)
+            {
+                return Ok(Err(e));
             }
             if !sim.has_world() {
                 return Ok(Err(SourceError::World("waiting for sim/world".to_owned())));
@@ -182,7 +185,7 @@ fn main() -> Result<()> {
             },
         };
         if let Some(dir) = &args.record {
-            if let Err(e) = record_png(dir, seq, sample.payload(), width, height, stride) {
+            if let Err(e) = record_png(dir, *recorded, sample.payload(), width, height, stride) {
                 return Ok(Err(e));
             }
             if let (Some(log), Some(t)) = (&mut truth_log, &frame_truth) {
@@ -190,9 +193,10 @@ fn main() -> Result<()> {
                 writeln!(
                     log,
                     "{}",
-                    serde_json::to_string(&RecordedTruth::of(seq, t))?
+                    serde_json::to_string(&RecordedTruth::of(*recorded, t))?
                 )?;
             }
+            *recorded += 1;
         }
         // A rendered frame is stamped with the simulated instant it shows (its exposure).
         let stamp_ns = match (&source, &frame_truth) {
@@ -210,7 +214,7 @@ fn main() -> Result<()> {
     };
     let result = waitset.wait_and_process(|id| {
         if id.has_event_from(&tick) {
-            match frame(seq) {
+            match frame(seq, &mut recorded) {
                 Ok(Ok(())) => seq += 1,
                 Ok(Err(e)) => complaints.say(&e),
                 Err(e) => {

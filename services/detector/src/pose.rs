@@ -130,6 +130,9 @@ impl CvCamera {
     }
 }
 
+/// A marker's pose in the camera frame: its centre (metres) and `camera_from_marker`.
+pub type MarkerPose = (Vector3<f64>, UnitQuaternion<f64>);
+
 /// A square marker's pose solver: undistortion then `SOLVEPNP_IPPE_SQUARE` on normalized
 /// coordinates (identity K, no distortion), reusing its buffers between calls.
 pub struct SquareSolver {
@@ -188,7 +191,7 @@ impl SquareSolver {
         &mut self,
         camera: &CvCamera,
         corners_px: &[[f64; 2]; 4],
-    ) -> Result<Option<(Vector3<f64>, UnitQuaternion<f64>)>, CvError> {
+    ) -> Result<Option<MarkerPose>, CvError> {
         self.distorted.clear();
         for &px in corners_px {
             let [u, v] = camera.camera.deskew(px);

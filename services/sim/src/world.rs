@@ -189,6 +189,26 @@ impl World {
         self.columns.values().map(|&h| h.max(0) as usize).sum()
     }
 
+    /// True when the segment from `eye` to `target` (world, metres) passes no placed block
+    /// (sampled every 1/16 of a cell; a target lying on a block's top is not hidden by it).
+    #[must_use]
+    pub fn line_of_sight(&self, eye: &[f64; 3], target: &[f64; 3]) -> bool {
+        let d = [target[0] - eye[0], target[1] - eye[1], target[2] - eye[2]];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let steps = ((len / (self.cell_size_m / 16.0)).ceil() as usize).clamp(1, 100_000);
+        // Stop just short of the target: its own supporting top does not hide it.
+        for k in 0..steps {
+            let f = k as f64 / steps as f64;
+            let p = [eye[0] + f * d[0], eye[1] + f * d[1], eye[2] + f * d[2]];
+            let (i, j) = self.cell_of(p[0], p[1]);
+            let top = f64::from(self.column_height(i, j)) * self.cell_size_m;
+            if p[2] < top - 1e-6 {
+                return false;
+            }
+        }
+        true
+    }
+
     /// The grid cell `(i, j)` under a world point.
     #[must_use]
     pub fn cell_of(&self, x_m: f64, y_m: f64) -> (i32, i32) {

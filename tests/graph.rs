@@ -1,0 +1,457 @@
+//! Whole-graph tests: the real services as real processes over iceoryx2, on the simulated world.
+//!
+//! - the loop's accuracy and the honesty of its covariance;
+//! - swapping a service by editing only the graph file (the camera for a replay of recorded
+//!   frames, the detector for one that reads the simulator's ground truth);
+//! - SIGKILL of each service while the loop runs: restarted, the loop back within 2 s, the
+//!   marker map unchanged;
+//! - bad input (frames of the wrong size, a calibration for another camera) named in the log
+//!   while the other services keep running.
+//!
+//! The tests share the machine's two cores with the services, so they run one at a time (a
+//! lock), each in its own namespace and run directory, and each stops its graph even when it
+//! fails. The service binaries must be built (`cargo build --workspace --bins`, which `make
+//! test` does); a missing one fails the test naming it.
+
+// A failed unwrap here is the test failing, which is what it should do.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use breadcrumb_interfaces::topics::{MARKER_MAP, POSE};
+use breadcrumb_interfaces::{FusionStatus, Namespace, monotonic_now_ns};
+use iceoryx2::prelude::{NodeBuilder, ipc};
+use iceoryx2_bb_container::vector::Vector;
+use serde_json::Value;
+use tempfile::TempDir;
+
+/// One whole graph at a time: two would not fit on two cores.
+static ONE_GRAPH: Mutex<()> = Mutex::new(());
+
+fn one_graph() -> MutexGuard<'static, ()> {
+    ONE_GRAPH
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+const SERVICES: [&str; 7] = [
+    "breadcrumb-sim",
+    "breadcrumb-camera",
+    "breadcrumb-detector",
+    "breadcrumb-detector-truth",
+    "breadcrumb-noise",
+    "breadcrumb-fusion",
+    "breadcrumb-bookkeeping",
+];
+
+fn bin_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_breadcrumb"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    for s in SERVICES {
+        assert!(
+            dir.join(s).exists(),
+            "{s} is not built in {}: run `cargo build --workspace --bins` first (make test does)",
+            dir.display()
+        );
+    }
+    dir
+}
+
+/// The built-in localization graph with edits.
+fn graph(edits: &[(&str, &str)]) -> String {
+    let mut text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs/localize.toml"))
+            .unwrap();
+    for (from, to) in edits {
+        assert!(text.contains(from), "the graph has {from:?}");
+        text = text.replace(from, to);
+    }
+    text
+}
+
+struct Setup {
+    dir: TempDir,
+    ns: String,
+}
+
+impl Setup {
+    fn new(test: &str) -> Self {
+        bin_dir();
+        Self {
+            dir: tempfile::tempdir().unwrap(),
+            ns: format!("g-{test}-{}", std::process::id()),
+        }
+    }
+
+    fn command(&self, args: &[&str]) -> Command {
+        let runtime = self.dir.path().join("runtime");
+        std::fs::create_dir_all(&runtime).unwrap();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_breadcrumb"));
+        cmd.args(args).env("XDG_RUNTIME_DIR", runtime);
+        cmd
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// `breadcrumb localize` on `graph` for `seconds`: its JSON summary.
+    fn localize(&self, graph: &Path, seconds: f64, ns: &str) -> Value {
+        let out = self
+            .command(&[
+                "localize",
+                "--graph",
+                graph.to_str().unwrap(),
+                "--seconds",
+                &seconds.to_string(),
+                "--namespace",
+                ns,
+                "--quiet",
+            ])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "localize failed: {stderr}");
+        serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("{e}: {}\n{stderr}", String::from_utf8_lossy(&out.stdout)))
+    }
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} is not a number in {v}"))
+}
+
+#[test]
+fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
+    let _one = one_graph();
+    let s = Setup::new("loop");
+    let g = s.write("localize.toml", &graph(&[]));
+    let summary = s.localize(&g, 10.0, &s.ns);
+    assert!(f(&summary, "frames") >= 60.0, "{summary}");
+    assert!(f(&summary, "frames_with_two_markers") >= 0.9, "{summary}");
+    assert!(f(&summary, "pose_rmse_two_markers_m") < 0.01, "{summary}");
+    // Honest: the truth inside the 3-sigma ellipsoid in at least 99 % of frames.
+    assert!(f(&summary, "within_3_sigma") >= 0.99, "{summary}");
+    assert!(f(&summary, "nees_mean") < 14.0, "{summary}");
+    assert_eq!(summary["restarts"], 0, "{summary}");
+}
+
+#[test]
+fn the_camera_swaps_for_a_replay_of_recorded_frames() {
+    let _one = one_graph();
+    let s = Setup::new("replay");
+    let frames = s.dir.path().join("frames");
+    // Record: the vehicle hovers (so the live AHRS attitude is the recorded one when replayed).
+    let hover = (
+        "\"--path\", \"lawnmower\"",
+        "\"--path\", \"hover:1.6,1.0,1.0\"",
+    );
+    let record = graph(&[
+        hover,
+        (
+            "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
+            &format!(
+                "args = [\"--source\", \"sim\", \"--rate-hz\", \"5\", \"--record\", \"{}\"]",
+                frames.display()
+            ),
+        ),
+    ]);
+    let g = s.write("record.toml", &record);
+    s.localize(&g, 3.0, &format!("{}-rec", s.ns));
+    let recorded = std::fs::read_dir(&frames)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "png"))
+        })
+        .count();
+    assert!(recorded >= 5, "{recorded} frames recorded");
+    // Replay: only the camera's line of the graph changes.
+    let replay = graph(&[
+        hover,
+        (
+            "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
+            &format!(
+                "args = [\"--source\", \"images:{}\", \"--rate-hz\", \"10\"]",
+                frames.display()
+            ),
+        ),
+    ]);
+    let g = s.write("replay.toml", &replay);
+    let summary = s.localize(&g, 4.0, &format!("{}-play", s.ns));
+    assert!(f(&summary, "frames") >= 20.0, "{summary}");
+    assert!(f(&summary, "frames_localized") >= 20.0, "{summary}");
+    assert!(f(&summary, "pose_rmse_m") < 0.01, "{summary}");
+}
+
+#[test]
+fn the_detector_swaps_for_one_reading_the_ground_truth() {
+    let _one = one_graph();
+    let s = Setup::new("truth");
+    let g = s.write(
+        "truth.toml",
+        &graph(&[(
+            "binary = \"breadcrumb-detector\"\nargs = [\"--decimate\", \"1\", \"--threads\", \"2\"]",
+            "binary = \"breadcrumb-detector-truth\"",
+        )]),
+    );
+    let summary = s.localize(&g, 5.0, &s.ns);
+    assert!(f(&summary, "frames") >= 40.0, "{summary}");
+    assert!(f(&summary, "frames_with_two_markers") >= 0.9, "{summary}");
+    // Exact observations and an exact attitude: the rest of the loop adds no error.
+    assert!(f(&summary, "pose_rmse_m") < 1e-6, "{summary}");
+}
+
+/// A running `breadcrumb up`, stopped on drop.
+struct Up {
+    child: Child,
+    status_file: PathBuf,
+    stderr: Arc<Mutex<String>>,
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        let _ = rustix::process::kill_process(
+            rustix::process::Pid::from_child(&self.child),
+            rustix::process::Signal::TERM,
+        );
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Up {
+    fn start(s: &Setup, graph: &Path) -> Self {
+        let mut child = s
+            .command(&["up", graph.to_str().unwrap(), "--namespace", &s.ns])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let mut err = child.stderr.take().unwrap();
+        let sink = Arc::clone(&stderr);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = err.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let ready: Value = serde_json::from_str(&line)
+            .unwrap_or_else(|e| panic!("{e}: {line:?}\n{}", stderr.lock().unwrap()));
+        Self {
+            child,
+            status_file: PathBuf::from(ready["status_file"].as_str().unwrap()),
+            stderr,
+        }
+    }
+
+    fn services(&self) -> Vec<Value> {
+        let text = std::fs::read_to_string(&self.status_file).unwrap();
+        let v: Value = serde_json::from_str(&text).unwrap();
+        v["services"].as_array().unwrap().clone()
+    }
+
+    /// The service's pid (`None` while it is being restarted).
+    fn pid(&self, name: &str) -> Option<u32> {
+        let services = self.services();
+        let s = services
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap_or_else(|| panic!("{name} in {services:?}"));
+        s["pid"].as_u64().map(|p| u32::try_from(p).unwrap())
+    }
+
+    fn log(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+}
+
+fn sigkill(pid: u32) {
+    let pid = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
+    rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
+}
+
+#[test]
+fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
+    let _one = one_graph();
+    let s = Setup::new("kill");
+    let g = s.write("localize.toml", &graph(&[]));
+    let up = Up::start(&s, &g);
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let ns = Namespace::new(&s.ns).unwrap();
+    let poses = POSE.subscriber(&node, &ns).unwrap();
+    let maps = MARKER_MAP.subscriber(&node, &ns).unwrap();
+    // A located pose from a frame taken after `after_ns`, within `limit`.
+    let located_after = |after_ns: u64, limit: Duration| -> Option<Duration> {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            while let Some(p) = poses.receive().unwrap() {
+                if p.status == FusionStatus::Ok && p.source_stamp_ns > after_ns {
+                    return Some(t0.elapsed());
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
+    };
+    assert!(
+        located_after(0, Duration::from_secs(20)).is_some(),
+        "the loop never located the vehicle:\n{}",
+        up.log()
+    );
+    let map_now = || {
+        let t0 = Instant::now();
+        let mut last = None;
+        while t0.elapsed() < Duration::from_secs(3) {
+            while let Some(m) = maps.receive().unwrap() {
+                last = Some((m.version, m.markers.as_slice().to_vec()));
+            }
+            if last.is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        last.expect("the marker map is published")
+    };
+    let before = map_now();
+    for service in [
+        "camera",
+        "detector",
+        "noise",
+        "fusion",
+        "bookkeeping",
+        "sim",
+    ] {
+        let pid = up.pid(service).unwrap();
+        let killed_ns = monotonic_now_ns();
+        sigkill(pid);
+        let back = located_after(killed_ns, Duration::from_secs(2));
+        assert!(
+            back.is_some(),
+            "after SIGKILL of {service}, no located pose within 2 s:\n{}",
+            up.log()
+        );
+        // Restarted under a new pid (the supervisor's status is written on every change).
+        let t0 = Instant::now();
+        while up.pid(service).is_none_or(|p| p == pid) && t0.elapsed() < Duration::from_secs(2) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(
+            up.pid(service).is_some_and(|p| p != pid),
+            "{service} restarted"
+        );
+    }
+    let after = map_now();
+    assert_eq!(after, before, "the marker map is unchanged by the kills");
+    let restarts: u64 = up
+        .services()
+        .iter()
+        .map(|s| s["restarts"].as_u64().unwrap())
+        .sum();
+    assert_eq!(restarts, 6, "{:?}", up.services());
+}
+
+#[test]
+fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
+    let _one = one_graph();
+    let s = Setup::new("bad");
+    // A camera file for a 640 x 480 camera: the camera renders small frames, the detector (for
+    // the 1440 x 1080 camera) refuses them, the noise service refuses its calibration.
+    let small = breadcrumb_camera_model::DEFAULT_CAMERA_YAML
+        .replace("image_height: 1080", "image_height: 480")
+        .replace("image_width: 1440", "image_width: 640")
+        .replace(
+            "- [443.461445,-0.768603,729.970964,0.000000,442.918447,536.589714,",
+            "- [197.094,-0.341601,324.432,0.000000,196.853,238.484,",
+        );
+    let small = s.write("small.yaml", &small);
+    let g = s.write(
+        "bad.toml",
+        &graph(&[
+            (
+                "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
+                &format!(
+                    "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\", \"--camera\", \"{}\"]",
+                    small.display()
+                ),
+            ),
+            (
+                "binary = \"breadcrumb-noise\"",
+                &format!(
+                    "binary = \"breadcrumb-noise\"\nargs = [\"--camera\", \"{}\"]\nready_timeout_s = 5",
+                    small.display()
+                ),
+            ),
+        ]),
+    );
+    // The noise service never becomes ready: `up` names it and stops the others cleanly.
+    let out = s
+        .command(&["up", g.to_str().unwrap(), "--namespace", &s.ns])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{log}");
+    assert!(log.contains("noise"), "{log}");
+    assert!(
+        log.contains("was made for camera"),
+        "the mismatch is named: {log}"
+    );
+
+    // Without the noise service's mismatch, the graph runs: the detector keeps refusing the
+    // frames by name and keeps running.
+    let g = s.write(
+        "bad-frames.toml",
+        &graph(&[(
+            "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
+            &format!(
+                "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\", \"--camera\", \"{}\"]",
+                small.display()
+            ),
+        )]),
+    );
+    let up = Up::start(&s, &g);
+    let detector = up.pid("detector").unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(
+        up.pid("detector"),
+        Some(detector),
+        "the detector kept running"
+    );
+    assert!(
+        up.services().iter().all(|s| s["state"] == "ready"),
+        "{:?}",
+        up.services()
+    );
+    assert!(
+        up.log().contains("640 x 480, expected 1440 x 1080"),
+        "{}",
+        up.log()
+    );
+}
