@@ -30,22 +30,19 @@ toolchain:
 test: deps
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+	@# The whole-graph tests start the service binaries: build them first (same profile).
+	$(CARGO) build --workspace --bins --locked
 	$(CARGO) test --workspace --locked
 
 demo: deps
-	$(CARGO) build --release --locked -p breadcrumb
+	$(CARGO) build --release --locked --workspace --bins
+	@echo "== The localization loop as a service graph on the simulated world (orchestration/graphs/localize.toml):"
+	@echo "   sim -> camera (1440 x 1080 fisheye render) -> detector (AprilTag + IPPE) -> noise -> fusion, bookkeeping"
+	$(BIN) localize --pretty --seconds 20
+	@echo "== The assembly planner: the paper's Table I on a 200-block pyramid, 3 markers"
+	$(BIN) sweep --structure pyramid:10,8,6 --markers 3 --radius 1.0,1.5,2.0,2.5
 	@echo "== The paper's 1D example: beacons at -0.1 and 0.1, Σ(r) = r², C = 1 - Σ >= 0.95, task at 0.7"
 	$(BIN) walk --pretty --marker=-0.1 --marker=0.1 --target 0.7 --model quadratic --threshold 0.95
-	@echo "== Noise of one marker's position reading, 1 m below the tank camera: 4000 simulated samples"
-	$(BIN) simulate-noise --pretty --pixel-noise 0.15 --at 0.3,-0.2,1 --samples 4000
-	@echo "== The shipped noise calibration (λ*(p), λs(p)) and its validation on the paper's test grid"
-	$(BIN) calibration show --pretty
-	@echo "== Coverage radius: camera 1 m above one marker, certainty 0.92, α = 2 cm"
-	$(BIN) coverage-radius --pretty --standoff 1 --certainty 0.92
-	@echo "== Three markers walk 6 m across the foundation (2D, that coverage radius)"
-	$(BIN) walk --pretty --marker=0,0 --marker=0.4,0 --marker=0,0.4 --target 6,2 --radius 1.5
-	@echo "== What the tank camera 1 m above the foundation predicts from two markers 0.4 m apart"
-	$(BIN) coverage --pretty --marker 0:0,0,0 --marker 1:0.4,0,0:90 --at 0.2,0.1,1 --yaw 10
 
 bench: deps
 	$(CARGO) bench -p breadcrumb-benches
