@@ -22,8 +22,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use breadcrumb_interfaces::topics::{MARKER_MAP, POSE};
-use breadcrumb_interfaces::{FusionStatus, Namespace, monotonic_now_ns};
+use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS, POSE};
+use breadcrumb_interfaces::{
+    FusionStatus, MarkerOperation, MarkerReplyStatus, MarkerRequest, Namespace, monotonic_now_ns,
+};
 use iceoryx2::prelude::{NodeBuilder, ipc};
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::Value;
@@ -142,7 +144,10 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     assert!(f(&summary, "pose_rmse_two_markers_m") < 0.01, "{summary}");
     // Honest: the truth inside the 3-sigma ellipsoid in at least 99 % of frames.
     assert!(f(&summary, "within_3_sigma") >= 0.99, "{summary}");
+    // Neither overconfident nor uselessly loose (NEES 3 is exact; 0.3 would be a covariance ten
+    // times too large).
     assert!(f(&summary, "nees_mean") < 14.0, "{summary}");
+    assert!(f(&summary, "nees_mean") > 0.5, "{summary}");
     assert_eq!(summary["restarts"], 0, "{summary}");
 }
 
@@ -340,7 +345,33 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
         }
         last.expect("the marker map is published")
     };
-    let before = map_now();
+    // Change the map first (a pick-up and a put-down of marker 0 where it lies), so its store
+    // holds something the initial map does not: the version must survive the kills.
+    let (version0, markers0) = map_now();
+    let client = MARKER_REQUESTS.client(&node, &ns).unwrap();
+    let m0 = markers0.iter().find(|m| m.id == 0).unwrap().pose;
+    for (id, operation) in [
+        (7001, MarkerOperation::PickUp),
+        (7002, MarkerOperation::PutDown),
+    ] {
+        let pending = client
+            .request(MarkerRequest {
+                request_id: id,
+                operation,
+                marker_id: 0,
+                pose: m0,
+            })
+            .unwrap();
+        let reply = client.wait_reply(&pending, Duration::from_secs(3)).unwrap();
+        assert_eq!(reply.status, MarkerReplyStatus::Accepted, "{reply:?}");
+    }
+    let t0 = Instant::now();
+    let mut before = map_now();
+    while before.0 < version0 + 2 && t0.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(50));
+        before = map_now();
+    }
+    assert_eq!(before.0, version0 + 2, "both changes published");
     for service in [
         "camera",
         "detector",

@@ -10,6 +10,8 @@ pub const MAX_OBSERVATIONS: usize = 32;
 pub const MAX_MAP_MARKERS: usize = 64;
 /// Capacity in bytes of the free-text `reason` of a [`MissionStatus`].
 pub const REASON_CAPACITY: usize = 128;
+/// Capacity of a planning error message, bytes.
+pub const PLAN_ERROR_CAPACITY: usize = 512;
 
 /// A row-major 3 x 3 matrix of `f64`.
 pub type Mat3 = [[f64; 3]; 3];
@@ -521,6 +523,87 @@ pub struct FrameTruth {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Vehicle control and manipulation
+
+/// Where the vehicle's position controller should take it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.VehicleSetpoint.v1")]
+pub struct VehicleSetpoint {
+    /// When it was commanded, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// Target position, world frame, metres.
+    pub position_m: [f64; 3],
+    /// Target heading about world z, radians.
+    pub yaw_rad: f64,
+    /// Speed limit on the way, m/s.
+    pub max_speed_m_s: f64,
+}
+
+/// What the manipulator is asked to do.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum ManipulatorOperation {
+    /// Pick up the marker resting at `slot`.
+    #[default]
+    PickUpMarker,
+    /// Put the carried marker down at `slot` (on the foundation or a block top).
+    PutDownMarker,
+    /// Place a block into `slot`.
+    PlaceBlock,
+}
+
+/// A manipulator command. Commands are idempotent by `command_id`: the same id sent again
+/// (after a restart) is answered [`ManipulatorStatus::AlreadyDone`] and not done twice.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.ManipulatorCommand.v1")]
+pub struct ManipulatorCommand {
+    /// Unique per physical act (the mission derives it from the plan and the action).
+    pub command_id: u64,
+    /// What to do.
+    pub operation: ManipulatorOperation,
+    /// The marker (marker operations).
+    pub marker_id: u32,
+    /// Where.
+    pub slot: Slot,
+}
+
+/// Outcome of a [`ManipulatorCommand`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum ManipulatorStatus {
+    /// Done.
+    #[default]
+    Done,
+    /// This command id was done before; nothing was done now.
+    AlreadyDone,
+    /// The vehicle is not over the slot (farther than half a cell, or not above it).
+    OutOfReach,
+    /// No such marker at the slot.
+    NothingThere,
+    /// The slot is taken (a block, or a marker where a block goes).
+    Occupied,
+    /// The slot has nothing under it.
+    Unsupported,
+    /// Already carrying a marker.
+    GripperBusy,
+    /// Not carrying that marker.
+    GripperEmpty,
+}
+
+/// Reply to a [`ManipulatorCommand`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.ManipulatorReply.v1")]
+pub struct ManipulatorReply {
+    /// The command answered.
+    pub command_id: u64,
+    /// Its outcome.
+    pub status: ManipulatorStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
 // Plans and missions
 
 /// A grid slot `[i, j, k]`: the cube `[i c, (i+1) c] x [j c, (j+1) c] x [k c, (k+1) c]` for a
@@ -618,4 +701,56 @@ pub struct MissionStatus {
     pub required_certainty: f64,
     /// Why the mission holds or failed, empty otherwise.
     pub reason: StaticString<REASON_CAPACITY>,
+}
+
+/// A request to the planner service: a structure (its blocks and the markers' start slots) and
+/// the planning parameters.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PlanRequest.v1")]
+pub struct PlanRequest {
+    /// Echoed in the reply.
+    pub request_id: u64,
+    /// Grid cell, metres.
+    pub cell_size_m: f64,
+    /// Coverage radius `r`, metres.
+    pub coverage_radius_m: f64,
+    /// Seed of k-means.
+    pub seed: u64,
+    /// Refine the marker destinations by the cone program.
+    pub refine: bool,
+    /// The structure's slots, at most [`MAX_SIM_BLOCKS`].
+    pub blocks: StaticVec<Slot, MAX_SIM_BLOCKS>,
+    /// The markers' start slots (marker `i` starts at `markers[i]`).
+    pub markers: StaticVec<Slot, MAX_MAP_MARKERS>,
+}
+
+/// Outcome of a [`PlanRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum PlanReplyStatus {
+    /// Planned: the plan is on the plan topic with this `plan_id`.
+    #[default]
+    Planned,
+    /// The structure or parameters are invalid (see `reason`).
+    Invalid,
+    /// No plan exists (see `reason`: stranded markers, starts too far apart, ...).
+    Unplannable,
+}
+
+/// Reply to a [`PlanRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.PlanReply.v1")]
+pub struct PlanReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// Outcome.
+    pub status: PlanReplyStatus,
+    /// The plan's id on the plan topic (when planned).
+    pub plan_id: u64,
+    /// Actions of the plan.
+    pub action_count: u32,
+    /// Why not, when not planned.
+    pub reason: StaticString<PLAN_ERROR_CAPACITY>,
 }

@@ -23,9 +23,9 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 
 use crate::messages::{
-    FrameHeader, FrameTruth, MarkerMap, MarkerObservations, MarkerReply, MarkerRequest,
-    MissionStatus, ObservationCovariances, PlanAction, PlanHeader, PoseEstimate, SimWorld,
-    VehicleAttitude,
+    FrameHeader, FrameTruth, ManipulatorCommand, ManipulatorReply, MarkerMap, MarkerObservations,
+    MarkerReply, MarkerRequest, MissionStatus, ObservationCovariances, PlanAction, PlanHeader,
+    PlanReply, PlanRequest, PoseEstimate, SimWorld, VehicleAttitude, VehicleSetpoint,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -240,9 +240,20 @@ pub const FRAME_TRUTH: Topic<FrameTruth> = Topic::new(
     },
 );
 
+/// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
+pub const SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
+
+/// Manipulator commands to the vehicle (the simulator's, or a real one's driver).
+pub const MANIPULATOR: RequestTopic<ManipulatorCommand, ManipulatorReply> =
+    RequestTopic::new("vehicle/manipulator");
+
+/// Planning requests to the planner service; the plan itself goes out on [`PLAN`].
+pub const PLAN_REQUESTS: RequestTopic<PlanRequest, PlanReply> =
+    RequestTopic::new("planner/requests");
+
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
-pub const ALL_TOPIC_NAMES: [&str; 10] = [
+pub const ALL_TOPIC_NAMES: [&str; 11] = [
     FRAMES.name,
     FRAME_TRUTH.name,
     OBSERVATIONS.name,
@@ -253,6 +264,7 @@ pub const ALL_TOPIC_NAMES: [&str; 10] = [
     SIM_WORLD.name,
     PLAN.name,
     MISSION_STATUS.name,
+    SETPOINT.name,
 ];
 
 /// Marker pick-up and put-down requests to the bookkeeping service.

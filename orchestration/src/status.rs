@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{
     ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, MARKER_MAP, MISSION_STATUS, OBSERVATIONS, PLAN,
-    POSE, SIM_WORLD, Topic,
+    POSE, SETPOINT, SIM_WORLD, Topic,
 };
 use breadcrumb_interfaces::{Namespace, TransportError, monotonic_now_ns};
 use iceoryx2::node::Node;
@@ -344,6 +344,7 @@ impl RateCounter {
             sized_probe(SIM_WORLD, node, ns, since, |p| p.stamp_ns),
             slice_probe(PLAN, node, ns, since, |h| h.stamp_ns),
             sized_probe(MISSION_STATUS, node, ns, since, |p| p.stamp_ns),
+            sized_probe(SETPOINT, node, ns, since, |p| p.stamp_ns),
         ];
         Self { probes }
     }

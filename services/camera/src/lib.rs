@@ -74,6 +74,7 @@ pub struct SimSource {
     world: Option<World>,
     world_version: u64,
     stamp_ns: u64,
+    received: Option<std::time::Instant>,
 }
 
 impl SimSource {
@@ -85,6 +86,7 @@ impl SimSource {
             world: None,
             world_version: u64::MAX,
             stamp_ns: 0,
+            received: None,
         }
     }
 
@@ -103,6 +105,7 @@ impl SimSource {
             w.vehicle = msg.vehicle;
         }
         self.stamp_ns = msg.stamp_ns;
+        self.received = Some(std::time::Instant::now());
         Ok(())
     }
 
@@ -110,6 +113,12 @@ impl SimSource {
     #[must_use]
     pub fn has_world(&self) -> bool {
         self.world.is_some()
+    }
+
+    /// How long ago the simulator's state last arrived (`None` before the first).
+    #[must_use]
+    pub fn world_age(&self) -> Option<std::time::Duration> {
+        self.received.map(|t| t.elapsed())
     }
 
     /// Renders frame `seq` into `out` (rows of `stride` bytes) from the vehicle's current pose;

@@ -150,6 +150,9 @@ fn main() -> Result<()> {
         suppressed: 0,
     };
     let mut failure: Option<anyhow::Error> = None;
+    // Frames rendered since the start: the seed of each frame's sensor noise, so a run
+    // reproduces.
+    let mut rendered: u64 = 0;
     let mut frame = |seq: u64, recorded: &mut u64| -> Result<Result<(), SourceError>> {
         let stamp_ns = monotonic_now_ns();
         if let (Source::Sim(sim), Some(sub)) = (&mut source, &world) {
@@ -162,6 +165,13 @@ fn main() -> Result<()> {
             if !sim.has_world() {
                 return Ok(Err(SourceError::World("waiting for sim/world".to_owned())));
             }
+            // A simulator that stopped must not look like a still world.
+            if let Some(age) = sim.world_age().filter(|a| a.as_millis() > 250) {
+                return Ok(Err(SourceError::World(format!(
+                    "sim/world is {} ms old: is the simulator running?",
+                    age.as_millis()
+                ))));
+            }
         }
         let mut sample = frames
             .port()
@@ -169,8 +179,11 @@ fn main() -> Result<()> {
             .map_err(|e| anyhow::anyhow!("camera/frames: loan failed: {e:?}"))?;
         let payload = sample.payload_mut();
         let frame_truth = match &mut source {
-            Source::Sim(sim) => match sim.render(seq, payload, stride) {
-                Ok(t) => Some(t),
+            Source::Sim(sim) => match sim.render(rendered, payload, stride) {
+                Ok(t) => {
+                    rendered += 1;
+                    Some(t)
+                }
                 Err(e) => return Ok(Err(e)),
             },
             Source::Opencv(cap) => {
@@ -184,20 +197,9 @@ fn main() -> Result<()> {
                 Err(e) => return Ok(Err(e)),
             },
         };
-        if let Some(dir) = &args.record {
-            if let Err(e) = record_png(dir, *recorded, sample.payload(), width, height, stride) {
-                return Ok(Err(e));
-            }
-            if let (Some(log), Some(t)) = (&mut truth_log, &frame_truth) {
-                use std::io::Write;
-                writeln!(
-                    log,
-                    "{}",
-                    serde_json::to_string(&RecordedTruth::of(*recorded, t))?
-                )?;
-            }
-            *recorded += 1;
-        }
+        // Recording copies the frame (it is a replay tool): the frame goes out first, and a
+        // failed write is reported, not fatal.
+        let copy = args.record.as_ref().map(|_| sample.payload().to_vec());
         // A rendered frame is stamped with the simulated instant it shows (its exposure).
         let stamp_ns = match (&source, &frame_truth) {
             (Source::Sim(_), Some(t)) => t.source_stamp_ns,
@@ -205,10 +207,28 @@ fn main() -> Result<()> {
         };
         *sample.user_header_mut() = FrameHeader::mono8(seq, stamp_ns, width, height);
         frames.send(sample)?;
-        if let Some(mut t) = frame_truth {
+        let mut frame_truth = frame_truth;
+        if let Some(t) = &mut frame_truth {
             t.frame_seq = seq;
             t.source_stamp_ns = stamp_ns;
-            truth.publish(t)?;
+            truth.publish(*t)?;
+        }
+        if let (Some(dir), Some(copy)) = (&args.record, copy) {
+            let written = record_png(dir, *recorded, &copy, width, height, stride)
+                .map_err(|e| e.to_string())
+                .and_then(|()| match (&mut truth_log, &frame_truth) {
+                    (Some(log), Some(t)) => {
+                        use std::io::Write;
+                        serde_json::to_string(&RecordedTruth::of(*recorded, t))
+                            .map_err(|e| e.to_string())
+                            .and_then(|line| writeln!(log, "{line}").map_err(|e| e.to_string()))
+                    }
+                    _ => Ok(()),
+                });
+            match written {
+                Ok(()) => *recorded += 1,
+                Err(e) => eprintln!("camera: frame {seq} sent but not recorded: {e}"),
+            }
         }
         Ok(Ok(()))
     };

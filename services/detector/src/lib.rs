@@ -143,6 +143,15 @@ impl MarkerDetector {
                 why: "at least 1",
             });
         }
+        if config.sigma_px != 0.0 && config.decimate <= 1.0 {
+            // Without decimation the library blurs its input in place, and the input is the
+            // camera's read-only shared-memory frame.
+            return Err(DetectError::Setting {
+                what: "sigma",
+                value: config.sigma_px.to_string(),
+                why: "a blur needs decimate > 1 (the library would blur the shared frame in place)",
+            });
+        }
         if !(config.sigma_px.is_finite() && config.sigma_px >= 0.0) {
             return Err(DetectError::Setting {
                 what: "sigma",
@@ -201,8 +210,9 @@ impl MarkerDetector {
                 stride,
             });
         }
-        // The library takes a mutable image but only reads the input (a decimated or blurred
-        // copy is its own), so the read-only shared-memory frame can be lent directly.
+        // The library takes a mutable image; it writes to it only to blur it when it is not
+        // decimated, which `new` refuses, so it only reads here and the read-only
+        // shared-memory frame can be lent directly.
         let mut image = sys::image_u8_t {
             width: width as i32,
             height: height as i32,

@@ -125,10 +125,17 @@ fn main() -> Result<()> {
             ..MarkerObservations::default()
         };
         for tag in &tags {
-            if let Some(obs) = pose.observe(tag)?
-                && out.observations.push(obs).is_err()
-            {
-                break; // more markers than a message carries: the first ones are kept
+            match pose.observe(tag) {
+                Ok(Some(obs)) => {
+                    if out.observations.push(obs).is_err() {
+                        break; // more markers than a message carries: the first ones are kept
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => eprintln!(
+                    "detector: frame {}: tag {} skipped: {e}",
+                    header.seq, tag.id
+                ),
             }
         }
         drop(frame);

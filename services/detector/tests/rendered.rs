@@ -34,6 +34,7 @@ fn rendered_markers_are_found_with_their_pose() {
     );
 
     let mut stage = PoseStage::new(&camera, world.marker_side_m).expect("opencv");
+    let mut checked = 0;
     let calibration = breadcrumb_noise::Calibration::shipped();
     let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
     let camera_from_world = r.inverse();
@@ -79,6 +80,7 @@ fn rendered_markers_are_found_with_their_pose() {
         // distance squared under 16), and within a centimetre.
         assert!(err < 0.01, "marker {} position off by {err} m", tag.id);
         if let Ok(pred) = model.covariance(&truth) {
+            checked += 1;
             let d = p - truth;
             let m2 = (d.transpose() * pred.covariance_m2.try_inverse().expect("SPD") * d)[(0, 0)];
             assert!(
@@ -100,6 +102,10 @@ fn rendered_markers_are_found_with_their_pose() {
             got.angle_to(&want)
         );
     }
+    assert!(
+        checked >= 3,
+        "the calibrated model covered {checked} markers"
+    );
 }
 
 #[test]

@@ -93,19 +93,23 @@ fn estimate(
     };
     let world_from_camera =
         world_from_vehicle.to_rotation_matrix() * vehicle_from_downward_camera();
+    // Entries follow the observations in order; an id seen twice in one frame (a duplicate tag
+    // or a false decode) is not trusted at all.
+    let observed = obs.observations.as_slice();
+    let twice = |id: u32| observed.iter().filter(|o| o.id == id).count() > 1;
     let readings: Vec<CameraReading> = cov
         .entries
         .as_slice()
         .iter()
-        .filter(|e| e.usability == Usability::Usable)
-        .filter_map(|e| {
-            let o = obs.observations.as_slice().iter().find(|o| o.id == e.id)?;
+        .zip(observed)
+        .filter(|(e, o)| e.usability == Usability::Usable && e.id == o.id && !twice(e.id))
+        .map(|(e, o)| {
             let c = e.covariance_camera_m2;
-            Some(CameraReading {
+            CameraReading {
                 id: e.id,
                 p_camera_m: Vector3::from(o.position_camera_m),
                 sigma_camera_m2: Matrix3::from_fn(|r, k| c[r][k]),
-            })
+            }
         })
         .collect();
     let landmark = |id: u32| {

@@ -71,6 +71,37 @@ pub enum RenderError {
     /// The camera pose is not finite.
     #[error("the camera pose has a non-finite number")]
     BadPose,
+    /// Blocks or markers spread over more grid cells than the renderer's dense grids hold.
+    #[error(
+        "the {what} span {cells} grid cells, more than the {MAX_GRID_CELLS} the renderer holds"
+    )]
+    WorldTooLarge {
+        /// Blocks or markers.
+        what: &'static str,
+        /// Cells spanned.
+        cells: i64,
+    },
+}
+
+/// Most cells a dense grid of the scene may span (64 MiB of column heights).
+pub const MAX_GRID_CELLS: i64 = 16 << 20;
+
+/// Cells of the box `[lo, hi]` (inclusive), checked against [`MAX_GRID_CELLS`].
+fn grid_cells(
+    what: &'static str,
+    lo: (i32, i32),
+    hi: (i32, i32),
+) -> Result<(i32, i32), RenderError> {
+    let ni = i64::from(hi.0) - i64::from(lo.0) + 1;
+    let nj = i64::from(hi.1) - i64::from(lo.1) + 1;
+    if ni <= 0 || nj <= 0 {
+        return Ok((0, 0));
+    }
+    let cells = ni.saturating_mul(nj);
+    if cells > MAX_GRID_CELLS {
+        return Err(RenderError::WorldTooLarge { what, cells });
+    }
+    Ok((ni as i32, nj as i32))
 }
 
 /// What a frame showed.
@@ -237,10 +268,11 @@ impl Scene<'_> {
             }
             Surface::Flat(p, on_block) => {
                 let (ci, cj) = (
-                    (p[0] / self.cell).floor() as i32 - self.mi0,
-                    (p[1] / self.cell).floor() as i32 - self.mj0,
+                    (p[0] / self.cell).floor() as i64 - i64::from(self.mi0),
+                    (p[1] / self.cell).floor() as i64 - i64::from(self.mj0),
                 );
-                if ci >= 0 && cj >= 0 && ci < self.mni && cj < self.mnj {
+                if ci >= 0 && cj >= 0 && ci < i64::from(self.mni) && cj < i64::from(self.mnj) {
+                    let (ci, cj) = (ci as i32, cj as i32);
                     let c = (cj * self.mni + ci) as usize;
                     let (a, b) = (
                         self.marker_start[c] as usize,
@@ -343,7 +375,7 @@ impl Renderer {
         Ok(())
     }
 
-    fn scene(&self, world: &World) -> Scene<'_> {
+    fn scene(&self, world: &World) -> Result<Scene<'_>, RenderError> {
         let c = world.cell_size_m;
         let (mut i0, mut j0, mut i1, mut j1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
         let mut max_h = 0;
@@ -355,7 +387,7 @@ impl Renderer {
             max_h = max_h.max(h);
         }
         let (ni, nj) = if max_h > 0 {
-            (i1 - i0 + 1, j1 - j0 + 1)
+            grid_cells("blocks", (i0, j0), (i1, j1))?
         } else {
             (0, 0)
         };
@@ -406,7 +438,7 @@ impl Renderer {
             mi1 = mi1.max(*i);
             mj1 = mj1.max(*j);
         }
-        let (mni, mnj) = ((mi1 - mi0 + 1).max(0), (mj1 - mj0 + 1).max(0));
+        let (mni, mnj) = grid_cells("markers", (mi0, mj0), (mi1, mj1))?;
         let cells = (mni * mnj) as usize;
         let index = |(i, j): (i32, i32)| ((j - mj0) * mni + (i - mi0)) as usize;
         let mut counts = vec![0u32; cells + 1];
@@ -423,7 +455,7 @@ impl Renderer {
             marker_list[*slot as usize] = *k;
             *slot += 1;
         }
-        Scene {
+        Ok(Scene {
             cell: c,
             heights,
             i0,
@@ -439,7 +471,7 @@ impl Renderer {
             mnj,
             markers,
             tags,
-        }
+        })
     }
 
     /// Renders what the camera at `world_from_camera` (position, rotation; camera frame as
@@ -475,7 +507,7 @@ impl Renderer {
         let options = self.options;
         let supersample_boxes = self.marker_boxes(world, position, world_from_camera);
         self.cache_tags(world)?;
-        let scene = self.scene(world);
+        let scene = self.scene(world)?;
         let rays = &self.rays;
         let r = world_from_camera.matrix();
         let rf: [[f32; 3]; 3] = [

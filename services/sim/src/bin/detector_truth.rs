@@ -104,7 +104,13 @@ fn main() -> Result<()> {
         if let Some(w) = worlds.latest()? {
             let msg: &SimWorld = &w;
             if world.as_ref().is_none_or(|(v, _)| *v != msg.version) {
-                world = Some((msg.version, World::from_message(msg)?));
+                match World::from_message(msg) {
+                    Ok(w) => world = Some((msg.version, w)),
+                    Err(e) => eprintln!(
+                        "detector-truth: sim/world version {} refused: {e}",
+                        msg.version
+                    ),
+                }
             }
         }
         while let Some(t) = truths.receive()? {
