@@ -843,6 +843,43 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
                 .map_err(|e| io_error(&self.topic, "wait for reply", e))?;
         }
     }
+
+    /// [`Client::wait_reply`] for replies that are `Clone` but not `Copy` (a reply carrying a
+    /// `StaticString`, such as [`PlanReply`]): waits up to `timeout` for the reply to `pending`
+    /// and returns a clone of it.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`] on a transport failure or when no reply came within `timeout` (the
+    /// server is dead or busy).
+    pub fn wait_reply_cloned(
+        &self,
+        pending: &Pending<S, Req, Resp>,
+        timeout: Duration,
+    ) -> Result<Resp, TransportError>
+    where
+        Resp: Clone,
+    {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(reply) = pending
+                .receive()
+                .map_err(|e| io_error(&self.topic, "receive reply", e))?
+            {
+                return Ok(reply.payload().clone());
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Err(io_error(
+                    &self.topic,
+                    "wait for reply",
+                    format!("no reply within {timeout:?}"),
+                ));
+            }
+            self.reply_listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| io_error(&self.topic, "wait for reply", e))?;
+        }
+    }
 }
 
 impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S, Req, Resp> {

@@ -108,7 +108,8 @@ pub(crate) fn watch(
     let mut first_pose: Option<Instant> = None;
     let mut last = (0usize, 0.0f64, f64::NAN);
     while start.elapsed().as_secs_f64() < seconds && !cancel.load(Ordering::Relaxed) {
-        let left = Duration::from_secs_f64((seconds - start.elapsed().as_secs_f64()).max(0.0));
+        let left =
+            Duration::from_secs_f64((seconds - start.elapsed().as_secs_f64()).clamp(0.0, 3600.0));
         let mut error = None;
         let r = waitset.wait_and_process_once_with_timeout(
             |id| {

@@ -6,6 +6,7 @@
 
 mod args;
 mod coverage;
+mod demo;
 mod graph;
 mod localize;
 mod noise;
@@ -65,6 +66,9 @@ enum Command {
     /// Run the localization loop on the simulated world and measure it: a live line, then a
     /// JSON summary (rate, RMS error against the truth, NEES, frames with two markers, latency).
     Localize(localize::LocalizeArgs),
+    /// Build a structure end to end in the simulated world: plan, start the whole graph, fly
+    /// the mission with a live progress bar, write a report (JSON) and an SVG.
+    Demo(demo::DemoArgs),
 }
 
 /// A failure, reported as one line.
@@ -167,6 +171,7 @@ fn main() -> ExitCode {
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
         Command::Localize(a) => localize::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     match result {
         Ok(value) => {

@@ -43,6 +43,14 @@ pub enum WorldError {
         /// The value.
         value: f64,
     },
+    /// A world file that cannot be read or parsed.
+    #[error("{origin}: {detail}")]
+    File {
+        /// The file.
+        origin: String,
+        /// What is wrong, with the field's path.
+        detail: String,
+    },
     /// More than the messages carry.
     #[error("{what}: {count} is more than the {max} a SimWorld message carries")]
     TooMany {
@@ -286,6 +294,75 @@ impl World {
         }
         w.version = msg.version;
         w.vehicle = msg.vehicle;
+        w.validate()?;
+        Ok(w)
+    }
+}
+
+/// A world file: markers at slots (resting on the foundation or a block top: the centre of the
+/// slot's bottom face), optional blocks already placed.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WorldFile {
+    #[serde(default = "default_cell")]
+    cell_size_m: f64,
+    #[serde(default = "default_side")]
+    marker_side_m: f64,
+    markers: Vec<FileMarker>,
+    #[serde(default)]
+    blocks: Vec<Slot>,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileMarker {
+    id: u32,
+    slot: Slot,
+    #[serde(default)]
+    yaw_rad: f64,
+}
+
+fn default_cell() -> f64 {
+    DEFAULT_CELL_SIZE_M
+}
+
+fn default_side() -> f64 {
+    DEFAULT_MARKER_SIDE_M
+}
+
+impl World {
+    /// A world from its JSON file text: `{"cell_size_m":0.4,"marker_side_m":0.1143,
+    /// "markers":[{"id":0,"slot":[i,j,k],"yaw_rad":0.0}],"blocks":[[i,j,k]]}` (cell, side, yaw
+    /// and blocks optional).
+    ///
+    /// # Errors
+    /// [`WorldError`] naming the file and the field, marker or block.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self, WorldError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let f: WorldFile = serde_path_to_error::deserialize(de).map_err(|e| WorldError::File {
+            origin: origin.to_owned(),
+            detail: format!("at {}: {}", e.path(), e.inner()),
+        })?;
+        let mut w = Self::new(f.cell_size_m, f.marker_side_m);
+        let mut blocks = f.blocks;
+        blocks.sort_unstable_by_key(|s| (s[2], s[0], s[1]));
+        for b in blocks {
+            w.place_block(b)?;
+        }
+        let c = f.cell_size_m;
+        for m in f.markers {
+            w.markers.push(Marker {
+                id: m.id,
+                pose: MarkerPose {
+                    x_m: (f64::from(m.slot[0]) + 0.5) * c,
+                    y_m: (f64::from(m.slot[1]) + 0.5) * c,
+                    z_m: f64::from(m.slot[2]) * c,
+                    yaw_rad: m.yaw_rad,
+                },
+                in_gripper: false,
+            });
+        }
+        w.version = 0;
         w.validate()?;
         Ok(w)
     }

@@ -1,30 +1,36 @@
-//! `breadcrumb-sim`: the simulated world as a service. It flies the vehicle along a path and
-//! publishes the ground truth (`sim/world`: vehicle, markers, blocks) and the AHRS attitude
-//! (`vehicle/attitude`, with optional noise) at a fixed rate, blocking in a WaitSet between
-//! ticks.
+//! `breadcrumb-sim`: the simulated world as a service. It flies the vehicle (along a path, or
+//! to the setpoints of `vehicle/setpoint` under a speed-limited, noisy position controller),
+//! carries out manipulator commands (`vehicle/manipulator`: pick up and put down markers, place
+//! blocks, when the vehicle is over the slot), and publishes the ground truth (`sim/world`:
+//! vehicle, markers, blocks) and the AHRS attitude (`vehicle/attitude`, with optional noise) at a
+//! fixed rate, blocking in a WaitSet between ticks.
 
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
-use breadcrumb_interfaces::topics::{ATTITUDE, SIM_WORLD};
+use breadcrumb_interfaces::topics::{ATTITUDE, MANIPULATOR, SETPOINT, SIM_WORLD};
 use breadcrumb_interfaces::{VehicleAttitude, monotonic_now_ns};
 use breadcrumb_sim::World;
+use breadcrumb_sim::control::{ControlLimits, Controlled};
+use breadcrumb_sim::manipulator::Manipulator;
 use breadcrumb_sim::vehicle::Path;
 use breadcrumb_sim::world::pose_from_nalgebra;
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use iceoryx2::waitset::WaitSetRunResult;
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
 
 /// The simulated world and vehicle.
 #[derive(Debug, Parser)]
 #[command(name = "breadcrumb-sim", version, about)]
 struct Args {
-    /// The world: `field:NX,NY,SPACING` (NX x NY markers, SPACING cells apart, ids from 0).
+    /// The world: `field:NX,NY,SPACING` (NX x NY markers, SPACING cells apart, ids from 0) or a
+    /// world file (JSON: `{"markers":[{"id":0,"slot":[i,j,k]}],"blocks":[[i,j,k]]}`).
     #[arg(long, default_value = "field:4,3,3")]
     world: String,
-    /// The path: `lawnmower` (over the marker field) or `hover:X,Y,Z[,YAW]`.
+    /// The path: `lawnmower` (over the marker field), `hover:X,Y,Z[,YAW]`, or
+    /// `setpoint[:X,Y,Z]` (start there, then follow `vehicle/setpoint`).
     #[arg(long, default_value = "lawnmower")]
     path: String,
     /// Flying height above the foundation, metres (lawnmower).
@@ -39,6 +45,12 @@ struct Args {
     /// AHRS noise, degrees (one standard deviation per axis).
     #[arg(long, default_value_t = 0.0)]
     ahrs_noise_deg: f64,
+    /// Speed limit of the position controller, m/s (setpoint mode).
+    #[arg(long, default_value_t = 0.5)]
+    max_speed: f64,
+    /// Control noise: standard deviation of the position disturbance, metres (setpoint mode).
+    #[arg(long, default_value_t = 0.004)]
+    control_noise: f64,
     /// Seed of the AHRS noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -78,7 +90,8 @@ fn parse_list(text: &str, what: &str) -> Result<Vec<f64>> {
 
 fn world(spec: &str) -> Result<World> {
     let Some(rest) = spec.strip_prefix("field:") else {
-        bail!("--world {spec:?}: expected field:NX,NY,SPACING");
+        let text = std::fs::read_to_string(spec).with_context(|| format!("--world {spec}"))?;
+        return Ok(World::from_json(&text, spec)?);
     };
     let v = parse_list(rest, "--world")?;
     let [nx, ny, spacing] = v.as_slice() else {
@@ -91,6 +104,51 @@ fn world(spec: &str) -> Result<World> {
     let w = World::marker_field(*nx as u32, *ny as u32, *spacing as i32);
     w.validate().with_context(|| format!("--world {spec:?}"))?;
     Ok(w)
+}
+
+/// How the vehicle moves.
+enum Motion {
+    Path(Path),
+    Setpoint(Box<Controlled>),
+}
+
+fn motion(args: &Args, w: &World) -> Result<Motion> {
+    if let Some(rest) = args.path.strip_prefix("setpoint") {
+        if !(args.max_speed.is_finite() && args.max_speed > 0.0) {
+            bail!("--max-speed {} must be positive", args.max_speed);
+        }
+        if !(args.control_noise.is_finite() && args.control_noise >= 0.0) {
+            bail!("--control-noise {} must be 0 or more", args.control_noise);
+        }
+        let start = if let Some(xyz) = rest.strip_prefix(':') {
+            match parse_list(xyz, "--path")?.as_slice() {
+                [x, y, z] => Point3::new(*x, *y, *z),
+                _ => bail!("--path {:?}: expected setpoint:X,Y,Z", args.path),
+            }
+        } else if rest.is_empty() {
+            // Above the markers' centre.
+            let n = w.markers.len().max(1) as f64;
+            let (sx, sy) = w
+                .markers
+                .iter()
+                .fold((0.0, 0.0), |(x, y), m| (x + m.pose.x_m, y + m.pose.y_m));
+            Point3::new(sx / n, sy / n, args.altitude)
+        } else {
+            bail!(
+                "--path {:?}: expected setpoint or setpoint:X,Y,Z",
+                args.path
+            );
+        };
+        let limits = ControlLimits {
+            max_speed_m_s: args.max_speed,
+            disturbance_m: args.control_noise,
+            ..ControlLimits::default()
+        };
+        return Ok(Motion::Setpoint(Box::new(Controlled::new(
+            start, 0.0, limits, args.seed,
+        ))));
+    }
+    path(args, w).map(Motion::Path)
 }
 
 fn path(args: &Args, w: &World) -> Result<Path> {
@@ -164,7 +222,7 @@ fn main() -> Result<()> {
         bail!("--ahrs-noise-deg {} must be 0 or more", args.ahrs_noise_deg);
     }
     let mut w = world(&args.world)?;
-    let path = path(&args, &w)?;
+    let mut motion = motion(&args, &w)?;
     if let Some(file) = &args.export_map {
         export_map(&w, file)?;
     }
@@ -172,17 +230,41 @@ fn main() -> Result<()> {
     let node = node("sim")?;
     let truth = SIM_WORLD.publisher(&node, &ns)?;
     let attitude = ATTITUDE.publisher(&node, &ns)?;
+    let setpoints = SETPOINT.subscriber(&node, &ns)?;
+    let manipulator_server = MANIPULATOR.server(&node, &ns)?;
+    let mut manipulator = Manipulator::default();
     let waitset = WaitSetBuilder::new()
         .create::<iceoryx2::prelude::ipc::Service>()
         .context("cannot create the WaitSet")?;
     let tick = waitset
         .attach_interval(Duration::from_secs_f64(1.0 / args.rate_hz))
         .context("cannot attach the tick")?;
+    let commands = waitset
+        .attach_notification(manipulator_server.listener())
+        .context("cannot attach the manipulator listener")?;
     let started = Instant::now();
     let mut noise = Noise(args.seed ^ 0xA5A5);
     let sigma = args.ahrs_noise_deg.to_radians();
+    let mut last_tick = Instant::now();
+    let mut target: Option<(Point3<f64>, f64, f64)> = None;
     let mut publish = |w: &mut World| -> Result<()> {
-        let (p, q) = path.pose_at(started.elapsed().as_secs_f64());
+        let dt = last_tick.elapsed().as_secs_f64();
+        last_tick = Instant::now();
+        let (p, q) = match &mut motion {
+            Motion::Path(path) => path.pose_at(started.elapsed().as_secs_f64()),
+            Motion::Setpoint(vehicle) => {
+                setpoints.drain_notifications()?;
+                if let Some(sp) = setpoints.latest()? {
+                    let p = Point3::from(Vector3::from(sp.position_m));
+                    if p.coords.iter().all(|v| v.is_finite()) && sp.yaw_rad.is_finite() {
+                        target = Some((p, sp.yaw_rad, sp.max_speed_m_s));
+                    } else {
+                        eprintln!("sim: setpoint with a non-finite number ignored: {sp:?}");
+                    }
+                }
+                vehicle.step(dt, target)
+            }
+        };
         w.vehicle = pose_from_nalgebra(&p, &q);
         let now = monotonic_now_ns();
         truth.publish(w.to_message(now)?)?;
@@ -205,10 +287,35 @@ fn main() -> Result<()> {
         args.rate_hz
     );
     let mut failure = None;
+    let mut act = |w: &mut World| -> Result<()> {
+        manipulator_server.drain_notifications()?;
+        while let Some(active) = manipulator_server.receive()? {
+            let cmd = *active.payload();
+            let at = w.vehicle.position_m;
+            let status = manipulator.apply(w, at, &cmd);
+            eprintln!(
+                "sim: {:?} marker {} slot {:?}: {status:?}",
+                cmd.operation, cmd.marker_id, cmd.slot
+            );
+            let reply = breadcrumb_interfaces::ManipulatorReply {
+                command_id: cmd.command_id,
+                status,
+            };
+            if let Err(e) = manipulator_server.reply(&active, reply) {
+                eprintln!("sim: the manipulator reply was not delivered: {e}");
+            }
+        }
+        Ok(())
+    };
     let result = waitset.wait_and_process(|id| {
-        if id.has_event_from(&tick)
-            && let Err(e) = publish(&mut w)
-        {
+        let step = if id.has_event_from(&tick) {
+            publish(&mut w)
+        } else if id.has_event_from(&commands) {
+            act(&mut w)
+        } else {
+            Ok(())
+        };
+        if let Err(e) = step {
             failure = Some(e);
             return CallbackProgression::Stop;
         }

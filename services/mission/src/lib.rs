@@ -1,0 +1,773 @@
+//! Mission execution: the assembly plan carried out action by action on the live fused pose.
+//!
+//! For each action the mission flies to the site (the camera at the standoff above the slot
+//! worked on), waits for a pose that is fresh (its frame younger than an age limit), certain
+//! (`C*` at least the requirement) and at the site, then acts: places the block, or picks the
+//! marker up / puts it down and tells bookkeeping. On a stale pose it holds position, below the
+//! required certainty it holds where it is; either way it says why in its status and never acts
+//! blind.
+//!
+//! Everything outside the mission's logic is a trait, so a real vehicle's driver, another
+//! localization or bookkeeping replaces the simulated ones without touching this code:
+//! [`Vehicle`] (position setpoints and the manipulator), [`Localization`] (the newest fused
+//! pose) and [`Bookkeeping`] (marker pick-up / put-down requests).
+//!
+//! Progress is persisted ([`ProgressStore`]) after every completed step, with the plan itself, so
+//! a restarted mission resumes at the next step. Every physical act and every bookkeeping
+//! request carries an id derived from the plan and the step ([`step_id`]); the vehicle and
+//! bookkeeping answer an id they have seen as done without acting again, so a step interrupted
+//! between the act and the persist is completed, not repeated.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use breadcrumb_interfaces::{
+    FusionStatus, ManipulatorCommand, ManipulatorOperation, ManipulatorStatus, MarkerOperation,
+    MarkerPose, MarkerReply, MarkerReplyStatus, MarkerRequest, MissionState, PlanAction,
+    PlanActionKind, PoseEstimate, Slot, monotonic_now_ns,
+};
+use serde::{Deserialize, Serialize};
+
+/// Where the vehicle should be to work on a slot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Site {
+    /// Position, world frame, metres.
+    pub position_m: [f64; 3],
+    /// Heading, radians.
+    pub yaw_rad: f64,
+}
+
+/// The vehicle as the mission sees it.
+pub trait Vehicle {
+    /// Commands the position controller to `site` at most `speed_m_s` fast.
+    ///
+    /// # Errors
+    /// [`MissionError::Vehicle`] if the command cannot be sent.
+    fn go_to(&mut self, site: &Site, speed_m_s: f64) -> Result<(), MissionError>;
+
+    /// Carries out a manipulator command and waits for its outcome. Commands are idempotent by
+    /// `command_id` (a repeated id is answered `AlreadyDone`).
+    ///
+    /// # Errors
+    /// [`MissionError::Vehicle`] if the manipulator does not answer.
+    fn manipulate(
+        &mut self,
+        command: ManipulatorCommand,
+    ) -> Result<ManipulatorStatus, MissionError>;
+}
+
+/// The fused pose.
+pub trait Localization {
+    /// The newest pose received, waiting at most `timeout` for one newer than the last returned;
+    /// `None` if none came.
+    ///
+    /// # Errors
+    /// [`MissionError::Localization`] on a transport failure.
+    fn next_pose(&mut self, timeout: Duration) -> Result<Option<PoseEstimate>, MissionError>;
+}
+
+/// The marker map's keeper.
+pub trait Bookkeeping {
+    /// Sends `request` and waits for the reply (requests are idempotent by `request_id`).
+    ///
+    /// # Errors
+    /// [`MissionError::Bookkeeping`] if bookkeeping does not answer.
+    fn request(&mut self, request: MarkerRequest) -> Result<MarkerReply, MissionError>;
+}
+
+/// Why the mission stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// The vehicle failed.
+    #[error("vehicle: {0}")]
+    Vehicle(String),
+    /// The manipulator refused an act (the world is not as the plan says).
+    #[error("action {index} ({what}): the manipulator answered {status:?}")]
+    Refused {
+        /// The plan's action.
+        index: u32,
+        /// What was attempted.
+        what: String,
+        /// The answer.
+        status: ManipulatorStatus,
+    },
+    /// Bookkeeping refused a change.
+    #[error("action {index}: bookkeeping answered {status:?} to {what}")]
+    BookRefused {
+        /// The plan's action.
+        index: u32,
+        /// What was asked.
+        what: String,
+        /// The answer.
+        status: MarkerReplyStatus,
+    },
+    /// Localization failed.
+    #[error("localization: {0}")]
+    Localization(String),
+    /// Bookkeeping failed.
+    #[error("bookkeeping: {0}")]
+    Bookkeeping(String),
+    /// The progress file.
+    #[error("progress file {path}: {detail}")]
+    Progress {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// Asked to stop (SIGINT / SIGTERM).
+    #[error("stopped on request")]
+    Stopped,
+}
+
+/// The mission's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionConfig {
+    /// Grid cell, metres.
+    pub cell_size_m: f64,
+    /// Camera height above the surface worked on, metres.
+    pub standoff_m: f64,
+    /// Certainty a step needs.
+    pub required_certainty: f64,
+    /// Oldest usable pose (its frame's age), milliseconds.
+    pub max_pose_age_ms: u64,
+    /// How close (horizontally) the fused pose must be to the site to act, metres.
+    pub arrive_tolerance_m: f64,
+    /// Flying speed, m/s.
+    pub speed_m_s: f64,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        Self {
+            cell_size_m: 0.4,
+            standoff_m: 1.0,
+            required_certainty: 0.92,
+            max_pose_age_ms: 500,
+            arrive_tolerance_m: 0.05,
+            speed_m_s: 0.5,
+        }
+    }
+}
+
+/// The site for working on `slot`: the camera `standoff_m` above the centre of its bottom face.
+#[must_use]
+pub fn site_above(slot: Slot, cell_size_m: f64, standoff_m: f64) -> Site {
+    Site {
+        position_m: [
+            (f64::from(slot[0]) + 0.5) * cell_size_m,
+            (f64::from(slot[1]) + 0.5) * cell_size_m,
+            f64::from(slot[2]) * cell_size_m + standoff_m,
+        ],
+        yaw_rad: 0.0,
+    }
+}
+
+/// The id of one step of one action of one plan: the same for a retry, distinct otherwise.
+/// `phase`: 0 pick-up, 1 put-down, 2 block placement (bookkeeping requests add 4).
+#[must_use]
+pub fn step_id(plan_id: u64, index: u32, phase: u8) -> u64 {
+    plan_id.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17)
+        ^ (u64::from(index) << 4 | u64::from(phase))
+}
+
+/// Where the mission stands; persisted after every completed step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Progress {
+    /// Schema of the file.
+    pub schema: String,
+    /// The plan's id.
+    pub plan_id: u64,
+    /// Grid cell of the plan, metres.
+    pub cell_size_m: f64,
+    /// The plan.
+    pub actions: Vec<StoredAction>,
+    /// The next action to carry out.
+    pub next_action: u32,
+    /// For a marker move: the pick-up is done, the put-down is next.
+    pub picked_up: bool,
+    /// Blocks placed so far.
+    pub blocks_placed: u32,
+    /// Marker moves completed so far.
+    pub markers_moved: u32,
+    /// Time spent holding for certainty or a fresh pose, seconds.
+    pub held_for_certainty_s: f64,
+    /// Smallest certainty a step was carried out at.
+    pub min_certainty: Option<f64>,
+}
+
+/// The schema of the progress file.
+pub const PROGRESS_SCHEMA: &str = "breadcrumb.mission_progress.v1";
+
+/// One plan action, as stored.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoredAction {
+    /// `move_marker` or `place_block`.
+    pub kind: String,
+    /// The marker moved.
+    pub marker: u32,
+    /// From (a move).
+    pub from: Slot,
+    /// To (a move), or the block's slot.
+    pub to: Slot,
+}
+
+impl StoredAction {
+    /// From a plan action.
+    #[must_use]
+    pub fn from_plan(a: &PlanAction) -> Self {
+        Self {
+            kind: match a.kind {
+                PlanActionKind::MoveMarker => "move_marker",
+                PlanActionKind::PlaceBlock => "place_block",
+            }
+            .to_owned(),
+            marker: a.marker_id,
+            from: a.from,
+            to: a.to,
+        }
+    }
+}
+
+impl Progress {
+    /// The start of a plan.
+    #[must_use]
+    pub fn start(plan_id: u64, cell_size_m: f64, actions: &[PlanAction]) -> Self {
+        Self {
+            schema: PROGRESS_SCHEMA.to_owned(),
+            plan_id,
+            cell_size_m,
+            actions: actions.iter().map(StoredAction::from_plan).collect(),
+            next_action: 0,
+            picked_up: false,
+            blocks_placed: 0,
+            markers_moved: 0,
+            held_for_certainty_s: 0.0,
+            min_certainty: None,
+        }
+    }
+
+    /// True when every action is done.
+    #[must_use]
+    pub fn done(&self) -> bool {
+        self.next_action as usize >= self.actions.len()
+    }
+}
+
+/// The progress file: written atomically (temp file, fsync, rename, directory fsync).
+#[derive(Debug, Clone)]
+pub struct ProgressStore {
+    path: PathBuf,
+}
+
+impl ProgressStore {
+    /// A store at `path`.
+    #[must_use]
+    pub fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+        }
+    }
+
+    fn err(&self, detail: impl std::fmt::Display) -> MissionError {
+        MissionError::Progress {
+            path: self.path.display().to_string(),
+            detail: detail.to_string(),
+        }
+    }
+
+    /// The saved progress, `None` if there is none yet.
+    ///
+    /// # Errors
+    /// [`MissionError::Progress`] for an unreadable or malformed file (naming the field).
+    pub fn load(&self) -> Result<Option<Progress>, MissionError> {
+        let text = match std::fs::read_to_string(&self.path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(self.err(e)),
+        };
+        let de = &mut serde_json::Deserializer::from_str(&text);
+        let p: Progress = serde_path_to_error::deserialize(de)
+            .map_err(|e| self.err(format!("at {}: {}", e.path(), e.inner())))?;
+        if p.schema != PROGRESS_SCHEMA {
+            return Err(self.err(format!("schema {:?}, expected {PROGRESS_SCHEMA}", p.schema)));
+        }
+        if p.next_action as usize > p.actions.len() {
+            return Err(self.err(format!(
+                "next_action {} is past the plan's {} actions",
+                p.next_action,
+                p.actions.len()
+            )));
+        }
+        Ok(Some(p))
+    }
+
+    /// Saves `progress`.
+    ///
+    /// # Errors
+    /// [`MissionError::Progress`] if it cannot be written durably.
+    pub fn save(&self, progress: &Progress) -> Result<(), MissionError> {
+        use std::io::Write;
+        let text = serde_json::to_string_pretty(progress).map_err(|e| self.err(e))?;
+        let tmp = self.path.with_extension("tmp");
+        let mut f = std::fs::File::create(&tmp).map_err(|e| self.err(e))?;
+        f.write_all(text.as_bytes()).map_err(|e| self.err(e))?;
+        f.sync_all().map_err(|e| self.err(e))?;
+        std::fs::rename(&tmp, &self.path).map_err(|e| self.err(e))?;
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(|e| self.err(e))?;
+        }
+        Ok(())
+    }
+}
+
+/// What the mission reports as it goes (published as `MissionStatus`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    /// State.
+    pub state: MissionState,
+    /// The action being carried out.
+    pub next_action: u32,
+    /// Actions in the plan.
+    pub actions_total: u32,
+    /// Blocks placed.
+    pub blocks_placed: u32,
+    /// Marker moves done.
+    pub markers_moved: u32,
+    /// Certainty of the newest pose.
+    pub certainty: f64,
+    /// Why it holds (or what it does).
+    pub reason: String,
+}
+
+/// The mission.
+pub struct Mission<'a, V: Vehicle, L: Localization, B: Bookkeeping> {
+    /// The vehicle.
+    pub vehicle: V,
+    /// The pose source.
+    pub localization: L,
+    /// Bookkeeping.
+    pub bookkeeping: B,
+    /// Settings.
+    pub config: MissionConfig,
+    /// Where progress is saved.
+    pub store: ProgressStore,
+    /// Called with every status (rate limited by the caller if it wishes).
+    pub report: &'a mut dyn FnMut(&Report),
+    /// Polled often: true asks the mission to stop.
+    pub stop: &'a dyn Fn() -> bool,
+}
+
+impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
+    /// Carries out `progress`'s plan from where it stands to the end.
+    ///
+    /// # Errors
+    /// [`MissionError`]: a refused act, a dead peer that does not come back, or a stop request.
+    /// Progress up to the failure is saved.
+    pub fn run(&mut self, progress: &mut Progress) -> Result<(), MissionError> {
+        let mut last_pose: Option<PoseEstimate> = None;
+        while !progress.done() {
+            let index = progress.next_action;
+            let a = progress.actions[index as usize].clone();
+            let plan_id = progress.plan_id;
+            if a.kind == "place_block" {
+                let c = self.wait_at(a.to, progress, &mut last_pose, "place the block")?;
+                self.act(index, ManipulatorOperation::PlaceBlock, 0, a.to, plan_id, 2)?;
+                progress.blocks_placed += 1;
+                note_certainty(progress, c);
+                progress.next_action += 1;
+                self.store.save(progress)?;
+            } else {
+                if !progress.picked_up {
+                    let c = self.wait_at(a.from, progress, &mut last_pose, "pick up the marker")?;
+                    self.act(
+                        index,
+                        ManipulatorOperation::PickUpMarker,
+                        a.marker,
+                        a.from,
+                        plan_id,
+                        0,
+                    )?;
+                    self.book(index, MarkerOperation::PickUp, a.marker, a.from, plan_id, 4)?;
+                    note_certainty(progress, c);
+                    progress.picked_up = true;
+                    self.store.save(progress)?;
+                }
+                let c = self.wait_at(a.to, progress, &mut last_pose, "put the marker down")?;
+                self.act(
+                    index,
+                    ManipulatorOperation::PutDownMarker,
+                    a.marker,
+                    a.to,
+                    plan_id,
+                    1,
+                )?;
+                self.book(index, MarkerOperation::PutDown, a.marker, a.to, plan_id, 5)?;
+                note_certainty(progress, c);
+                progress.picked_up = false;
+                progress.markers_moved += 1;
+                progress.next_action += 1;
+                self.store.save(progress)?;
+            }
+        }
+        self.say(
+            progress,
+            MissionState::Done,
+            0.0,
+            "every action done".to_owned(),
+        );
+        Ok(())
+    }
+
+    fn say(&mut self, p: &Progress, state: MissionState, certainty: f64, reason: String) {
+        (self.report)(&Report {
+            state,
+            next_action: p.next_action,
+            actions_total: p.actions.len() as u32,
+            blocks_placed: p.blocks_placed,
+            markers_moved: p.markers_moved,
+            certainty,
+            reason,
+        });
+    }
+
+    /// Flies to the site of `slot` and waits there for a fresh, certain pose; returns its
+    /// certainty.
+    fn wait_at(
+        &mut self,
+        slot: Slot,
+        progress: &mut Progress,
+        last: &mut Option<PoseEstimate>,
+        what: &str,
+    ) -> Result<f64, MissionError> {
+        let site = site_above(slot, self.config.cell_size_m, self.config.standoff_m);
+        let limit_ns = self.config.max_pose_age_ms.saturating_mul(1_000_000);
+        let mut holding_since: Option<Instant> = None;
+        let mut target = site;
+        self.vehicle.go_to(&target, self.config.speed_m_s)?;
+        loop {
+            if (self.stop)() {
+                return Err(MissionError::Stopped);
+            }
+            if let Some(p) = self.localization.next_pose(Duration::from_millis(100))? {
+                *last = Some(p);
+            }
+            let now = monotonic_now_ns();
+            let (state, certainty, reason) = match last.as_ref() {
+                None => (
+                    MissionState::HoldingStalePose,
+                    0.0,
+                    "no pose yet".to_owned(),
+                ),
+                Some(p) if now.saturating_sub(p.source_stamp_ns) > limit_ns => (
+                    MissionState::HoldingStalePose,
+                    p.certainty,
+                    format!(
+                        "pose is {} ms old (limit {} ms): camera or fusion not delivering",
+                        now.saturating_sub(p.source_stamp_ns) / 1_000_000,
+                        self.config.max_pose_age_ms
+                    ),
+                ),
+                Some(p) if p.status != FusionStatus::Ok => (
+                    MissionState::HoldingLowCertainty,
+                    0.0,
+                    format!("no position from the last frame ({:?})", p.status),
+                ),
+                Some(p) if p.certainty < self.config.required_certainty => (
+                    MissionState::HoldingLowCertainty,
+                    p.certainty,
+                    format!(
+                        "C* {:.4} below the required {} ({} markers in view)",
+                        p.certainty,
+                        self.config.required_certainty,
+                        p.marker_ids.len()
+                    ),
+                ),
+                Some(p) => {
+                    let d = (p.position_world_m[0] - site.position_m[0])
+                        .hypot(p.position_world_m[1] - site.position_m[1]);
+                    let dz = (p.position_world_m[2] - site.position_m[2]).abs();
+                    if d <= self.config.arrive_tolerance_m
+                        && dz <= 2.0 * self.config.arrive_tolerance_m
+                    {
+                        if let Some(t) = holding_since.take() {
+                            progress.held_for_certainty_s += t.elapsed().as_secs_f64();
+                        }
+                        self.say(
+                            progress,
+                            MissionState::Acting,
+                            p.certainty,
+                            format!("{what} at {slot:?}"),
+                        );
+                        return Ok(p.certainty);
+                    }
+                    (
+                        MissionState::Flying,
+                        p.certainty,
+                        format!("to {slot:?} ({d:.3} m away) to {what}"),
+                    )
+                }
+            };
+            match state {
+                MissionState::HoldingStalePose | MissionState::HoldingLowCertainty => {
+                    holding_since.get_or_insert_with(Instant::now);
+                    // Hold where the last good pose put the vehicle, rather than fly on blind.
+                    if state == MissionState::HoldingStalePose
+                        && let Some(p) = last.as_ref().filter(|p| p.status == FusionStatus::Ok)
+                    {
+                        let hold = Site {
+                            position_m: p.position_world_m,
+                            yaw_rad: site.yaw_rad,
+                        };
+                        if hold != target {
+                            target = hold;
+                            self.vehicle.go_to(&target, self.config.speed_m_s)?;
+                        }
+                    } else if target != site {
+                        target = site;
+                        self.vehicle.go_to(&target, self.config.speed_m_s)?;
+                    }
+                }
+                _ => {
+                    if let Some(t) = holding_since.take() {
+                        progress.held_for_certainty_s += t.elapsed().as_secs_f64();
+                    }
+                    if target != site {
+                        target = site;
+                        self.vehicle.go_to(&target, self.config.speed_m_s)?;
+                    }
+                }
+            }
+            self.say(progress, state, certainty, reason);
+        }
+    }
+
+    fn act(
+        &mut self,
+        index: u32,
+        operation: ManipulatorOperation,
+        marker: u32,
+        slot: Slot,
+        plan_id: u64,
+        phase: u8,
+    ) -> Result<(), MissionError> {
+        let command = ManipulatorCommand {
+            command_id: step_id(plan_id, index, phase),
+            operation,
+            marker_id: marker,
+            slot,
+        };
+        match self.vehicle.manipulate(command)? {
+            ManipulatorStatus::Done | ManipulatorStatus::AlreadyDone => Ok(()),
+            status => Err(MissionError::Refused {
+                index,
+                what: format!("{operation:?} marker {marker} at {slot:?}"),
+                status,
+            }),
+        }
+    }
+
+    fn book(
+        &mut self,
+        index: u32,
+        operation: MarkerOperation,
+        marker: u32,
+        slot: Slot,
+        plan_id: u64,
+        phase: u8,
+    ) -> Result<(), MissionError> {
+        let c = self.config.cell_size_m;
+        let pose = MarkerPose {
+            x_m: (f64::from(slot[0]) + 0.5) * c,
+            y_m: (f64::from(slot[1]) + 0.5) * c,
+            z_m: f64::from(slot[2]) * c,
+            yaw_rad: 0.0,
+        };
+        let reply = self.bookkeeping.request(MarkerRequest {
+            request_id: step_id(plan_id, index, phase),
+            operation,
+            marker_id: marker,
+            pose,
+        })?;
+        if reply.status == MarkerReplyStatus::Accepted {
+            Ok(())
+        } else {
+            Err(MissionError::BookRefused {
+                index,
+                what: format!("{operation:?} marker {marker} at {slot:?}"),
+                status: reply.status,
+            })
+        }
+    }
+}
+
+fn note_certainty(p: &mut Progress, c: f64) {
+    p.min_certainty = Some(p.min_certainty.map_or(c, |m| m.min(c)));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::RefCell;
+    use std::collections::HashSet;
+    use std::rc::Rc;
+
+    #[derive(Default)]
+    struct World {
+        at: [f64; 3],
+        done: HashSet<u64>,
+        acts: Vec<(ManipulatorOperation, Slot)>,
+        book: Vec<(u64, MarkerOperation)>,
+        stale_polls: usize,
+    }
+
+    struct FakeVehicle(Rc<RefCell<World>>);
+    struct FakeLocalization(Rc<RefCell<World>>);
+    struct FakeBook(Rc<RefCell<World>>);
+
+    impl Vehicle for FakeVehicle {
+        fn go_to(&mut self, site: &Site, _: f64) -> Result<(), MissionError> {
+            self.0.borrow_mut().at = site.position_m;
+            Ok(())
+        }
+        fn manipulate(&mut self, c: ManipulatorCommand) -> Result<ManipulatorStatus, MissionError> {
+            let mut w = self.0.borrow_mut();
+            if !w.done.insert(c.command_id) {
+                return Ok(ManipulatorStatus::AlreadyDone);
+            }
+            w.acts.push((c.operation, c.slot));
+            Ok(ManipulatorStatus::Done)
+        }
+    }
+
+    impl Localization for FakeLocalization {
+        fn next_pose(&mut self, _: Duration) -> Result<Option<PoseEstimate>, MissionError> {
+            let mut w = self.0.borrow_mut();
+            let stale = w.stale_polls > 0;
+            w.stale_polls = w.stale_polls.saturating_sub(1);
+            let mut p = PoseEstimate {
+                source_stamp_ns: if stale { 1 } else { monotonic_now_ns() },
+                position_world_m: w.at,
+                certainty: 0.99,
+                ..PoseEstimate::default()
+            };
+            p.status = FusionStatus::Ok;
+            Ok(Some(p))
+        }
+    }
+
+    impl Bookkeeping for FakeBook {
+        fn request(&mut self, r: MarkerRequest) -> Result<MarkerReply, MissionError> {
+            self.0.borrow_mut().book.push((r.request_id, r.operation));
+            Ok(MarkerReply {
+                request_id: r.request_id,
+                status: MarkerReplyStatus::Accepted,
+                map_version: 1,
+            })
+        }
+    }
+
+    fn plan() -> Vec<PlanAction> {
+        vec![
+            PlanAction {
+                index: 0,
+                kind: PlanActionKind::MoveMarker,
+                marker_id: 0,
+                from: [0, 0, 0],
+                to: [2, 0, 0],
+            },
+            PlanAction {
+                index: 1,
+                kind: PlanActionKind::PlaceBlock,
+                marker_id: 0,
+                from: [0, 0, 0],
+                to: [0, 0, 0],
+            },
+        ]
+    }
+
+    fn run(w: &Rc<RefCell<World>>, store: &ProgressStore, progress: &mut Progress) -> Vec<Report> {
+        let mut reports = Vec::new();
+        let mut report = |r: &Report| reports.push(r.clone());
+        let stop = || false;
+        let mut m = Mission {
+            vehicle: FakeVehicle(Rc::clone(w)),
+            localization: FakeLocalization(Rc::clone(w)),
+            bookkeeping: FakeBook(Rc::clone(w)),
+            config: MissionConfig::default(),
+            store: store.clone(),
+            report: &mut report,
+            stop: &stop,
+        };
+        m.run(progress).expect("runs");
+        reports
+    }
+
+    #[test]
+    fn the_plan_is_carried_out_in_order_and_holds_on_a_stale_pose() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = ProgressStore::new(&dir.path().join("progress.json"));
+        let w = Rc::new(RefCell::new(World {
+            stale_polls: 3,
+            ..World::default()
+        }));
+        let mut p = Progress::start(42, 0.4, &plan());
+        let reports = run(&w, &store, &mut p);
+        let acts = w.borrow().acts.clone();
+        assert_eq!(
+            acts,
+            vec![
+                (ManipulatorOperation::PickUpMarker, [0, 0, 0]),
+                (ManipulatorOperation::PutDownMarker, [2, 0, 0]),
+                (ManipulatorOperation::PlaceBlock, [0, 0, 0]),
+            ]
+        );
+        assert_eq!(w.borrow().book.len(), 2);
+        assert!(
+            reports
+                .iter()
+                .any(|r| r.state == MissionState::HoldingStalePose && r.reason.contains("old"))
+        );
+        assert_eq!(reports.last().map(|r| r.state), Some(MissionState::Done));
+        assert!(p.held_for_certainty_s > 0.0);
+        let saved = store.load().expect("loads").expect("saved");
+        assert_eq!(saved, p);
+        assert!(saved.done() && saved.blocks_placed == 1 && saved.markers_moved == 1);
+    }
+
+    #[test]
+    fn a_restart_resumes_without_repeating_an_act() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = ProgressStore::new(&dir.path().join("progress.json"));
+        let w = Rc::new(RefCell::new(World::default()));
+        // The pick-up was done and saved; the put-down was done but the crash came before the
+        // save: on restart the put-down is re-sent with the same id, answered AlreadyDone.
+        let mut p = Progress::start(42, 0.4, &plan());
+        p.picked_up = true;
+        w.borrow_mut().done.insert(step_id(42, 0, 1));
+        run(&w, &store, &mut p);
+        assert_eq!(
+            w.borrow().acts,
+            vec![(ManipulatorOperation::PlaceBlock, [0, 0, 0])],
+            "only the block was placed anew"
+        );
+        assert!(p.done());
+    }
+
+    #[test]
+    fn malformed_progress_files_are_named() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("progress.json");
+        std::fs::write(
+            &path,
+            r#"{"schema":"breadcrumb.mission_progress.v1","plan_id":"x"}"#,
+        )
+        .expect("write");
+        let err = ProgressStore::new(&path).load().expect_err("malformed");
+        assert!(err.to_string().contains("plan_id"), "{err}");
+    }
+}
