@@ -36,13 +36,12 @@ test: deps
 
 demo: deps
 	$(CARGO) build --release --locked --workspace --bins
-	@echo "== The localization loop as a service graph on the simulated world (orchestration/graphs/localize.toml):"
-	@echo "   sim -> camera (1440 x 1080 fisheye render) -> detector (AprilTag + IPPE) -> noise -> fusion, bookkeeping"
-	$(BIN) localize --pretty --seconds 20
+	@echo "== breadcrumb demo: the whole service graph builds pyramid:5,3,1 (35 blocks, 3 markers) in the simulated world"
+	@echo "   sim, camera (1440 x 1080 fisheye render), detector, noise, fusion, bookkeeping, planner, mission"
+	$(BIN) demo --pretty --structure pyramid:5,3,1 --markers 3 --radius 1.5 --report demo-report.json
+	@echo "== report: demo-report.json, drawing: demo-report.svg"
 	@echo "== The assembly planner: the paper's Table I on a 200-block pyramid, 3 markers"
 	$(BIN) sweep --structure pyramid:10,8,6 --markers 3 --radius 1.0,1.5,2.0,2.5
-	@echo "== The paper's 1D example: beacons at -0.1 and 0.1, Σ(r) = r², C = 1 - Σ >= 0.95, task at 0.7"
-	$(BIN) walk --pretty --marker=-0.1 --marker=0.1 --target 0.7 --model quadratic --threshold 0.95
 
 bench: deps
 	$(CARGO) bench -p breadcrumb-benches

@@ -26,7 +26,7 @@ use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS, POSE};
 use breadcrumb_interfaces::{
     FusionStatus, MarkerOperation, MarkerReplyStatus, MarkerRequest, Namespace, monotonic_now_ns,
 };
-use iceoryx2::prelude::{NodeBuilder, ipc};
+use iceoryx2_bb_container::string::String as _;
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::Value;
 use tempfile::TempDir;
@@ -309,7 +309,8 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
     let s = Setup::new("kill");
     let g = s.write("localize.toml", &graph(&[]));
     let up = Up::start(&s, &g);
-    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
     let ns = Namespace::new(&s.ns).unwrap();
     let poses = POSE.subscriber(&node, &ns).unwrap();
     let maps = MARKER_MAP.subscriber(&node, &ns).unwrap();
@@ -485,4 +486,253 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
         "{}",
         up.log()
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The whole build (issue 6): `breadcrumb demo` drives the build graph.
+
+/// A running `breadcrumb demo`, killed on drop.
+struct Demo {
+    child: Child,
+    run_dir: PathBuf,
+    stderr: Arc<Mutex<String>>,
+    report: PathBuf,
+}
+
+impl Drop for Demo {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = rustix::process::kill_process(
+                rustix::process::Pid::from_child(&self.child),
+                rustix::process::Signal::TERM,
+            );
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+impl Demo {
+    fn start(s: &Setup, structure: &str) -> Self {
+        let report = s.dir.path().join("report.json");
+        let mut child = s
+            .command(&[
+                "demo",
+                "--structure",
+                structure,
+                "--quiet",
+                "--namespace",
+                &s.ns,
+                "--timeout",
+                "240",
+                "--report",
+                report.to_str().unwrap(),
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let mut err = child.stderr.take().unwrap();
+        let sink = Arc::clone(&stderr);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = err.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        Self {
+            child,
+            run_dir: s
+                .dir
+                .path()
+                .join("runtime")
+                .join("breadcrumb-run")
+                .join(&s.ns),
+            stderr,
+            report,
+        }
+    }
+
+    /// The mission's saved progress: (next action, actions).
+    fn progress(&self) -> Option<(u64, u64)> {
+        let text = std::fs::read_to_string(self.run_dir.join("mission.json")).ok()?;
+        let v: Value = serde_json::from_str(&text).ok()?;
+        Some((
+            v["next_action"].as_u64()?,
+            v["actions"].as_array()?.len() as u64,
+        ))
+    }
+
+    fn wait_for_action(&self, at_least: u64) {
+        let t0 = Instant::now();
+        while self.progress().is_none_or(|(n, _)| n < at_least) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "the build never reached action {at_least}:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn pid(&self, service: &str) -> u32 {
+        let text = std::fs::read_to_string(self.run_dir.join("status.json")).unwrap();
+        let v: Value = serde_json::from_str(&text).unwrap();
+        let s = v["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == service)
+            .unwrap()
+            .clone();
+        u32::try_from(s["pid"].as_u64().unwrap()).unwrap()
+    }
+
+    fn log(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    /// Waits for the end; the report.
+    fn finish(mut self) -> (Value, String) {
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                break st;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(300),
+                "the demo did not finish:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        // Let the stderr reader take the last lines.
+        std::thread::sleep(Duration::from_millis(200));
+        let log = self.log();
+        assert!(status.success(), "the demo failed: {status}\n{log}");
+        let report: Value =
+            serde_json::from_str(&std::fs::read_to_string(&self.report).unwrap()).unwrap();
+        (report, log)
+    }
+}
+
+/// The manipulator's acts as the simulator logged them (operation, marker, slot, command id) of
+/// every act actually done (not the ones answered "already done"): one line per physical act.
+fn acts_done(log: &str) -> Vec<String> {
+    log.lines()
+        .filter_map(|l| l.split_once("[sim] sim: ").map(|(_, rest)| rest))
+        .filter(|rest| rest.ends_with(": Done"))
+        .map(str::to_owned)
+        .collect()
+}
+
+fn assert_built(report: &Value, log: &str) {
+    assert_eq!(report["blocks_placed"], report["blocks_total"], "{report}");
+    assert_eq!(report["structure_matches_truth"], true, "{report}");
+    assert_eq!(report["marker_map_matches_truth"], true, "{report}");
+    let acts = acts_done(log);
+    // Every act done exactly once (a command id is one step of one action): no repeat, and the
+    // counts below: none skipped.
+    let mut unique = acts.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), acts.len(), "an act was repeated: {acts:?}");
+    let blocks = acts.iter().filter(|a| a.starts_with("PlaceBlock")).count();
+    let pick = acts
+        .iter()
+        .filter(|a| a.starts_with("PickUpMarker"))
+        .count();
+    let put = acts
+        .iter()
+        .filter(|a| a.starts_with("PutDownMarker"))
+        .count();
+    assert_eq!(
+        blocks as u64,
+        report["blocks_total"].as_u64().unwrap(),
+        "{acts:?}"
+    );
+    assert_eq!(
+        pick as u64,
+        report["marker_moves"].as_u64().unwrap(),
+        "{acts:?}"
+    );
+    assert_eq!(put, pick, "{acts:?}");
+}
+
+#[test]
+fn a_small_structure_is_built_to_completion() {
+    let _one = one_graph();
+    let s = Setup::new("build");
+    let demo = Demo::start(&s, "pyramid:3,1");
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert!(report["marker_moves"].as_u64().unwrap() >= 2, "{report}");
+    assert!(f(&report, "min_certainty") >= 0.92, "{report}");
+    assert!(f(&report, "pose_rmse_m") < 0.01, "{report}");
+    assert_eq!(report["restarts"], 0, "{report}");
+}
+
+#[test]
+fn a_killed_mission_resumes_without_repeating_or_skipping_an_action() {
+    let _one = one_graph();
+    let s = Setup::new("mkill");
+    let demo = Demo::start(&s, "pyramid:3,1");
+    demo.wait_for_action(4);
+    sigkill(demo.pid("mission"));
+    demo.wait_for_action(8);
+    sigkill(demo.pid("mission"));
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert_eq!(report["restarts"], 2, "{report}");
+    assert!(log.contains("mission: resuming plan"), "{log}");
+}
+
+#[test]
+fn a_starved_camera_makes_the_mission_hold_and_say_why() {
+    let _one = one_graph();
+    let s = Setup::new("starve");
+    let demo = Demo::start(&s, "pyramid:3,1");
+    demo.wait_for_action(3);
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
+    let ns = Namespace::new(&s.ns).unwrap();
+    let status = breadcrumb_interfaces::topics::MISSION_STATUS
+        .subscriber(&node, &ns)
+        .unwrap();
+    let camera =
+        rustix::process::Pid::from_raw(i32::try_from(demo.pid("camera")).unwrap()).unwrap();
+    rustix::process::kill_process(camera, rustix::process::Signal::STOP).unwrap();
+    let before = demo.progress().unwrap().0;
+    let mut held = None;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(4) {
+        while let Some(m) = status.receive().unwrap() {
+            if m.state == breadcrumb_interfaces::MissionState::HoldingStalePose {
+                held = Some(m.reason.as_str().to_owned());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // No frames: nothing may be done (at most the step under way when the camera stopped).
+    let during = demo.progress().unwrap().0;
+    rustix::process::kill_process(camera, rustix::process::Signal::CONT).unwrap();
+    let reason = held.unwrap_or_else(|| panic!("the mission never held:\n{}", demo.log()));
+    assert!(reason.contains("old"), "{reason}");
+    assert!(during <= before + 1, "acted blind: {before} -> {during}");
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert!(f(&report, "held_for_certainty_s") >= 3.0, "{report}");
 }

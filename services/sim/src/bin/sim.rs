@@ -294,8 +294,8 @@ fn main() -> Result<()> {
             let at = w.vehicle.position_m;
             let status = manipulator.apply(w, at, &cmd);
             eprintln!(
-                "sim: {:?} marker {} slot {:?}: {status:?}",
-                cmd.operation, cmd.marker_id, cmd.slot
+                "sim: {:?} marker {} slot {:?} (command {:#x}): {status:?}",
+                cmd.operation, cmd.marker_id, cmd.slot, cmd.command_id
             );
             let reply = breadcrumb_interfaces::ManipulatorReply {
                 command_id: cmd.command_id,
