@@ -7,7 +7,7 @@ APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 BIN := $(or $(CARGO_TARGET_DIR),target)/release/breadcrumb
 
-.PHONY: demo test deps system-deps toolchain bench clean
+.PHONY: demo test deps system-deps toolchain bench bench-python clean
 
 deps: system-deps toolchain
 
@@ -43,8 +43,16 @@ demo: deps
 	@echo "== The assembly planner: the paper's Table I on a 200-block pyramid, 3 markers"
 	$(BIN) sweep --structure pyramid:10,8,6 --markers 3 --radius 1.0,1.5,2.0,2.5
 
-bench: deps
+# Python with OpenCV for the authors' baseline (a venv, made once).
+PYBENCH := .venv-bench/bin/python
+bench-python:
+	@$(PYBENCH) -c "import cv2" 2>/dev/null || { python3 -m venv .venv-bench && $(PYBENCH) -m pip install -q opencv-python-headless numpy; }
+
+bench: deps bench-python
 	$(CARGO) bench -p breadcrumb-benches
+	$(CARGO) build --release --locked --workspace --bins
+	mkdir -p docs/bench
+	$(BIN) bench --pretty --python $(PYBENCH) --svg docs/bench/hop_latency.svg | tee docs/bench/bench.json
 
 clean:
 	$(CARGO) clean

@@ -326,7 +326,11 @@ fn a_graph_starts_in_order_and_status_lists_every_service_ready() {
         assert!(alive(s["pid"].as_u64().unwrap()), "{s}");
     }
     let topics = status["topics"].as_array().unwrap();
-    assert_eq!(topics.len(), 10, "{status}");
+    assert_eq!(
+        topics.len(),
+        breadcrumb_interfaces::topics::ALL_TOPIC_NAMES.len(),
+        "{status}"
+    );
     assert!(
         topics
             .iter()

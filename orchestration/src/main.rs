@@ -5,6 +5,7 @@
 //! target), status 1 and one line.
 
 mod args;
+mod bench;
 mod coverage;
 mod demo;
 mod graph;
@@ -69,6 +70,9 @@ enum Command {
     /// Build a structure end to end in the simulated world: plan, start the whole graph, fly
     /// the mission with a live progress bar, write a report (JSON) and an SVG.
     Demo(demo::DemoArgs),
+    /// Latency benchmarks of the loop: the transport hop against a socket, the stages, the whole
+    /// loop across processes, the authors' Python pipeline; JSON (`--quick`: under a minute).
+    Bench(bench::BenchArgs),
 }
 
 /// A failure, reported as one line.
@@ -172,6 +176,7 @@ fn main() -> ExitCode {
         Command::Status(a) => status::run(a),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(value) => {

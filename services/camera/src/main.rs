@@ -42,6 +42,10 @@ struct Args {
     /// Seed of the simulator's sensor noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// What a frame's stamp marks: `exposure` (the simulated instant it shows; a real camera's
+    /// capture time) or `publish` (the moment it is sent: for latency benchmarks of the graph).
+    #[arg(long, default_value = "exposure", value_parser = ["exposure", "publish"])]
+    stamp: String,
     /// Also write every frame as a PNG (and its truth to truth.jsonl) into this folder.
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
@@ -202,6 +206,7 @@ fn main() -> Result<()> {
         let copy = args.record.as_ref().map(|_| sample.payload().to_vec());
         // A rendered frame is stamped with the simulated instant it shows (its exposure).
         let stamp_ns = match (&source, &frame_truth) {
+            _ if args.stamp == "publish" => monotonic_now_ns(),
             (Source::Sim(_), Some(t)) => t.source_stamp_ns,
             _ => stamp_ns,
         };

@@ -1,0 +1,5 @@
+//! Measurements shared by the criterion benches and `breadcrumb bench`: the transport hop
+//! ([`transport`]) and the rendered frames the detection stage is timed on ([`frames`]).
+
+pub mod frames;
+pub mod transport;

@@ -1,0 +1,38 @@
+//! One hop, publisher to subscriber, over iceoryx2 shared memory (woken through a WaitSet, as the
+//! services are) and over a Unix domain socket carrying the same bytes, for payloads from 64 B
+//! to 4 MB. The time is one way: stamped before sending, taken when the receiver has the bytes.
+//!
+//! `cargo bench -p breadcrumb-benches --bench transport`
+
+use std::time::Duration;
+
+use breadcrumb_benches::transport::{PAYLOAD_SIZES, iceoryx2_hops, socket_hops};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+
+fn hops(c: &mut Criterion) {
+    let mut group = c.benchmark_group("hop");
+    for size in PAYLOAD_SIZES {
+        group.bench_with_input(BenchmarkId::new("iceoryx2", size), &size, |b, &size| {
+            b.iter_custom(|iters| {
+                let n = usize::try_from(iters).unwrap_or(usize::MAX);
+                let lat = iceoryx2_hops(size, n, 2).expect("iceoryx2 hop");
+                Duration::from_nanos(lat.iter().sum())
+            });
+        });
+        group.bench_with_input(BenchmarkId::new("unix_socket", size), &size, |b, &size| {
+            b.iter_custom(|iters| {
+                let n = usize::try_from(iters).unwrap_or(usize::MAX);
+                let lat = socket_hops(size, n, 2).expect("socket hop");
+                Duration::from_nanos(lat.iter().sum())
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30).measurement_time(Duration::from_secs(3));
+    targets = hops
+}
+criterion_main!(benches);

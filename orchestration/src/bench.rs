@@ -1,0 +1,279 @@
+//! `breadcrumb bench`: what researchers quote about the localization loop, measured in one run
+//! on this machine and printed as JSON: the transport hop over iceoryx2 against a Unix domain
+//! socket (64 B to 4 MB), the stages (detection, undistortion + PnP, covariance prediction,
+//! fusion), the whole loop across real processes (camera publish to pose received), the
+//! authors' Python pipeline on the same frames, and the services' memory.
+
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use breadcrumb_benches::frames::frame_with_markers;
+use breadcrumb_benches::transport::{PAYLOAD_SIZES, iceoryx2_hops, median, socket_hops};
+use breadcrumb_detector::{DetectorConfig, MarkerDetector, PoseStage};
+use breadcrumb_fusion::{Reading, fuse};
+use breadcrumb_interfaces::Namespace;
+use breadcrumb_noise::{Calibration, NoiseModel};
+use nalgebra::{Matrix3, Vector3};
+use serde_json::{Map, Value, json};
+
+use crate::Failure;
+use crate::graph::{BinarySearch, Graph};
+use crate::supervisor::{self, SupervisorOptions};
+
+/// `breadcrumb bench`.
+#[derive(Debug, clap::Args)]
+pub(crate) struct BenchArgs {
+    /// Fewer samples and a short loop run: under a minute.
+    #[arg(long)]
+    quick: bool,
+    /// Python with OpenCV (`cv2`) for the authors' baseline [default: `$BREADCRUMB_PYTHON`,
+    /// then `.venv-bench/bin/python`, then `python3`].
+    #[arg(long, value_name = "PYTHON")]
+    python: Option<PathBuf>,
+    /// Also draw hop latency against payload size for both transports (SVG).
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+}
+
+fn timed_ms(n: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<u64> = (0..n)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_nanos() as u64
+        })
+        .collect();
+    median(&mut t) as f64 / 1e6
+}
+
+/// Runs `breadcrumb bench`.
+pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    if let Some(svg) = &a.svg {
+        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+    }
+    let (hop_samples, stage_n, loop_s) = if a.quick { (200, 15, 6.0) } else { (2000, 60, 20.0) };
+    let mut hop = Map::new();
+    let mut socket = Map::new();
+    for size in PAYLOAD_SIZES {
+        let mut l = iceoryx2_hops(size, hop_samples, 20).map_err(|e| Failure::Run(e.to_string()))?;
+        hop.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
+        let mut l = socket_hops(size, hop_samples.min(500), 10).map_err(|e| Failure::Run(e.to_string()))?;
+        socket.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
+    }
+    let f = |m: &Map<String, Value>, k: usize| m[&k.to_string()].as_f64().unwrap_or(f64::NAN);
+    let flat = f(&hop, 4_194_304) / f(&hop, 64);
+    let speedup = f(&socket, 1_555_200) / f(&hop, 1_555_200);
+
+    // Stages, on rendered frames.
+    let mut stages = Map::new();
+    let frames_dir = tempfile::tempdir().map_err(|e| Failure::Run(e.to_string()))?;
+    for markers in [1u32, 2, 4] {
+        let (frame, w, h) = frame_with_markers(markers);
+        breadcrumb_camera::record_png(frames_dir.path(), u64::from(markers), &frame, w as u32, h as u32, w)
+            .map_err(|e| Failure::Run(e.to_string()))?;
+        for threads in [1u8, 2] {
+            let mut d = MarkerDetector::new(&DetectorConfig {
+                threads,
+                ..DetectorConfig::default()
+            })
+            .map_err(|e| Failure::Run(e.to_string()))?;
+            let ms = timed_ms(stage_n, || {
+                black_box(d.detect(&frame, w, h, w).map(|t| t.len()).unwrap_or(0));
+            });
+            stages.insert(format!("detection_{markers}_markers_{threads}_threads"), json!(ms));
+        }
+    }
+    let camera = breadcrumb_camera_model::FisheyeCamera::default_camera();
+    let (frame, w, h) = frame_with_markers(1);
+    let mut d = MarkerDetector::new(&DetectorConfig::default()).map_err(|e| Failure::Run(e.to_string()))?;
+    let tag = d
+        .detect(&frame, w, h, w)
+        .ok()
+        .and_then(|t| t.first().copied())
+        .ok_or_else(|| Failure::Run("the rendered marker was not detected".to_owned()))?;
+    let mut pose = PoseStage::new(&camera, 0.1143).map_err(|e| Failure::Run(e.to_string()))?;
+    stages.insert(
+        "undistort_pnp".to_owned(),
+        json!(timed_ms(stage_n * 50, || {
+            black_box(pose.observe(&tag).ok());
+        })),
+    );
+    let model = NoiseModel::new(Calibration::shipped().predictor());
+    let p = Vector3::new(0.3, -0.2, 1.0);
+    stages.insert(
+        "covariance".to_owned(),
+        json!(timed_ms(stage_n * 50, || {
+            black_box(model.covariance(black_box(&p)).ok());
+        })),
+    );
+    let readings: Vec<Reading> = (0..4)
+        .map(|i| Reading {
+            position_m: Vector3::new(f64::from(i) * 0.01, 0.0, 1.0),
+            covariance_m2: Matrix3::from_diagonal(&Vector3::new(4e-6, 1e-6, 1e-6)),
+        })
+        .collect();
+    stages.insert(
+        "fusion_4_readings".to_owned(),
+        json!(timed_ms(stage_n * 50, || {
+            black_box(fuse(black_box(&readings)).ok());
+        })),
+    );
+
+    // The whole loop, across real processes, stamped at the camera's publish.
+    let (loop_ms, memory) = run_loop(loop_s)?;
+    let detection = stages["detection_2_markers_2_threads"].as_f64().unwrap_or(f64::NAN);
+
+    // The authors' pipeline in Python on the same frames.
+    let baseline = baseline(a, frames_dir.path());
+    if let Some(svg) = &a.svg {
+        draw(&hop, &socket, svg).map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
+    }
+    let loop_p50 = loop_ms["p50"].as_f64().unwrap_or(f64::NAN);
+    let baseline_p50 = baseline["p50"].as_f64();
+    Ok(json!({
+        "hop_us": hop,
+        "socket_hop_us": socket,
+        "loop_ms": loop_ms,
+        "stages_ms": stages,
+        "baseline_ms": baseline,
+        "memory": memory,
+        "ratios": {
+            "hop_4mb_over_64b": flat,
+            "socket_over_hop_at_1555200": speedup,
+            "loop_p50_minus_detection_ms": loop_p50 - detection,
+            "baseline_over_loop_p50": baseline_p50.map(|b| b / loop_p50),
+        },
+        "quick": a.quick,
+    }))
+}
+
+/// Runs the localization graph for `seconds` with frames stamped at publish; the loop's latency
+/// percentiles and each service's peak memory.
+fn run_loop(seconds: f64) -> Result<(Value, Value), Failure> {
+    let text = crate::localize::LOCALIZE_GRAPH.replace(
+        "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
+        "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\", \"--stamp\", \"publish\"]",
+    );
+    let graph = Graph::parse(&text, Path::new("built-in localize.toml (bench)"), &BinarySearch::from_env())
+        .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
+    let ns = Namespace::new(&format!("bench-{}", std::process::id())).map_err(|e| Failure::Run(e.to_string()))?;
+    let options = SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
+    let shm_before = shm_bytes();
+    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let summary = crate::localize::watch(&ns, seconds, false, &AtomicBool::new(false));
+    let shm_during = shm_bytes();
+    let mut peaks = Map::new();
+    for s in running.services() {
+        if let Some(pid) = s.pid {
+            peaks.insert(s.name.clone(), json!(peak_mib(pid)));
+        }
+    }
+    let _states = running.shutdown();
+    let summary = summary.map_err(Failure::Run)?;
+    Ok((
+        json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz}),
+        json!({"peak_rss_mib": peaks, "shared_memory_mib": (shm_during.saturating_sub(shm_before)) as f64 / (1024.0 * 1024.0)}),
+    ))
+}
+
+/// Bytes of the files in /dev/shm (iceoryx2's segments live there).
+fn shm_bytes() -> u64 {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+/// Peak resident memory of a process, MiB (Linux `VmHWM`).
+fn peak_mib(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: f64 = s
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
+}
+
+fn baseline(a: &BenchArgs, frames: &Path) -> Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baseline/authors_pipeline.py");
+    let candidates: Vec<PathBuf> = a
+        .python
+        .clone()
+        .into_iter()
+        .chain(std::env::var_os("BREADCRUMB_PYTHON").map(PathBuf::from))
+        .chain([PathBuf::from(".venv-bench/bin/python"), PathBuf::from("python3")])
+        .collect();
+    let mut why = Vec::new();
+    for python in candidates {
+        match std::process::Command::new(&python)
+            .arg(&script)
+            .arg(frames)
+            .arg("--repeat")
+            .arg("20")
+            .output()
+        {
+            Ok(out) if out.status.success() => {
+                if let Ok(v) = serde_json::from_slice::<Value>(&out.stdout) {
+                    return json!({"p50": v["p50_ms"], "p99": v["p99_ms"], "frames": v["frames"], "mean_markers": v["mean_markers"], "opencv": v["opencv"], "python": python.display().to_string()});
+                }
+                why.push(format!("{}: unreadable output", python.display()));
+            }
+            Ok(out) => why.push(format!(
+                "{}: {}",
+                python.display(),
+                String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("failed")
+            )),
+            Err(e) => why.push(format!("{}: {e}", python.display())),
+        }
+    }
+    json!({"p50": Value::Null, "error": format!("no Python with OpenCV (make bench installs one): {}", why.join("; "))})
+}
+
+fn draw(hop: &Map<String, Value>, socket: &Map<String, Value>, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    let series = |m: &Map<String, Value>| -> Vec<(f64, f64)> {
+        PAYLOAD_SIZES
+            .iter()
+            .filter_map(|s| m.get(&s.to_string()).and_then(Value::as_f64).map(|v| (*s as f64, v)))
+            .collect()
+    };
+    let (a, b) = (series(hop), series(socket));
+    let max = a.iter().chain(&b).map(|p| p.1).fold(1.0, f64::max);
+    let min = a.iter().chain(&b).map(|p| p.1).fold(f64::INFINITY, f64::min).max(0.01);
+    let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("one hop: iceoryx2 zero-copy vs Unix domain socket", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((32f64..8e6).log_scale(), ((min / 2.0)..(max * 2.0)).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("payload (bytes)")
+        .y_desc("median latency (µs)")
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(a.clone(), BLUE.stroke_width(2)))?
+        .label("iceoryx2 (shared memory)")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
+    chart.draw_series(a.iter().map(|p| Circle::new(*p, 3, BLUE.filled())))?;
+    chart
+        .draw_series(LineSeries::new(b.clone(), RED.stroke_width(2)))?
+        .label("Unix domain socket (copies)")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
+    chart.draw_series(b.iter().map(|p| Circle::new(*p, 3, RED.filled())))?;
+    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    root.present()?;
+    Ok(())
+}
