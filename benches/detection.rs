@@ -25,7 +25,15 @@ fn detection(c: &mut Criterion) {
             group.bench_with_input(
                 BenchmarkId::new(format!("{threads}_threads"), markers),
                 &markers,
-                |b, _| b.iter(|| black_box(detector.detect(black_box(&frame), w, h, w).expect("detects"))),
+                |b, _| {
+                    b.iter(|| {
+                        black_box(
+                            detector
+                                .detect(black_box(&frame), w, h, w)
+                                .expect("detects"),
+                        )
+                    })
+                },
             );
         }
     }

@@ -33,7 +33,11 @@ fn err(what: &str) -> impl Fn(String) -> TransportBenchError + '_ {
 ///
 /// # Errors
 /// [`TransportBenchError`] if the services cannot be opened.
-pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u64>, TransportBenchError> {
+pub fn iceoryx2_hops(
+    size: usize,
+    samples: usize,
+    warmup: usize,
+) -> Result<Vec<u64>, TransportBenchError> {
     let size = size.max(8);
     let tag = format!("bench-{}-{size}-{}", std::process::id(), monotonic_now_ns());
     let name = |s: &str| {
@@ -44,7 +48,7 @@ pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u
     let (lat_tx, lat_rx) = mpsc::channel::<u64>();
     let stop = Arc::new(AtomicBool::new(false));
     let echo_stop = Arc::clone(&stop);
-    let (pn, qn) = (ping_name.clone(), pong_name.clone());
+    let (pn, qn) = (ping_name, pong_name);
     let echo = std::thread::spawn(move || -> Result<(), String> {
         let node = NodeBuilder::new()
             .create::<ipc::Service>()
@@ -56,13 +60,34 @@ pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u
             .history_size(0)
             .open_or_create()
             .map_err(|e| format!("{e:?}"))?;
-        let sub = ping.subscriber_builder().create().map_err(|e| format!("{e:?}"))?;
-        let ping_event = node.service_builder(&pn).event().open_or_create().map_err(|e| format!("{e:?}"))?;
-        let listener = ping_event.listener_builder().create().map_err(|e| format!("{e:?}"))?;
-        let pong_event = node.service_builder(&qn).event().open_or_create().map_err(|e| format!("{e:?}"))?;
-        let notifier = pong_event.notifier_builder().create().map_err(|e| format!("{e:?}"))?;
-        let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| format!("{e:?}"))?;
-        let guard = waitset.attach_notification(&listener).map_err(|e| format!("{e:?}"))?;
+        let sub = ping
+            .subscriber_builder()
+            .create()
+            .map_err(|e| format!("{e:?}"))?;
+        let ping_event = node
+            .service_builder(&pn)
+            .event()
+            .open_or_create()
+            .map_err(|e| format!("{e:?}"))?;
+        let listener = ping_event
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("{e:?}"))?;
+        let pong_event = node
+            .service_builder(&qn)
+            .event()
+            .open_or_create()
+            .map_err(|e| format!("{e:?}"))?;
+        let notifier = pong_event
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("{e:?}"))?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| format!("{e:?}"))?;
+        let guard = waitset
+            .attach_notification(&listener)
+            .map_err(|e| format!("{e:?}"))?;
         let _ = ready_tx.send(());
         while !echo_stop.load(Ordering::Relaxed) {
             let mut failure = None;
@@ -77,7 +102,8 @@ pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u
                                         let now = monotonic_now_ns();
                                         let mut stamp = [0u8; 8];
                                         stamp.copy_from_slice(&s.payload()[..8]);
-                                        let _ = lat_tx.send(now.saturating_sub(u64::from_le_bytes(stamp)));
+                                        let _ = lat_tx
+                                            .send(now.saturating_sub(u64::from_le_bytes(stamp)));
                                         drop(s);
                                         if let Err(e) = notifier.notify() {
                                             failure = Some(format!("{e:?}"));
@@ -143,10 +169,21 @@ pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u
         // The payload is written once by its producer whatever the transport; the hop itself
         // is what is timed: stamp, send, wake, receive.
         let mut sample = publisher
-            .loan_slice(size)
+            .loan_slice_uninit(size)
             .map_err(|e| TransportBenchError(format!("loan: {e:?}")))?;
-        sample.payload_mut()[..8].copy_from_slice(&monotonic_now_ns().to_le_bytes());
-        sample.send().map_err(|e| TransportBenchError(format!("send: {e:?}")))?;
+        for (dst, b) in sample.payload_mut()[..8]
+            .iter_mut()
+            .zip(monotonic_now_ns().to_le_bytes())
+        {
+            dst.write(b);
+        }
+        // SAFETY: only the first 8 bytes are read; the rest of the chunk is shared memory the
+        // kernel zero-filled when the segment was created, or an earlier sample wrote, so it is
+        // initialized bytes either way (what a producer would overwrite with its frame).
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| TransportBenchError(format!("send: {e:?}")))?;
         notifier
             .notify()
             .map_err(|e| TransportBenchError(format!("notify: {e:?}")))?;
@@ -176,7 +213,11 @@ pub fn iceoryx2_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u
 ///
 /// # Errors
 /// [`TransportBenchError`] on a socket error.
-pub fn socket_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u64>, TransportBenchError> {
+pub fn socket_hops(
+    size: usize,
+    samples: usize,
+    warmup: usize,
+) -> Result<Vec<u64>, TransportBenchError> {
     let size = size.max(8);
     let (mut a, mut b) = UnixStream::pair().map_err(|e| TransportBenchError(e.to_string()))?;
     let echo = std::thread::spawn(move || -> Result<Vec<u64>, String> {
@@ -197,8 +238,10 @@ pub fn socket_hops(size: usize, samples: usize, warmup: usize) -> Result<Vec<u64
     let mut pong = [0u8; 8];
     for _ in 0..warmup + samples {
         payload[..8].copy_from_slice(&monotonic_now_ns().to_le_bytes());
-        a.write_all(&payload).map_err(|e| TransportBenchError(e.to_string()))?;
-        a.read_exact(&mut pong).map_err(|e| TransportBenchError(e.to_string()))?;
+        a.write_all(&payload)
+            .map_err(|e| TransportBenchError(e.to_string()))?;
+        a.read_exact(&mut pong)
+            .map_err(|e| TransportBenchError(e.to_string()))?;
     }
     let lats = echo
         .join()

@@ -54,13 +54,23 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     if let Some(svg) = &a.svg {
         crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
-    let (hop_samples, stage_n, loop_s) = if a.quick { (200, 15, 6.0) } else { (2000, 60, 20.0) };
+    let (hop_samples, stage_n, loop_s) = if a.quick {
+        (200, 15, 6.0)
+    } else {
+        (2000, 60, 20.0)
+    };
+    // Warm up: the first hops of a process pay for page faults, thread placement and the CPU
+    // leaving its idle states; they are not what a running graph sees.
+    let _ = iceoryx2_hops(64, 500, 0);
+    let _ = socket_hops(64, 500, 0);
     let mut hop = Map::new();
     let mut socket = Map::new();
     for size in PAYLOAD_SIZES {
-        let mut l = iceoryx2_hops(size, hop_samples, 20).map_err(|e| Failure::Run(e.to_string()))?;
+        let mut l =
+            iceoryx2_hops(size, hop_samples, 20).map_err(|e| Failure::Run(e.to_string()))?;
         hop.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
-        let mut l = socket_hops(size, hop_samples.min(500), 10).map_err(|e| Failure::Run(e.to_string()))?;
+        let mut l =
+            socket_hops(size, hop_samples.min(500), 10).map_err(|e| Failure::Run(e.to_string()))?;
         socket.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
     }
     let f = |m: &Map<String, Value>, k: usize| m[&k.to_string()].as_f64().unwrap_or(f64::NAN);
@@ -72,8 +82,15 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     let frames_dir = tempfile::tempdir().map_err(|e| Failure::Run(e.to_string()))?;
     for markers in [1u32, 2, 4] {
         let (frame, w, h) = frame_with_markers(markers);
-        breadcrumb_camera::record_png(frames_dir.path(), u64::from(markers), &frame, w as u32, h as u32, w)
-            .map_err(|e| Failure::Run(e.to_string()))?;
+        breadcrumb_camera::record_png(
+            frames_dir.path(),
+            u64::from(markers),
+            &frame,
+            w as u32,
+            h as u32,
+            w,
+        )
+        .map_err(|e| Failure::Run(e.to_string()))?;
         for threads in [1u8, 2] {
             let mut d = MarkerDetector::new(&DetectorConfig {
                 threads,
@@ -83,12 +100,16 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
             let ms = timed_ms(stage_n, || {
                 black_box(d.detect(&frame, w, h, w).map(|t| t.len()).unwrap_or(0));
             });
-            stages.insert(format!("detection_{markers}_markers_{threads}_threads"), json!(ms));
+            stages.insert(
+                format!("detection_{markers}_markers_{threads}_threads"),
+                json!(ms),
+            );
         }
     }
     let camera = breadcrumb_camera_model::FisheyeCamera::default_camera();
     let (frame, w, h) = frame_with_markers(1);
-    let mut d = MarkerDetector::new(&DetectorConfig::default()).map_err(|e| Failure::Run(e.to_string()))?;
+    let mut d =
+        MarkerDetector::new(&DetectorConfig::default()).map_err(|e| Failure::Run(e.to_string()))?;
     let tag = d
         .detect(&frame, w, h, w)
         .ok()
@@ -124,12 +145,15 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
 
     // The whole loop, across real processes, stamped at the camera's publish.
     let (loop_ms, memory) = run_loop(loop_s)?;
-    let detection = stages["detection_2_markers_2_threads"].as_f64().unwrap_or(f64::NAN);
+    let detection = stages["detection_2_markers_2_threads"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
 
     // The authors' pipeline in Python on the same frames.
     let baseline = baseline(a, frames_dir.path());
     if let Some(svg) = &a.svg {
-        draw(&hop, &socket, svg).map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
+        draw(&hop, &socket, svg)
+            .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
     }
     let loop_p50 = loop_ms["p50"].as_f64().unwrap_or(f64::NAN);
     let baseline_p50 = baseline["p50"].as_f64();
@@ -157,10 +181,16 @@ fn run_loop(seconds: f64) -> Result<(Value, Value), Failure> {
         "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
         "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\", \"--stamp\", \"publish\"]",
     );
-    let graph = Graph::parse(&text, Path::new("built-in localize.toml (bench)"), &BinarySearch::from_env())
-        .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
-    let ns = Namespace::new(&format!("bench-{}", std::process::id())).map_err(|e| Failure::Run(e.to_string()))?;
-    let options = SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
+    let graph = Graph::parse(
+        &text,
+        Path::new("built-in localize.toml (bench)"),
+        &BinarySearch::from_env(),
+    )
+    .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
+    let ns = Namespace::new(&format!("bench-{}", std::process::id()))
+        .map_err(|e| Failure::Run(e.to_string()))?;
+    let options =
+        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let shm_before = shm_bytes();
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
     let summary = crate::localize::watch(&ns, seconds, false, &AtomicBool::new(false));
@@ -205,13 +235,17 @@ fn peak_mib(pid: u32) -> Option<f64> {
 }
 
 fn baseline(a: &BenchArgs, frames: &Path) -> Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baseline/authors_pipeline.py");
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baseline/authors_pipeline.py");
     let candidates: Vec<PathBuf> = a
         .python
         .clone()
         .into_iter()
         .chain(std::env::var_os("BREADCRUMB_PYTHON").map(PathBuf::from))
-        .chain([PathBuf::from(".venv-bench/bin/python"), PathBuf::from("python3")])
+        .chain([
+            PathBuf::from(".venv-bench/bin/python"),
+            PathBuf::from("python3"),
+        ])
         .collect();
     let mut why = Vec::new();
     for python in candidates {
@@ -231,7 +265,10 @@ fn baseline(a: &BenchArgs, frames: &Path) -> Value {
             Ok(out) => why.push(format!(
                 "{}: {}",
                 python.display(),
-                String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("failed")
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("failed")
             )),
             Err(e) => why.push(format!("{}: {e}", python.display())),
         }
@@ -239,25 +276,44 @@ fn baseline(a: &BenchArgs, frames: &Path) -> Value {
     json!({"p50": Value::Null, "error": format!("no Python with OpenCV (make bench installs one): {}", why.join("; "))})
 }
 
-fn draw(hop: &Map<String, Value>, socket: &Map<String, Value>, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+fn draw(
+    hop: &Map<String, Value>,
+    socket: &Map<String, Value>,
+    path: &Path,
+) -> Result<(), Box<dyn std::error::Error>> {
     use plotters::prelude::*;
     let series = |m: &Map<String, Value>| -> Vec<(f64, f64)> {
         PAYLOAD_SIZES
             .iter()
-            .filter_map(|s| m.get(&s.to_string()).and_then(Value::as_f64).map(|v| (*s as f64, v)))
+            .filter_map(|s| {
+                m.get(&s.to_string())
+                    .and_then(Value::as_f64)
+                    .map(|v| (*s as f64, v))
+            })
             .collect()
     };
     let (a, b) = (series(hop), series(socket));
     let max = a.iter().chain(&b).map(|p| p.1).fold(1.0, f64::max);
-    let min = a.iter().chain(&b).map(|p| p.1).fold(f64::INFINITY, f64::min).max(0.01);
+    let min = a
+        .iter()
+        .chain(&b)
+        .map(|p| p.1)
+        .fold(f64::INFINITY, f64::min)
+        .max(0.01);
     let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("one hop: iceoryx2 zero-copy vs Unix domain socket", ("sans-serif", 18))
+        .caption(
+            "one hop: iceoryx2 zero-copy vs Unix domain socket",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d((32f64..8e6).log_scale(), ((min / 2.0)..(max * 2.0)).log_scale())?;
+        .build_cartesian_2d(
+            (32f64..8e6).log_scale(),
+            ((min / 2.0)..(max * 2.0)).log_scale(),
+        )?;
     chart
         .configure_mesh()
         .x_desc("payload (bytes)")
@@ -273,7 +329,11 @@ fn draw(hop: &Map<String, Value>, socket: &Map<String, Value>, path: &Path) -> R
         .label("Unix domain socket (copies)")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
     chart.draw_series(b.iter().map(|p| Circle::new(*p, 3, RED.filled())))?;
-    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
