@@ -1,28 +1,40 @@
 //! One hop, publisher to subscriber, over iceoryx2 shared memory (woken through a WaitSet, as the
 //! services are) and over a Unix domain socket carrying the same bytes, for payloads from 64 B
 //! to 4 MB. The time is one way: stamped before sending, taken when the receiver has the bytes.
+//! Each is measured with both ends on one CPU (`hop_same_core`) and on two (`hop_cross_core`);
+//! see `breadcrumb_benches::placement` for why the placement is pinned.
 //!
 //! `cargo bench -p breadcrumb-benches --bench transport`
 
 use std::time::Duration;
 
-use breadcrumb_benches::transport::{PAYLOAD_SIZES, iceoryx2_hops, socket_hops};
+use breadcrumb_benches::transport::{PAYLOAD_SIZES, Placement, iceoryx2_hops, socket_hops};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn hops(c: &mut Criterion) {
-    let mut group = c.benchmark_group("hop");
+    for placement in Placement::ALL {
+        if placement.cpus().is_err() {
+            eprintln!("hop_{}: skipped, one CPU allowed", placement.name());
+            continue;
+        }
+        hops_placed(c, placement);
+    }
+}
+
+fn hops_placed(c: &mut Criterion, placement: Placement) {
+    let mut group = c.benchmark_group(format!("hop_{}", placement.name()));
     for size in PAYLOAD_SIZES {
         group.bench_with_input(BenchmarkId::new("iceoryx2", size), &size, |b, &size| {
             b.iter_custom(|iters| {
                 let n = usize::try_from(iters).unwrap_or(usize::MAX);
-                let lat = iceoryx2_hops(size, n, 2).expect("iceoryx2 hop");
+                let lat = iceoryx2_hops(size, n, 2, placement).expect("iceoryx2 hop");
                 Duration::from_nanos(lat.iter().sum())
             });
         });
         group.bench_with_input(BenchmarkId::new("unix_socket", size), &size, |b, &size| {
             b.iter_custom(|iters| {
                 let n = usize::try_from(iters).unwrap_or(usize::MAX);
-                let lat = socket_hops(size, n, 2).expect("socket hop");
+                let lat = socket_hops(size, n, 2, placement).expect("socket hop");
                 Duration::from_nanos(lat.iter().sum())
             });
         });

@@ -2,6 +2,9 @@
 //! (publisher to a subscriber woken through its WaitSet, as the services do it) and over a Unix
 //! domain socket carrying the same bytes (a copying transport).
 //!
+//! Both ends are pinned ([`Placement`]): on this machine where they run, not the payload, sets
+//! the latency, and a run left to the scheduler lands in either mode.
+//!
 //! The sender stamps `CLOCK_MONOTONIC` into the first 8 bytes just before sending; the receiver
 //! takes the difference when it has the payload (for the socket: every byte read), adds it to
 //! the tally and answers with an 8-byte pong, so the next ping never queues behind the last.
@@ -14,6 +17,9 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use breadcrumb_interfaces::monotonic_now_ns;
+
+use crate::placement::Pinned;
+pub use crate::placement::Placement;
 use iceoryx2::prelude::{CallbackProgression, NodeBuilder, ServiceName, WaitSetBuilder, ipc};
 
 /// The payload sizes of the issue: 64 B, 4 KiB, 64 KiB, one 1440 x 1080 frame, 4 MB.
@@ -29,16 +35,18 @@ fn err(what: &str) -> impl Fn(String) -> TransportBenchError + '_ {
 }
 
 /// One-way latencies, nanoseconds, of `samples` hops of `size` bytes over iceoryx2 (after
-/// `warmup` untimed hops).
+/// `warmup` untimed hops), the two ends placed by `placement`.
 ///
 /// # Errors
-/// [`TransportBenchError`] if the services cannot be opened.
+/// [`TransportBenchError`] if the services cannot be opened or the threads pinned.
 pub fn iceoryx2_hops(
     size: usize,
     samples: usize,
     warmup: usize,
+    placement: Placement,
 ) -> Result<Vec<u64>, TransportBenchError> {
     let size = size.max(8);
+    let (sender_cpu, receiver_cpu) = placement.cpus()?;
     let tag = format!("bench-{}-{size}-{}", std::process::id(), monotonic_now_ns());
     let name = |s: &str| {
         ServiceName::new(&format!("{tag}/{s}")).map_err(|e| TransportBenchError(format!("{e:?}")))
@@ -50,6 +58,7 @@ pub fn iceoryx2_hops(
     let echo_stop = Arc::clone(&stop);
     let (pn, qn) = (ping_name, pong_name);
     let echo = std::thread::spawn(move || -> Result<(), String> {
+        let _pin = Pinned::to(receiver_cpu).map_err(|e| e.to_string())?;
         let node = NodeBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| format!("{e:?}"))?;
@@ -164,6 +173,7 @@ pub fn iceoryx2_hops(
         .listener_builder()
         .create()
         .map_err(|e| TransportBenchError(format!("{e:?}")))?;
+    let pin = Pinned::to(sender_cpu)?;
     let mut out = Vec::with_capacity(samples);
     for i in 0..warmup + samples {
         // The payload is written once by its producer whatever the transport; the hop itself
@@ -202,6 +212,7 @@ pub fn iceoryx2_hops(
             out.push(lat);
         }
     }
+    drop(pin);
     stop.store(true, Ordering::Relaxed);
     echo.join()
         .map_err(|_| TransportBenchError("the echo thread panicked".to_owned()))?
@@ -209,18 +220,22 @@ pub fn iceoryx2_hops(
     Ok(out)
 }
 
-/// One-way latencies, nanoseconds, of `samples` hops of `size` bytes over a Unix domain socket.
+/// One-way latencies, nanoseconds, of `samples` hops of `size` bytes over a Unix domain socket,
+/// the two ends placed by `placement`.
 ///
 /// # Errors
-/// [`TransportBenchError`] on a socket error.
+/// [`TransportBenchError`] on a socket error or if the threads cannot be pinned.
 pub fn socket_hops(
     size: usize,
     samples: usize,
     warmup: usize,
+    placement: Placement,
 ) -> Result<Vec<u64>, TransportBenchError> {
     let size = size.max(8);
+    let (sender_cpu, receiver_cpu) = placement.cpus()?;
     let (mut a, mut b) = UnixStream::pair().map_err(|e| TransportBenchError(e.to_string()))?;
     let echo = std::thread::spawn(move || -> Result<Vec<u64>, String> {
+        let _pin = Pinned::to(receiver_cpu).map_err(|e| e.to_string())?;
         let mut buf = vec![0u8; size];
         let mut lats = Vec::with_capacity(samples + warmup);
         for _ in 0..warmup + samples {
@@ -236,6 +251,7 @@ pub fn socket_hops(
     // The same bytes a frame would carry (written once, as for shared memory).
     let mut payload = vec![0x5Au8; size];
     let mut pong = [0u8; 8];
+    let pin = Pinned::to(sender_cpu)?;
     for _ in 0..warmup + samples {
         payload[..8].copy_from_slice(&monotonic_now_ns().to_le_bytes());
         a.write_all(&payload)
@@ -243,6 +259,7 @@ pub fn socket_hops(
         a.read_exact(&mut pong)
             .map_err(|e| TransportBenchError(e.to_string()))?;
     }
+    drop(pin);
     let lats = echo
         .join()
         .map_err(|_| TransportBenchError("the echo thread panicked".to_owned()))?

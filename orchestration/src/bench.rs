@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use breadcrumb_benches::frames::frame_with_markers;
-use breadcrumb_benches::transport::{PAYLOAD_SIZES, iceoryx2_hops, median, socket_hops};
+use breadcrumb_benches::transport::{PAYLOAD_SIZES, Placement, iceoryx2_hops, median, socket_hops};
 use breadcrumb_detector::{DetectorConfig, MarkerDetector, PoseStage};
 use breadcrumb_fusion::{Reading, fuse};
 use breadcrumb_interfaces::Namespace;
@@ -48,6 +48,9 @@ fn timed_ms(n: usize, mut f: impl FnMut()) -> f64 {
     median(&mut t) as f64 / 1e6
 }
 
+/// One placement's hop medians, µs by payload size: iceoryx2, then the socket.
+type PlacedHops = (Placement, Map<String, Value>, Map<String, Value>);
+
 /// Runs `breadcrumb bench`.
 pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
@@ -61,21 +64,42 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     };
     // Warm up: the first hops of a process pay for page faults, thread placement and the CPU
     // leaving its idle states; they are not what a running graph sees.
-    let _ = iceoryx2_hops(64, 500, 0);
-    let _ = socket_hops(64, 500, 0);
-    let mut hop = Map::new();
-    let mut socket = Map::new();
-    for size in PAYLOAD_SIZES {
-        let mut l =
-            iceoryx2_hops(size, hop_samples, 20).map_err(|e| Failure::Run(e.to_string()))?;
-        hop.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
-        let mut l =
-            socket_hops(size, hop_samples.min(500), 10).map_err(|e| Failure::Run(e.to_string()))?;
-        socket.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
+    let _ = iceoryx2_hops(64, 500, 0, Placement::SameCore);
+    let _ = socket_hops(64, 500, 0, Placement::SameCore);
+    // Each placement on its own (see `breadcrumb_benches::placement`): same core is the headline
+    // (`hop_us`), two cores is reported beside it where the machine has them.
+    let mut hops = Vec::new();
+    for placement in Placement::ALL {
+        if placement.cpus().is_err() {
+            continue;
+        }
+        let (mut hop, mut socket) = (Map::new(), Map::new());
+        for size in PAYLOAD_SIZES {
+            let mut l = iceoryx2_hops(size, hop_samples, 20, placement)
+                .map_err(|e| Failure::Run(e.to_string()))?;
+            hop.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
+            let mut l = socket_hops(size, hop_samples.min(500), 10, placement)
+                .map_err(|e| Failure::Run(e.to_string()))?;
+            socket.insert(size.to_string(), json!(median(&mut l) as f64 / 1e3));
+        }
+        hops.push((placement, hop, socket));
     }
     let f = |m: &Map<String, Value>, k: usize| m[&k.to_string()].as_f64().unwrap_or(f64::NAN);
-    let flat = f(&hop, 4_194_304) / f(&hop, 64);
-    let speedup = f(&socket, 1_555_200) / f(&hop, 1_555_200);
+    let mut hop_ratios = Map::new();
+    for (placement, hop, socket) in &hops {
+        let suffix = match placement {
+            Placement::SameCore => String::new(),
+            other => format!("_{}", other.name()),
+        };
+        hop_ratios.insert(
+            format!("hop_4mb_over_64b{suffix}"),
+            json!(f(hop, 4_194_304) / f(hop, 64)),
+        );
+        hop_ratios.insert(
+            format!("socket_over_hop_at_1555200{suffix}"),
+            json!(f(socket, 1_555_200) / f(hop, 1_555_200)),
+        );
+    }
 
     // Stages, on rendered frames.
     let mut stages = Map::new();
@@ -152,26 +176,40 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     // The authors' pipeline in Python on the same frames.
     let baseline = baseline(a, frames_dir.path());
     if let Some(svg) = &a.svg {
-        draw(&hop, &socket, svg)
+        draw(&hops, svg)
             .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
     }
     let loop_p50 = loop_ms["p50"].as_f64().unwrap_or(f64::NAN);
     let baseline_p50 = baseline["p50"].as_f64();
-    Ok(json!({
-        "hop_us": hop,
-        "socket_hop_us": socket,
-        "loop_ms": loop_ms,
-        "stages_ms": stages,
-        "baseline_ms": baseline,
-        "memory": memory,
-        "ratios": {
-            "hop_4mb_over_64b": flat,
-            "socket_over_hop_at_1555200": speedup,
-            "loop_p50_minus_detection_ms": loop_p50 - detection,
-            "baseline_over_loop_p50": baseline_p50.map(|b| b / loop_p50),
-        },
-        "quick": a.quick,
-    }))
+    let mut out = Map::new();
+    for (placement, hop, socket) in hops {
+        let (h, k) = match placement {
+            Placement::SameCore => ("hop_us".to_owned(), "socket_hop_us".to_owned()),
+            other => (
+                format!("hop_{}_us", other.name()),
+                format!("socket_hop_{}_us", other.name()),
+            ),
+        };
+        out.insert(h, Value::Object(hop));
+        out.insert(k, Value::Object(socket));
+    }
+    let mut ratios = hop_ratios;
+    ratios.insert(
+        "loop_p50_minus_detection_ms".to_owned(),
+        json!(loop_p50 - detection),
+    );
+    ratios.insert(
+        "baseline_over_loop_p50".to_owned(),
+        json!(baseline_p50.map(|b| b / loop_p50)),
+    );
+    out.insert("loop_ms".to_owned(), loop_ms);
+    out.insert("stages_ms".to_owned(), Value::Object(stages));
+    out.insert("baseline_ms".to_owned(), baseline);
+    out.insert("memory".to_owned(), memory);
+    out.insert("ratios".to_owned(), Value::Object(ratios));
+    out.insert("machine".to_owned(), machine());
+    out.insert("quick".to_owned(), json!(a.quick));
+    Ok(Value::Object(out))
 }
 
 /// Runs the localization graph for `seconds` with frames stamped at publish; the loop's latency
@@ -207,6 +245,18 @@ fn run_loop(seconds: f64) -> Result<(Value, Value), Failure> {
         json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz}),
         json!({"peak_rss_mib": peaks, "shared_memory_mib": (shm_during.saturating_sub(shm_before)) as f64 / (1024.0 * 1024.0)}),
     ))
+}
+
+/// What on this machine sets a hop's wake-up cost: the CPUs, the idle driver and, for a guest,
+/// whether its halt-polling is on (0: a wake-up on another vCPU goes through the hypervisor).
+fn machine() -> Value {
+    let read = |p: &str| std::fs::read_to_string(p).ok().map(|s| s.trim().to_owned());
+    json!({
+        "cpus": breadcrumb_benches::placement::allowed_cpus().map(|c| c.len()).ok(),
+        "cpuidle_driver": read("/sys/devices/system/cpu/cpuidle/current_driver"),
+        "guest_halt_poll_ns": read("/sys/module/haltpoll/parameters/guest_halt_poll_ns")
+            .and_then(|s| s.parse::<u64>().ok()),
+    })
 }
 
 /// Bytes of the files in /dev/shm (iceoryx2's segments live there).
@@ -276,11 +326,7 @@ fn baseline(a: &BenchArgs, frames: &Path) -> Value {
     json!({"p50": Value::Null, "error": format!("no Python with OpenCV (make bench installs one): {}", why.join("; "))})
 }
 
-fn draw(
-    hop: &Map<String, Value>,
-    socket: &Map<String, Value>,
-    path: &Path,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn draw(hops: &[PlacedHops], path: &Path) -> Result<(), Box<dyn std::error::Error>> {
     use plotters::prelude::*;
     let series = |m: &Map<String, Value>| -> Vec<(f64, f64)> {
         PAYLOAD_SIZES
@@ -292,11 +338,13 @@ fn draw(
             })
             .collect()
     };
-    let (a, b) = (series(hop), series(socket));
-    let max = a.iter().chain(&b).map(|p| p.1).fold(1.0, f64::max);
-    let min = a
+    let all: Vec<(f64, f64)> = hops
         .iter()
-        .chain(&b)
+        .flat_map(|(_, h, s)| series(h).into_iter().chain(series(s)))
+        .collect();
+    let max = all.iter().map(|p| p.1).fold(1.0, f64::max);
+    let min = all
+        .iter()
         .map(|p| p.1)
         .fold(f64::INFINITY, f64::min)
         .max(0.01);
@@ -319,16 +367,25 @@ fn draw(
         .x_desc("payload (bytes)")
         .y_desc("median latency (µs)")
         .draw()?;
-    chart
-        .draw_series(LineSeries::new(a.clone(), BLUE.stroke_width(2)))?
-        .label("iceoryx2 (shared memory)")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
-    chart.draw_series(a.iter().map(|p| Circle::new(*p, 3, BLUE.filled())))?;
-    chart
-        .draw_series(LineSeries::new(b.clone(), RED.stroke_width(2)))?
-        .label("Unix domain socket (copies)")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-    chart.draw_series(b.iter().map(|p| Circle::new(*p, 3, RED.filled())))?;
+    for (placement, hop, socket) in hops {
+        let (width, place) = match placement {
+            Placement::SameCore => (2, "one CPU"),
+            Placement::CrossCore => (1, "two CPUs"),
+        };
+        for (m, color, what) in [
+            (hop, BLUE, "iceoryx2 (shared memory)"),
+            (socket, RED, "Unix domain socket (copies)"),
+        ] {
+            let points = series(m);
+            chart
+                .draw_series(LineSeries::new(points.clone(), color.stroke_width(width)))?
+                .label(format!("{what}, {place}"))
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], color.stroke_width(width))
+                });
+            chart.draw_series(points.iter().map(|p| Circle::new(*p, 3, color.filled())))?;
+        }
+    }
     chart
         .configure_series_labels()
         .background_style(WHITE)
