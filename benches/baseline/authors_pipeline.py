@@ -7,9 +7,11 @@ the undistorted, normalized corners), and their two-marker fusion (inverse-covar
 of the two camera positions with a fixed covariance each). The frames are loaded first; only the
 per-frame work is timed, as breadcrumb's loop is.
 
-    python3 authors_pipeline.py FRAMES_DIR [--repeat N]
+    python3 authors_pipeline.py FRAMES_DIR [--repeat N] [--rate-hz R]
 
-prints {"frames":..,"p50_ms":..,"p99_ms":..,"mean_markers":..}.
+prints {"frames":..,"p50_ms":..,"p99_ms":..,"mean_markers":..}. With --rate-hz the frames are
+taken at that rate, as a node fed by the camera takes them (and as breadcrumb's loop is timed),
+rather than back to back: between frames the process sleeps, as it would waiting for the next.
 """
 import glob
 import json
@@ -69,7 +71,10 @@ def main():
         print(__doc__, file=sys.stderr)
         return 2
     folder = sys.argv[1]
-    repeat = int(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[2] == "--repeat" else 10
+    opts = dict(zip(sys.argv[2::2], sys.argv[3::2]))
+    repeat = int(opts.get("--repeat", 10))
+    rate_hz = float(opts.get("--rate-hz", 0))
+    period = 1.0 / rate_hz if rate_hz > 0 else 0.0
     files = sorted(glob.glob(os.path.join(folder, "*.png")))
     if not files:
         print(f"{folder}: no PNG frames", file=sys.stderr)
@@ -78,8 +83,12 @@ def main():
     detector = make_detector()
     localize(detector, frames[0])  # warm up
     times, markers = [], []
+    tick = time.perf_counter()
     for _ in range(repeat):
         for gray in frames:
+            if period:
+                tick += period
+                time.sleep(max(0.0, tick - time.perf_counter()))
             t0 = time.perf_counter()
             n, _ = localize(detector, gray)
             times.append((time.perf_counter() - t0) * 1e3)

@@ -10,11 +10,17 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use breadcrumb_benches::frames::frame_with_markers;
-use breadcrumb_benches::transport::{PAYLOAD_SIZES, Placement, iceoryx2_hops, median, socket_hops};
-use breadcrumb_detector::{DetectorConfig, MarkerDetector, PoseStage};
+use breadcrumb_benches::transport::{
+    PAYLOAD_SIZES, Placement, iceoryx2_hops, median, percentile, socket_hops,
+};
+use breadcrumb_detector::{
+    DetectError, DetectorConfig, MarkerDetector, PoseStage, TrackingConfig, TrackingDetector,
+    hints_from_map,
+};
 use breadcrumb_fusion::{Reading, fuse};
-use breadcrumb_interfaces::Namespace;
+use breadcrumb_interfaces::{MarkerMap, MarkerMapEntry, Namespace};
 use breadcrumb_noise::{Calibration, NoiseModel};
+use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Matrix3, Vector3};
 use serde_json::{Map, Value, json};
 
@@ -57,10 +63,10 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     if let Some(svg) = &a.svg {
         crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
-    let (hop_samples, stage_n, loop_s) = if a.quick {
-        (200, 15, 6.0)
+    let (hop_samples, stage_n, record_s, loop_s) = if a.quick {
+        (200, 15, 3.0, 5.0)
     } else {
-        (2000, 60, 20.0)
+        (2000, 60, 8.0, 15.0)
     };
     // Warm up: the first hops of a process pay for page faults, thread placement and the CPU
     // leaving its idle states; they are not what a running graph sees.
@@ -103,18 +109,8 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
 
     // Stages, on rendered frames.
     let mut stages = Map::new();
-    let frames_dir = tempfile::tempdir().map_err(|e| Failure::Run(e.to_string()))?;
     for markers in [1u32, 2, 4] {
         let (frame, w, h) = frame_with_markers(markers);
-        breadcrumb_camera::record_png(
-            frames_dir.path(),
-            u64::from(markers),
-            &frame,
-            w as u32,
-            h as u32,
-            w,
-        )
-        .map_err(|e| Failure::Run(e.to_string()))?;
         for threads in [1u8, 2] {
             let mut d = MarkerDetector::new(&DetectorConfig {
                 threads,
@@ -126,6 +122,14 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
             });
             stages.insert(
                 format!("detection_{markers}_markers_{threads}_threads"),
+                json!(ms),
+            );
+            let mut t = windows_only(threads)?;
+            let ms = timed_ms(stage_n, || {
+                black_box(t.detect(&frame, w, h, w).map(|d| d.tags.len()).unwrap_or(0));
+            });
+            stages.insert(
+                format!("detection_windows_{markers}_markers_{threads}_threads"),
                 json!(ms),
             );
         }
@@ -167,20 +171,29 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
         })),
     );
 
-    // The whole loop, across real processes, stamped at the camera's publish.
-    let (loop_ms, memory) = run_loop(loop_s)?;
-    let detection = stages["detection_2_markers_2_threads"]
-        .as_f64()
-        .unwrap_or(f64::NAN);
-
-    // The authors' pipeline in Python on the same frames.
-    let baseline = baseline(a, frames_dir.path());
+    // The loop's frames: a recorded flight over the localization world, replayed by the camera
+    // to the graph, run through the detector in-process (the detection time of those very
+    // frames), and to the authors' pipeline.
+    let flight = tempfile::tempdir().map_err(|e| Failure::Run(e.to_string()))?;
+    record_flight(flight.path(), record_s)?;
+    let sequence = sequence_detection(flight.path())?;
+    // The whole loop, across real processes, stamped at the camera's publish: the detector as it
+    // ships (windows between full passes), then with a full pass on every frame.
+    let (loop_ms, memory) = run_loop(flight.path(), &[], loop_s)?;
+    let (loop_full_ms, _) = run_loop(flight.path(), &["--full-frame-every", "1"], loop_s)?;
+    // Paced at the camera's 15 Hz, as the loop is timed and as the authors' node runs; and back
+    // to back, which is faster (warm caches, no wake-ups) and is reported beside it.
+    let repeat = if a.quick { 1 } else { 2 };
+    let baseline_paced = baseline(a, flight.path(), repeat, Some(15.0));
+    let baseline_back_to_back = baseline(a, flight.path(), repeat + 1, None);
     if let Some(svg) = &a.svg {
         draw(&hops, svg)
             .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
     }
-    let loop_p50 = loop_ms["p50"].as_f64().unwrap_or(f64::NAN);
-    let baseline_p50 = baseline["p50"].as_f64();
+    let p50 = |v: &Value| v["p50"].as_f64().unwrap_or(f64::NAN);
+    let (loop_p50, loop_full_p50) = (p50(&loop_ms), p50(&loop_full_ms));
+    let baseline_p50 = baseline_paced["p50"].as_f64();
+    let back_to_back_p50 = baseline_back_to_back["p50"].as_f64();
     let mut out = Map::new();
     for (placement, hop, socket) in hops {
         let (h, k) = match placement {
@@ -196,15 +209,30 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     let mut ratios = hop_ratios;
     ratios.insert(
         "loop_p50_minus_detection_ms".to_owned(),
-        json!(loop_p50 - detection),
+        json!(loop_p50 - p50(&sequence["tracking"])),
+    );
+    ratios.insert(
+        "loop_full_frame_p50_minus_detection_ms".to_owned(),
+        json!(loop_full_p50 - p50(&sequence["full_frame"])),
     );
     ratios.insert(
         "baseline_over_loop_p50".to_owned(),
         json!(baseline_p50.map(|b| b / loop_p50)),
     );
+    ratios.insert(
+        "baseline_over_loop_full_frame_p50".to_owned(),
+        json!(baseline_p50.map(|b| b / loop_full_p50)),
+    );
+    ratios.insert(
+        "baseline_back_to_back_over_loop_p50".to_owned(),
+        json!(back_to_back_p50.map(|b| b / loop_p50)),
+    );
+    stages.insert("detection_of_the_loop_frames".to_owned(), sequence);
     out.insert("loop_ms".to_owned(), loop_ms);
+    out.insert("loop_full_frame_ms".to_owned(), loop_full_ms);
     out.insert("stages_ms".to_owned(), Value::Object(stages));
-    out.insert("baseline_ms".to_owned(), baseline);
+    out.insert("baseline_ms".to_owned(), baseline_paced);
+    out.insert("baseline_back_to_back_ms".to_owned(), baseline_back_to_back);
     out.insert("memory".to_owned(), memory);
     out.insert("ratios".to_owned(), Value::Object(ratios));
     out.insert("machine".to_owned(), machine());
@@ -212,19 +240,172 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     Ok(Value::Object(out))
 }
 
-/// Runs the localization graph for `seconds` with frames stamped at publish; the loop's latency
-/// percentiles and each service's peak memory.
-fn run_loop(seconds: f64) -> Result<(Value, Value), Failure> {
-    let text = crate::localize::LOCALIZE_GRAPH.replace(
-        "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]",
-        "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\", \"--stamp\", \"publish\"]",
-    );
-    let graph = Graph::parse(
-        &text,
+/// The marker map of the bench graph's world (its simulator's `--world field:NX,NY,SPACING`)
+/// and the markers' side, metres.
+fn loop_map() -> Result<(MarkerMap, f64), Failure> {
+    let graph = bench_graph(&[], &[])?;
+    let spec = graph
+        .services
+        .iter()
+        .find(|s| s.name == "sim")
+        .and_then(|s| {
+            s.args
+                .windows(2)
+                .find(|a| a[0] == "--world")
+                .map(|a| a[1].clone())
+        })
+        .ok_or_else(|| Failure::Run("the bench graph's sim has no --world".to_owned()))?;
+    let field: Vec<u32> = spec
+        .strip_prefix("field:")
+        .map(|r| r.split(',').filter_map(|v| v.trim().parse().ok()).collect())
+        .unwrap_or_default();
+    let [nx, ny, spacing] = field[..] else {
+        return Err(Failure::Run(format!(
+            "the bench graph's world {spec:?} is not field:NX,NY,SPACING"
+        )));
+    };
+    let world = breadcrumb_sim::World::marker_field(nx, ny, spacing as i32);
+    let mut map = MarkerMap::default();
+    for m in &world.markers {
+        let entry = MarkerMapEntry {
+            id: m.id,
+            in_gripper: false,
+            pose: m.pose,
+        };
+        if map.markers.push(entry).is_err() {
+            break;
+        }
+    }
+    Ok((map, world.marker_side_m))
+}
+
+/// A tracking detector that never makes a periodic full pass (the windows' cost alone).
+fn windows_only(threads: u8) -> Result<TrackingDetector, Failure> {
+    TrackingDetector::new(
+        &DetectorConfig {
+            threads,
+            ..DetectorConfig::default()
+        },
+        TrackingConfig {
+            full_frame_every: u32::MAX,
+            ..TrackingConfig::default()
+        },
+    )
+    .map_err(|e| Failure::Run(e.to_string()))
+}
+
+/// The localization graph as the bench runs it: frames stamped at the camera's publish, the
+/// camera's source and the detector's extra arguments as given.
+fn bench_graph(camera_args: &[&str], detector_args: &[&str]) -> Result<Graph, Failure> {
+    let mut graph = Graph::parse(
+        crate::localize::LOCALIZE_GRAPH,
         Path::new("built-in localize.toml (bench)"),
         &BinarySearch::from_env(),
     )
     .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
+    for s in &mut graph.services {
+        let extra = match s.name.as_str() {
+            "camera" => {
+                s.args = vec![];
+                camera_args
+            }
+            "detector" => detector_args,
+            _ => continue,
+        };
+        s.args.extend(extra.iter().map(|a| (*a).to_owned()));
+    }
+    Ok(graph)
+}
+
+/// Records `seconds` of the localization graph's flight (frames and truth) into `dir`.
+fn record_flight(dir: &Path, seconds: f64) -> Result<(), Failure> {
+    let dir_arg = dir.display().to_string();
+    let graph = bench_graph(
+        &["--source", "sim", "--rate-hz", "15", "--record", &dir_arg],
+        &[],
+    )?;
+    let ns = Namespace::new(&format!("bench-rec-{}", std::process::id()))
+        .map_err(|e| Failure::Run(e.to_string()))?;
+    let options =
+        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
+    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let summary = crate::localize::watch(&ns, seconds, false, &AtomicBool::new(false));
+    let _states = running.shutdown();
+    summary.map_err(Failure::Run)?;
+    Ok(())
+}
+
+/// Detection of the recorded frames in order, per frame: the shipped tracking detector and a
+/// full pass on every frame (milliseconds, median and p99), and the tags found.
+fn sequence_detection(dir: &Path) -> Result<Value, Failure> {
+    let map = loop_map()?;
+    let camera = breadcrumb_camera_model::FisheyeCamera::default_camera();
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut source = breadcrumb_camera::ImagesSource::open(dir)
+        .map_err(|e| Failure::Run(format!("the recorded flight: {e}")))?;
+    let mut frames = Vec::with_capacity(source.len());
+    for _ in 0..source.len() {
+        let mut f = vec![0u8; w * h];
+        source
+            .read(camera.width, camera.height, &mut f, w)
+            .map_err(|e| Failure::Run(format!("the recorded flight: {e}")))?;
+        frames.push(f);
+    }
+    let config = DetectorConfig::default();
+    let mut tracker = TrackingDetector::new(&config, TrackingConfig::default())
+        .map_err(|e| Failure::Run(e.to_string()))?;
+    let mut full = MarkerDetector::new(&config).map_err(|e| Failure::Run(e.to_string()))?;
+    let mut pose = PoseStage::new(&camera, map.1).map_err(|e| Failure::Run(e.to_string()))?;
+    let run = |e: DetectError| Failure::Run(e.to_string());
+    let (mut t_track, mut t_full) = (vec![], vec![]);
+    let (mut tags, mut tags_full, mut windows) = (0usize, 0usize, 0usize);
+    // The detector service's work per frame: detection, PnP of every tag and, when tracking,
+    // the map's hints for the next frame.
+    for f in &frames {
+        let t0 = Instant::now();
+        let d = tracker.detect(f, w, h, w).map_err(run)?;
+        let seen: Vec<_> = d
+            .tags
+            .iter()
+            .filter_map(|t| pose.observe(t).ok().flatten())
+            .collect();
+        tracker.expect(hints_from_map(&camera, map.1, &map.0, &seen));
+        t_track.push(t0.elapsed().as_nanos() as u64);
+        tags += d.tags.len();
+        windows += usize::from(d.pass == breadcrumb_detector::Pass::Windows);
+        let t0 = Instant::now();
+        let all = full.detect(f, w, h, w).map_err(run)?;
+        for t in &all {
+            black_box(pose.observe(t).ok());
+        }
+        t_full.push(t0.elapsed().as_nanos() as u64);
+        tags_full += all.len();
+    }
+    let summary = |mut v: Vec<u64>| json!({"p50": median(&mut v) as f64 / 1e6, "p99": percentile(&mut v, 0.99) as f64 / 1e6});
+    let n = frames.len().max(1) as f64;
+    Ok(json!({
+        "frames": frames.len(),
+        "mean_markers": tags as f64 / n,
+        "mean_markers_full_frame": tags_full as f64 / n,
+        "windows_pass_share": windows as f64 / n,
+        "tracking": summary(t_track),
+        "full_frame": summary(t_full),
+    }))
+}
+
+/// Runs the localization graph for `seconds` on the frames recorded in `flight` (replayed at
+/// 15 Hz, stamped at publish), the detector with `detector_args` added; the loop's latency
+/// percentiles and each service's peak memory.
+fn run_loop(
+    flight: &Path,
+    detector_args: &[&str],
+    seconds: f64,
+) -> Result<(Value, Value), Failure> {
+    let source = format!("images:{}", flight.display());
+    let graph = bench_graph(
+        &["--source", &source, "--rate-hz", "15", "--stamp", "publish"],
+        detector_args,
+    )?;
     let ns = Namespace::new(&format!("bench-{}", std::process::id()))
         .map_err(|e| Failure::Run(e.to_string()))?;
     let options =
@@ -284,7 +465,9 @@ fn peak_mib(pid: u32) -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-fn baseline(a: &BenchArgs, frames: &Path) -> Value {
+/// The authors' pipeline in Python over the frames of `frames`, `repeat` times, taking them at
+/// `rate_hz` (or back to back).
+fn baseline(a: &BenchArgs, frames: &Path, repeat: u32, rate_hz: Option<f64>) -> Value {
     let script =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baseline/authors_pipeline.py");
     let candidates: Vec<PathBuf> = a
@@ -303,12 +486,17 @@ fn baseline(a: &BenchArgs, frames: &Path) -> Value {
             .arg(&script)
             .arg(frames)
             .arg("--repeat")
-            .arg("20")
+            .arg(repeat.to_string())
+            .args(
+                rate_hz
+                    .map(|r| ["--rate-hz".to_owned(), r.to_string()])
+                    .unwrap_or_default(),
+            )
             .output()
         {
             Ok(out) if out.status.success() => {
                 if let Ok(v) = serde_json::from_slice::<Value>(&out.stdout) {
-                    return json!({"p50": v["p50_ms"], "p99": v["p99_ms"], "frames": v["frames"], "mean_markers": v["mean_markers"], "opencv": v["opencv"], "python": python.display().to_string()});
+                    return json!({"p50": v["p50_ms"], "p99": v["p99_ms"], "frames": v["frames"], "mean_markers": v["mean_markers"], "rate_hz": rate_hz, "opencv": v["opencv"], "python": python.display().to_string()});
                 }
                 why.push(format!("{}: unreadable output", python.display()));
             }

@@ -1,8 +1,10 @@
 //! Fiducial detection: AprilTag run directly on a borrowed frame (the shared-memory sample the
 //! camera wrote, never copied), then each tag's corners undistorted through the fisheye model
-//! and its pose solved by OpenCV's `SOLVEPNP_IPPE_SQUARE` ([`pose`]).
+//! and its pose solved by OpenCV's `SOLVEPNP_IPPE_SQUARE` ([`pose`]). Between full-frame passes
+//! [`TrackingDetector`] looks only in windows around the tags it last saw ([`tracking`]).
 
 pub mod pose;
+pub mod tracking;
 
 use core::ptr::NonNull;
 
@@ -12,6 +14,9 @@ use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_interfaces::MarkerObservation;
 
 pub use pose::{CvCamera, CvError, SquareSolver};
+pub use tracking::{
+    FrameDetections, Hint, Pass, TrackingConfig, TrackingDetector, hints_from_map, predict_hints,
+};
 
 /// Detector settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -107,6 +112,7 @@ pub struct MarkerDetector {
     _owner: apriltag::Detector,
     raw: NonNull<sys::apriltag_detector_t>,
     min_decision_margin: f32,
+    decimate: f32,
 }
 
 // SAFETY: the detector is only used through `&mut self`; the AprilTag library keeps no
@@ -179,7 +185,20 @@ impl MarkerDetector {
             _owner: owner,
             raw,
             min_decision_margin: config.min_decision_margin,
+            decimate: config.decimate,
         })
+    }
+
+    /// The pixel grid a window's origin snaps to so that its thresholding tiles (4 x 4 pixels
+    /// of the decimated image) coincide with the full frame's: a window then finds a tag's
+    /// corners where a full-frame pass does.
+    #[must_use]
+    pub fn window_alignment(&self) -> usize {
+        if self.decimate.fract() == 0.0 && self.decimate <= 64.0 {
+            4 * self.decimate as usize
+        } else {
+            1
+        }
     }
 
     /// Detects tags in a mono8 frame borrowed as is (`pixels`: `height` rows of `stride` bytes),
@@ -194,32 +213,42 @@ impl MarkerDetector {
         height: usize,
         stride: usize,
     ) -> Result<Vec<TagDetection>, DetectError> {
-        let needed = if height == 0 {
-            0
-        } else {
-            stride * (height - 1) + width
-        };
-        let too_big = [width, height, stride]
-            .iter()
-            .any(|&v| i32::try_from(v).is_err());
-        if width == 0 || height == 0 || stride < width || pixels.len() < needed || too_big {
-            return Err(DetectError::Frame {
-                len: pixels.len(),
-                width,
-                height,
-                stride,
-            });
-        }
+        check_frame(pixels, width, height, stride)?;
+        self.detect_window(
+            pixels,
+            stride,
+            Window {
+                x0: 0,
+                y0: 0,
+                x1: width,
+                y1: height,
+            },
+        )
+    }
+
+    /// Detects tags in `window` of a frame already checked by [`check_frame`], lent without a
+    /// copy (the window is a view with the frame's stride); corners in frame pixels.
+    pub(crate) fn detect_window(
+        &mut self,
+        pixels: &[u8],
+        stride: usize,
+        window: Window,
+    ) -> Result<Vec<TagDetection>, DetectError> {
+        let (w, h) = (window.x1 - window.x0, window.y1 - window.y0);
+        let offset = window.y0 * stride + window.x0;
+        let view = pixels.get(offset..).unwrap_or_default();
+        check_frame(view, w, h, stride)?;
         // The library takes a mutable image; it writes to it only to blur it when it is not
         // decimated, which `new` refuses, so it only reads here and the read-only
         // shared-memory frame can be lent directly.
         let mut image = sys::image_u8_t {
-            width: width as i32,
-            height: height as i32,
+            width: w as i32,
+            height: h as i32,
             stride: stride as i32,
-            buf: pixels.as_ptr().cast_mut(),
+            buf: view.as_ptr().cast_mut(),
         };
-        // SAFETY: `image` describes `pixels`, which outlives the call; the detector is valid.
+        // SAFETY: `image` describes `view` (checked above), which outlives the call; the
+        // detector is valid.
         let detections = unsafe {
             let array = sys::apriltag_detector_detect(self.raw.as_ptr(), &raw mut image);
             if array.is_null() {
@@ -233,13 +262,14 @@ impl MarkerDetector {
                 .map(|&d| apriltag::Detection::from_raw(d))
                 .collect::<Vec<_>>()
         };
+        let (dx, dy) = (window.x0 as f64, window.y0 as f64);
         Ok(detections
             .iter()
             .filter(|d| d.decision_margin() >= self.min_decision_margin)
             .map(|d| {
                 // AprilTag puts pixel centres at half-integers, OpenCV (and the camera model) at
                 // integers.
-                let p = d.corners().map(|[u, v]| [u - 0.5, v - 0.5]);
+                let p = d.corners().map(|[u, v]| [u - 0.5 + dx, v - 0.5 + dy]);
                 TagDetection {
                     id: d.id() as u32,
                     hamming: d.hamming() as u32,
@@ -251,6 +281,57 @@ impl MarkerDetector {
             })
             .collect())
     }
+}
+
+/// A rectangle of a frame, pixels: columns `x0..x1`, rows `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    /// First column.
+    pub x0: usize,
+    /// First row.
+    pub y0: usize,
+    /// One past the last column.
+    pub x1: usize,
+    /// One past the last row.
+    pub y1: usize,
+}
+
+impl Window {
+    /// Pixels in the window.
+    #[must_use]
+    pub fn area(&self) -> usize {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
+    }
+}
+
+/// Checks that `pixels` holds `height` rows of `stride` bytes, `width` of them pixels, in the
+/// sizes the AprilTag library takes.
+///
+/// # Errors
+/// [`DetectError::Frame`] otherwise.
+pub fn check_frame(
+    pixels: &[u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+) -> Result<(), DetectError> {
+    let needed = if height == 0 {
+        0
+    } else {
+        stride.saturating_mul(height - 1).saturating_add(width)
+    };
+    let too_big = [width, height, stride]
+        .iter()
+        .any(|&v| i32::try_from(v).is_err());
+    if width == 0 || height == 0 || stride < width || pixels.len() < needed || too_big {
+        return Err(DetectError::Frame {
+            len: pixels.len(),
+            width,
+            height,
+            stride,
+        });
+    }
+    Ok(())
 }
 
 /// The marker pose stage: undistortion and IPPE square PnP for markers of one size.

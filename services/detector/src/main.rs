@@ -1,16 +1,20 @@
 //! `breadcrumb-detector`: AprilTag detection on each shared-memory frame of `camera/frames`
 //! (borrowed, never copied), fisheye undistortion of the corners and `SOLVEPNP_IPPE_SQUARE`;
 //! publishes `detector/observations` with the frame's stamp. Blocks in a WaitSet on the frame
-//! topic; when it falls behind it works on the newest frame.
+//! topic; when it falls behind it works on the newest frame. Between full-frame passes it
+//! searches only windows around the tags of the last frame and around the markers of
+//! `bookkeeping/marker_map` it expects to come into view (`--full-frame-every`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_detector::{DetectorConfig, MarkerDetector, PoseStage};
+use breadcrumb_detector::{
+    DetectorConfig, PoseStage, TrackingConfig, TrackingDetector, hints_from_map,
+};
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
-use breadcrumb_interfaces::topics::{FRAMES, OBSERVATIONS};
-use breadcrumb_interfaces::{MarkerObservations, PixelFormat};
+use breadcrumb_interfaces::topics::{FRAMES, MARKER_MAP, OBSERVATIONS};
+use breadcrumb_interfaces::{MarkerMap, MarkerObservations, PixelFormat};
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
 use iceoryx2::waitset::WaitSetRunResult;
@@ -43,6 +47,14 @@ struct Args {
     /// sensor noise a candidate everywhere).
     #[arg(long, default_value_t = 15)]
     min_white_black_diff: u8,
+    /// A full-frame pass every this many frames; in between only windows around the last
+    /// frame's tags are searched, and a tag lost from its window brings the full pass forward
+    /// to that frame. 1: a full pass on every frame.
+    #[arg(long, default_value_t = TrackingConfig::default().full_frame_every)]
+    full_frame_every: u32,
+    /// A window's margin around its tag, as a fraction of the tag's size in pixels.
+    #[arg(long, default_value_t = TrackingConfig::default().margin_fraction)]
+    window_margin: f64,
 }
 
 fn main() -> Result<()> {
@@ -55,19 +67,28 @@ fn main() -> Result<()> {
             .with_context(|| format!("--camera {}", path.display()))?,
         None => FisheyeCamera::default_camera(),
     };
-    let mut detector = MarkerDetector::new(&DetectorConfig {
-        family: args.family.clone(),
-        decimate: args.decimate,
-        threads: args.threads,
-        min_decision_margin: args.min_margin,
-        min_white_black_diff: args.min_white_black_diff,
-        ..DetectorConfig::default()
-    })?;
+    let mut detector = TrackingDetector::new(
+        &DetectorConfig {
+            family: args.family.clone(),
+            decimate: args.decimate,
+            threads: args.threads,
+            min_decision_margin: args.min_margin,
+            min_white_black_diff: args.min_white_black_diff,
+            ..DetectorConfig::default()
+        },
+        TrackingConfig {
+            full_frame_every: args.full_frame_every,
+            margin_fraction: args.window_margin,
+            ..TrackingConfig::default()
+        },
+    )?;
     let mut pose = PoseStage::new(&camera, args.marker_side)?;
 
     let ns = namespace_from_env()?;
     let node = node("detector")?;
     let frames = FRAMES.subscriber(&node, &ns)?;
+    // The map: where known markers will come into view (read at each frame, not waited on).
+    let maps = MARKER_MAP.subscriber(&node, &ns)?;
     let observations = OBSERVATIONS.publisher(&node, &ns)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -77,14 +98,26 @@ fn main() -> Result<()> {
         .context("cannot attach the frame listener")?;
     announce_ready();
     eprintln!(
-        "detector: {} (decimate {}, {} threads) for a {} x {} camera",
-        args.family, args.decimate, args.threads, camera.width, camera.height
+        "detector: {} (decimate {}, {} threads, a full pass every {} frames) for a {} x {} camera",
+        args.family,
+        args.decimate,
+        args.threads,
+        args.full_frame_every,
+        camera.width,
+        camera.height
     );
 
     let mut failure: Option<anyhow::Error> = None;
     let mut last_complaint: Option<String> = None;
+    let mut map: Option<MarkerMap> = None;
     let mut process = || -> Result<()> {
         frames.drain_notifications()?;
+        maps.drain_notifications()?;
+        while let Some(m) = maps.receive()? {
+            if map.as_ref().is_none_or(|old| m.version >= old.version) {
+                map = Some((*m).clone());
+            }
+        }
         let Some(frame) = frames.latest()? else {
             return Ok(());
         };
@@ -113,12 +146,14 @@ fn main() -> Result<()> {
             return Ok(());
         }
         last_complaint = None;
-        let tags = detector.detect(
-            frame.payload(),
-            header.width as usize,
-            header.height as usize,
-            header.stride_bytes as usize,
-        )?;
+        let tags = detector
+            .detect(
+                frame.payload(),
+                header.width as usize,
+                header.height as usize,
+                header.stride_bytes as usize,
+            )?
+            .tags;
         let mut out = MarkerObservations {
             frame_seq: header.seq,
             source_stamp_ns: header.stamp_ns,
@@ -139,6 +174,10 @@ fn main() -> Result<()> {
             }
         }
         drop(frame);
+        if let Some(map) = &map {
+            let seen = out.observations.as_slice();
+            detector.expect(hints_from_map(&camera, args.marker_side, map, seen));
+        }
         observations.publish(out)?;
         Ok(())
     };
