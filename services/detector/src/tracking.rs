@@ -560,10 +560,7 @@ mod tests {
 
     #[test]
     fn windows_grow_by_the_margin_snap_to_tiles_and_clip() {
-        let t = tracker(&[
-            tag(1, 101.0, 203.0, 40.0),
-            tag(2, 1420.0, 1060.0, 10.0),
-        ]);
+        let t = tracker(&[tag(1, 101.0, 203.0, 40.0), tag(2, 1420.0, 1060.0, 10.0)]);
         let w = t.windows(1440, 1080, &[]);
         assert_eq!(w.len(), 2);
         // 40 px side: margin max(30, 32) = 32; origin snapped down to a multiple of 4.
