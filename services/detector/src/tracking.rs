@@ -148,8 +148,8 @@ impl Default for TrackingConfig {
     fn default() -> Self {
         Self {
             full_frame_every: 15,
-            margin_fraction: 0.3,
-            margin_px: 16.0,
+            margin_fraction: 0.5,
+            margin_px: 24.0,
         }
     }
 }
