@@ -14,15 +14,15 @@
 //! Each window is searched by a single-threaded detector: a window is a few tens of thousands
 //! of pixels, and handing it to the library's worker pool costs more in wake-ups than it saves
 //! (170 µs a tag on one thread, 480 µs on two). With `threads` > 1 the windows are shared out
-//! among that many single-threaded detectors running side by side instead, each on a pinned
-//! thread of a small pool.
-//! The full pass uses the library's own pool of `threads`.
+//! among that many single-threaded detectors running side by side: the calling thread searches
+//! one group and a small pool the others, each pool thread first moving to another CPU. The
+//! full pass uses the library's own pool of `threads`.
 //!
 //! A caller that knows where tags will be (the detector service projects the marker map from
 //! the camera pose one tag gives, [`predict_hints`]) passes them in with
 //! [`TrackingDetector::expect`]: a tag coming into view is then searched for as soon as it is
 //! predicted whole in the frame, not at the next full pass. A hinted tag that is not found costs
-//! its window and nothing more.
+//! its window and nothing more, and after one miss only every [`MISSED_HINT_RETRY`] frames.
 //!
 //! Window origins snap to the detector's thresholding tiles
 //! ([`MarkerDetector::window_alignment`]), so a window finds a tag's corners where the full
@@ -32,7 +32,6 @@ use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_interfaces::{MarkerMap, MarkerObservation, MarkerPose};
 use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
-use rayon::prelude::*;
 
 use crate::{DetectError, DetectorConfig, MarkerDetector, TagDetection, Window, check_frame};
 
@@ -212,14 +211,23 @@ pub struct TrackingDetector {
     full: MarkerDetector,
     /// The windows' detectors, one thread each, one per configured thread.
     windows: Vec<MarkerDetector>,
-    /// The threads they run on, when there is more than one.
+    /// The threads the windows' other detectors run on, when there is more than one.
     pool: Option<rayon::ThreadPool>,
+    /// The CPUs this process may run on.
+    cpus: Vec<usize>,
     config: TrackingConfig,
     tracks: Vec<Track>,
     /// Tags expected in the next frame besides the tracked ones.
     hints: Vec<Hint>,
+    /// Hinted tags searched for and not found since the last full pass: searched again only
+    /// every [`MISSED_HINT_RETRY`] frames (a marker the map puts in view that the library cannot
+    /// find there, far or seen edge-on, would cost its window on every frame).
+    missed: Vec<u32>,
     since_full: u32,
 }
+
+/// How often, in frames, a hint that was searched for and not found is searched for again.
+pub const MISSED_HINT_RETRY: u32 = 4;
 
 /// A tag of the last frame and how far its centre moved since the frame before, pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -293,21 +301,16 @@ impl TrackingDetector {
             .map(|_| MarkerDetector::new(&single))
             .collect::<Result<Vec<_>, _>>()?;
         let pool = if windows.len() > 1 {
-            // Each window thread on a CPU of its own: left to the scheduler, a woken thread is
-            // often put on its waker's CPU, and the groups then run one after the other
-            // (measured on a recorded flight, 6 tags: 0.7 ms pinned; unpinned 1.1 ms in most
-            // frames; scoped threads spawned per frame lost 0.2 ms of loop latency to the
-            // spawning).
-            let cpus = allowed_cpus();
+            // The calling thread searches one group and the pool's threads the others, each first
+            // moving to a CPU other than the caller's. Left to the scheduler, a woken thread is
+            // often put on its waker's CPU and the groups run one after the other. Measured on
+            // a recorded flight, 6 tags a frame: 1.1 ms in most frames unpinned; 0.54 ms with a
+            // pool of pinned threads the caller waits on; 0.49 ms like this. Scoped threads
+            // spawned per frame lost 0.2 ms of loop latency to the spawning.
             Some(
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(windows.len())
+                    .num_threads(windows.len() - 1)
                     .thread_name(|i| format!("tag-windows-{i}"))
-                    .start_handler(move |i| {
-                        if let Some(cpu) = cpus.get(i % cpus.len().max(1)) {
-                            pin_to(*cpu);
-                        }
-                    })
                     .build()
                     .map_err(|e| DetectError::Library(format!("the window threads: {e}")))?,
             )
@@ -318,9 +321,11 @@ impl TrackingDetector {
             full,
             windows,
             pool,
+            cpus: allowed_cpus(),
             config,
             tracks: Vec::new(),
             hints: Vec::new(),
+            missed: Vec::new(),
             since_full: 0,
         })
     }
@@ -329,6 +334,7 @@ impl TrackingDetector {
     pub fn reset(&mut self) {
         self.tracks.clear();
         self.hints.clear();
+        self.missed.clear();
     }
 
     /// Tags expected in the next frame (for the next call of [`Self::detect`] only): those not
@@ -351,7 +357,10 @@ impl TrackingDetector {
     ) -> Result<FrameDetections, DetectError> {
         check_frame(pixels, width, height, stride)?;
         let periodic = self.since_full.saturating_add(1) >= self.config.full_frame_every;
-        let hints = std::mem::take(&mut self.hints);
+        let mut hints = std::mem::take(&mut self.hints);
+        if !self.since_full.is_multiple_of(MISSED_HINT_RETRY) {
+            hints.retain(|h| !self.missed.contains(&h.id));
+        }
         let mut pass = Pass::Full;
         let mut searched = 0;
         if !periodic && !self.tracks.is_empty() {
@@ -366,13 +375,52 @@ impl TrackingDetector {
                 Ok::<_, DetectError>(tags)
             };
             let results: Vec<Result<Vec<TagDetection>, DetectError>> = match &self.pool {
-                Some(pool) if groups.len() > 1 => pool.install(|| {
-                    self.windows
-                        .par_iter_mut()
-                        .zip(groups.par_iter())
-                        .map(|(d, g)| detect_group(d, g))
+                Some(pool) if groups.len() > 1 => {
+                    // This thread searches the first group; each other group goes to a pool
+                    // thread that first moves to a CPU other than this one. Nobody waits to be
+                    // woken unless the other group takes longer.
+                    // SAFETY: sched_getcpu has no preconditions.
+                    let here = usize::try_from(unsafe { libc::sched_getcpu() }).ok();
+                    let elsewhere: Vec<usize> = self
+                        .cpus
+                        .iter()
+                        .copied()
+                        .filter(|&c| Some(c) != here)
+                        .collect();
+                    let (first, others) = self
+                        .windows
+                        .split_first_mut()
+                        .ok_or_else(|| DetectError::Library("no window detector".to_owned()))?;
+                    let mut slots: Vec<Option<Result<Vec<TagDetection>, DetectError>>> =
+                        others.iter().map(|_| None).collect();
+                    let mut mine = None;
+                    pool.in_place_scope(|scope| {
+                        for (k, ((d, g), slot)) in others
+                            .iter_mut()
+                            .zip(groups.iter().skip(1))
+                            .zip(slots.iter_mut())
+                            .enumerate()
+                        {
+                            let cpu = elsewhere.get(k % elsewhere.len().max(1)).copied();
+                            let detect_group = &detect_group;
+                            scope.spawn(move |_| {
+                                if let Some(cpu) = cpu {
+                                    pin_to(cpu);
+                                }
+                                *slot = Some(detect_group(d, g));
+                            });
+                        }
+                        mine = Some(detect_group(first, &groups[0]));
+                    });
+                    std::iter::once(mine)
+                        .chain(slots)
+                        .map(|r| {
+                            r.unwrap_or_else(|| {
+                                Err(DetectError::Library("a window group was lost".to_owned()))
+                            })
+                        })
                         .collect()
-                }),
+                }
                 _ => self
                     .windows
                     .iter_mut()
@@ -398,6 +446,15 @@ impl TrackingDetector {
                 .iter()
                 .all(|t| found.iter().any(|f| f.id == t.tag.id) || hinted(&hints, t.tag.id))
             {
+                for h in &hints {
+                    let seen = found.iter().any(|f| f.id == h.id);
+                    let known = self.missed.contains(&h.id);
+                    if seen && known {
+                        self.missed.retain(|&m| m != h.id);
+                    } else if !seen && !known {
+                        self.missed.push(h.id);
+                    }
+                }
                 self.since_full = self.since_full.saturating_add(1);
                 self.track(&found);
                 return Ok(FrameDetections {
@@ -410,6 +467,7 @@ impl TrackingDetector {
         }
         let tags = self.full.detect(pixels, width, height, stride)?;
         self.since_full = 0;
+        self.missed.clear();
         self.track(&tags);
         Ok(FrameDetections {
             tags,

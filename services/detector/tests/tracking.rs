@@ -305,3 +305,50 @@ fn a_marker_the_map_predicts_in_view_is_found_on_the_next_frame() {
     assert_eq!(got.pass, Pass::Windows);
     assert_eq!(got.tags.len(), 5);
 }
+
+#[test]
+fn a_hint_that_finds_nothing_is_retried_only_now_and_then() {
+    let mut scene = Scene::new();
+    let world = World::marker_field(3, 2, 2);
+    let eye = Point3::new(0.9, 0.45, 1.1);
+    let camera = FisheyeCamera::default_camera();
+    let mut gone = world.clone();
+    gone.markers.retain(|m| m.id != 5);
+    let (mut tracker, _) = detectors(100);
+    let img = scene.frame(&gone, eye, 0);
+    let first = tracker
+        .detect(&img, scene.w, scene.h, scene.w)
+        .expect("tracks");
+    let mut stage = PoseStage::new(&camera, world.marker_side_m).expect("opencv");
+    let anchor = stage
+        .observe(first.tags.iter().find(|t| t.id == 0).expect("marker 0"))
+        .expect("opencv")
+        .expect("a pose");
+    // The map still has marker 5 where it no longer is.
+    let map: Vec<_> = world.markers.iter().map(|m| (m.id, m.pose)).collect();
+    let hints = predict_hints(
+        &camera,
+        world.marker_side_m,
+        12.0,
+        &anchor,
+        &map[0].1,
+        map.clone(),
+    );
+    assert!(hints.iter().any(|h| h.id == 5));
+    let mut searched = Vec::new();
+    for k in 1..=6u64 {
+        tracker.expect(hints.clone());
+        let got = tracker
+            .detect(&img, scene.w, scene.h, scene.w)
+            .expect("tracks");
+        assert_eq!(got.pass, Pass::Windows, "frame {k}");
+        assert_eq!(got.tags.len(), 5, "frame {k}");
+        searched.push(got.pixels_searched);
+    }
+    // Frame 1 searches marker 5's window and misses; frames 2-4 skip it; frame 5 retries.
+    assert!(searched[1] < searched[0], "{searched:?}");
+    assert_eq!(searched[1], searched[2]);
+    assert_eq!(searched[2], searched[3]);
+    assert_eq!(searched[4], searched[0], "{searched:?}");
+    assert_eq!(searched[5], searched[1], "{searched:?}");
+}
