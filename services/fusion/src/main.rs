@@ -153,10 +153,8 @@ fn main() -> Result<()> {
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .context("cannot create the WaitSet")?;
-    // Not woken by the observations: they are in the buffer before their covariances, which
-    // the noise service sends only after reading them, so waking for them would only put one
-    // more process on the CPUs while the noise service has work to do.
     let guards = [
+        waitset.attach_notification(observations.listener()),
         waitset.attach_notification(covariances.listener()),
         waitset.attach_notification(maps.listener()),
         waitset.attach_notification(attitudes.listener()),
