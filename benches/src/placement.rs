@@ -6,8 +6,6 @@
 //! the scheduler, a run lands in one mode or the other depending on what ran before it, so the
 //! benches pin both ends and report each placement on its own.
 
-use std::mem::MaybeUninit;
-
 use crate::transport::TransportBenchError;
 
 /// The CPUs of a hop's sender and receiver.
@@ -58,51 +56,19 @@ impl Placement {
     }
 }
 
-fn current_mask() -> Result<libc::cpu_set_t, TransportBenchError> {
-    let mut set = MaybeUninit::<libc::cpu_set_t>::zeroed();
-    // SAFETY: `set` is a properly sized, zeroed cpu_set_t; pid 0 is the calling thread.
-    let rc = unsafe {
-        libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set.as_mut_ptr())
-    };
-    if rc != 0 {
-        return Err(TransportBenchError(format!(
-            "sched_getaffinity: {}",
-            std::io::Error::last_os_error()
-        )));
-    }
-    // SAFETY: zero-initialised, then filled by the kernel.
-    Ok(unsafe { set.assume_init() })
-}
-
-fn set_mask(set: &libc::cpu_set_t) -> Result<(), TransportBenchError> {
-    // SAFETY: `set` is a valid cpu_set_t; pid 0 is the calling thread.
-    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) };
-    if rc != 0 {
-        return Err(TransportBenchError(format!(
-            "sched_setaffinity: {}",
-            std::io::Error::last_os_error()
-        )));
-    }
-    Ok(())
-}
-
 /// The CPUs the calling thread may run on, ascending.
 ///
 /// # Errors
 /// [`TransportBenchError`] if the mask cannot be read.
 pub fn allowed_cpus() -> Result<Vec<usize>, TransportBenchError> {
-    let set = current_mask()?;
-    let bits = 8 * std::mem::size_of::<libc::cpu_set_t>();
-    // SAFETY: CPU_ISSET reads a bit of a valid set, for indices below its size.
-    Ok((0..bits)
-        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
-        .collect())
+    breadcrumb_interfaces::process::allowed_cpus()
+        .map_err(|e| TransportBenchError(format!("sched_getaffinity: {e}")))
 }
 
 /// Pins the calling thread to `cpu` until the guard is dropped, which restores its mask.
 #[derive(Debug)]
 pub struct Pinned {
-    saved: libc::cpu_set_t,
+    saved: Vec<usize>,
 }
 
 impl Pinned {
@@ -111,19 +77,20 @@ impl Pinned {
     /// # Errors
     /// [`TransportBenchError`] if the mask cannot be read or set.
     pub fn to(cpu: usize) -> Result<Self, TransportBenchError> {
-        let saved = current_mask()?;
-        // SAFETY: an all-zero cpu_set_t is the empty set.
-        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        // SAFETY: CPU_SET writes one bit of a valid set (the kernel rejects an index it lacks).
-        unsafe { libc::CPU_SET(cpu, &mut set) };
-        set_mask(&set)?;
+        let saved = allowed_cpus()?;
+        breadcrumb_interfaces::process::pin_current_thread(cpu)
+            .map_err(|e| TransportBenchError(format!("sched_setaffinity to CPU {cpu}: {e}")))?;
         Ok(Self { saved })
     }
 }
 
 impl Drop for Pinned {
     fn drop(&mut self) {
-        let _ = set_mask(&self.saved);
+        let mut set = rustix::thread::CpuSet::new();
+        for &c in &self.saved {
+            set.set(c);
+        }
+        let _ = rustix::thread::sched_setaffinity(None, &set);
     }
 }
 

@@ -63,3 +63,30 @@ pub fn announce_ready() {
     let _ = writeln!(out, "{READY_LINE}");
     let _ = out.flush();
 }
+
+/// The CPUs the calling thread may run on, ascending.
+///
+/// # Errors
+/// The `sched_getaffinity` error.
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    let set = rustix::thread::sched_getaffinity(None)?;
+    Ok((0..rustix::thread::CpuSet::MAX_CPU)
+        .filter(|&c| set.is_set(c))
+        .collect())
+}
+
+/// Pins the calling thread to `cpu`.
+///
+/// # Errors
+/// The `sched_setaffinity` error (for example, a CPU this process may not use).
+pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
+    let mut set = rustix::thread::CpuSet::new();
+    set.set(cpu);
+    Ok(rustix::thread::sched_setaffinity(None, &set)?)
+}
+
+/// The CPU the calling thread is running on.
+#[must_use]
+pub fn current_cpu() -> usize {
+    rustix::thread::sched_getcpu()
+}

@@ -29,6 +29,7 @@
 //! frame does (the tests check they agree to a thousandth of a pixel).
 
 use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_interfaces::process::{allowed_cpus, current_cpu, pin_current_thread};
 use breadcrumb_interfaces::{MarkerMap, MarkerObservation, MarkerPose};
 use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -53,10 +54,7 @@ pub fn hints_from_map(
     map: &MarkerMap,
     seen: &[MarkerObservation],
 ) -> Vec<Hint> {
-    let size = |o: &MarkerObservation| {
-        let c = o.corners_px;
-        (c[0][0] - c[2][0]).hypot(c[0][1] - c[2][1])
-    };
+    let size = |o: &MarkerObservation| bbox_side(&o.corners_px);
     let anchor = seen
         .iter()
         .filter_map(|o| map.landmark(o.id).map(|m| (o, m.pose)))
@@ -236,31 +234,6 @@ struct Track {
     velocity_px: [f64; 2],
 }
 
-/// The CPUs this process may run on (empty if the mask cannot be read).
-fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: an all-zero cpu_set_t is a valid empty set; pid 0 is the calling thread; the
-    // kernel fills at most its size.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &raw mut set) != 0 {
-            return Vec::new();
-        }
-        (0..8 * std::mem::size_of::<libc::cpu_set_t>())
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
-}
-
-/// Pins the calling thread to `cpu` (best effort: unpinned if the kernel refuses).
-fn pin_to(cpu: usize) {
-    // SAFETY: as in `allowed_cpus`; CPU_SET writes one bit of a valid set.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        let _ = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &raw const set);
-    }
-}
-
 /// Whether `hints` expect tag `id`: a tracked tag the caller still expects where it was, but
 /// not found there this frame (at the limit of detection, or occluded), would not be found by
 /// a full pass either.
@@ -321,7 +294,7 @@ impl TrackingDetector {
             full,
             windows,
             pool,
-            cpus: allowed_cpus(),
+            cpus: allowed_cpus().unwrap_or_default(),
             config,
             tracks: Vec::new(),
             hints: Vec::new(),
@@ -379,14 +352,9 @@ impl TrackingDetector {
                     // This thread searches the first group; each other group goes to a pool
                     // thread that first moves to a CPU other than this one. Nobody waits to be
                     // woken unless the other group takes longer.
-                    // SAFETY: sched_getcpu has no preconditions.
-                    let here = usize::try_from(unsafe { libc::sched_getcpu() }).ok();
-                    let elsewhere: Vec<usize> = self
-                        .cpus
-                        .iter()
-                        .copied()
-                        .filter(|&c| Some(c) != here)
-                        .collect();
+                    let here = current_cpu();
+                    let elsewhere: Vec<usize> =
+                        self.cpus.iter().copied().filter(|&c| c != here).collect();
                     let (first, others) = self
                         .windows
                         .split_first_mut()
@@ -404,8 +372,9 @@ impl TrackingDetector {
                             let cpu = elsewhere.get(k % elsewhere.len().max(1)).copied();
                             let detect_group = &detect_group;
                             scope.spawn(move |_| {
+                                // Best effort: left where it is if the kernel refuses.
                                 if let Some(cpu) = cpu {
-                                    pin_to(cpu);
+                                    let _ = pin_current_thread(cpu);
                                 }
                                 *slot = Some(detect_group(d, g));
                             });
