@@ -206,12 +206,14 @@ pub const COVARIANCES: Topic<ObservationCovariances> = Topic::new("noise/covaria
 pub const POSE: Topic<PoseEstimate> = Topic::new("fusion/pose", STATE_QOS);
 /// The marker map, published on every change; a late subscriber gets the current map.
 pub const MARKER_MAP: Topic<MarkerMap> = Topic::new("bookkeeping/marker_map", STATE_QOS);
-/// The vehicle's attitude.
+/// The vehicle's attitude. Fusion looks up the attitude at each frame's exposure, tens of
+/// milliseconds back: a late subscriber gets the last 320 ms (at 100 Hz), and one starved of the
+/// CPU for a while still finds the samples around a frame.
 pub const ATTITUDE: Topic<VehicleAttitude> = Topic::new(
     "vehicle/attitude",
     PubSubQos {
-        history_size: 1,
-        subscriber_max_buffer_size: 8,
+        history_size: 32,
+        subscriber_max_buffer_size: 32,
         ..SENSOR_QOS
     },
 );
