@@ -97,6 +97,7 @@ impl Setup {
             child,
             lines,
             stderr,
+            ready: Value::Null,
         };
         let ready = up.next_line(START_TIMEOUT);
         up.ready_check(ready)
@@ -157,6 +158,8 @@ struct Up {
     child: Child,
     lines: Receiver<String>,
     stderr: Arc<Mutex<String>>,
+    /// The ready line.
+    ready: Value,
 }
 
 impl Up {
@@ -168,11 +171,12 @@ impl Up {
         self.lines.recv_timeout(timeout)
     }
 
-    fn ready_check(self, line: Result<String, RecvTimeoutError>) -> Self {
+    fn ready_check(mut self, line: Result<String, RecvTimeoutError>) -> Self {
         match line {
             Ok(line) => {
                 let json: Value = serde_json::from_str(&line).unwrap();
                 assert!(json["services"].is_array(), "{line}");
+                self.ready = json;
                 self
             }
             Err(e) => panic!("no ready line ({e:?}); stderr:\n{}", self.stderr()),
@@ -359,6 +363,34 @@ fn a_graph_starts_in_order_and_status_lists_every_service_ready() {
     assert_eq!(pids(&setup), before);
     assert!(before.iter().all(|(_, pid)| alive(*pid)));
     drop(up);
+}
+
+#[test]
+fn the_graphs_cpu_latency_request_is_in_force_while_it_runs_and_released_after() {
+    use breadcrumb_interfaces::process::cpu_latency_in_force_us;
+    let setup = Setup::new("latency");
+    let mut up = setup.up(&format!("cpu_latency_us = 0\n{}", stand_in("a", &[])));
+    match cpu_latency_in_force_us() {
+        // Where the device may be used (root): the kernel enforces it while the graph runs.
+        Ok(in_force) => {
+            assert_eq!(up.ready["cpu_latency_us"], 0, "{}", up.ready);
+            assert_eq!(in_force, 0);
+            up.signal(rustix::process::Signal::TERM);
+            assert!(up.wait_exit(Duration::from_secs(15)).success());
+            let after = cpu_latency_in_force_us().unwrap();
+            assert!(
+                after > 0,
+                "{after} µs still in force after the graph stopped"
+            );
+        }
+        // Elsewhere the graph runs without it and the log says why.
+        Err(_) => {
+            assert!(up.ready["cpu_latency_us"].is_null(), "{}", up.ready);
+            let log = up.stderr();
+            assert!(log.contains("cpu_latency_us = 0 not in force"), "{log}");
+            assert!(log.contains("/dev/cpu_dma_latency"), "{log}");
+        }
+    }
 }
 
 #[test]

@@ -90,3 +90,87 @@ pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
 pub fn current_cpu() -> usize {
     rustix::thread::sched_getcpu()
 }
+
+/// The kernel's CPU latency QoS device (`Documentation/power/pm_qos_interface.rst`).
+pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
+
+/// Why a CPU latency request could not be held.
+#[derive(Debug, thiserror::Error)]
+pub enum CpuLatencyError {
+    /// The kernel takes a signed 32-bit value.
+    #[error("a CPU latency of {0} µs is more than the kernel takes (at most {max} µs)", max = i32::MAX)]
+    TooLarge(u32),
+    /// The device cannot be opened or written.
+    #[error(
+        "cannot hold a CPU latency request on {device}: {source} (it needs root, or write access to the device)"
+    )]
+    Device {
+        /// The device.
+        device: String,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// A CPU latency QoS request, held while this value lives: no CPU enters an idle state that
+/// takes longer than the requested time to wake from (0: idle CPUs poll rather than halt).
+///
+/// A wake-up on a halted CPU (a publisher on one CPU waking a subscriber's WaitSet on the
+/// other) costs that idle state's exit: on a virtual machine whose vCPUs halt into the host, a
+/// few tens of microseconds; on the vehicle's own CPU, a deep C-state's exit. Holding a request
+/// trades idle power for those microseconds, as `cyclictest` and real-time ROS 2 set-ups do.
+/// The request is system-wide and ends when the value is dropped (the kernel drops it when
+/// the file closes, so also when the process dies).
+#[derive(Debug)]
+pub struct CpuLatencyRequest {
+    _file: std::fs::File,
+    us: u32,
+}
+
+impl CpuLatencyRequest {
+    /// Holds a request of `us` microseconds on [`CPU_LATENCY_DEVICE`].
+    ///
+    /// # Errors
+    /// [`CpuLatencyError`]: a value the kernel does not take, or a device this process may not
+    /// write.
+    pub fn hold(us: u32) -> Result<Self, CpuLatencyError> {
+        Self::hold_on(std::path::Path::new(CPU_LATENCY_DEVICE), us)
+    }
+
+    /// Holds a request of `us` microseconds on `device` (the kernel's, or a stand-in in tests):
+    /// the value is written as the native-endian 32-bit integer the device reads.
+    ///
+    /// # Errors
+    /// As [`Self::hold`].
+    pub fn hold_on(device: &std::path::Path, us: u32) -> Result<Self, CpuLatencyError> {
+        let value = i32::try_from(us).map_err(|_| CpuLatencyError::TooLarge(us))?;
+        let failed = |source| CpuLatencyError::Device {
+            device: device.display().to_string(),
+            source,
+        };
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(device)
+            .map_err(failed)?;
+        file.write_all(&value.to_ne_bytes()).map_err(failed)?;
+        Ok(Self { _file: file, us })
+    }
+
+    /// The requested latency, microseconds.
+    #[must_use]
+    pub fn us(&self) -> u32 {
+        self.us
+    }
+}
+
+/// The latency the kernel currently allows all CPUs, microseconds: the strictest request held
+/// by any process (2 000 000 000 when there is none).
+///
+/// # Errors
+/// The device cannot be read (it is readable by root only).
+pub fn cpu_latency_in_force_us() -> std::io::Result<i32> {
+    use std::io::Read;
+    let mut value = [0u8; 4];
+    std::fs::File::open(CPU_LATENCY_DEVICE)?.read_exact(&mut value)?;
+    Ok(i32::from_ne_bytes(value))
+}

@@ -18,6 +18,7 @@ use breadcrumb_detector::{
     hints_from_map,
 };
 use breadcrumb_fusion::{Reading, fuse};
+use breadcrumb_interfaces::process::{CpuLatencyRequest, cpu_latency_in_force_us};
 use breadcrumb_interfaces::{MarkerMap, MarkerMapEntry, Namespace};
 use breadcrumb_noise::{Calibration, NoiseModel};
 use iceoryx2_bb_container::vector::Vector;
@@ -41,6 +42,30 @@ pub(crate) struct BenchArgs {
     /// Also draw hop latency against payload size for both transports (SVG).
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
+    /// A CPU latency request held for the whole run, microseconds, so that every line is
+    /// measured with the same idle behaviour (0: idle CPUs poll, and a wake-up on the other
+    /// CPU costs no idle exit); `off` measures the machine as it idles by default. Holding it
+    /// needs root; without, the run goes on and the JSON says it was not in force.
+    #[arg(long, value_name = "US|off", default_value = "0", value_parser = parse_cpu_latency)]
+    cpu_latency: CpuLatency,
+}
+
+/// `--cpu-latency`: microseconds, or `off`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum CpuLatency {
+    /// No request: the machine's own idle behaviour.
+    Off,
+    /// A request of this many microseconds.
+    Us(u32),
+}
+
+fn parse_cpu_latency(s: &str) -> Result<CpuLatency, String> {
+    if s == "off" {
+        return Ok(CpuLatency::Off);
+    }
+    s.parse::<u32>()
+        .map(CpuLatency::Us)
+        .map_err(|_| format!("{s:?} is neither a number of microseconds nor `off`"))
 }
 
 fn timed_ms(n: usize, mut f: impl FnMut()) -> f64 {
@@ -63,6 +88,23 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     if let Some(svg) = &a.svg {
         crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
+    // Held until the run returns: the hops, the stages, the loop and the baseline all see it.
+    let (_cpu_latency, cpu_latency_json) = match a.cpu_latency {
+        CpuLatency::Off => (None, json!({"requested_us": null})),
+        CpuLatency::Us(us) => match CpuLatencyRequest::hold(us) {
+            Ok(r) => (
+                Some(r),
+                json!({"requested_us": us, "in_force_us": cpu_latency_in_force_us().ok()}),
+            ),
+            Err(e) => {
+                eprintln!("bench: warning: {e}; measuring without it");
+                (
+                    None,
+                    json!({"requested_us": us, "in_force_us": null, "error": e.to_string()}),
+                )
+            }
+        },
+    };
     let (hop_samples, stage_n, record_s, loop_s) = if a.quick {
         (200, 15, 3.0, 5.0)
     } else {
@@ -235,7 +277,9 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     out.insert("baseline_back_to_back_ms".to_owned(), baseline_back_to_back);
     out.insert("memory".to_owned(), memory);
     out.insert("ratios".to_owned(), Value::Object(ratios));
-    out.insert("machine".to_owned(), machine());
+    let mut machine = machine();
+    machine["cpu_latency"] = cpu_latency_json;
+    out.insert("machine".to_owned(), machine);
     out.insert("quick".to_owned(), json!(a.quick));
     Ok(Value::Object(out))
 }

@@ -3,6 +3,7 @@
 //!
 //! ```toml
 //! namespace = "breadcrumb"          # optional; `breadcrumb up --namespace` overrides it
+//! cpu_latency_us = 0                # optional: hold a CPU latency request while it runs
 //! [defaults]                        # all optional, and each may be overridden per service
 //! restart = "always"                # always | on-failure | never
 //! backoff_initial_ms = 100
@@ -125,6 +126,10 @@ pub struct Graph {
     pub dir: PathBuf,
     /// The file's namespace, if it names one.
     pub namespace: Option<Namespace>,
+    /// The CPU wake-up latency the supervisor asks the kernel for while the graph runs,
+    /// microseconds ([`breadcrumb_interfaces::process::CpuLatencyRequest`]; 0: idle CPUs poll).
+    /// Unset: the machine idles as it is configured to.
+    pub cpu_latency_us: Option<u32>,
     /// The services in start order.
     pub services: Vec<ServiceSpec>,
 }
@@ -279,6 +284,7 @@ struct Timing {
 #[serde(deny_unknown_fields)]
 struct GraphFile {
     namespace: Option<String>,
+    cpu_latency_us: Option<u32>,
     #[serde(default)]
     defaults: Timing,
     // Tables first, so that an error inside one names its service rather than only a line.
@@ -539,6 +545,16 @@ impl Graph {
                 path: shown.clone(),
                 detail: e.to_string(),
             })?;
+        if let Some(us) = file.cpu_latency_us
+            && i32::try_from(us).is_err()
+        {
+            return Err(GraphError::Value {
+                path: shown,
+                context: "the graph".to_owned(),
+                field: "cpu_latency_us",
+                why: format!("must be at most {} microseconds, got {us}", i32::MAX),
+            });
+        }
         let defaults = BUILTIN.over(&file.defaults);
         defaults.check(&shown, "defaults")?;
 
@@ -649,6 +665,7 @@ impl Graph {
             path: path.to_path_buf(),
             dir,
             namespace,
+            cpu_latency_us: file.cpu_latency_us,
             services: specs,
         })
     }
@@ -695,6 +712,22 @@ name = "a"
 binary = "/bin/sh"
 restart = "never"
 "#;
+
+    #[test]
+    fn a_cpu_latency_request_is_read_and_one_the_kernel_cannot_take_refused() {
+        let one = "[[service]]\nname = \"a\"\nbinary = \"sh\"\n";
+        assert_eq!(parse(one).unwrap().cpu_latency_us, None);
+        let g = parse(&format!("cpu_latency_us = 0\n{one}")).unwrap();
+        assert_eq!(g.cpu_latency_us, Some(0));
+        let e = err(&format!("cpu_latency_us = 4000000000\n{one}"));
+        assert!(
+            e.contains("cpu_latency_us") && e.contains("4000000000"),
+            "{e}"
+        );
+        let e = err(&format!("cpu_latency_us = -1\n{one}"));
+        // serde names the line, not the field: the line is where the field is.
+        assert!(e.contains("graph.toml:1:") && e.contains("-1"), "{e}");
+    }
 
     #[test]
     fn a_valid_graph_is_ordered_by_its_dependencies_with_defaults_applied() {

@@ -37,7 +37,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
 use breadcrumb_interfaces::Namespace;
-use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
+use breadcrumb_interfaces::process::{CpuLatencyRequest, NAMESPACE_ENV, READY_LINE};
 use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
 use serde::{Deserialize, Serialize};
@@ -410,6 +410,8 @@ pub struct RunningGraph {
     status_file: Option<PathBuf>,
     stop_timeouts: Vec<Duration>,
     stopped: bool,
+    /// The graph's CPU latency request, held until the graph is stopped.
+    cpu_latency: Option<CpuLatencyRequest>,
 }
 
 /// Starts `graph`: removes the stale resources of dead iceoryx2 nodes, then launches each
@@ -443,6 +445,24 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
         )),
         Err(e) => log(&format!("[supervisor] warning: {e}")),
     }
+    // Asked for by the graph, but not a reason to refuse to run: the services work without
+    // it, only their wake-ups across CPUs are slower.
+    let cpu_latency = graph
+        .cpu_latency_us
+        .and_then(|us| match CpuLatencyRequest::hold(us) {
+            Ok(r) => {
+                log(&format!(
+                    "[supervisor] holding a CPU latency request of {us} µs while the graph runs"
+                ));
+                Some(r)
+            }
+            Err(e) => {
+                log(&format!(
+                    "[supervisor] warning: cpu_latency_us = {us} not in force: {e}"
+                ));
+                None
+            }
+        });
 
     let now = SystemTime::now();
     let slots = graph
@@ -487,6 +507,7 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
             .map(|s| Duration::from_secs_f64(s.stop_timeout_s))
             .collect(),
         stopped: false,
+        cpu_latency,
     };
     if let Some(file) = &options.status_file {
         let writer = StatusWriter {
@@ -588,6 +609,12 @@ impl RunningGraph {
         &self.namespace
     }
 
+    /// The CPU latency request the graph asked for, microseconds, if it is in force.
+    #[must_use]
+    pub fn cpu_latency_us(&self) -> Option<u32> {
+        self.cpu_latency.as_ref().map(CpuLatencyRequest::us)
+    }
+
     /// The run directory (`{run_dir}`).
     #[must_use]
     pub fn run_dir(&self) -> &Path {
@@ -657,6 +684,8 @@ impl RunningGraph {
         if let Some(file) = &self.status_file {
             let _ = std::fs::remove_file(file);
         }
+        // The services are gone: their wake-ups no longer need it.
+        self.cpu_latency = None;
     }
 }
 

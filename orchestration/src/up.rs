@@ -1,7 +1,8 @@
 //! `breadcrumb up GRAPH.toml`: runs a graph until SIGINT or SIGTERM.
 //!
 //! Prints one JSON line once every service is ready, `{"namespace", "run_dir", "status_file",
-//! "services": [{"name", "pid"}]}`, then blocks; on SIGINT or SIGTERM it stops the services in
+//! "cpu_latency_us", "services": [{"name", "pid"}]}` (`cpu_latency_us`: the graph's CPU latency
+//! request if it is in force, else null), then blocks; on SIGINT or SIGTERM it stops the services in
 //! reverse order and prints a second line with their final states, `{"namespace", "stopped":
 //! true, "services": [{"name", "state", "restarts", "last_exit"}]}`. The services' own output
 //! and the supervisor's log go to standard error.
@@ -77,6 +78,7 @@ pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
             .to_string(),
         "run_dir": running.run_dir().display().to_string(),
         "status_file": running.status_file().map(|p| p.display().to_string()),
+        "cpu_latency_us": running.cpu_latency_us(),
         "services": services,
     });
     {
