@@ -149,6 +149,30 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     assert!(f(&summary, "nees_mean") < 14.0, "{summary}");
     assert!(f(&summary, "nees_mean") > 0.5, "{summary}");
     assert_eq!(summary["restarts"], 0, "{summary}");
+    // Where the time went: every stage said when it ran, the detector's work is most of it,
+    // and no piece is longer than the whole.
+    let stages = &summary["loop_stages_ms"];
+    let whole = f(&summary["loop_latency_ms"], "p99");
+    for piece in [
+        "to_detector",
+        "detector",
+        "to_noise",
+        "noise",
+        "to_fusion",
+        "fusion",
+        "to_receiver",
+    ] {
+        let p50 = f(&stages[piece], "p50");
+        assert!((0.0..=whole).contains(&p50), "{piece}: {summary}");
+    }
+    assert!(
+        f(&stages["detector"], "p50") > f(&stages["noise"], "p50"),
+        "{summary}"
+    );
+    assert!(
+        f(&stages["detector"], "p50") > f(&stages["fusion"], "p50"),
+        "{summary}"
+    );
 }
 
 #[test]

@@ -203,15 +203,62 @@ pub struct MarkerObservation {
     pub orientation_camera: [f64; 4],
 }
 
+/// When one stage of the loop took its input and when its output was complete, just before it
+/// was published: nanoseconds of [`crate::monotonic_now_ns`]. Zeros: the stage has not run, or
+/// its producer does not say.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.StageSpan.v1")]
+pub struct StageSpan {
+    /// The input was taken (received, or for the detector the frame borrowed).
+    pub received_ns: u64,
+    /// The output was complete.
+    pub done_ns: u64,
+}
+
+impl StageSpan {
+    /// A span that began at `received_ns` and ends now.
+    #[must_use]
+    pub fn since(received_ns: u64) -> Self {
+        Self {
+            received_ns,
+            done_ns: crate::monotonic_now_ns(),
+        }
+    }
+
+    /// Whether the stage said when it ran.
+    #[must_use]
+    pub fn is_set(&self) -> bool {
+        self.received_ns != 0 && self.done_ns >= self.received_ns
+    }
+}
+
+/// Where a frame's time went in the localization loop: each stage's span, filled in as the
+/// frame's data passes through detection, noise prediction and fusion, and carried on by each
+/// message, so the receiver of a pose can tell the stages' work from the hops between them.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.LoopTrace.v1")]
+pub struct LoopTrace {
+    /// Fiducial detection and PnP (`detector/observations`).
+    pub detector: StageSpan,
+    /// Noise prediction (`noise/covariances`).
+    pub noise: StageSpan,
+    /// Fusion (`fusion/pose`).
+    pub fusion: StageSpan,
+}
+
 /// Every marker seen in one frame: the detector's output.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.MarkerObservations.v1")]
+#[type_name("breadcrumb.MarkerObservations.v2")]
 pub struct MarkerObservations {
     /// `seq` of the source frame.
     pub frame_seq: u64,
     /// `stamp_ns` of the source frame.
     pub source_stamp_ns: u64,
+    /// When the detector ran on the frame (its span; the others are zeros).
+    pub trace: LoopTrace,
     /// The markers, at most [`MAX_OBSERVATIONS`].
     pub observations: StaticVec<MarkerObservation, MAX_OBSERVATIONS>,
 }
@@ -253,12 +300,14 @@ pub struct PredictedCovariance {
 /// Predicted covariances of every observation of one frame, in the observations' order.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.ObservationCovariances.v1")]
+#[type_name("breadcrumb.ObservationCovariances.v2")]
 pub struct ObservationCovariances {
     /// `seq` of the source frame.
     pub frame_seq: u64,
     /// `stamp_ns` of the source frame.
     pub source_stamp_ns: u64,
+    /// The observations' trace with the noise prediction's span added.
+    pub trace: LoopTrace,
     /// One entry per observation, same order.
     pub entries: StaticVec<PredictedCovariance, MAX_OBSERVATIONS>,
 }
@@ -286,12 +335,14 @@ pub enum FusionStatus {
 /// The fused position of the camera in the world: the fusion service's output.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.PoseEstimate.v1")]
+#[type_name("breadcrumb.PoseEstimate.v2")]
 pub struct PoseEstimate {
     /// `seq` of the source frame.
     pub frame_seq: u64,
     /// `stamp_ns` of the source frame.
     pub source_stamp_ns: u64,
+    /// The covariances' trace with the fusion's span added.
+    pub trace: LoopTrace,
     /// Whether the rest of the message is valid.
     pub status: FusionStatus,
     /// Camera position in the world frame, metres.

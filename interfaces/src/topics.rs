@@ -1022,6 +1022,17 @@ mod tests {
         let value = MarkerObservations {
             frame_seq: 11,
             source_stamp_ns: 99,
+            trace: LoopTrace {
+                detector: StageSpan {
+                    received_ns: 100,
+                    done_ns: 900,
+                },
+                noise: StageSpan {
+                    received_ns: 950,
+                    done_ns: 990,
+                },
+                fusion: StageSpan::default(),
+            },
             observations,
         };
         roundtrip(OBSERVATIONS, &value, "observations");
@@ -1042,6 +1053,17 @@ mod tests {
         let value = ObservationCovariances {
             frame_seq: 11,
             source_stamp_ns: 99,
+            trace: LoopTrace {
+                detector: StageSpan {
+                    received_ns: 100,
+                    done_ns: 900,
+                },
+                noise: StageSpan {
+                    received_ns: 950,
+                    done_ns: 990,
+                },
+                fusion: StageSpan::default(),
+            },
             entries,
         };
         roundtrip(COVARIANCES, &value, "covariances");
@@ -1055,6 +1077,17 @@ mod tests {
         let value = PoseEstimate {
             frame_seq: 11,
             source_stamp_ns: 99,
+            trace: LoopTrace {
+                detector: StageSpan {
+                    received_ns: 100,
+                    done_ns: 900,
+                },
+                noise: StageSpan {
+                    received_ns: 950,
+                    done_ns: 990,
+                },
+                fusion: StageSpan::default(),
+            },
             status: FusionStatus::Ok,
             position_world_m: [1.0, 2.0, 1.0],
             covariance_world_m2: [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 4e-6]],

@@ -467,7 +467,7 @@ fn run_loop(
     let _states = running.shutdown();
     let summary = summary.map_err(Failure::Run)?;
     Ok((
-        json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz}),
+        json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz, "stages": summary.loop_stages_ms}),
         json!({"peak_rss_mib": peaks, "shared_memory_mib": (shm_during.saturating_sub(shm_before)) as f64 / (1024.0 * 1024.0)}),
     ))
 }

@@ -17,7 +17,9 @@ use crate::supervisor::{self, SupervisorOptions};
 
 use breadcrumb_interfaces::process::node;
 use breadcrumb_interfaces::topics::{FRAME_TRUTH, POSE};
-use breadcrumb_interfaces::{FrameTruth, FusionStatus, Namespace, monotonic_now_ns};
+use breadcrumb_interfaces::{
+    FrameTruth, FusionStatus, LoopTrace, Namespace, StageSpan, monotonic_now_ns,
+};
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
@@ -44,6 +46,62 @@ pub(crate) struct Summary {
     pub frames_localized: usize,
     /// Frame stamp (exposure) to pose received, milliseconds.
     pub loop_latency_ms: Latency,
+    /// Where that time went, from the poses whose every stage said when it ran
+    /// ([`breadcrumb_interfaces::LoopTrace`]); `None` without such poses.
+    pub loop_stages_ms: Option<LoopStages>,
+}
+
+/// The loop's latency piece by piece, milliseconds: each stage's work and each hop between
+/// stages (from one stage's output being complete to the next taking it: the publish, the
+/// wake-up and the receive). The pieces' medians need not add up to the whole's.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub(crate) struct LoopStages {
+    /// Frame stamp to the detector taking the frame (with `--stamp publish`: the camera's hop).
+    pub to_detector: Latency,
+    /// Detection, PnP and the map's hints for the next frame.
+    pub detector: Latency,
+    /// Observations published to the noise prediction taking them.
+    pub to_noise: Latency,
+    /// Noise prediction.
+    pub noise: Latency,
+    /// Covariances published to the fusion taking them.
+    pub to_fusion: Latency,
+    /// Fusion.
+    pub fusion: Latency,
+    /// The pose published to this receiver taking it.
+    pub to_receiver: Latency,
+}
+
+impl LoopStages {
+    /// The pieces of `traced`: per pose, its trace, its frame stamp and when it was received.
+    fn of(traced: &[(LoopTrace, u64, u64)]) -> Option<Self> {
+        if traced.is_empty() {
+            return None;
+        }
+        let piece = |f: &dyn Fn(&LoopTrace, u64, u64) -> (u64, u64)| {
+            let mut v: Vec<f64> = traced
+                .iter()
+                .map(|(t, stamp, now)| {
+                    let (from, to) = f(t, *stamp, *now);
+                    to.saturating_sub(from) as f64 / 1e6
+                })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            Latency {
+                p50: percentile(&v, 0.5),
+                p99: percentile(&v, 0.99),
+            }
+        };
+        Some(Self {
+            to_detector: piece(&|t, stamp, _| (stamp, t.detector.received_ns)),
+            detector: piece(&|t, _, _| (t.detector.received_ns, t.detector.done_ns)),
+            to_noise: piece(&|t, _, _| (t.detector.done_ns, t.noise.received_ns)),
+            noise: piece(&|t, _, _| (t.noise.received_ns, t.noise.done_ns)),
+            to_fusion: piece(&|t, _, _| (t.noise.done_ns, t.fusion.received_ns)),
+            fusion: piece(&|t, _, _| (t.fusion.received_ns, t.fusion.done_ns)),
+            to_receiver: piece(&|t, _, now| (t.fusion.done_ns, now)),
+        })
+    }
 }
 
 /// Latency percentiles, milliseconds.
@@ -74,6 +132,8 @@ struct Tally {
     nees: Vec<f64>,
     two_markers: usize,
     latencies_ms: Vec<f64>,
+    /// Poses whose every stage said when it ran: trace, frame stamp, received.
+    traced: Vec<(LoopTrace, u64, u64)>,
 }
 
 /// Watches namespace `ns` for `seconds`, printing a live line on stderr when `live`.
@@ -151,6 +211,13 @@ pub(crate) fn watch(
                     t.frames += 1;
                     t.latencies_ms
                         .push(now.saturating_sub(p.source_stamp_ns) as f64 / 1e6);
+                    let trace = p.trace;
+                    if [trace.detector, trace.noise, trace.fusion]
+                        .iter()
+                        .all(StageSpan::is_set)
+                    {
+                        t.traced.push((trace, p.source_stamp_ns, now));
+                    }
                     let n = p.marker_ids.len();
                     if p.status != FusionStatus::Ok {
                         last = (0, 0.0, f64::NAN);
@@ -233,6 +300,7 @@ pub(crate) fn watch(
             p50: percentile(&lat, 0.5),
             p99: percentile(&lat, 0.99),
         },
+        loop_stages_ms: LoopStages::of(&t.traced),
     })
 }
 

@@ -14,7 +14,9 @@ use breadcrumb_detector::{
 };
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
 use breadcrumb_interfaces::topics::{FRAMES, MARKER_MAP, OBSERVATIONS};
-use breadcrumb_interfaces::{MarkerMap, MarkerObservations, PixelFormat};
+use breadcrumb_interfaces::{
+    MarkerMap, MarkerObservations, PixelFormat, StageSpan, monotonic_now_ns,
+};
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
 use iceoryx2::waitset::WaitSetRunResult;
@@ -121,6 +123,7 @@ fn main() -> Result<()> {
         let Some(frame) = frames.latest()? else {
             return Ok(());
         };
+        let received_ns = monotonic_now_ns();
         let header = *frame.user_header();
         let checked = header
             .validate(frame.payload().len())
@@ -178,6 +181,7 @@ fn main() -> Result<()> {
             let seen = out.observations.as_slice();
             detector.expect(hints_from_map(&camera, args.marker_side, map, seen));
         }
+        out.trace.detector = StageSpan::since(received_ns);
         observations.publish(out)?;
         Ok(())
     };

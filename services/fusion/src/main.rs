@@ -16,7 +16,8 @@ use breadcrumb_fusion::localize::{AttitudeHistory, CameraReading, LocalizeError,
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
 use breadcrumb_interfaces::topics::{ATTITUDE, COVARIANCES, MARKER_MAP, OBSERVATIONS, POSE};
 use breadcrumb_interfaces::{
-    FusionStatus, MarkerMap, MarkerObservations, ObservationCovariances, PoseEstimate, Usability,
+    FusionStatus, MarkerMap, MarkerObservations, ObservationCovariances, PoseEstimate, StageSpan,
+    Usability, monotonic_now_ns,
 };
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
@@ -195,13 +196,16 @@ fn main() -> Result<()> {
             pending.push_back((*o).clone());
         }
         while let Some(c) = covariances.receive()? {
+            let received_ns = monotonic_now_ns();
             let Some(i) = pending.iter().position(|o| o.frame_seq == c.frame_seq) else {
                 continue; // its observations were dropped: a stale frame
             };
             let obs = pending.remove(i).expect("the index was just found");
             // Frames older than this one will never get their covariances now.
             pending.retain(|o| o.frame_seq > obs.frame_seq);
-            let estimate = estimate(&obs, &c, map.as_ref(), &attitude, max_gap_ns, args.alpha);
+            let mut estimate = estimate(&obs, &c, map.as_ref(), &attitude, max_gap_ns, args.alpha);
+            estimate.trace = c.trace;
+            estimate.trace.fusion = StageSpan::since(received_ns);
             pose.publish(estimate)?;
         }
         Ok(())

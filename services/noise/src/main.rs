@@ -9,7 +9,9 @@ use anyhow::{Context, Result, bail};
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
 use breadcrumb_interfaces::topics::{COVARIANCES, OBSERVATIONS};
-use breadcrumb_interfaces::{ObservationCovariances, PredictedCovariance, Usability};
+use breadcrumb_interfaces::{
+    ObservationCovariances, PredictedCovariance, StageSpan, Usability, monotonic_now_ns,
+};
 use breadcrumb_noise::{Calibration, NoiseError, NoiseModel, certainty};
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
@@ -77,9 +79,11 @@ fn main() -> Result<()> {
     let process = || -> Result<()> {
         observations.drain_notifications()?;
         while let Some(sample) = observations.receive()? {
+            let received_ns = monotonic_now_ns();
             let mut out = ObservationCovariances {
                 frame_seq: sample.frame_seq,
                 source_stamp_ns: sample.source_stamp_ns,
+                trace: sample.trace,
                 ..ObservationCovariances::default()
             };
             for o in sample.observations.as_slice() {
@@ -101,6 +105,7 @@ fn main() -> Result<()> {
                 let _ = out.entries.push(entry);
             }
             drop(sample);
+            out.trace.noise = StageSpan::since(received_ns);
             covariances.publish(out)?;
         }
         Ok(())

@@ -137,6 +137,7 @@ fn main() -> Result<()> {
                 break; // its truth is on the way
             };
             waiting.pop_front();
+            let received_ns = breadcrumb_interfaces::monotonic_now_ns();
             let mut out = MarkerObservations {
                 frame_seq: seq,
                 source_stamp_ns: stamp,
@@ -147,6 +148,7 @@ fn main() -> Result<()> {
                     break;
                 }
             }
+            out.trace.detector = breadcrumb_interfaces::StageSpan::since(received_ns);
             observations.publish(out)?;
         }
         Ok(())
