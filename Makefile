@@ -53,6 +53,7 @@ bench: deps bench-python
 	$(CARGO) build --release --locked --workspace --bins
 	mkdir -p docs/bench
 	$(BIN) bench --pretty --python $(PYBENCH) --svg docs/bench/hop_latency.svg | tee docs/bench/bench.json
+	$(BIN) bench --pretty --python $(PYBENCH) --cpu-latency off | tee docs/bench/bench-cpu-latency-off.json
 
 clean:
 	$(CARGO) clean

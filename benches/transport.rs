@@ -2,13 +2,16 @@
 //! services are) and over a Unix domain socket carrying the same bytes, for payloads from 64 B
 //! to 4 MB. The time is one way: stamped before sending, taken when the receiver has the bytes.
 //! Each is measured with both ends on one CPU (`hop_same_core`) and on two (`hop_cross_core`);
-//! see `breadcrumb_benches::placement` for why the placement is pinned.
+//! see `breadcrumb_benches::placement` for why the placement is pinned. Two CPUs are measured
+//! once more holding a CPU latency request of 0 µs (`hop_cross_core_cpu_latency_0`: idle CPUs
+//! poll, so waking the other CPU costs no idle exit), where this process may hold one (root).
 //!
 //! `cargo bench -p breadcrumb-benches --bench transport`
 
 use std::time::Duration;
 
 use breadcrumb_benches::transport::{PAYLOAD_SIZES, Placement, iceoryx2_hops, socket_hops};
+use breadcrumb_interfaces::process::CpuLatencyRequest;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn hops(c: &mut Criterion) {
@@ -17,12 +20,18 @@ fn hops(c: &mut Criterion) {
             eprintln!("hop_{}: skipped, one CPU allowed", placement.name());
             continue;
         }
-        hops_placed(c, placement);
+        hops_placed(c, placement, &format!("hop_{}", placement.name()));
+    }
+    if Placement::CrossCore.cpus().is_ok() {
+        match CpuLatencyRequest::hold(0) {
+            Ok(_held) => hops_placed(c, Placement::CrossCore, "hop_cross_core_cpu_latency_0"),
+            Err(e) => eprintln!("hop_cross_core_cpu_latency_0: skipped: {e}"),
+        }
     }
 }
 
-fn hops_placed(c: &mut Criterion, placement: Placement) {
-    let mut group = c.benchmark_group(format!("hop_{}", placement.name()));
+fn hops_placed(c: &mut Criterion, placement: Placement, group: &str) {
+    let mut group = c.benchmark_group(group);
     for size in PAYLOAD_SIZES {
         group.bench_with_input(BenchmarkId::new("iceoryx2", size), &size, |b, &size| {
             b.iter_custom(|iters| {
