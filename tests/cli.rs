@@ -1161,3 +1161,19 @@ fn plan_check_and_sweep_end_to_end() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn bad_bench_input_is_refused_before_anything_is_measured() {
+    fails(&["bench", "--cpu-latency", "soon"], 2, "--cpu-latency");
+    fails(&["bench", "--cpu-latency=-1"], 2, "--cpu-latency");
+    fails(
+        &["bench", "--cpu-latency", "5000000000"],
+        2,
+        "--cpu-latency",
+    );
+    fails(
+        &["bench", "--quick", "--svg", "/nonexistent/dir/hops.svg"],
+        2,
+        "--svg",
+    );
+}

@@ -1242,6 +1242,8 @@ mod tests {
             [
                 <FrameHeader as Z>::type_name(),
                 <MarkerObservation as Z>::type_name(),
+                <StageSpan as Z>::type_name(),
+                <LoopTrace as Z>::type_name(),
                 <MarkerObservations as Z>::type_name(),
                 <PredictedCovariance as Z>::type_name(),
                 <ObservationCovariances as Z>::type_name(),
@@ -1258,8 +1260,11 @@ mod tests {
             ]
         };
         for name in names {
+            let version = name.rsplit_once(".v").map(|(_, v)| v);
             assert!(
-                name.starts_with("breadcrumb.") && name.ends_with(".v1"),
+                name.starts_with("breadcrumb.")
+                    && version
+                        .is_some_and(|v| !v.is_empty() && v.bytes().all(|b| b.is_ascii_digit())),
                 "{name}"
             );
         }
