@@ -2,6 +2,8 @@
 # Both install what they need first (idempotently: nothing is installed twice).
 
 SHELL := /bin/bash
+# A failed command on the left of a pipe (`bench | tee`) fails the recipe.
+.SHELLFLAGS := -o pipefail -c
 CARGO ?= cargo
 APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
@@ -52,8 +54,11 @@ bench: deps bench-python
 	$(CARGO) bench -p breadcrumb-benches
 	$(CARGO) build --release --locked --workspace --bins
 	mkdir -p docs/bench
-	$(BIN) bench --pretty --python $(PYBENCH) --svg docs/bench/hop_latency.svg | tee docs/bench/bench.json
-	$(BIN) bench --pretty --python $(PYBENCH) --cpu-latency off | tee docs/bench/bench-cpu-latency-off.json
+	@# Each result replaces the committed one only once its run has succeeded.
+	$(BIN) bench --pretty --python $(PYBENCH) --svg docs/bench/hop_latency.svg > docs/bench/bench.json.new
+	mv docs/bench/bench.json.new docs/bench/bench.json && cat docs/bench/bench.json
+	$(BIN) bench --pretty --python $(PYBENCH) --cpu-latency off > docs/bench/bench-cpu-latency-off.json.new
+	mv docs/bench/bench-cpu-latency-off.json.new docs/bench/bench-cpu-latency-off.json && cat docs/bench/bench-cpu-latency-off.json
 
 clean:
 	$(CARGO) clean

@@ -1167,6 +1167,11 @@ fn bad_bench_input_is_refused_before_anything_is_measured() {
     fails(&["bench", "--cpu-latency", "soon"], 2, "--cpu-latency");
     fails(&["bench", "--cpu-latency=-1"], 2, "--cpu-latency");
     fails(
+        &["bench", "--cpu-latency", "3000000000"],
+        2,
+        "at most 2147483647",
+    );
+    fails(
         &["bench", "--cpu-latency", "5000000000"],
         2,
         "--cpu-latency",

@@ -149,9 +149,13 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     assert!(f(&summary, "nees_mean") < 14.0, "{summary}");
     assert!(f(&summary, "nees_mean") > 0.5, "{summary}");
     assert_eq!(summary["restarts"], 0, "{summary}");
-    // Where the time went: every stage said when it ran, the detector's work is most of it,
-    // and no piece is longer than the whole.
+    // Where the time went: every stage said when it ran, in order, on every pose; no piece is
+    // longer than the whole, and the detector's work is more than noise prediction, fusion or
+    // any hop between processes. (`to_detector` is the frame's age from its exposure stamp
+    // here, which includes the simulator's rendering.)
     let stages = &summary["loop_stages_ms"];
+    assert_eq!(stages["out_of_order"], 0, "{summary}");
+    assert_eq!(stages["poses"], summary["frames"], "{summary}");
     let whole = f(&summary["loop_latency_ms"], "p99");
     for piece in [
         "to_detector",
@@ -165,14 +169,10 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
         let p50 = f(&stages[piece], "p50");
         assert!((0.0..=whole).contains(&p50), "{piece}: {summary}");
     }
-    assert!(
-        f(&stages["detector"], "p50") > f(&stages["noise"], "p50"),
-        "{summary}"
-    );
-    assert!(
-        f(&stages["detector"], "p50") > f(&stages["fusion"], "p50"),
-        "{summary}"
-    );
+    let detector = f(&stages["detector"], "p50");
+    for other in ["to_noise", "noise", "to_fusion", "fusion", "to_receiver"] {
+        assert!(detector > f(&stages[other], "p50"), "{other}: {summary}");
+    }
 }
 
 #[test]

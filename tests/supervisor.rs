@@ -369,26 +369,29 @@ fn a_graph_starts_in_order_and_status_lists_every_service_ready() {
 fn the_graphs_cpu_latency_request_is_in_force_while_it_runs_and_released_after() {
     use breadcrumb_interfaces::process::cpu_latency_in_force_us;
     let setup = Setup::new("latency");
+    let before = cpu_latency_in_force_us();
     let mut up = setup.up(&format!("cpu_latency_us = 0\n{}", stand_in("a", &[])));
-    match cpu_latency_in_force_us() {
+    match before {
         // Where the device may be used (root): the kernel enforces it while the graph runs.
-        Ok(in_force) => {
+        Ok(before) => {
             assert_eq!(up.ready["cpu_latency_us"], 0, "{}", up.ready);
-            assert_eq!(in_force, 0);
+            assert_eq!(cpu_latency_in_force_us().unwrap(), 0);
             up.signal(rustix::process::Signal::TERM);
             assert!(up.wait_exit(Duration::from_secs(15)).success());
-            let after = cpu_latency_in_force_us().unwrap();
-            assert!(
-                after > 0,
-                "{after} µs still in force after the graph stopped"
-            );
+            // Released, unless another process (a bench, tuned) holds 0 µs of its own.
+            if before != 0 {
+                assert_eq!(cpu_latency_in_force_us().unwrap(), before);
+            }
         }
         // Elsewhere the graph runs without it and the log says why.
         Err(_) => {
             assert!(up.ready["cpu_latency_us"].is_null(), "{}", up.ready);
-            let log = up.stderr();
-            assert!(log.contains("cpu_latency_us = 0 not in force"), "{log}");
-            assert!(log.contains("/dev/cpu_dma_latency"), "{log}");
+            let said = || {
+                let log = up.stderr();
+                log.contains("cpu_latency_us = 0 not in force")
+                    && log.contains("/dev/cpu_dma_latency")
+            };
+            assert!(wait_until(Duration::from_secs(5), said), "{}", up.stderr());
         }
     }
 }

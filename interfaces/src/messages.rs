@@ -210,7 +210,9 @@ pub struct MarkerObservation {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("breadcrumb.StageSpan.v1")]
 pub struct StageSpan {
-    /// The input was taken (received, or for the detector the frame borrowed).
+    /// The stage took its input (received it; the detector: borrowed the newest frame). Taken
+    /// as the input is read rather than at the wake-up, so that an input that arrives while
+    /// the stage is busy with another does not start before it was published.
     pub received_ns: u64,
     /// The output was complete.
     pub done_ns: u64,

@@ -122,6 +122,7 @@ pub enum CpuLatencyError {
 /// The request is system-wide and ends when the value is dropped (the kernel drops it when
 /// the file closes, so also when the process dies).
 #[derive(Debug)]
+#[must_use = "the request ends when this value is dropped"]
 pub struct CpuLatencyRequest {
     _file: std::fs::File,
     us: u32,

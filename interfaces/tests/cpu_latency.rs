@@ -39,13 +39,14 @@ fn the_kernel_enforces_the_request_while_it_is_held() {
         eprintln!("{CPU_LATENCY_DEVICE} is not readable here: nothing to check");
         return;
     };
+    if before == 0 {
+        // Another process (a bench, tuned) holds 0 µs already: ours could not be told apart.
+        eprintln!("a 0 µs request is already in force: nothing to check");
+        return;
+    }
     let request = CpuLatencyRequest::hold(0).unwrap();
     assert_eq!(cpu_latency_in_force_us().unwrap(), 0);
     drop(request);
-    // Released: back to what it was (another process's stricter request aside).
-    let after = cpu_latency_in_force_us().unwrap();
-    assert!(
-        after >= before.min(1),
-        "{after} µs in force after the request was dropped"
-    );
+    // Released: back to what it was.
+    assert_eq!(cpu_latency_in_force_us().unwrap(), before);
 }

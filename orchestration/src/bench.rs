@@ -63,9 +63,17 @@ fn parse_cpu_latency(s: &str) -> Result<CpuLatency, String> {
     if s == "off" {
         return Ok(CpuLatency::Off);
     }
-    s.parse::<u32>()
-        .map(CpuLatency::Us)
-        .map_err(|_| format!("{s:?} is neither a number of microseconds nor `off`"))
+    let us = s
+        .parse::<u32>()
+        .map_err(|_| format!("{s:?} is neither a number of microseconds nor `off`"))?;
+    // The kernel takes a signed 32-bit value: refused here, before anything is measured.
+    i32::try_from(us).map_err(|_| {
+        format!(
+            "{us} µs is more than the kernel takes (at most {} µs)",
+            i32::MAX
+        )
+    })?;
+    Ok(CpuLatency::Us(us))
 }
 
 fn timed_ms(n: usize, mut f: impl FnMut()) -> f64 {
@@ -89,13 +97,23 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
         crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
     // Held until the run returns: the hops, the stages, the loop and the baseline all see it.
+    // What is in force is recorded either way: another process (tuned, cyclictest) may hold a
+    // request of its own.
     let (_cpu_latency, cpu_latency_json) = match a.cpu_latency {
-        CpuLatency::Off => (None, json!({"requested_us": null})),
+        CpuLatency::Off => (
+            None,
+            json!({"requested_us": null, "in_force_us": cpu_latency_in_force_us().ok()}),
+        ),
         CpuLatency::Us(us) => match CpuLatencyRequest::hold(us) {
-            Ok(r) => (
-                Some(r),
-                json!({"requested_us": us, "in_force_us": cpu_latency_in_force_us().ok()}),
-            ),
+            Ok(r) => {
+                eprintln!(
+                    "bench: holding a CPU latency request of {us} µs for the run (`--cpu-latency off` measures without)"
+                );
+                (
+                    Some(r),
+                    json!({"requested_us": us, "in_force_us": cpu_latency_in_force_us().ok()}),
+                )
+            }
             Err(e) => {
                 eprintln!("bench: warning: {e}; measuring without it");
                 (
@@ -347,6 +365,8 @@ fn bench_graph(camera_args: &[&str], detector_args: &[&str]) -> Result<Graph, Fa
         &BinarySearch::from_env(),
     )
     .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
+    // The run's request is the bench's own (`--cpu-latency`), whatever the graph file asks.
+    graph.cpu_latency_us = None;
     for s in &mut graph.services {
         let extra = match s.name.as_str() {
             "camera" => {

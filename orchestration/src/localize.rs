@@ -52,39 +52,59 @@ pub(crate) struct Summary {
 }
 
 /// The loop's latency piece by piece, milliseconds: each stage's work and each hop between
-/// stages (from one stage's output being complete to the next taking it: the publish, the
-/// wake-up and the receive). The pieces' medians need not add up to the whole's.
+/// stages. A hop runs from one stage's output being complete to the next taking it: the
+/// publish, the notification, the wake-up, and whatever the receiver reads first on that
+/// wake-up (fusion: the map, the attitude and the observations). Per pose the pieces add up to
+/// its latency; their medians need not add up to the whole's.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
 pub(crate) struct LoopStages {
-    /// Frame stamp to the detector taking the frame (with `--stamp publish`: the camera's hop).
+    /// Poses whose trace was used (every stage said when it ran, in order).
+    pub poses: usize,
+    /// Poses whose every stage said when it ran but whose instants are out of order (a stamp
+    /// from another clock, or a stage that stamps wrongly); not used.
+    pub out_of_order: usize,
+    /// Frame stamp to the detector taking the frame (with `--stamp publish`: the camera's
+    /// hop).
     pub to_detector: Latency,
     /// Detection, PnP and the map's hints for the next frame.
     pub detector: Latency,
-    /// Observations published to the noise prediction taking them.
+    /// Observations complete to the noise prediction taking them.
     pub to_noise: Latency,
     /// Noise prediction.
     pub noise: Latency,
-    /// Covariances published to the fusion taking them.
+    /// Covariances complete to the fusion taking them.
     pub to_fusion: Latency,
     /// Fusion.
     pub fusion: Latency,
-    /// The pose published to this receiver taking it.
+    /// The pose complete to this receiver taking it.
     pub to_receiver: Latency,
 }
 
+/// The instants a pose's trace puts in a row: frame stamp, each stage woken and done, received.
+fn instants(trace: &LoopTrace, stamp_ns: u64, received_ns: u64) -> [u64; 8] {
+    [
+        stamp_ns,
+        trace.detector.received_ns,
+        trace.detector.done_ns,
+        trace.noise.received_ns,
+        trace.noise.done_ns,
+        trace.fusion.received_ns,
+        trace.fusion.done_ns,
+        received_ns,
+    ]
+}
+
 impl LoopStages {
-    /// The pieces of `traced`: per pose, its trace, its frame stamp and when it was received.
-    fn of(traced: &[(LoopTrace, u64, u64)]) -> Option<Self> {
-        if traced.is_empty() {
+    /// The pieces of the `traced` poses' instants (each row in order), and how many traces
+    /// were refused as out of order.
+    fn of(traced: &[[u64; 8]], out_of_order: usize) -> Option<Self> {
+        if traced.is_empty() && out_of_order == 0 {
             return None;
         }
-        let piece = |f: &dyn Fn(&LoopTrace, u64, u64) -> (u64, u64)| {
+        let piece = |i: usize| {
             let mut v: Vec<f64> = traced
                 .iter()
-                .map(|(t, stamp, now)| {
-                    let (from, to) = f(t, *stamp, *now);
-                    to.saturating_sub(from) as f64 / 1e6
-                })
+                .map(|c| (c[i + 1] - c[i]) as f64 / 1e6)
                 .collect();
             v.sort_by(f64::total_cmp);
             Latency {
@@ -93,13 +113,15 @@ impl LoopStages {
             }
         };
         Some(Self {
-            to_detector: piece(&|t, stamp, _| (stamp, t.detector.received_ns)),
-            detector: piece(&|t, _, _| (t.detector.received_ns, t.detector.done_ns)),
-            to_noise: piece(&|t, _, _| (t.detector.done_ns, t.noise.received_ns)),
-            noise: piece(&|t, _, _| (t.noise.received_ns, t.noise.done_ns)),
-            to_fusion: piece(&|t, _, _| (t.noise.done_ns, t.fusion.received_ns)),
-            fusion: piece(&|t, _, _| (t.fusion.received_ns, t.fusion.done_ns)),
-            to_receiver: piece(&|t, _, now| (t.fusion.done_ns, now)),
+            poses: traced.len(),
+            out_of_order,
+            to_detector: piece(0),
+            detector: piece(1),
+            to_noise: piece(2),
+            noise: piece(3),
+            to_fusion: piece(4),
+            fusion: piece(5),
+            to_receiver: piece(6),
         })
     }
 }
@@ -132,8 +154,10 @@ struct Tally {
     nees: Vec<f64>,
     two_markers: usize,
     latencies_ms: Vec<f64>,
-    /// Poses whose every stage said when it ran: trace, frame stamp, received.
-    traced: Vec<(LoopTrace, u64, u64)>,
+    /// The instants of the poses whose every stage said when it ran, in order.
+    traced: Vec<[u64; 8]>,
+    /// Poses whose every stage said when it ran, out of order.
+    out_of_order: usize,
 }
 
 /// Watches namespace `ns` for `seconds`, printing a live line on stderr when `live`.
@@ -216,7 +240,12 @@ pub(crate) fn watch(
                         .iter()
                         .all(StageSpan::is_set)
                     {
-                        t.traced.push((trace, p.source_stamp_ns, now));
+                        let row = instants(&trace, p.source_stamp_ns, now);
+                        if row.windows(2).all(|w| w[0] <= w[1]) {
+                            t.traced.push(row);
+                        } else {
+                            t.out_of_order += 1;
+                        }
                     }
                     let n = p.marker_ids.len();
                     if p.status != FusionStatus::Ok {
@@ -300,7 +329,7 @@ pub(crate) fn watch(
             p50: percentile(&lat, 0.5),
             p99: percentile(&lat, 0.99),
         },
-        loop_stages_ms: LoopStages::of(&t.traced),
+        loop_stages_ms: LoopStages::of(&t.traced, t.out_of_order),
     })
 }
 
@@ -357,11 +386,57 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
     options.cancel = Some(Arc::clone(&cancel));
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
     let summary = watch(&ns, a.seconds, !a.quiet, &cancel);
+    let cpu_latency_us = running.cpu_latency_us();
     let states = running.shutdown();
     let summary = summary.map_err(Failure::Run)?;
     let mut out = serde_json::to_value(&summary)
         .map_err(|e| Failure::Run(format!("cannot print the summary: {e}")))?;
     out["namespace"] = Value::String(ns_text);
+    // The graph's CPU latency request, if it asked for one and it was in force.
+    out["cpu_latency_us"] = Value::from(cpu_latency_us);
     out["restarts"] = Value::from(states.iter().map(|s| u64::from(s.restarts)).sum::<u64>());
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn span(received_ns: u64, done_ns: u64) -> StageSpan {
+        StageSpan {
+            received_ns,
+            done_ns,
+        }
+    }
+
+    #[test]
+    fn a_pose_trace_is_cut_into_stages_and_hops() {
+        let trace = LoopTrace {
+            detector: span(1_100_000, 1_900_000),
+            noise: span(2_000_000, 2_020_000),
+            fusion: span(2_070_000, 2_080_000),
+        };
+        let row = instants(&trace, 1_000_000, 2_130_000);
+        assert!(row.windows(2).all(|w| w[0] <= w[1]));
+        let s = LoopStages::of(&[row], 1).unwrap();
+        assert_eq!((s.poses, s.out_of_order), (1, 1));
+        let ms = |l: Latency| l.p50.unwrap();
+        let pieces = [
+            s.to_detector,
+            s.detector,
+            s.to_noise,
+            s.noise,
+            s.to_fusion,
+            s.fusion,
+            s.to_receiver,
+        ]
+        .map(ms);
+        let expected = [0.1, 0.8, 0.1, 0.02, 0.05, 0.01, 0.05];
+        for (p, e) in pieces.iter().zip(expected) {
+            assert!((p - e).abs() < 1e-9, "{pieces:?}");
+        }
+        // Per pose the pieces add up to its latency.
+        assert!((pieces.iter().sum::<f64>() - 1.13).abs() < 1e-9);
+        assert_eq!(LoopStages::of(&[], 0), None);
+    }
 }

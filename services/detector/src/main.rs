@@ -123,6 +123,7 @@ fn main() -> Result<()> {
         let Some(frame) = frames.latest()? else {
             return Ok(());
         };
+        // The detector's span starts as it takes the frame.
         let received_ns = monotonic_now_ns();
         let header = *frame.user_header();
         let checked = header

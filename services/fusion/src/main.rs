@@ -196,6 +196,8 @@ fn main() -> Result<()> {
             pending.push_back((*o).clone());
         }
         while let Some(c) = covariances.receive()? {
+            // The span starts as fusion takes the covariances (not at the wake-up: they may
+            // arrive while it handles the other inputs of an earlier one).
             let received_ns = monotonic_now_ns();
             let Some(i) = pending.iter().position(|o| o.frame_seq == c.frame_seq) else {
                 continue; // its observations were dropped: a stale frame

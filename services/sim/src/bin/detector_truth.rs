@@ -96,7 +96,8 @@ fn main() -> Result<()> {
     let mut world: Option<(u64, World)> = None;
     let mut truth_by_seq: HashMap<u64, FrameTruth> = HashMap::new();
     let mut order: VecDeque<u64> = VecDeque::new();
-    let mut waiting: VecDeque<(u64, u64)> = VecDeque::new();
+    // Frames waiting for their truth: seq, stamp, when this service took the frame.
+    let mut waiting: VecDeque<(u64, u64, u64)> = VecDeque::new();
     let mut failure: Option<anyhow::Error> = None;
     let mut process = || -> Result<()> {
         frames.drain_notifications()?;
@@ -124,7 +125,7 @@ fn main() -> Result<()> {
         }
         while let Some(f) = frames.receive()? {
             let h = f.user_header();
-            waiting.push_back((h.seq, h.stamp_ns));
+            waiting.push_back((h.seq, h.stamp_ns, breadcrumb_interfaces::monotonic_now_ns()));
             if waiting.len() > 16 {
                 waiting.pop_front();
             }
@@ -132,12 +133,13 @@ fn main() -> Result<()> {
         let Some((_, w)) = &world else {
             return Ok(());
         };
-        while let Some(&(seq, stamp)) = waiting.front() {
+        while let Some(&(seq, stamp, received_ns)) = waiting.front() {
             let Some(truth) = truth_by_seq.get(&seq) else {
                 break; // its truth is on the way
             };
+            // Its span runs from the frame being taken: the wait for its truth is this
+            // stage's, not the hop's.
             waiting.pop_front();
-            let received_ns = breadcrumb_interfaces::monotonic_now_ns();
             let mut out = MarkerObservations {
                 frame_seq: seq,
                 source_stamp_ns: stamp,
