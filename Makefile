@@ -51,8 +51,9 @@ bench-python:
 	@$(PYBENCH) -c "import cv2" 2>/dev/null || { python3 -m venv .venv-bench && $(PYBENCH) -m pip install -q opencv-python-headless numpy; }
 
 bench: deps bench-python
-	$(CARGO) bench -p breadcrumb-benches
+	@# The binaries first: the loop bench runs them.
 	$(CARGO) build --release --locked --workspace --bins
+	$(CARGO) bench -p breadcrumb-benches
 	mkdir -p docs/bench
 	@# Each result replaces the committed one only once its run has succeeded.
 	$(BIN) bench --pretty --python $(PYBENCH) --svg docs/bench/hop_latency.svg > docs/bench/bench.json.new
