@@ -24,7 +24,9 @@ use breadcrumb_noise::Domain;
 use rayon::prelude::*;
 use serde_json::json;
 
-use crate::check::segment_blocked;
+use crate::certainty::{Occupancy, StepCertainty};
+use crate::check::{CheckOptions, segment_blocked};
+use crate::choose::{self, Cluster, Stuck, World, linked};
 use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
 use crate::plan::{Action, MarkerStart, Plan, PlanError, Replay, SCHEMA, covers, describe};
 use crate::refine::{RefineError, Refinement, refine_destinations};
@@ -53,6 +55,9 @@ pub struct PlanOptions {
     pub sight_domain: Domain,
     /// Refine each cluster's destinations by the cone program of [`crate::refine`].
     pub refine: bool,
+    /// Certainty every step should reach: the planner's choices avoid steps below it wherever
+    /// they can, and the plan reports those it could not avoid.
+    pub required_certainty: f64,
 }
 
 impl PlanOptions {
@@ -64,6 +69,7 @@ impl PlanOptions {
             seed: 0,
             step_up: StepUp::Early,
             standoff_m: breadcrumb_noise::DEFAULT_STANDOFF_M,
+            required_certainty: breadcrumb_noise::DEFAULT_REQUIRED_CERTAINTY,
             sight_domain: Domain::default(),
             refine: false,
         }
@@ -247,11 +253,34 @@ impl crate::walk::Coverage<3> for LevelCoverage<'_> {
     }
 }
 
-/// The planner's working state: the plan so far, replayed as it is made.
-struct Builder {
+/// Certainty each hop of the approach gait keeps where it can.
+const WALK_CERTAINTY: f64 = 0.999;
+
+/// The gait's coverage by certainty: a marker of `markers` within the plan's radius and level
+/// rule of the point, and the camera above the point reading `markers` (past the placed blocks)
+/// with a fused `C*` of at least `floor`.
+struct CertainCoverage<'b, 'a> {
+    builder: &'b Builder<'a>,
+    floor: f64,
+}
+
+impl crate::walk::Coverage<3> for CertainCoverage<'_, '_> {
+    fn covers(&self, markers: &[Point<3>], point: &Point<3>) -> bool {
+        let b = self.builder;
+        let eye = b.slot(point);
+        let at: Vec<Slot> = markers.iter().map(|m| b.slot(m)).collect();
+        at.iter().any(|&m| covers(m, eye, b.cell, b.radius))
+            && b.world.cert.vantage(eye, &at, None, &b.world.occ, None) >= self.floor
+    }
+}
+
+/// The planner's working state: the plan so far, replayed as it is made, and the same state as
+/// the certainty-scored choices see it.
+struct Builder<'a> {
     cell: f64,
     radius: f64,
     replay: Replay,
+    world: World<'a>,
     actions: Vec<Action>,
     /// Columns a walk may use: the structure's footprint and a margin around it.
     bounds: [i32; 4],
@@ -259,7 +288,7 @@ struct Builder {
     domain: Domain,
 }
 
-impl Builder {
+impl Builder<'_> {
     fn sight(&self) -> Sight<'_> {
         Sight {
             replay: &self.replay,
@@ -268,27 +297,6 @@ impl Builder {
             domain: self.domain,
             extra: None,
         }
-    }
-
-    /// Coverage of `point` by a marker of `markers` other than `except` that the camera above
-    /// `point` sees, with `extra` placed as well.
-    fn seen_among(
-        &self,
-        markers: &[Slot],
-        point: Slot,
-        except: Option<u32>,
-        extra: Option<Slot>,
-    ) -> bool {
-        let sight = Sight {
-            extra,
-            ..self.sight()
-        };
-        let p = self.point(point);
-        markers.iter().enumerate().any(|(id, &m)| {
-            Some(id as u32) != except
-                && covers(m, point, self.cell, self.radius)
-                && sight.sees(&p, &self.point(m))
-        })
     }
 
     fn act(&mut self, action: Action) -> Result<(), AssembleError> {
@@ -303,6 +311,10 @@ impl Builder {
             return Err(fail(v));
         }
         self.replay.apply(&action).map_err(fail)?;
+        match action {
+            Action::PlaceBlock { slot } => self.world.occ.set(slot),
+            Action::MoveMarker { marker, to, .. } => self.world.markers[marker as usize] = to,
+        }
         self.actions.push(action);
         Ok(())
     }
@@ -331,39 +343,6 @@ impl Builder {
         self.act(Action::MoveMarker { marker, from, to })
     }
 
-    /// True when the camera above `point` sees the marker resting at `marker`.
-    fn sees(&self, point: Slot, marker: Slot) -> bool {
-        self.sight().sees(&self.point(point), &self.point(marker))
-    }
-
-    /// Coverage of `point` by a resting marker other than `except`, seen from above `point`
-    /// when `seen`.
-    fn covered(&self, point: Slot, except: Option<u32>, seen: bool) -> bool {
-        self.covered_among(self.replay.markers(), point, except, seen)
-    }
-
-    /// [`Self::covered`] with the markers at `markers` (the placed blocks as they are).
-    fn covered_among(
-        &self,
-        markers: &[Slot],
-        point: Slot,
-        except: Option<u32>,
-        seen: bool,
-    ) -> bool {
-        markers.iter().enumerate().any(|(id, &m)| {
-            Some(id as u32) != except
-                && covers(m, point, self.cell, self.radius)
-                && (!seen || self.sees(point, m))
-        })
-    }
-
-    /// True when the markers are linked by coverage once marker `i` rests at `to`.
-    fn linked_after(&self, i: u32, to: Slot) -> bool {
-        let mut after = self.replay.markers().to_vec();
-        after[i as usize] = to;
-        linked(&after, self.cell, self.radius)
-    }
-
     /// Free rest points (column tops no marker holds) in a window around the markers and
     /// `target`, within the walk's bounds.
     fn rest_points(&self, target: Slot) -> Vec<Point<3>> {
@@ -390,21 +369,6 @@ impl Builder {
         }
         out
     }
-}
-
-/// True when every slot of `markers` reaches every other through slots that cover each other.
-pub(crate) fn linked(markers: &[Slot], cell: f64, radius: f64) -> bool {
-    let points: Vec<Point<3>> = markers
-        .iter()
-        .map(|s| Point::<3>::new(f64::from(s[0]), f64::from(s[1]), f64::from(s[2])))
-        .collect();
-    crate::walk::connected(&points, &|a: &[Point<3>], b: &Point<3>| {
-        a.iter().any(|m| {
-            #[allow(clippy::cast_possible_truncation)]
-            let s = |p: &Point<3>| [p.x as i32, p.y as i32, p.z as i32];
-            covers(s(m), s(b), cell, radius)
-        })
-    })
 }
 
 /// `q` slots of `slots` as far from each other as possible: the subset maximising the smallest
@@ -479,11 +443,35 @@ pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
     chosen
 }
 
-/// Plans the assembly of `structure` (with its marker starts) by Algorithm 2.
+/// Plans the assembly of `structure` (with its marker starts) by Algorithm 2, every choice scored
+/// by the shipped calibration's certainty at [`PlanOptions::standoff_m`] and
+/// [`PlanOptions::required_certainty`] (see [`plan_with`] for another noise model).
 ///
 /// # Errors
 /// [`AssembleError`] naming the layer and cluster where planning failed.
 pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, AssembleError> {
+    let calibration = breadcrumb_noise::Calibration::shipped();
+    let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
+    let judge = CheckOptions {
+        standoff_m: options.standoff_m,
+        alpha_m: calibration.alpha_m,
+        required_certainty: options.required_certainty,
+        marker_side_m: calibration.marker_side_m,
+    };
+    let cert = StepCertainty::new(&model, &calibration.camera, judge, structure.cell_size_m);
+    plan_with(structure, options, &cert)
+}
+
+/// [`plan`] with the step certainty `cert` (a noise model, camera and requirement of the
+/// caller's; its cell must be the structure's).
+///
+/// # Errors
+/// [`AssembleError`] naming the layer and cluster where planning failed.
+pub fn plan_with(
+    structure: &Structure,
+    options: PlanOptions,
+    cert: &StepCertainty,
+) -> Result<Planned, AssembleError> {
     let m = structure.marker_starts.len();
     let cell = structure.cell_size_m;
     let radius = options.radius_m;
@@ -537,10 +525,20 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
             bounds[3].max(s[1] + margin),
         ];
     }
+    let slot_set: HashSet<Slot> = structure.blocks.iter().copied().collect();
     let mut b = Builder {
         cell,
         radius,
         replay: Replay::new(&plan).map_err(AssembleError::Invalid)?,
+        world: World {
+            cert,
+            cell,
+            radius,
+            occ: Occupancy::new(&structure.blocks, cell),
+            markers: structure.marker_starts.clone(),
+            slots: &slot_set,
+            bounds,
+        },
         actions: Vec::with_capacity(structure.blocks.len() * 5 / 4),
         bounds,
         standoff: options.standoff_m,
@@ -562,8 +560,9 @@ pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, Asse
         let from = centroid_m(b.replay.markers(), cell);
         let order = find_tour(&clusters.centres_m, from);
         let mut planned = Vec::with_capacity(order.len());
-        for &c in &order {
-            planned.push(build_cluster(&mut b, &clusters, c, k, &parts, options)?);
+        for (n, &c) in order.iter().enumerate() {
+            let next = order.get(n + 1).copied();
+            planned.push(build_cluster(&mut b, &clusters, c, next, k, &parts, options)?);
         }
         layers.push(LayerPlan {
             k,
@@ -592,14 +591,14 @@ fn centroid_m(slots: &[Slot], cell: f64) -> [f64; 2] {
 }
 
 fn build_cluster(
-    b: &mut Builder,
+    b: &mut Builder<'_>,
     clusters: &Clusters,
     c: usize,
+    next: Option<usize>,
     k: i32,
     parts: &[(Slot, usize)],
     options: PlanOptions,
 ) -> Result<ClusterPlan, AssembleError> {
-    let step_up = options.step_up;
     let slots = &clusters.members[c];
     let start = b.actions.len();
     let m = b.replay.markers().len();
@@ -609,26 +608,72 @@ fn build_cluster(
         why,
         parts: parts.to_vec(),
     };
-    let mut destinations = farthest_slots(slots, m);
+    // The convex refinement's destinations are offered to the station search as candidates.
     let mut refinement = None;
-    if options.refine && destinations.len() == m && slots.len() > m {
-        let r = refine_destinations(slots, &destinations, b.cell, b.radius);
+    let mut hints = Vec::new();
+    if options.refine && slots.len() > m {
+        let farthest = farthest_slots(slots, m);
+        let r = refine_destinations(slots, &farthest, b.cell, b.radius);
         if let Ok(r) = &r {
-            destinations.clone_from(&r.destinations);
+            hints.clone_from(&r.destinations);
         }
         refinement = Some(r);
     }
-    if destinations.len() < m {
-        // A cluster smaller than the markers (the size condition could not be met): the other
-        // markers wait beside it, each where it covers the whole cluster, so they stay linked
-        // to the ones on it while those step off.
-        let extra = beside(b, slots, m - destinations.len());
-        destinations.extend(extra);
+
+    // Approach: when no marker is in reach of the cluster, the gait brings them until one covers
+    // the slot of the cluster nearest them.
+    let required = b.world.cert.required();
+    let reached = slots
+        .iter()
+        .any(|&s| b.replay.covered(s, None) && b.world.placement(s) >= required);
+    if !reached {
+        approach(b, slots, &stranded)?;
     }
 
-    // Walk: the gait brings the markers until one covers the destination nearest them.
+    let cluster = Cluster {
+        slots,
+        members: slots.iter().copied().collect(),
+        next: next.map(|n| {
+            let p = clusters.centres_m[n];
+            [p[0] / b.cell - 0.5, p[1] / b.cell - 0.5]
+        }),
+        hints,
+        paper_order: options.step_up == StepUp::AfterCluster,
+    };
+    let mut world = b.world.clone();
+    let (acts, stations) = choose::build(&mut world, &cluster).map_err(|stuck| match stuck {
+        Stuck::NoCover(open) => stranded(format!(
+            "no marker can get within {} m of the slots {open:?} (markers at {:?})",
+            b.radius,
+            b.replay.markers()
+        )),
+        Stuck::CannotStepOff(at) => stranded(format!(
+            "the markers at {at:?} cannot step off the cluster"
+        )),
+    })?;
+    for a in acts {
+        b.act(a)?;
+    }
+    Ok(ClusterPlan {
+        slots: slots.clone(),
+        centre_m: clusters.centres_m[c],
+        width_m: clusters.widths_m[c],
+        destinations: stations,
+        refinement,
+        actions: start..b.actions.len(),
+    })
+}
+
+/// The gait of [`walk_to_coverage`] over real rest positions, until a marker covers the slot of
+/// `slots` nearest the markers: each hop covered by a marker in the camera's sight where one
+/// can be, else by the radius alone.
+fn approach(
+    b: &mut Builder<'_>,
+    slots: &[Slot],
+    stranded: &dyn Fn(String) -> AssembleError,
+) -> Result<(), AssembleError> {
     let centre = centroid_m(b.replay.markers(), b.cell);
-    let first = *destinations
+    let first = *slots
         .iter()
         .min_by(|x, y| {
             let d = |s: &Slot| {
@@ -657,426 +702,43 @@ fn build_cluster(
             },
         )
     };
-    // Prefer a walk whose every hop is covered by a marker in sight; else by radius alone.
-    let walk = walk_with(Some(b.sight()))
+    // Each hop seen with a margin of certainty where the gait can keep one, else with the
+    // required certainty, else by the radius alone.
+    let certain = |floor: f64| {
+        let coverage = CertainCoverage {
+            builder: b,
+            floor,
+        };
+        walk_to_coverage(
+            &at,
+            &b.point(first),
+            &coverage,
+            Rest::Among(&rest),
+            WalkOptions {
+                keep_connected: true,
+                ..WalkOptions::default()
+            },
+        )
+    };
+    let required = b.world.cert.required();
+    let walk = certain(WALK_CERTAINTY.max(required))
+        .or_else(|_| certain(required))
+        .or_else(|_| walk_with(Some(b.sight())))
         .or_else(|_| walk_with(None))
         .map_err(|e| match e {
-        WalkError::Stranded { hops } => stranded(format!(
-            "the markers cannot walk to {first:?}: stranded after {hops} hops at {:?} (each hop \
-             must land within {} m of another marker and at most one level from it)",
-            b.replay.markers(),
-            b.radius
-        )),
-        other => stranded(format!("the walk to {first:?} failed: {other}")),
-    })?;
+            WalkError::Stranded { hops } => stranded(format!(
+                "the markers cannot walk to {first:?}: stranded after {hops} hops at {:?} (each hop \
+                 must land within {} m of another marker and at most one level from it)",
+                b.replay.markers(),
+                b.radius
+            )),
+            other => stranded(format!("the walk to {first:?} failed: {other}")),
+        })?;
     for hop in &walk.hops {
         let to = b.slot(&hop.to);
         b.move_marker(hop.marker as u32, to)?;
     }
-
-    // Then each marker not on a destination hops onto one: a marker whose pick-up is covered
-    // and whose removal leaves the others linked, onto a destination the others cover. First a
-    // small search for an order in which every pick-up and put-down has a covering marker in
-    // sight (a greedy order can leave the last marker's pick-up blind); else greedily.
-    if let Some(hops) = seen_hops(b, &destinations) {
-        for (i, d) in hops {
-            b.move_marker(i, d)?;
-        }
-    }
-    loop {
-        let open: Vec<Slot> = destinations
-            .iter()
-            .copied()
-            .filter(|&d| b.replay.marker_at(d).is_none())
-            .collect();
-        if open.is_empty() {
-            break;
-        }
-        let markers = b.replay.markers().to_vec();
-        let mut movers: Vec<u32> = (0..m as u32)
-            .filter(|&i| !destinations.contains(&markers[i as usize]))
-            .collect();
-        if movers.is_empty() {
-            break; // fewer destinations than markers: the rest stay where they are
-        }
-        let far = |i: u32| {
-            open.iter()
-                .map(|d| dist(markers[i as usize], *d))
-                .fold(f64::INFINITY, f64::min)
-        };
-        movers.sort_by(|&x, &y| far(y).total_cmp(&far(x)).then(x.cmp(&y)));
-        let try_hop = |seen: bool| {
-            movers.iter().find_map(|&i| {
-                if !b.covered(markers[i as usize], Some(i), seen) {
-                    return None;
-                }
-                open.iter()
-                    .copied()
-                    .filter(|&d| {
-                        b.covered(d, Some(i), seen)
-                            && b.replay.rest_problem(d, i).is_none()
-                            && b.linked_after(i, d)
-                    })
-                    .min_by(|x, y| {
-                        dist(markers[i as usize], *x).total_cmp(&dist(markers[i as usize], *y))
-                    })
-                    .map(|d| (i, d))
-            })
-        };
-        let hop = try_hop(true).or_else(|| try_hop(false));
-        let Some((i, d)) = hop else {
-            return Err(stranded(format!(
-                "no marker can hop onto the destinations {open:?} (markers at {markers:?})"
-            )));
-        };
-        b.move_marker(i, d)?;
-    }
-
-    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
-    if step_up == StepUp::Early {
-        // One marker at a time: place a block beside it, step it up onto the block and place a
-        // block where it stood, choosing the block so that all three steps keep a covering
-        // marker in sight. What this cannot do in sight is left to the general order below.
-        while let Some((i, at, t)) = seen_step_up(b, slots, &in_cluster) {
-            b.act(Action::PlaceBlock { slot: t })?;
-            b.move_marker(i, [t[0], t[1], t[2] + 1])?;
-            b.act(Action::PlaceBlock { slot: at })?;
-        }
-    }
-
-    // Place the blocks of the cluster not under a marker, farthest from the markers first
-    // (the paper leaves the order open): a block between a slot and the marker nearest it is
-    // nearer that marker, so it is placed later, and the nearest marker is never hidden by this
-    // cluster's blocks.
-    let mut order: Vec<(f64, Slot)> = slots
-        .iter()
-        .copied()
-        .filter(|&s| b.replay.marker_at(s).is_none() && !b.replay.is_placed(s))
-        .map(|s| {
-            let near = b
-                .replay
-                .markers()
-                .iter()
-                .map(|&m| dist(m, s))
-                .fold(f64::INFINITY, f64::min);
-            (near, s)
-        })
-        .collect();
-    order.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-    let on_cluster = b
-        .replay
-        .markers()
-        .iter()
-        .filter(|m| slots.contains(m))
-        .count();
-    // Paper order: every block, then the markers step up. Early step-up: only as many blocks
-    // as there are markers on the cluster, then the markers step up onto them, then the rest:
-    // a marker left on the layer's level among placed blocks is hidden from all but straight
-    // above, so the paper order leaves the first pick-up blind (the checker measures this).
-    let before = match step_up {
-        StepUp::AfterCluster => order.len(),
-        StepUp::Early => on_cluster.min(order.len()),
-    };
-    for &(_, s) in &order[..before] {
-        b.act(Action::PlaceBlock { slot: s })?;
-    }
-
-    // Each marker on the cluster moves onto the nearest placed block of the cluster, one layer
-    // up (or, when none is free, the nearest covered rest position off the cluster), and a block
-    // is placed where it stood.
-    loop {
-        let markers = b.replay.markers().to_vec();
-        let waiting: Vec<u32> = (0..m as u32)
-            .filter(|&i| in_cluster.contains(&markers[i as usize]))
-            .collect();
-        if waiting.is_empty() {
-            break;
-        }
-        let try_step = |seen: bool| {
-            waiting.iter().find_map(|&i| {
-                let at = markers[i as usize];
-                if !b.covered(at, Some(i), seen) {
-                    return None;
-                }
-                step_up_target(b, i, at, &in_cluster).map(|to| (i, at, to))
-            })
-        };
-        let step = try_step(true).or_else(|| try_step(false));
-        let Some((i, at, to)) = step else {
-            return Err(stranded(format!(
-                "the markers at {:?} cannot step off the cluster",
-                waiting
-                    .iter()
-                    .map(|&i| markers[i as usize])
-                    .collect::<Vec<_>>()
-            )));
-        };
-        b.move_marker(i, to)?;
-        b.act(Action::PlaceBlock { slot: at })?;
-    }
-    for &(_, s) in &order[before..] {
-        b.act(Action::PlaceBlock { slot: s })?;
-    }
-    Ok(ClusterPlan {
-        slots: slots.clone(),
-        centre_m: clusters.centres_m[c],
-        width_m: clusters.widths_m[c],
-        destinations,
-        refinement,
-        actions: start..b.actions.len(),
-    })
-}
-
-/// Nodes the search of [`seen_hops`] may visit.
-const SEEN_HOPS_BUDGET: usize = 200_000;
-
-/// Intermediate rest positions the search of [`seen_hops`] tries per hop.
-const SEEN_HOPS_WAYPOINTS: usize = 10;
-
-/// Hops that bring a marker onto every free destination, each pick-up and put-down covered by
-/// a marker in the camera's sight and the markers linked after each hop: depth-first over
-/// movers and targets, the targets being the free destinations and, as waypoints, the free rest
-/// positions nearest them (a marker parked where the last one still sees it, then moved on),
-/// the fewest hops first (iterative deepening), at most `2 m + 1` hops and [`SEEN_HOPS_BUDGET`]
-/// nodes in all.
-fn seen_hops(b: &Builder, destinations: &[Slot]) -> Option<Vec<(u32, Slot)>> {
-    struct Search<'a> {
-        b: &'a Builder,
-        destinations: &'a [Slot],
-        waypoints: Vec<Slot>,
-        budget: usize,
-        depth: usize,
-    }
-    impl Search<'_> {
-        fn go(&mut self, markers: &mut Vec<Slot>, hops: &mut Vec<(u32, Slot)>) -> bool {
-            let b = self.b;
-            let open: Vec<Slot> = self
-                .destinations
-                .iter()
-                .copied()
-                .filter(|d| !markers.contains(d))
-                .collect();
-            let movers: Vec<u32> = (0..markers.len() as u32)
-                .filter(|&i| !self.destinations.contains(&markers[i as usize]))
-                .collect();
-            if open.is_empty() || movers.is_empty() {
-                return true;
-            }
-            if hops.len() >= self.depth {
-                return false;
-            }
-            for &i in &movers {
-                let from = markers[i as usize];
-                if !b.covered_among(markers, from, Some(i), true) {
-                    continue;
-                }
-                let mut targets = open.clone();
-                targets.sort_by(|x, y| dist(from, *x).total_cmp(&dist(from, *y)));
-                // A marker parked on a waypoint goes on to a destination, not to another waypoint.
-                if !self.waypoints.contains(&from) {
-                    targets.extend(
-                        self.waypoints
-                            .iter()
-                            .copied()
-                            .filter(|w| !markers.contains(w)),
-                    );
-                }
-                for d in targets {
-                    if self.budget == 0 {
-                        return false;
-                    }
-                    self.budget -= 1;
-                    if !b.covered_among(markers, d, Some(i), true)
-                        || b.replay.rest_problem(d, i).is_some()
-                    {
-                        continue;
-                    }
-                    markers[i as usize] = d;
-                    if linked(markers, b.cell, b.radius) {
-                        hops.push((i, d));
-                        if self.go(markers, hops) {
-                            return true;
-                        }
-                        hops.pop();
-                    }
-                    markers[i as usize] = from;
-                }
-            }
-            false
-        }
-    }
-    let mut markers = b.replay.markers().to_vec();
-    let open: Vec<Slot> = destinations
-        .iter()
-        .copied()
-        .filter(|d| !markers.contains(d))
-        .collect();
-    let first = *open.first()?;
-    let near_open = |s: Slot| {
-        open.iter()
-            .map(|&d| dist(s, d))
-            .fold(f64::INFINITY, f64::min)
-    };
-    let mut waypoints: Vec<Slot> = b
-        .rest_points(first)
-        .iter()
-        .map(|p| b.slot(p))
-        .filter(|s| !destinations.contains(s))
-        .collect();
-    waypoints.sort_by(|x, y| near_open(*x).total_cmp(&near_open(*y)).then(x.cmp(y)));
-    waypoints.truncate(SEEN_HOPS_WAYPOINTS);
-    // Iterative deepening: the fewest hops first (one per free destination, then waypoints).
-    let mut search = Search {
-        b,
-        destinations,
-        waypoints,
-        budget: SEEN_HOPS_BUDGET,
-        depth: 0,
-    };
-    for depth in open.len()..=2 * markers.len() + 1 {
-        search.depth = depth;
-        let mut hops = Vec::new();
-        if search.go(&mut markers, &mut hops) {
-            return Some(hops);
-        }
-        if search.budget == 0 {
-            break;
-        }
-    }
-    None
-}
-
-/// Up to `n` free rest positions off the cluster's slots, each covering every slot of the
-/// cluster (at its level and one up), nearest the cluster's centre first.
-fn beside(b: &Builder, slots: &[Slot], n: usize) -> Vec<Slot> {
-    let reach = (b.radius / b.cell).ceil() as i32 + 1;
-    let (mut lo, mut hi) = ([i32::MAX; 2], [i32::MIN; 2]);
-    for s in slots {
-        lo = [lo[0].min(s[0]), lo[1].min(s[1])];
-        hi = [hi[0].max(s[0]), hi[1].max(s[1])];
-    }
-    let centre = centroid_m(slots, b.cell);
-    let in_cluster: HashSet<Slot> = slots.iter().copied().collect();
-    let mut found: Vec<(f64, Slot)> = Vec::new();
-    for j in lo[1] - reach..=hi[1] + reach {
-        for i in lo[0] - reach..=hi[0] + reach {
-            let top = b.replay.top([i, j]);
-            if in_cluster.contains(&top) || b.replay.rest_problem(top, u32::MAX).is_some() {
-                continue;
-            }
-            let all = slots.iter().all(|&s| {
-                covers(top, s, b.cell, b.radius)
-                    && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
-            });
-            if all {
-                let p = slot_centre_m(top, b.cell);
-                found.push(((p[0] - centre[0]).hypot(p[1] - centre[1]), top));
-            }
-        }
-    }
-    found.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-    found.into_iter().take(n).map(|(_, s)| s).collect()
-}
-
-fn dist(a: Slot, b: Slot) -> f64 {
-    f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]))
-}
-
-/// Where marker `i` at `at` steps off the cluster: the nearest free top of a placed block of
-/// the cluster (one layer up); failing that, the nearest free rest position off the cluster's
-/// unplaced slots. Either must be covered by the other markers.
-/// A marker on the cluster, a free slot `t` of the cluster beside it, such that placing `t`,
-/// stepping the marker onto it and placing a block where it stood each have a covering marker in
-/// sight (the nearest such `t`, markers in index order).
-fn seen_step_up(
-    b: &Builder,
-    slots: &[Slot],
-    in_cluster: &HashSet<Slot>,
-) -> Option<(u32, Slot, Slot)> {
-    let markers = b.replay.markers().to_vec();
-    for (i, &at) in markers.iter().enumerate() {
-        let i = i as u32;
-        if !in_cluster.contains(&at) {
-            continue;
-        }
-        let mut free: Vec<Slot> = slots
-            .iter()
-            .copied()
-            .filter(|&t| {
-                t != at
-                    && !b.replay.is_placed(t)
-                    && b.replay.marker_at(t).is_none()
-                    && dist(at, t) <= b.radius
-            })
-            .collect();
-        free.sort_by(|x, y| dist(at, *x).total_cmp(&dist(at, *y)).then(x.cmp(y)));
-        for t in free {
-            let up = [t[0], t[1], t[2] + 1];
-            if b.replay.marker_at(up).is_some() || !b.seen_among(&markers, t, None, None) {
-                continue;
-            }
-            if !b.seen_among(&markers, at, Some(i), Some(t))
-                || !b.seen_among(&markers, up, Some(i), Some(t))
-                || !b.linked_after(i, up)
-            {
-                continue;
-            }
-            let mut after = markers.clone();
-            after[i as usize] = up;
-            if b.seen_among(&after, at, None, Some(t)) {
-                return Some((i, at, t));
-            }
-        }
-    }
-    None
-}
-
-fn step_up_target(b: &Builder, i: u32, at: Slot, in_cluster: &HashSet<Slot>) -> Option<Slot> {
-    let reach = 2 * ((b.radius / b.cell).ceil() as i32) + 1;
-    let mut best: Option<(u8, f64, Slot)> = None;
-    for j in at[1] - reach..=at[1] + reach {
-        for ii in at[0] - reach..=at[0] + reach {
-            let top = b.replay.top([ii, j]);
-            if top == at || b.replay.rest_problem(top, i).is_some() {
-                continue;
-            }
-            let on_cluster = in_cluster.contains(&[ii, j, at[2]]) && top[2] == at[2] + 1;
-            if !on_cluster && in_cluster.contains(&top) {
-                continue; // an unplaced slot of this cluster
-            }
-            if !b.covered(top, Some(i), false) {
-                continue;
-            }
-            let unseen = !b.covered(top, Some(i), true);
-            // Off the cluster, prefer a rest that keeps the markers linked, at the layer's level
-            // or one up (the markers still on the cluster will rise one level, and a marker
-            // below would lose them), and that covers the whole cluster: the markers still on
-            // it step off later onto its tops, and their blocks are placed, covered by this one.
-            let linked_after = b.linked_after(i, top);
-            let rank = if on_cluster && linked_after {
-                0
-            } else {
-                let level_ok = top[2] >= at[2];
-                let covers_all = in_cluster.iter().all(|&s| {
-                    covers(top, s, b.cell, b.radius)
-                        && covers(top, [s[0], s[1], s[2] + 1], b.cell, b.radius)
-                });
-                match (linked_after, level_ok, covers_all) {
-                    (true, true, true) => 1,
-                    (true, true, false) => 2,
-                    (true, false, _) => 3,
-                    (false, _, _) => 4,
-                }
-            };
-            let key = (rank + u8::from(unseen) * 8, dist(at, top), top);
-            if best.as_ref().is_none_or(|bk| {
-                (key.0, key.1) < (bk.0, bk.1) || ((key.0, key.1) == (bk.0, bk.1) && key.2 < bk.2)
-            }) {
-                best = Some(key);
-            }
-        }
-    }
-    best.map(|(_, _, s)| s)
+    Ok(())
 }
 
 #[cfg(test)]

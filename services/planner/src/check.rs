@@ -21,6 +21,7 @@ use breadcrumb_noise::{NoiseModel, NoisePredictor};
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::certainty::Occupancy;
 use crate::plan::{Action, Plan, PlanError, Replay, describe, rest_point_m};
 use crate::structure::Slot;
 
@@ -87,64 +88,6 @@ pub struct CheckReport {
     pub per_step: Vec<StepCertainty>,
 }
 
-/// Placed blocks as a dense grid over the plan's bounding box, for exact line-of-sight tests.
-struct Occupancy {
-    lo: Slot,
-    dims: [i32; 3],
-    filled: Vec<bool>,
-    cell: f64,
-}
-
-impl Occupancy {
-    fn new(slots: &[Slot], cell: f64) -> Self {
-        let mut lo = [i32::MAX; 3];
-        let mut hi = [i32::MIN; 3];
-        for s in slots {
-            for a in 0..3 {
-                lo[a] = lo[a].min(s[a]);
-                hi[a] = hi[a].max(s[a]);
-            }
-        }
-        let dims = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
-        let len = dims.iter().map(|&d| d.max(0) as usize).product();
-        Self {
-            lo,
-            dims,
-            filled: vec![false; len],
-            cell,
-        }
-    }
-
-    fn index(&self, s: Slot) -> Option<usize> {
-        let mut idx = 0usize;
-        for a in (0..3).rev() {
-            let v = i64::from(s[a]) - i64::from(self.lo[a]);
-            if v < 0 || v >= i64::from(self.dims[a]) {
-                return None;
-            }
-            idx = idx * self.dims[a] as usize + v as usize;
-        }
-        Some(idx)
-    }
-
-    fn set(&mut self, s: Slot) {
-        if let Some(i) = self.index(s) {
-            self.filled[i] = true;
-        }
-    }
-
-    fn get(&self, s: Slot) -> bool {
-        self.index(s).is_some_and(|i| self.filled[i])
-    }
-
-    /// True when the segment `a`–`b` passes through the interior of a placed block.
-    fn blocks(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
-        // Only the part of the segment's box inside the grid can hold blocks.
-        let hi = [0, 1, 2].map(|ax| self.lo[ax] + self.dims[ax] - 1);
-        segment_blocked_within(|s| self.get(s), a, b, self.cell, Some((self.lo, hi)))
-    }
-}
-
 /// True when the segment `a`–`b` passes through the interior of a block `placed` says is
 /// there: every cell of the segment's bounding box is tested exactly ([`segment_enters_box`]).
 pub fn segment_blocked(
@@ -156,7 +99,7 @@ pub fn segment_blocked(
     segment_blocked_within(placed, a, b, cell, None)
 }
 
-fn segment_blocked_within(
+pub(crate) fn segment_blocked_within(
     placed: impl Fn(Slot) -> bool,
     a: &Vector3<f64>,
     b: &Vector3<f64>,

@@ -11,7 +11,9 @@
 //! - [`check`]: the plan checker: occlusion, fused predicted covariance, P(success).
 
 pub mod assemble;
+pub mod certainty;
 pub mod check;
+mod choose;
 pub mod cluster;
 pub mod plan;
 pub mod refine;
@@ -19,7 +21,7 @@ pub mod structure;
 pub mod tour;
 pub mod walk;
 
-pub use assemble::{AssembleError, PlanOptions, Planned, plan};
+pub use assemble::{AssembleError, PlanOptions, Planned, plan, plan_with};
 pub use check::{CheckOptions, CheckReport, check};
 pub use plan::{Action, Plan, PlanError};
 pub use structure::{Slot, Structure, StructureError};

@@ -128,7 +128,7 @@ pub fn refine_destinations(
     }
     let snapped = snap(slots, &p, &d);
     let worst_after_m = worst_distance_m(slots, &snapped, cell);
-    let linked = crate::assemble::linked(&snapped, cell, radius_m);
+    let linked = crate::choose::linked(&snapped, cell, radius_m);
     if linked && worst_after_m < worst_before_m - 1e-9 {
         Ok(Refinement {
             destinations: snapped,
@@ -329,7 +329,7 @@ mod tests {
             got.continuous_worst_m <= got.worst_after_m + 1e-6,
             "{got:?}"
         );
-        assert!(crate::assemble::linked(&got.destinations, 0.4, r));
+        assert!(crate::choose::linked(&got.destinations, 0.4, r));
         let mut d = got.destinations.clone();
         d.sort_unstable();
         d.dedup();
@@ -354,7 +354,7 @@ mod tests {
             "{tight:?} {loose:?}"
         );
         assert!((loose.continuous_worst_m - 0.6).abs() < 1e-3, "{loose:?}");
-        assert!(crate::assemble::linked(&tight.destinations, 0.4, 0.8));
+        assert!(crate::choose::linked(&tight.destinations, 0.4, 0.8));
     }
 
     #[test]

@@ -1,0 +1,353 @@
+//! The planner's currency: the predicted certainty `C*` of a step, from the same noise model,
+//! fusion and occlusion test the plan checker uses ([`crate::check`]), made cheap enough to
+//! score every choice the planner makes.
+//!
+//! A step's vantage point is the camera at the working standoff above the slot worked on,
+//! looking straight down (heading 0). A marker resting at slot `m` is then read at a relative
+//! position that depends only on the integer offset `m − e` of its slot from the eye's slot `e`,
+//! so each offset's reading (its information matrix `Σ⁻¹` in the world frame, or nothing when
+//! the marker is out of the image or the model's domain) is computed once, through
+//! [`breadcrumb_fusion::predict_view`] exactly as the checker computes it, and kept in a table.
+//! What changes as a plan grows is only which lines of sight placed blocks cut; that is tested
+//! per query against a dense occupancy grid, segment against box, as the checker does.
+//!
+//! Fusing the visible readings is a sum of information matrices; `λmax(Σ) = 1 / λmin(Σ⁻¹)`;
+//! `C* = erf(α / (√(λmax) √2))³`. The result agrees with the checker's to rounding (a test).
+
+use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_noise::{NoiseModel, NoisePredictor, certainty};
+use nalgebra::{Matrix3, Vector3};
+
+use crate::check::{CheckOptions, segment_blocked_within};
+use crate::structure::Slot;
+
+/// Placed blocks as a dense grid over a bounding box, for exact line-of-sight tests.
+#[derive(Debug, Clone)]
+pub struct Occupancy {
+    lo: Slot,
+    dims: [i32; 3],
+    filled: Vec<bool>,
+    cell: f64,
+}
+
+impl Occupancy {
+    /// An empty grid over the bounding box of `slots` (cell side `cell` metres).
+    #[must_use]
+    pub fn new(slots: &[Slot], cell: f64) -> Self {
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        for s in slots {
+            for a in 0..3 {
+                lo[a] = lo[a].min(s[a]);
+                hi[a] = hi[a].max(s[a]);
+            }
+        }
+        if slots.is_empty() {
+            (lo, hi) = ([0; 3], [-1; 3]);
+        }
+        let dims = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
+        let len = dims.iter().map(|&d| d.max(0) as usize).product();
+        Self {
+            lo,
+            dims,
+            filled: vec![false; len],
+            cell,
+        }
+    }
+
+    fn index(&self, s: Slot) -> Option<usize> {
+        let mut idx = 0usize;
+        for a in (0..3).rev() {
+            let v = i64::from(s[a]) - i64::from(self.lo[a]);
+            if v < 0 || v >= i64::from(self.dims[a]) {
+                return None;
+            }
+            idx = idx * self.dims[a] as usize + v as usize;
+        }
+        Some(idx)
+    }
+
+    /// Marks `s` placed (a slot outside the box is ignored: it can hold no block).
+    pub fn set(&mut self, s: Slot) {
+        if let Some(i) = self.index(s) {
+            self.filled[i] = true;
+        }
+    }
+
+    /// Marks `s` empty again.
+    pub fn clear(&mut self, s: Slot) {
+        if let Some(i) = self.index(s) {
+            self.filled[i] = false;
+        }
+    }
+
+    /// True when `s` holds a placed block.
+    #[must_use]
+    pub fn get(&self, s: Slot) -> bool {
+        self.index(s).is_some_and(|i| self.filled[i])
+    }
+
+    /// True when the segment `a`–`b` passes through the interior of a placed block.
+    #[must_use]
+    pub fn blocks(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
+        let hi = [0, 1, 2].map(|ax| self.lo[ax] + self.dims[ax] - 1);
+        segment_blocked_within(|s| self.get(s), a, b, self.cell, Some((self.lo, hi)))
+    }
+}
+
+/// One reading in the table: the information matrix of a marker at an offset, world frame.
+type Information = Matrix3<f64>;
+
+/// The certainty of steps, cached per slot offset (see the module's documentation).
+#[derive(Debug, Clone)]
+pub struct StepCertainty {
+    cell: f64,
+    standoff: f64,
+    alpha: f64,
+    required: f64,
+    /// Offsets covered by the table: `|di|, |dj| <= reach`, `dk` in `dk_lo..=dk_hi`.
+    reach: i32,
+    dk_lo: i32,
+    dk_hi: i32,
+    table: Vec<Option<Information>>,
+}
+
+impl StepCertainty {
+    /// The table for `model` and `camera`, cell side `cell` metres, judged as `options` say.
+    #[must_use]
+    pub fn new<P: NoisePredictor>(
+        model: &NoiseModel<P>,
+        camera: &FisheyeCamera,
+        options: CheckOptions,
+        cell: f64,
+    ) -> Self {
+        let domain = model.predictor().domain();
+        let lateral = domain.x_m[0]
+            .abs()
+            .max(domain.x_m[1].abs())
+            .max(domain.y_m[0].abs())
+            .max(domain.y_m[1].abs());
+        // Offsets beyond the domain can never be read; one cell of slack for rounding.
+        let reach = ((lateral / cell).ceil() as i32 + 1).clamp(1, 64);
+        // depth = standoff − dk·cell must lie in the domain's depth range.
+        let dk_hi = (((options.standoff_m - domain.depth_m[0]) / cell).floor() as i32 + 1).min(64);
+        let dk_lo = (((options.standoff_m - domain.depth_m[1]) / cell).ceil() as i32 - 1).max(-64);
+        let side = (2 * reach + 1) as usize;
+        let levels = (dk_hi - dk_lo + 1).max(0) as usize;
+        let mut table = Vec::with_capacity(side * side * levels);
+        let eye = Vector3::new(0.0, 0.0, options.standoff_m);
+        let down = downward_camera(0.0);
+        for dk in dk_lo..=dk_hi {
+            for dj in -reach..=reach {
+                for di in -reach..=reach {
+                    let marker = PlacedMarker {
+                        id: 0,
+                        position_world_m: Vector3::new(
+                            f64::from(di) * cell,
+                            f64::from(dj) * cell,
+                            f64::from(dk) * cell + 1e-6,
+                        ),
+                        yaw_rad: 0.0,
+                    };
+                    let info = predict_view(
+                        model,
+                        camera,
+                        &eye,
+                        &down,
+                        &[marker],
+                        options.marker_side_m,
+                        options.alpha_m,
+                    )
+                    .ok()
+                    .and_then(|v| {
+                        v.markers
+                            .first()
+                            .and_then(|m| m.prediction.as_ref().ok())
+                            .and_then(|p| p.covariance_world_m2.try_inverse())
+                    });
+                    table.push(info);
+                }
+            }
+        }
+        Self {
+            cell,
+            standoff: options.standoff_m,
+            alpha: options.alpha_m,
+            required: options.required_certainty,
+            reach,
+            dk_lo,
+            dk_hi,
+            table,
+        }
+    }
+
+    /// The certainty a step needs.
+    #[must_use]
+    pub fn required(&self) -> f64 {
+        self.required
+    }
+
+    /// The reading of a marker at `offset` (marker slot − eye slot), if it can be read at all.
+    fn reading(&self, offset: [i32; 3]) -> Option<&Information> {
+        let [di, dj, dk] = offset;
+        if di.abs() > self.reach || dj.abs() > self.reach || dk < self.dk_lo || dk > self.dk_hi {
+            return None;
+        }
+        let side = 2 * self.reach + 1;
+        let idx = ((dk - self.dk_lo) * side + (dj + self.reach)) * side + (di + self.reach);
+        self.table[idx as usize].as_ref()
+    }
+
+    /// True when the marker resting at `marker` can be read from above `eye` at all (in the
+    /// image and the model's domain), ignoring placed blocks.
+    #[must_use]
+    pub fn in_view(&self, eye: Slot, marker: Slot) -> bool {
+        self.reading(offset(eye, marker)).is_some()
+    }
+
+    /// True when the camera above `eye` reads the marker resting at `marker`: in view and no
+    /// placed block (of `occupancy`, or `extra`) on the line of sight.
+    #[must_use]
+    pub fn sees(&self, eye: Slot, marker: Slot, occupancy: &Occupancy, extra: Option<Slot>) -> bool {
+        self.in_view(eye, marker) && !self.hidden(eye, marker, occupancy, extra)
+    }
+
+    fn hidden(&self, eye: Slot, marker: Slot, occupancy: &Occupancy, extra: Option<Slot>) -> bool {
+        let e = self.eye_point(eye);
+        let m = self.marker_point(marker);
+        occupancy.blocks(&e, &m)
+            || extra.is_some_and(|x| crate::check::segment_enters_box(&e, &m, x, self.cell))
+    }
+
+    fn eye_point(&self, s: Slot) -> Vector3<f64> {
+        Vector3::new(
+            (f64::from(s[0]) + 0.5) * self.cell,
+            (f64::from(s[1]) + 0.5) * self.cell,
+            f64::from(s[2]) * self.cell + self.standoff,
+        )
+    }
+
+    fn marker_point(&self, s: Slot) -> Vector3<f64> {
+        Vector3::new(
+            (f64::from(s[0]) + 0.5) * self.cell,
+            (f64::from(s[1]) + 0.5) * self.cell,
+            f64::from(s[2]) * self.cell + 1e-6,
+        )
+    }
+
+    /// `C*` from the camera above `eye` of the markers resting at `markers` other than index
+    /// `except`, past the placed blocks of `occupancy` and `extra` (0 when none is read).
+    #[must_use]
+    pub fn vantage(
+        &self,
+        eye: Slot,
+        markers: &[Slot],
+        except: Option<usize>,
+        occupancy: &Occupancy,
+        extra: Option<Slot>,
+    ) -> f64 {
+        let mut sum = Matrix3::zeros();
+        let mut any = false;
+        for (i, &m) in markers.iter().enumerate() {
+            if Some(i) == except {
+                continue;
+            }
+            let Some(info) = self.reading(offset(eye, m)) else {
+                continue;
+            };
+            if self.hidden(eye, m, occupancy, extra) {
+                continue;
+            }
+            sum += info;
+            any = true;
+        }
+        if !any {
+            return 0.0;
+        }
+        self.certainty_of_information(&sum)
+    }
+
+    /// `C*` of the fused reading whose information matrix is `information`.
+    #[must_use]
+    pub fn certainty_of_information(&self, information: &Matrix3<f64>) -> f64 {
+        let lambda_min_info = information
+            .symmetric_eigenvalues()
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        if !(lambda_min_info > 0.0) {
+            return 0.0;
+        }
+        certainty(1.0 / lambda_min_info, self.alpha)
+    }
+
+    /// `C*` of placing a block at `slot` with the markers at `markers`.
+    #[must_use]
+    pub fn placement(&self, slot: Slot, markers: &[Slot], occupancy: &Occupancy) -> f64 {
+        self.vantage(slot, markers, None, occupancy, None)
+    }
+
+    /// `C*` of moving marker `i` from where it rests to `to`: pick-up times put-down, each seen
+    /// by the other markers (as the checker scores a move).
+    #[must_use]
+    pub fn move_certainty(&self, i: usize, to: Slot, markers: &[Slot], occupancy: &Occupancy) -> f64 {
+        let from = markers[i];
+        self.vantage(from, markers, Some(i), occupancy, None)
+            * self.vantage(to, markers, Some(i), occupancy, None)
+    }
+}
+
+fn offset(eye: Slot, marker: Slot) -> [i32; 3] {
+    [
+        marker[0].saturating_sub(eye[0]),
+        marker[1].saturating_sub(eye[1]),
+        marker[2].saturating_sub(eye[2]),
+    ]
+}
+
+/// `ln C*`, floored so that a blind step counts as a very large but finite loss.
+#[must_use]
+pub fn log_certainty(c: f64) -> f64 {
+    c.max(1e-300).ln()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M};
+
+    fn shipped() -> (StepCertainty, Calibration) {
+        let calibration = Calibration::shipped();
+        let model = NoiseModel::new(calibration.predictor());
+        let options = CheckOptions {
+            standoff_m: DEFAULT_STANDOFF_M,
+            alpha_m: calibration.alpha_m,
+            required_certainty: DEFAULT_REQUIRED_CERTAINTY,
+            marker_side_m: calibration.marker_side_m,
+        };
+        (
+            StepCertainty::new(&model, &calibration.camera, options, 0.4),
+            calibration,
+        )
+    }
+
+    #[test]
+    #[ignore = "prints the single-marker certainty by offset"]
+    fn print_offsets() {
+        let (c, _) = shipped();
+        let occ = Occupancy::new(&[], 0.4);
+        for dk in [1, 0, -1, -2] {
+            println!("dk = {dk}");
+            for dj in 0..=4 {
+                let row: Vec<String> = (0..=4)
+                    .map(|di| {
+                        let v = c.vantage([0, 0, 0], &[[di, dj, dk]], None, &occ, None);
+                        format!("{:9.2e}", 1.0 - v)
+                    })
+                    .collect();
+                println!("  {}", row.join(" "));
+            }
+        }
+    }
+}
