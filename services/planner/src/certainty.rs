@@ -271,11 +271,7 @@ impl StepCertainty {
     /// `C*` of the fused reading whose information matrix is `information`.
     #[must_use]
     pub fn certainty_of_information(&self, information: &Matrix3<f64>) -> f64 {
-        let lambda_min_info = information
-            .symmetric_eigenvalues()
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+        let lambda_min_info = smallest_eigenvalue(information);
         if !(lambda_min_info > 0.0) {
             return 0.0;
         }
@@ -296,6 +292,23 @@ impl StepCertainty {
         self.vantage(from, markers, Some(i), occupancy, None)
             * self.vantage(to, markers, Some(i), occupancy, None)
     }
+}
+
+/// The smallest eigenvalue of a symmetric 3 x 3 matrix, in closed form (the trigonometric
+/// solution of its characteristic polynomial; Smith 1961).
+#[must_use]
+pub fn smallest_eigenvalue(a: &Matrix3<f64>) -> f64 {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    if p2 <= 0.0 {
+        return q;
+    }
+    let p = (p2 / 6.0).sqrt();
+    let b = (a - Matrix3::identity() * q) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    q + 2.0 * p * (phi + 2.0 * core::f64::consts::FRAC_PI_3).cos()
 }
 
 fn offset(eye: Slot, marker: Slot) -> [i32; 3] {
@@ -330,6 +343,28 @@ mod tests {
             StepCertainty::new(&model, &calibration.camera, options, 0.4),
             calibration,
         )
+    }
+
+    #[test]
+    fn the_closed_form_eigenvalue_matches_nalgebra() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..1000 {
+            let a = Matrix3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            // Information matrices of readings: SPD, condition numbers up to 1e4.
+            let scale = 10f64.powf(rng.random_range(0.0..4.0));
+            let m = a * a.transpose() * scale + Matrix3::identity();
+            let want = m
+                .symmetric_eigenvalues()
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            let got = smallest_eigenvalue(&m);
+            assert!((got - want).abs() <= 1e-9 * want.abs().max(1.0), "{got} {want}");
+        }
+        // Diagonal and repeated eigenvalues.
+        assert!((smallest_eigenvalue(&Matrix3::from_diagonal(&Vector3::new(3.0, 1.0, 2.0))) - 1.0).abs() < 1e-12);
+        assert!((smallest_eigenvalue(&(Matrix3::identity() * 2.0)) - 2.0).abs() < 1e-12);
     }
 
     #[test]

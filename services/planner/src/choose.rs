@@ -25,6 +25,8 @@
 
 use std::collections::HashSet;
 
+use rayon::prelude::*;
+
 use crate::certainty::{Occupancy, StepCertainty, log_certainty};
 use crate::plan::{Action, covers};
 use crate::structure::Slot;
@@ -89,7 +91,8 @@ fn step_loss(c: f64, required: f64) -> f64 {
 }
 
 pub(crate) fn dist(a: Slot, b: Slot) -> f64 {
-    f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]))
+    let (di, dj) = (f64::from(a[0] - b[0]), f64::from(a[1] - b[1]));
+    (di * di + dj * dj).sqrt()
 }
 
 impl World<'_> {
@@ -251,14 +254,15 @@ impl Cluster<'_> {
 
     fn toward_next(&self, t: Slot) -> f64 {
         self.next.map_or(0.0, |n| {
-            (f64::from(t[0]) - n[0]).hypot(f64::from(t[1]) - n[1])
+            let (di, dj) = (f64::from(t[0]) - n[0], f64::from(t[1]) - n[1]);
+            (di * di + dj * dj).sqrt()
         })
     }
 }
 
 /// Loss per cell of distance from the next cluster where a marker steps to (a tie-breaker that
 /// leaves the markers near the work to come).
-const TOWARD_NEXT: f64 = 1e-7;
+const TOWARD_NEXT: f64 = 2e-5;
 
 /// Why a cluster could not be finished.
 #[derive(Debug, Clone, PartialEq)]
@@ -423,14 +427,26 @@ fn finish_step(w: &mut World<'_>, c: &Cluster<'_>) -> Result<Option<Vec<Action>>
 /// Runs the finish policy to the end of the cluster: its actions and their cost. On `Stuck`,
 /// one repositioning hop (the best by the same score) is tried before giving up.
 pub(crate) fn finish(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, Cost), Stuck> {
+    finish_within(w, c, f64::INFINITY)?.ok_or_else(|| Stuck::NoCover(Vec::new()))
+}
+
+/// [`finish`], giving up (`Ok(None)`) once its loss exceeds `bound`.
+fn finish_within(
+    w: &mut World<'_>,
+    c: &Cluster<'_>,
+    bound: f64,
+) -> Result<Option<(Vec<Action>, Cost)>, Stuck> {
     let required = w.cert.required();
     let mut out = Vec::new();
     let mut cost = Cost::default();
     let mut rescues = 0;
     loop {
+        if cost.loss > bound {
+            return Ok(None);
+        }
         let acts = match finish_step(w, c) {
             Ok(Some(acts)) => acts,
-            Ok(None) => return Ok((out, cost)),
+            Ok(None) => return Ok(Some((out, cost))),
             Err(stuck) => {
                 rescues += 1;
                 if rescues > 2 * w.markers.len() + 2 {
@@ -453,6 +469,21 @@ pub(crate) fn finish(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>,
             out.push(*a);
         }
     }
+}
+
+/// What the markers' positions at the end of a cluster are expected to cost later: each marker
+/// must be picked up again, so the loss of its pick-up from where it rests (the others reading
+/// from above it, past the placed blocks), and a little per cell from the next cluster. A marker
+/// left behind, or sunk where its partners cannot see it, costs here what it will cost then.
+fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
+    let required = w.cert.required();
+    (0..w.markers.len())
+        .map(|i| {
+            let t = w.markers[i];
+            let pick = w.cert.vantage(t, &w.markers, Some(i), &w.occ, None);
+            step_loss(pick, required) + TOWARD_NEXT * c.toward_next(t)
+        })
+        .sum()
 }
 
 /// Candidate stations around the cluster: free rests within two cells of its box, and the hints.
@@ -553,21 +584,23 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
     let m = w.markers.len();
     let sample = spread_sample(w, c, PROXY_SAMPLE);
     let cands = candidates(w, c);
-    let simulate = |w: &World<'_>, markers: &[Slot]| -> Option<f64> {
+    let simulate = |w: &World<'_>, markers: &[Slot], bound: f64| -> Option<f64> {
         let mut sim = w.clone();
         sim.markers = markers.to_vec();
-        finish(&mut sim, c)
-            .ok()
-            .map(|(_, cost)| cost.loss)
+        finish_within(&mut sim, c, bound).ok().flatten().map(|(_, cost)| {
+            // Markers left far from the next cluster cost a long hop later.
+            cost.loss + readiness(&sim, c)
+        })
     };
     let start = Beam {
         hops: Vec::new(),
         markers: w.markers.clone(),
         loss: 0.0,
     };
-    let mut best: Option<(f64, Beam)> = simulate(w, &w.markers).map(|f| (f, start.clone()));
+    let mut best: Option<(f64, Beam)> =
+        simulate(w, &w.markers, f64::INFINITY).map(|f| (f, start.clone()));
     let mut beam = vec![start];
-    for _depth in 0..m {
+    for _depth in 0..=m {
         // Every hop from every beam state, scored quickly.
         let mut scored: Vec<(f64, Beam)> = Vec::new();
         for b in &beam {
@@ -576,11 +609,10 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                 ..w.clone()
             };
             for i in 0..m {
-                // A marker hops at most once in a sequence.
-                if b.hops
-                    .iter()
-                    .any(|h| matches!(h, Action::MoveMarker { marker, .. } if *marker as usize == i))
-                {
+                // A marker hops at most twice in a sequence, never twice in a row (two hops in a
+                // row by one marker are never better than one).
+                let by_i = |h: &Action| matches!(h, Action::MoveMarker { marker, .. } if *marker as usize == i);
+                if b.hops.iter().filter(|h| by_i(h)).count() >= 2 || b.hops.last().is_some_and(by_i) {
                     continue;
                 }
                 for &t in &cands {
@@ -610,9 +642,16 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
         }
         scored.sort_by(|a, b| a.0.total_cmp(&b.0));
         scored.truncate(BEAM * EXPAND);
+        let bound = best.as_ref().map_or(f64::INFINITY, |(s, _)| *s);
+        let shared: &World<'_> = w;
         let mut full: Vec<(f64, Beam)> = scored
-            .into_iter()
-            .filter_map(|(_, b)| simulate(w, &b.markers).map(|f| (b.loss + f, b)))
+            .into_par_iter()
+            .filter_map(|(_, b)| {
+                if b.loss >= bound {
+                    return None;
+                }
+                simulate(shared, &b.markers, bound - b.loss).map(|f| (b.loss + f, b))
+            })
             .collect();
         full.sort_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((s, b)) = full.first()
@@ -631,7 +670,7 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
             c.slots.first(),
             c.slots.len(),
             w.markers,
-            simulate(w, &w.markers),
+            simulate(w, &w.markers, f64::INFINITY),
             best.as_ref().map(|(s, b)| (*s, b.hops.clone()))
         );
     }

@@ -225,8 +225,9 @@ pub fn rest_point_m(slot: Slot, cell_size_m: f64) -> [f64; 3] {
 pub fn covers(marker: Slot, point: Slot, cell_size_m: f64, radius_m: f64) -> bool {
     let di = f64::from(marker[0]) - f64::from(point[0]);
     let dj = f64::from(marker[1]) - f64::from(point[1]);
+    let reach = radius_m + EPS_M;
     (f64::from(marker[2]) - f64::from(point[2])).abs() <= 1.0
-        && di.hypot(dj) * cell_size_m <= radius_m + EPS_M
+        && (di * di + dj * dj) * cell_size_m * cell_size_m <= reach * reach
 }
 
 impl Plan {
