@@ -489,7 +489,11 @@ fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
 /// Candidate stations around the cluster: free rests within two cells of its box, and the hints.
 fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
     let (lo, hi) = c.bbox();
+    // Below the cluster's level a marker is read from over a cell farther away and hidden by
+    // the cluster's blocks: never a station.
+    let level = c.slots.iter().map(|s| s[2]).min().unwrap_or(0);
     let mut out = w.rests_in([lo[0] - 2, lo[1] - 2], [hi[0] + 2, hi[1] + 2]);
+    out.retain(|t| t[2] >= level);
     for &h in &c.hints {
         let t = w.top(h[0], h[1]);
         if !out.contains(&t) && w.marker_at(t).is_none() {
@@ -615,11 +619,21 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                 if b.hops.iter().filter(|h| by_i(h)).count() >= 2 || b.hops.last().is_some_and(by_i) {
                     continue;
                 }
+                let pick = probe
+                    .cert
+                    .vantage(probe.markers[i], &probe.markers, Some(i), &probe.occ, None);
+                if pick <= 0.0 {
+                    continue;
+                }
                 for &t in &cands {
                     if probe.marker_at(t).is_some() || !probe.hop_allowed(i, t) {
                         continue;
                     }
-                    let mv = probe.move_certainty(i, t);
+                    let put = probe.cert.vantage(t, &probe.markers, Some(i), &probe.occ, None);
+                    if put <= 0.0 {
+                        continue;
+                    }
+                    let mv = pick * put;
                     let from = probe.markers[i];
                     probe.markers[i] = t;
                     let loss = b.loss + step_loss(mv, required) + MOVE_COST;
@@ -654,10 +668,15 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
             })
             .collect();
         full.sort_by(|a, b| a.0.total_cmp(&b.0));
-        if let Some((s, b)) = full.first()
-            && best.as_ref().is_none_or(|(bs, _)| *s < *bs)
-        {
+        let improved = full
+            .first()
+            .is_some_and(|(s, _)| best.as_ref().is_none_or(|(bs, _)| *s < *bs));
+        if improved && let Some((s, b)) = full.first() {
             best = Some((*s, b.clone()));
+        }
+        // A depth that improves on nothing ends the search (longer sequences only add moves).
+        if !improved && best.is_some() {
+            break;
         }
         beam = full.into_iter().take(BEAM).map(|(_, b)| b).collect();
         if beam.is_empty() {
