@@ -990,7 +990,20 @@ fn plan_check_and_sweep_end_to_end() {
     assert_eq!(file["cell_size"], 0.4);
     assert_eq!(file["coverage_radius"], 1.5);
     assert_eq!(file["slots"].as_array().unwrap().len(), 200);
-    assert_eq!(file["actions"][0]["kind"], "move_marker");
+    // Both kinds of action, with their fields (the plan may start with either: the markers can
+    // start in reach of the first cluster).
+    let actions = file["actions"].as_array().unwrap();
+    let first_move = actions.iter().find(|a| a["kind"] == "move_marker").unwrap();
+    assert!(
+        first_move["marker"].is_u64()
+            && first_move["from"].is_array()
+            && first_move["to"].is_array()
+    );
+    assert!(
+        actions
+            .iter()
+            .any(|a| a["kind"] == "place_block" && a["slot"].is_array())
+    );
     breadcrumb_planner::Plan::from_json_str(&text, "plan.json")
         .and_then(|p| p.validate())
         .unwrap();

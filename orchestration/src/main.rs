@@ -12,6 +12,7 @@ mod graph;
 mod localize;
 mod noise;
 mod plan;
+mod plan_svg;
 mod status;
 mod structure;
 mod supervisor;

@@ -92,10 +92,16 @@ pub(crate) struct PlanArgs {
     /// Where to write the plan (`breadcrumb.plan.v1` JSON).
     #[arg(long, value_name = "FILE", required = true)]
     out: PathBuf,
-    /// Also draw the plan: per layer, the slots by cluster, the tour and the marker hops.
+    /// Also draw the plan (SVG): per layer, every block placement and marker move coloured by
+    /// its predicted certainty C*, the clusters, the tour, and the five worst steps labelled.
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
-    /// The noise model that judges the refinement (with `--refine`).
+    /// Refuse a plan with a step below --required-certainty (or infeasible): exit status 1,
+    /// the steps named, and no plan file written.
+    #[arg(long)]
+    strict: bool,
+    /// The noise model that checks the plan (the summary's certainties, --strict, the SVG's
+    /// colours and --refine's comparison).
     #[command(flatten)]
     judge: JudgeArgs,
 }
@@ -170,6 +176,10 @@ pub(crate) struct CheckArgs {
     /// Also print every step's certainty, markers counted and markers occluded (`per_step`).
     #[arg(long)]
     per_step: bool,
+    /// Also draw the plan (SVG): per layer, every block placement and marker move coloured by
+    /// its predicted certainty C*, and the five worst steps labelled.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
 }
 
 /// Arguments of `breadcrumb sweep`.
@@ -202,15 +212,24 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
     if let Some(svg) = &a.svg {
         crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
+    let judge = a.judge.judge()?;
     let structure = a.input.structure()?;
     let started = std::time::Instant::now();
     let planned = a.input.plan(&structure, radius)?;
     let seconds = started.elapsed().as_secs_f64();
+    let report = judge.check(&planned.plan)?;
+    let below = steps_below_required(&planned.plan, &report);
+    if a.strict && !below.is_empty() {
+        return Err(Failure::Run(refusal(
+            &below,
+            report.steps,
+            report.required_certainty,
+        )));
+    }
     crate::noise::write_atomic(&a.out, &planned.plan.to_json())
         .map_err(|e| Failure::Run(format!("cannot write {}: {e}", a.out.display())))?;
     if let Some(svg) = &a.svg {
-        draw(&planned, svg)
-            .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
+        draw(&planned.plan, &report, Some(&planned.layers), svg)?;
     }
     let clusters: usize = planned.layers.iter().map(|l| l.clusters.len()).sum();
     let mut out = json!({
@@ -222,22 +241,111 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
         "layers": planned.layers.len(),
         "clusters": clusters,
         "plan_seconds": seconds,
+        "p_success": report.p_success,
+        "min_certainty": report.min_certainty,
+        "required_certainty": report.required_certainty,
+        "steps_below_required": below.iter().map(Below::to_json).collect::<Vec<_>>(),
     });
     if a.input.refine {
-        out["refine"] = refine_report(a, &structure, radius, &planned)?;
+        out["refine"] = refine_report(a, &judge, &structure, radius, &planned, &report)?;
     }
     Ok(out)
+}
+
+/// A step below the required certainty, or infeasible.
+struct Below {
+    step: usize,
+    action: String,
+    certainty: f64,
+    /// Why it is infeasible, when it is.
+    why: Option<String>,
+}
+
+impl Below {
+    fn to_json(&self) -> Value {
+        let mut v = json!({"step": self.step, "action": self.action, "certainty": self.certainty});
+        if let Some(why) = &self.why {
+            v["why"] = json!(why);
+        }
+        v
+    }
+}
+
+/// The steps of `plan` that `report` finds below its requirement or infeasible, in order.
+fn steps_below_required(plan: &Plan, report: &CheckReport) -> Vec<Below> {
+    let why = |i: usize| {
+        report
+            .infeasible_steps
+            .iter()
+            .find(|f| f.step == i)
+            .map(|f| f.why.clone())
+    };
+    plan.actions
+        .iter()
+        .zip(&report.per_step)
+        .enumerate()
+        .filter_map(|(i, (action, s))| {
+            let why = why(i);
+            // A NaN certainty is below too.
+            let met = s
+                .certainty
+                .partial_cmp(&report.required_certainty)
+                .is_some_and(std::cmp::Ordering::is_ge);
+            (why.is_some() || !met).then(|| Below {
+                step: i,
+                action: breadcrumb_planner::plan::describe(action),
+                certainty: s.certainty,
+                why,
+            })
+        })
+        .collect()
+}
+
+/// Why `plan --strict` refuses a plan of `steps` steps: every step below the requirement, on one
+/// line.
+fn refusal(below: &[Below], steps: usize, required: f64) -> String {
+    let named: Vec<String> = below
+        .iter()
+        .map(|b| {
+            let mut s = format!("step {} ({}) C*={}", b.step, b.action, b.certainty);
+            if let Some(why) = &b.why {
+                s += &format!(" infeasible: {why}");
+            }
+            s
+        })
+        .collect();
+    format!(
+        "--strict: {} of {} steps are below the required certainty {} (the plan was not written): {}",
+        below.len(),
+        steps,
+        required,
+        named.join("; ")
+    )
+}
+
+/// Draws `plan` coloured by the certainties of `report` into `path` (see [`crate::plan_svg`]).
+fn draw(
+    plan: &Plan,
+    report: &CheckReport,
+    layers: Option<&[breadcrumb_planner::assemble::LayerPlan]>,
+    path: &Path,
+) -> Result<(), Failure> {
+    let cannot =
+        |e: &dyn std::fmt::Display| Failure::Run(format!("cannot draw {}: {e}", path.display()));
+    let svg = crate::plan_svg::render(plan, report, layers).map_err(|e| cannot(&e))?;
+    crate::noise::write_atomic(path, &svg).map_err(|e| cannot(&e))
 }
 
 /// What `--refine` gains against the farthest-point destinations: the same structure planned
 /// without it, both plans checked with the same noise model.
 fn refine_report(
     a: &PlanArgs,
+    judge: &Judge,
     structure: &Structure,
     radius: f64,
     refined: &Planned,
+    rf: &CheckReport,
 ) -> Result<Value, Failure> {
-    let judge = a.judge.judge()?;
     let farthest = a
         .input
         .try_plan_with(structure, radius, false)
@@ -276,7 +384,6 @@ fn refine_report(
             "mean": w.iter().sum::<f64>() / w.len().max(1) as f64,
         })
     };
-    let rf = judge.check(&refined.plan)?;
     let fp = judge.check(&farthest.plan)?;
     let mean_block_certainty = |r: &CheckReport, p: &Plan| {
         let c: Vec<f64> = p
@@ -288,7 +395,7 @@ fn refine_report(
             .collect();
         c.iter().sum::<f64>() / c.len().max(1) as f64
     };
-    let side = |f: &dyn Fn(&CheckReport, &Plan) -> Value| json!({"farthest_point": f(&fp, &farthest.plan), "refined": f(&rf, &refined.plan)});
+    let side = |f: &dyn Fn(&CheckReport, &Plan) -> Value| json!({"farthest_point": f(&fp, &farthest.plan), "refined": f(rf, &refined.plan)});
     Ok(json!({
         "clusters_refinable": refinable,
         "clusters_refined": adopted,
@@ -321,9 +428,15 @@ fn report_json(r: &CheckReport) -> Value {
 
 /// Runs `breadcrumb check`.
 pub(crate) fn run_check(a: &CheckArgs) -> Result<Value, Failure> {
+    if let Some(svg) = &a.svg {
+        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+    }
     let plan = Plan::from_file(&a.plan).map_err(|e| Failure::bad("PLAN", e))?;
     let judge = a.judge.judge()?;
     let report = judge.check(&plan)?;
+    if let Some(svg) = &a.svg {
+        draw(&plan, &report, None, svg)?;
+    }
     let mut out = report_json(&report);
     if a.per_step {
         out["per_step"] = json!(report.per_step);
@@ -417,93 +530,38 @@ pub(crate) fn run_sweep(a: &SweepArgs) -> Result<Value, Failure> {
     Ok(Value::String(md))
 }
 
-/// Draws the plan: one panel per layer (slots coloured by cluster, the tour through the cluster
-/// centres, the marker hops as arrows).
-fn draw(planned: &Planned, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
-    use plotters::prelude::*;
-    let cell = planned.plan.cell_size;
-    let layers = &planned.layers;
-    let cols = layers.len().clamp(1, 3);
-    let rows = layers.len().div_ceil(cols);
-    let panel = 420u32;
-    let root =
-        SVGBackend::new(path, (panel * cols as u32, panel * rows as u32)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
-    for s in planned
-        .plan
-        .slots
-        .iter()
-        .chain(planned.plan.markers.iter().map(|m| &m.slot))
-    {
-        for a in 0..2 {
-            lo[a] = lo[a].min(f64::from(s[a]) * cell);
-            hi[a] = hi[a].max(f64::from(s[a] + 1) * cell);
-        }
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refusal_names_every_step_and_why_on_one_line() {
+        let below = [
+            Below {
+                step: 3,
+                action: "place block [1, 2, 0]".to_owned(),
+                certainty: 0.5,
+                why: None,
+            },
+            Below {
+                step: 7,
+                action: "move marker 1 from [0, 0, 0] to [2, 0, 0]".to_owned(),
+                certainty: 0.0,
+                why: Some("no marker in view".to_owned()),
+            },
+        ];
+        let msg = refusal(&below, 10, 0.92);
+        assert_eq!(
+            msg,
+            "--strict: 2 of 10 steps are below the required certainty 0.92 (the plan was not \
+             written): step 3 (place block [1, 2, 0]) C*=0.5; step 7 (move marker 1 from \
+             [0, 0, 0] to [2, 0, 0]) C*=0 infeasible: no marker in view"
+        );
+        assert_eq!(msg.lines().count(), 1);
+        assert_eq!(
+            below[1].to_json(),
+            json!({"step": 7, "action": "move marker 1 from [0, 0, 0] to [2, 0, 0]",
+                   "certainty": 0.0, "why": "no marker in view"})
+        );
     }
-    let pad = 2.0 * cell;
-    let span = (hi[0] - lo[0]).max(hi[1] - lo[1]) + 2.0 * pad;
-    let areas = root.split_evenly((rows, cols));
-    for (layer, area) in layers.iter().zip(areas.iter()) {
-        let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!("layer {} ({} clusters)", layer.k, layer.clusters.len()),
-                ("sans-serif", 16),
-            )
-            .margin(8)
-            .x_label_area_size(24)
-            .y_label_area_size(32)
-            .build_cartesian_2d(
-                lo[0] - pad..lo[0] - pad + span,
-                lo[1] - pad..lo[1] - pad + span,
-            )?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .draw()?;
-        for (ci, c) in layer.clusters.iter().enumerate() {
-            let colour = Palette99::pick(ci).mix(0.55);
-            chart.draw_series(c.slots.iter().map(|s| {
-                let x = f64::from(s[0]) * cell;
-                let y = f64::from(s[1]) * cell;
-                Rectangle::new(
-                    [(x + 0.02, y + 0.02), (x + cell - 0.02, y + cell - 0.02)],
-                    colour.filled(),
-                )
-            }))?;
-            chart.draw_series(c.destinations.iter().map(|s| {
-                let p = breadcrumb_planner::cluster::slot_centre_m(*s, cell);
-                Circle::new((p[0], p[1]), 3, BLACK.filled())
-            }))?;
-        }
-        chart.draw_series(std::iter::once(PathElement::new(
-            layer
-                .clusters
-                .iter()
-                .map(|c| (c.centre_m[0], c.centre_m[1]))
-                .collect::<Vec<_>>(),
-            BLACK.stroke_width(2),
-        )))?;
-        for c in &layer.clusters {
-            for action in &planned.plan.actions[c.actions.clone()] {
-                if let breadcrumb_planner::Action::MoveMarker { from, to, .. } = action {
-                    let a = breadcrumb_planner::cluster::slot_centre_m(*from, cell);
-                    let b = breadcrumb_planner::cluster::slot_centre_m(*to, cell);
-                    chart.draw_series(std::iter::once(PathElement::new(
-                        vec![(a[0], a[1]), (b[0], b[1])],
-                        RED.mix(0.7).stroke_width(1),
-                    )))?;
-                    chart.draw_series(std::iter::once(Circle::new(
-                        (b[0], b[1]),
-                        2,
-                        RED.filled(),
-                    )))?;
-                }
-            }
-        }
-    }
-    root.present()?;
-    Ok(())
 }

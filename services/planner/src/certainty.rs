@@ -102,8 +102,6 @@ type Information = Matrix3<f64>;
 /// The certainty of steps, cached per slot offset (see the module's documentation).
 #[derive(Debug, Clone)]
 pub struct StepCertainty {
-    cell: f64,
-    standoff: f64,
     alpha: f64,
     required: f64,
     /// Offsets covered by the table: `|di|, |dj| <= reach`, `dk` in `dk_lo..=dk_hi`.
@@ -182,8 +180,6 @@ impl StepCertainty {
             }
         }
         Self {
-            cell,
-            standoff: options.standoff_m,
             alpha: options.alpha_m,
             required: options.required_certainty,
             reach,
@@ -220,7 +216,13 @@ impl StepCertainty {
     /// True when the camera above `eye` reads the marker resting at `marker`: in view and no
     /// placed block (of `occupancy`, or `extra`) on the line of sight.
     #[must_use]
-    pub fn sees(&self, eye: Slot, marker: Slot, occupancy: &Occupancy, extra: Option<Slot>) -> bool {
+    pub fn sees(
+        &self,
+        eye: Slot,
+        marker: Slot,
+        occupancy: &Occupancy,
+        extra: Option<Slot>,
+    ) -> bool {
         self.in_view(eye, marker) && !self.hidden(eye, marker, occupancy, extra)
     }
 
@@ -265,7 +267,7 @@ impl StepCertainty {
     #[must_use]
     pub fn certainty_of_information(&self, information: &Matrix3<f64>) -> f64 {
         let lambda_min_info = smallest_eigenvalue(information);
-        if !(lambda_min_info > 0.0) {
+        if lambda_min_info.is_nan() || lambda_min_info <= 0.0 {
             return 0.0;
         }
         certainty(1.0 / lambda_min_info, self.alpha)
@@ -280,7 +282,13 @@ impl StepCertainty {
     /// `C*` of moving marker `i` from where it rests to `to`: pick-up times put-down, each seen
     /// by the other markers (as the checker scores a move).
     #[must_use]
-    pub fn move_certainty(&self, i: usize, to: Slot, markers: &[Slot], occupancy: &Occupancy) -> f64 {
+    pub fn move_certainty(
+        &self,
+        i: usize,
+        to: Slot,
+        markers: &[Slot],
+        occupancy: &Occupancy,
+    ) -> f64 {
         let from = markers[i];
         self.vantage(from, markers, Some(i), occupancy, None)
             * self.vantage(to, markers, Some(i), occupancy, None)
@@ -334,7 +342,7 @@ pub fn smallest_eigenvalue(a: &Matrix3<f64>) -> f64 {
     let c2 = a00 + a11 + a22;
     let c1 = a00 * a11 - a01 * a01 + a00 * a22 - a02 * a02 + a11 * a22 - a12 * a12;
     let c0 = a.determinant();
-    if !(c0 > 0.0 && c1 > 0.0) {
+    if c0.is_nan() || c1.is_nan() || c0 <= 0.0 || c1 <= 0.0 {
         return c0.min(0.0);
     }
     let mut x = 0.0_f64;
@@ -344,7 +352,7 @@ pub fn smallest_eigenvalue(a: &Matrix3<f64>) -> f64 {
         let dp = -c1 + x * (2.0 * c2 - 3.0 * x);
         let step = p / dp;
         let next = x - step;
-        if !(next > x) {
+        if next.is_nan() || next <= x {
             break;
         }
         x = next;
@@ -404,13 +412,68 @@ mod tests {
                 .copied()
                 .fold(f64::INFINITY, f64::min);
             let got = smallest_eigenvalue(&m);
-            assert!((got - want).abs() <= 1e-9 * want.abs().max(1.0), "{got} {want}");
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+                "{got} {want}"
+            );
         }
         // Diagonal and repeated eigenvalues.
-        assert!((smallest_eigenvalue(&Matrix3::from_diagonal(&Vector3::new(3.0, 1.0, 2.0))) - 1.0).abs() < 1e-12);
+        assert!(
+            (smallest_eigenvalue(&Matrix3::from_diagonal(&Vector3::new(3.0, 1.0, 2.0))) - 1.0)
+                .abs()
+                < 1e-12
+        );
         // A triple root converges only linearly and its polynomial cancels: ~1e-5 relative,
         // a change of C* far below anything the planner compares.
         assert!((smallest_eigenvalue(&(Matrix3::identity() * 2.0)) - 2.0).abs() < 1e-4);
+    }
+
+    /// The planner's cached certainty is the checker's, step by step, on real plans.
+    #[test]
+    fn the_cached_certainty_is_the_checkers() {
+        let (cert, calibration) = shipped();
+        let model = NoiseModel::new(calibration.predictor());
+        let options = CheckOptions {
+            standoff_m: DEFAULT_STANDOFF_M,
+            alpha_m: calibration.alpha_m,
+            required_certainty: DEFAULT_REQUIRED_CERTAINTY,
+            marker_side_m: calibration.marker_side_m,
+        };
+        for (spec, r) in [
+            ("pyramid:10,8,6", 1.5),
+            ("box:6,5,3", 2.0),
+            ("wall:12,4", 1.0),
+        ] {
+            let s = crate::Structure::from_arg(spec)
+                .and_then(|s| s.with_markers(3))
+                .unwrap_or_else(|e| panic!("{e}"));
+            let planned = crate::plan_with(&s, crate::PlanOptions::new(r), &cert)
+                .unwrap_or_else(|e| panic!("{spec}: {e}"));
+            let plan = &planned.plan;
+            let report = crate::check(plan, &model, &calibration.camera, options)
+                .unwrap_or_else(|e| panic!("{e}"));
+            let mut occ = Occupancy::new(&plan.slots, plan.cell_size);
+            let mut markers: Vec<Slot> = plan.markers.iter().map(|m| m.slot).collect();
+            for (step, (action, want)) in plan.actions.iter().zip(&report.per_step).enumerate() {
+                let got = match *action {
+                    crate::Action::PlaceBlock { slot } => {
+                        let c = cert.placement(slot, &markers, &occ);
+                        occ.set(slot);
+                        c
+                    }
+                    crate::Action::MoveMarker { marker, to, .. } => {
+                        let c = cert.move_certainty(marker as usize, to, &markers, &occ);
+                        markers[marker as usize] = to;
+                        c
+                    }
+                };
+                assert!(
+                    (got - want.certainty).abs() <= 1e-9,
+                    "{spec} step {step}: planner {got}, checker {}",
+                    want.certainty
+                );
+            }
+        }
     }
 
     #[test]

@@ -57,8 +57,6 @@ pub(crate) struct World<'a> {
     pub radius: f64,
     pub occ: Occupancy,
     pub markers: Vec<Slot>,
-    /// The structure's slots.
-    pub slots: &'a HashSet<Slot>,
     /// Columns a marker may use: `[i0, j0, i1, j1]`.
     pub bounds: [i32; 4],
 }
@@ -252,6 +250,11 @@ impl Cluster<'_> {
             .collect()
     }
 
+    /// The cluster's level (its lowest slot's `k`).
+    fn level(&self) -> i32 {
+        self.slots.iter().map(|s| s[2]).min().unwrap_or(0)
+    }
+
     fn toward_next(&self, t: Slot) -> f64 {
         self.next.map_or(0.0, |n| {
             let (di, dj) = (f64::from(t[0]) - n[0], f64::from(t[1]) - n[1]);
@@ -275,12 +278,21 @@ pub(crate) enum Stuck {
 
 /// One greedy step of the finish policy, or `None` when the cluster is done.
 fn finish_step(w: &mut World<'_>, c: &Cluster<'_>) -> Result<Option<Vec<Action>>, Stuck> {
+    match finish_step_with(w, c, false) {
+        // Stuck with markers on the cluster: look for a step off anywhere in reach, down too.
+        Err(Stuck::CannotStepOff(_)) => finish_step_with(w, c, true),
+        other => other,
+    }
+}
+
+fn finish_step_with(
+    w: &mut World<'_>,
+    c: &Cluster<'_>,
+    wide: bool,
+) -> Result<Option<Vec<Action>>, Stuck> {
     let required = w.cert.required();
     let waiting = c.waiting(w);
-    let others_left = c
-        .slots
-        .iter()
-        .any(|&s| w.placeable(s));
+    let others_left = c.slots.iter().any(|&s| w.placeable(s));
     let waiting = if c.paper_order && others_left {
         Vec::new()
     } else {
@@ -303,10 +315,21 @@ fn finish_step(w: &mut World<'_>, c: &Cluster<'_>) -> Result<Option<Vec<Action>>
         if !w.covered(at, Some(i)) {
             continue;
         }
-        let reach = ((w.radius / w.cell).floor() as i32).min(STEP_OFF_CELLS);
+        let reach = (w.radius / w.cell).floor() as i32;
+        // Wide: any top a hop can reach with a partner within r of it.
+        let reach = if wide {
+            2 * reach + 1
+        } else {
+            reach.min(STEP_OFF_CELLS)
+        };
         // (a) onto a free top nearby.
-        for t in w.rests_in([at[0] - reach, at[1] - reach], [at[0] + reach, at[1] + reach]) {
-            if c.members.contains(&t) || !w.hop_allowed(i, t) {
+        for t in w.rests_in(
+            [at[0] - reach, at[1] - reach],
+            [at[0] + reach, at[1] + reach],
+        ) {
+            // Not down (a marker below the layer cannot cover the layers above it) unless
+            // nothing else is left.
+            if c.members.contains(&t) || (t[2] < at[2] && !wide) || !w.hop_allowed(i, t) {
                 continue;
             }
             let mv = w.move_certainty(i, t);
@@ -415,7 +438,11 @@ fn finish_step(w: &mut World<'_>, c: &Cluster<'_>) -> Result<Option<Vec<Action>>
     // 3. Stuck: unplaced slots none of which is covered, or markers that cannot step off.
     if waiting.is_empty() {
         Err(Stuck::NoCover(
-            c.slots.iter().copied().filter(|&s| !w.is_placed(s)).collect(),
+            c.slots
+                .iter()
+                .copied()
+                .filter(|&s| !w.is_placed(s))
+                .collect(),
         ))
     } else {
         Err(Stuck::CannotStepOff(
@@ -477,11 +504,14 @@ fn finish_within(
 /// left behind, or sunk where its partners cannot see it, costs here what it will cost then.
 fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
     let required = w.cert.required();
+    let level = c.level();
     (0..w.markers.len())
         .map(|i| {
             let t = w.markers[i];
             let pick = w.cert.vantage(t, &w.markers, Some(i), &w.occ, None);
-            step_loss(pick, required) + TOWARD_NEXT * c.toward_next(t)
+            // A marker left below the cluster's level cannot cover the layers above it.
+            let sunk = if t[2] < level { BELOW_REQUIRED } else { 0.0 };
+            step_loss(pick, required) + sunk + TOWARD_NEXT * c.toward_next(t)
         })
         .sum()
 }
@@ -491,7 +521,7 @@ fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
     let (lo, hi) = c.bbox();
     // Below the cluster's level a marker is read from over a cell farther away and hidden by
     // the cluster's blocks: never a station.
-    let level = c.slots.iter().map(|s| s[2]).min().unwrap_or(0);
+    let level = c.level();
     let mut out = w.rests_in([lo[0] - 2, lo[1] - 2], [hi[0] + 2, hi[1] + 2]);
     out.retain(|t| t[2] >= level);
     for &h in &c.hints {
@@ -521,7 +551,12 @@ fn station_proxy(w: &World<'_>, sample: &[Slot]) -> f64 {
 
 /// Up to `n` unplaced slots of the cluster spread over it (farthest-point order).
 fn spread_sample(w: &World<'_>, c: &Cluster<'_>, n: usize) -> Vec<Slot> {
-    let open: Vec<Slot> = c.slots.iter().copied().filter(|&s| !w.is_placed(s)).collect();
+    let open: Vec<Slot> = c
+        .slots
+        .iter()
+        .copied()
+        .filter(|&s| !w.is_placed(s))
+        .collect();
     if open.len() <= n {
         return open;
     }
@@ -591,10 +626,13 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
     let simulate = |w: &World<'_>, markers: &[Slot], bound: f64| -> Option<f64> {
         let mut sim = w.clone();
         sim.markers = markers.to_vec();
-        finish_within(&mut sim, c, bound).ok().flatten().map(|(_, cost)| {
-            // Markers left far from the next cluster cost a long hop later.
-            cost.loss + readiness(&sim, c)
-        })
+        finish_within(&mut sim, c, bound)
+            .ok()
+            .flatten()
+            .map(|(_, cost)| {
+                // Markers left far from the next cluster cost a long hop later.
+                cost.loss + readiness(&sim, c)
+            })
     };
     let start = Beam {
         hops: Vec::new(),
@@ -616,12 +654,14 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                 // A marker hops at most twice in a sequence, never twice in a row (two hops in a
                 // row by one marker are never better than one).
                 let by_i = |h: &Action| matches!(h, Action::MoveMarker { marker, .. } if *marker as usize == i);
-                if b.hops.iter().filter(|h| by_i(h)).count() >= 2 || b.hops.last().is_some_and(by_i) {
+                if b.hops.iter().filter(|h| by_i(h)).count() >= 2 || b.hops.last().is_some_and(by_i)
+                {
                     continue;
                 }
-                let pick = probe
-                    .cert
-                    .vantage(probe.markers[i], &probe.markers, Some(i), &probe.occ, None);
+                let pick =
+                    probe
+                        .cert
+                        .vantage(probe.markers[i], &probe.markers, Some(i), &probe.occ, None);
                 if pick <= 0.0 {
                     continue;
                 }
@@ -629,7 +669,9 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                     if probe.marker_at(t).is_some() || !probe.hop_allowed(i, t) {
                         continue;
                     }
-                    let put = probe.cert.vantage(t, &probe.markers, Some(i), &probe.occ, None);
+                    let put = probe
+                        .cert
+                        .vantage(t, &probe.markers, Some(i), &probe.occ, None);
                     if put <= 0.0 {
                         continue;
                     }
@@ -637,7 +679,7 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                     let from = probe.markers[i];
                     probe.markers[i] = t;
                     let loss = b.loss + step_loss(mv, required) + MOVE_COST;
-                    let quick = loss + station_proxy(&probe, &sample);
+                    let quick = loss + station_proxy(&probe, &sample) + readiness(&probe, c);
                     let mut next = b.clone();
                     next.hops.push(Action::MoveMarker {
                         marker: i as u32,
