@@ -1033,8 +1033,8 @@ fn plan_check_and_sweep_end_to_end() {
         );
     }
 
-    // Table I trend on the 200-block pyramid: fewer steps as r grows, never more certainty,
-    // and occlusion (hidden lines of sight) counted.
+    // Table I on the 200-block pyramid: fewer steps as r grows, and occlusion (hidden lines of
+    // sight) counted.
     let (rows, _) = ok_json(&[
         "sweep",
         "--structure",
@@ -1053,7 +1053,16 @@ fn plan_check_and_sweep_end_to_end() {
         .map(|r| r["p_success"].as_f64().unwrap())
         .collect();
     assert!(steps.windows(2).all(|w| w[1] < w[0]), "{steps:?}");
-    assert!(ps.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{ps:?}");
+    // The planner plans for certainty: at least the paper's Table I at every r (0.99 / 0.96 /
+    // 0.82 / 0, here 0.6 at r = 2.5), in no more steps than the distance-based plans had
+    // (488 / 338 / 288 / 270).
+    for ((p, want), (n, most)) in ps
+        .iter()
+        .zip([0.99, 0.96, 0.82, 0.6])
+        .zip(steps.iter().zip([488, 338, 288, 270]))
+    {
+        assert!(*p >= want && *n <= most, "{ps:?} {steps:?}");
+    }
     assert!(ps[0] > 0.5, "r = 1 is feasible: {ps:?}");
     // The gait and the step-up keep a covering marker in sight: no blind step at any radius.
     for r in rows {

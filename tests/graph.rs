@@ -696,17 +696,79 @@ fn assert_built(report: &Value, log: &str) {
     assert_eq!(put, pick, "{acts:?}");
 }
 
+/// The report's prediction against flight (issue 15, point 8): one entry per action of the plan
+/// the planner wrote, each step's predicted certainty that of `breadcrumb check` on that plan
+/// file, and the loop's poses given to the steps with finite errors.
+fn assert_prediction_against_flight(s: &Setup, run_dir: &Path, report: &Value, log: &str) {
+    let pvf = &report["prediction_vs_flight"];
+    let per_step = pvf["per_step"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no prediction_vs_flight.per_step in {report}"));
+    let plan = run_dir.join(format!("plan-{}.json", report["plan_id"]));
+    let plan_file: Value = serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    let actions = plan_file["actions"].as_array().unwrap().len();
+    assert_eq!(per_step.len(), actions, "{pvf}");
+    let out = s
+        .command(&["check", "--per-step", plan.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "check failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let check: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let expected = check["per_step"].as_array().unwrap();
+    assert_eq!(expected.len(), actions, "{check}");
+    for (i, (got, want)) in per_step.iter().zip(expected).enumerate() {
+        assert_eq!(got["step"], i, "{got}");
+        let c = f(got, "predicted_certainty");
+        assert!((0.0..=1.0).contains(&c), "{got}");
+        assert!((c - f(want, "certainty")).abs() <= 1e-12, "{got} vs {want}");
+    }
+    let flown: Vec<&Value> = per_step
+        .iter()
+        .filter(|st| st["poses"].as_u64().unwrap() > 0)
+        .collect();
+    assert!(
+        flown.len() * 5 >= per_step.len() * 4,
+        "poses for only {} of {} steps: {pvf}\n{log}",
+        flown.len(),
+        per_step.len()
+    );
+    for st in flown {
+        let (mean, max) = (f(st, "error_mean_m"), f(st, "error_max_m"));
+        assert!(mean.is_finite() && max.is_finite(), "{st}");
+        assert!(0.0 <= mean && mean <= max, "{st}");
+    }
+    let summary = &pvf["summary"];
+    assert!(
+        summary["poses_attributed"].as_u64().unwrap() > 0,
+        "{summary}"
+    );
+    for key in [
+        "mean_predicted_certainty",
+        "fraction_poses_within_alpha",
+        "fraction_steps_max_error_within_alpha",
+    ] {
+        assert!((0.0..=1.0).contains(&f(summary, key)), "{key}: {summary}");
+    }
+    assert!(log.contains("demo: prediction vs flight: "), "{log}");
+}
+
 #[test]
 fn a_small_structure_is_built_to_completion() {
     let _one = one_graph();
     let s = Setup::new("build");
     let demo = Demo::start(&s, "pyramid:3,1");
+    let run_dir = demo.run_dir.clone();
     let (report, log) = demo.finish();
     assert_built(&report, &log);
     assert!(report["marker_moves"].as_u64().unwrap() >= 2, "{report}");
     assert!(f(&report, "min_certainty") >= 0.92, "{report}");
     assert!(f(&report, "pose_rmse_m") < 0.01, "{report}");
     assert_eq!(report["restarts"], 0, "{report}");
+    assert_prediction_against_flight(&s, &run_dir, &report, &log);
 }
 
 #[test]

@@ -307,6 +307,7 @@ fn finish_step_with(
         left.retain(|s| w.marker_at(*s).is_none());
         left
     };
+    dbg_count(3, 1);
     // 1. A marker on the cluster steps up as soon as it can: onto a free top in reach, or onto
     //    a block placed beside it first; then a block goes where it stood.
     let mut best: Option<(f64, Vec<Action>)> = None;
@@ -332,23 +333,29 @@ fn finish_step_with(
             if c.members.contains(&t) || (t[2] < at[2] && !wide) || !w.hop_allowed(i, t) {
                 continue;
             }
-            let mv = w.move_certainty(i, t);
-            let from = w.markers[i];
-            w.markers[i] = t;
-            let after = w.placement(at);
-            let ok = w.covered(at, None);
-            w.occ.set(at);
-            let rest = station_proxy(w, &sample);
-            w.occ.clear(at);
-            w.markers[i] = from;
-            if !ok {
+            // Every term is a loss: a candidate is dropped as soon as its partial sum cannot
+            // beat the best so far (the choice is the same as scoring them all).
+            let bound = best.as_ref().map_or(f64::INFINITY, |(b, _)| *b);
+            let mut loss = MOVE_COST + TOWARD_NEXT * c.toward_next(t);
+            loss += step_loss(w.move_certainty(i, t), required);
+            if loss >= bound {
                 continue;
             }
-            let loss = step_loss(mv, required)
-                + MOVE_COST
-                + step_loss(after, required)
-                + rest
-                + TOWARD_NEXT * c.toward_next(t);
+            let from = w.markers[i];
+            w.markers[i] = t;
+            let ok = w.covered(at, None);
+            if ok {
+                loss += step_loss(w.placement(at), required);
+            }
+            if ok && loss < bound {
+                w.occ.set(at);
+                loss += station_proxy_within(w, &sample, bound - loss);
+                w.occ.clear(at);
+            }
+            w.markers[i] = from;
+            if !ok || loss >= bound {
+                continue;
+            }
             let acts = vec![
                 Action::MoveMarker {
                     marker: i as u32,
@@ -367,32 +374,32 @@ fn finish_step_with(
                 continue;
             }
             let up = [t[0], t[1], t[2] + 1];
-            let place_t = w.placement(t);
-            w.occ.set(t);
-            let allowed = w.hop_allowed(i, up);
-            let (mv, after, ok, rest) = if allowed {
-                let mv = w.move_certainty(i, up);
-                w.markers[i] = up;
-                let after = w.placement(at);
-                let ok = w.covered(at, None);
-                w.occ.set(at);
-                let rest = station_proxy(w, &sample);
-                w.occ.clear(at);
-                w.markers[i] = at;
-                (mv, after, ok, rest)
-            } else {
-                (0.0, 0.0, false, 0.0)
-            };
-            w.occ.clear(t);
-            if !ok {
+            let bound = best.as_ref().map_or(f64::INFINITY, |(b, _)| *b);
+            let mut loss =
+                MOVE_COST + TOWARD_NEXT * c.toward_next(up) + step_loss(w.placement(t), required);
+            if loss >= bound {
                 continue;
             }
-            let loss = step_loss(place_t, required)
-                + step_loss(mv, required)
-                + MOVE_COST
-                + step_loss(after, required)
-                + rest
-                + TOWARD_NEXT * c.toward_next(up);
+            w.occ.set(t);
+            let mut ok = w.hop_allowed(i, up);
+            if ok {
+                loss += step_loss(w.move_certainty(i, up), required);
+                w.markers[i] = up;
+                ok = w.covered(at, None);
+                if ok && loss < bound {
+                    loss += step_loss(w.placement(at), required);
+                    if loss < bound {
+                        w.occ.set(at);
+                        loss += station_proxy_within(w, &sample, bound - loss);
+                        w.occ.clear(at);
+                    }
+                }
+                w.markers[i] = at;
+            }
+            w.occ.clear(t);
+            if !ok || loss >= bound {
+                continue;
+            }
             let acts = vec![
                 Action::PlaceBlock { slot: t },
                 Action::MoveMarker {
@@ -503,6 +510,7 @@ fn finish_within(
 /// from above it, past the placed blocks), and a little per cell from the next cluster. A marker
 /// left behind, or sunk where its partners cannot see it, costs here what it will cost then.
 fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
+    dbg_count(1, w.markers.len());
     let required = w.cert.required();
     let level = c.level();
     (0..w.markers.len())
@@ -535,7 +543,25 @@ fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
 
 /// Quick score of the markers' stations for the cluster: the loss of placing a spread sample of
 /// its unplaced slots from there (no simulation of what the placements hide).
+/// [`station_proxy`], stopping once the sum passes `bound` (it then only matters that it did).
+fn station_proxy_within(w: &World<'_>, sample: &[Slot], bound: f64) -> f64 {
+    let required = w.cert.required();
+    let mut sum = 0.0;
+    for &s in sample {
+        sum += if w.covered(s, None) {
+            step_loss(w.placement(s), required)
+        } else {
+            BELOW_REQUIRED * 2.0
+        };
+        if sum > bound {
+            break;
+        }
+    }
+    sum
+}
+
 fn station_proxy(w: &World<'_>, sample: &[Slot]) -> f64 {
+    dbg_count(0, sample.len());
     let required = w.cert.required();
     sample
         .iter()
@@ -645,6 +671,11 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
     for _depth in 0..=m {
         // Every hop from every beam state, scored quickly.
         let mut scored: Vec<(f64, Beam)> = Vec::new();
+        // The best quick scores so far, ascending (at most `BEAM * EXPAND`).
+        let mut top: Vec<f64> = Vec::with_capacity(BEAM * EXPAND + 1);
+        // Every term of a sequence's score is a loss, so a hop whose sequence already loses more
+        // than the best finished score cannot win: it is not scored at all.
+        let bound = best.as_ref().map_or(f64::INFINITY, |(s, _)| *s);
         for b in &beam {
             let mut probe = World {
                 markers: b.markers.clone(),
@@ -662,13 +693,14 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                     probe
                         .cert
                         .vantage(probe.markers[i], &probe.markers, Some(i), &probe.occ, None);
-                if pick <= 0.0 {
+                if pick <= 0.0 || b.loss + step_loss(pick, required) + MOVE_COST >= bound {
                     continue;
                 }
                 for &t in &cands {
-                    if probe.marker_at(t).is_some() || !probe.hop_allowed(i, t) {
+                    if probe.marker_at(t).is_some() {
                         continue;
                     }
+                    dbg_count(2, 1);
                     let put = probe
                         .cert
                         .vantage(t, &probe.markers, Some(i), &probe.occ, None);
@@ -676,10 +708,33 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                         continue;
                     }
                     let mv = pick * put;
+                    let loss = b.loss + step_loss(mv, required) + MOVE_COST;
+                    if loss >= bound || !probe.hop_allowed(i, t) {
+                        continue;
+                    }
+                    // Only the best `BEAM * EXPAND` quick scores go on: a hop that cannot enter
+                    // them is not scored further.
+                    let cut = if top.len() >= BEAM * EXPAND {
+                        top[BEAM * EXPAND - 1]
+                    } else {
+                        f64::INFINITY
+                    };
+                    if loss >= cut {
+                        continue;
+                    }
                     let from = probe.markers[i];
                     probe.markers[i] = t;
-                    let loss = b.loss + step_loss(mv, required) + MOVE_COST;
-                    let quick = loss + station_proxy(&probe, &sample) + readiness(&probe, c);
+                    let mut quick = loss + station_proxy_within(&probe, &sample, cut - loss);
+                    if quick < cut {
+                        quick += readiness(&probe, c);
+                    }
+                    if quick >= cut {
+                        probe.markers[i] = from;
+                        continue;
+                    }
+                    let at = top.partition_point(|&q| q <= quick);
+                    top.insert(at, quick);
+                    top.truncate(BEAM * EXPAND);
                     let mut next = b.clone();
                     next.hops.push(Action::MoveMarker {
                         marker: i as u32,
@@ -698,7 +753,6 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
         }
         scored.sort_by(|a, b| a.0.total_cmp(&b.0));
         scored.truncate(BEAM * EXPAND);
-        let bound = best.as_ref().map_or(f64::INFINITY, |(s, _)| *s);
         let shared: &World<'_> = w;
         let mut full: Vec<(f64, Beam)> = scored
             .into_par_iter()
@@ -725,6 +779,12 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
             break;
         }
     }
+    if std::env::var_os("BREADCRUMB_PLAN_COUNT").is_some() {
+        eprintln!(
+            "counts proxy {:?} readiness {:?} put {:?} finish_steps {:?}",
+            DBG[0], DBG[1], DBG[2], DBG[3]
+        );
+    }
     if std::env::var_os("BREADCRUMB_PLAN_DEBUG").is_some() {
         eprintln!(
             "cluster {:?}.. ({} slots) markers {:?}: start {:?}, best {:?}",
@@ -746,4 +806,10 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
     let (rest, _) = finish(w, c)?;
     out.extend(rest);
     Ok((out, stations))
+}
+
+pub(crate) static DBG: [std::sync::atomic::AtomicUsize; 6] =
+    [const { std::sync::atomic::AtomicUsize::new(0) }; 6];
+fn dbg_count(k: usize, n: usize) {
+    DBG[k].fetch_add(n, std::sync::atomic::Ordering::Relaxed);
 }
