@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
 use breadcrumb_planner::assemble::{AssembleError, StepUp};
+use breadcrumb_planner::certainty::StepCertainty;
 use breadcrumb_planner::refine::worst_distance_m;
 use breadcrumb_planner::{CheckOptions, CheckReport, Plan, PlanOptions, Planned, Structure};
 use clap::Args;
@@ -23,9 +24,18 @@ pub(crate) struct PlanInput {
     /// start slots, or 3].
     #[arg(long, value_name = "M", value_parser = clap::value_parser!(u32).range(2..=64))]
     markers: Option<u32>,
-    /// Seed of k-means.
+    /// Seed of k-means (the first tried).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// k-means seeds tried at most (`--seed`, `--seed + 1`, ...), the best plan kept; a further
+    /// seed only while the best so far has a step below the required certainty or P(success)
+    /// below 0.99.
+    #[arg(long, value_name = "N", default_value_t = 4,
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    seeds: u32,
+    /// No further seed is started after this many seconds (the first always completes).
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = crate::args::positive)]
+    timeout: f64,
     /// Step the markers up after every block of a cluster, as Algorithm 2 is written (default:
     /// as soon as there are blocks to step onto, which keeps them in sight).
     #[arg(long)]
@@ -52,24 +62,40 @@ impl PlanInput {
         s.with_markers(m).map_err(|e| Failure::bad("--markers", e))
     }
 
-    fn plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, Failure> {
-        self.try_plan(structure, radius_m)
+    fn plan(
+        &self,
+        structure: &Structure,
+        radius_m: f64,
+        judge: &Judge,
+    ) -> Result<Planned, Failure> {
+        self.try_plan(structure, radius_m, judge)
             .map_err(|e| Failure::Run(e.to_string()))
     }
 
-    fn try_plan(&self, structure: &Structure, radius_m: f64) -> Result<Planned, AssembleError> {
-        self.try_plan_with(structure, radius_m, self.refine)
+    fn try_plan(
+        &self,
+        structure: &Structure,
+        radius_m: f64,
+        judge: &Judge,
+    ) -> Result<Planned, AssembleError> {
+        self.try_plan_with(structure, radius_m, self.refine, judge)
     }
 
+    /// Plans with every choice scored by `judge`'s noise model, standoff and requirement.
     fn try_plan_with(
         &self,
         structure: &Structure,
         radius_m: f64,
         refine: bool,
+        judge: &Judge,
     ) -> Result<Planned, AssembleError> {
         let options = PlanOptions {
             refine,
             seed: self.seed,
+            seeds: self.seeds,
+            timeout_s: self.timeout,
+            standoff_m: judge.options.standoff_m,
+            required_certainty: judge.options.required_certainty,
             step_up: if self.paper_order {
                 StepUp::AfterCluster
             } else {
@@ -77,7 +103,13 @@ impl PlanInput {
             },
             ..PlanOptions::new(radius_m)
         };
-        breadcrumb_planner::plan(structure, options)
+        let cert = StepCertainty::new(
+            &judge.model,
+            &judge.calibration.camera,
+            judge.options,
+            structure.cell_size_m,
+        );
+        breadcrumb_planner::plan_with(structure, options, &cert)
     }
 }
 
@@ -215,7 +247,7 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
     let judge = a.judge.judge()?;
     let structure = a.input.structure()?;
     let started = std::time::Instant::now();
-    let planned = a.input.plan(&structure, radius)?;
+    let planned = a.input.plan(&structure, radius, &judge)?;
     let seconds = started.elapsed().as_secs_f64();
     let report = judge.check(&planned.plan)?;
     let below = steps_below_required(&planned.plan, &report);
@@ -348,7 +380,7 @@ fn refine_report(
 ) -> Result<Value, Failure> {
     let farthest = a
         .input
-        .try_plan_with(structure, radius, false)
+        .try_plan_with(structure, radius, false, judge)
         .map_err(|e| Failure::Run(format!("planning without --refine for comparison: {e}")))?;
     let (mut before, mut after) = (Vec::new(), Vec::new());
     let (mut adopted, mut failed, mut refinable) = (0, Vec::new(), 0);
@@ -455,7 +487,7 @@ pub(crate) fn run_sweep(a: &SweepArgs) -> Result<Value, Failure> {
     let judge = a.judge.judge()?;
     let mut rows = Vec::new();
     for &r in &radii {
-        let row = match a.input.try_plan(&structure, r) {
+        let row = match a.input.try_plan(&structure, r, &judge) {
             Ok(planned) => {
                 let rep = judge.check(&planned.plan)?;
                 json!({

@@ -56,6 +56,14 @@ pub struct PlanOptions {
     /// Certainty every step should reach: the planner's choices avoid steps below it wherever
     /// they can, and the plan reports those it could not avoid.
     pub required_certainty: f64,
+    /// k-means seeds tried at most (`seed`, `seed + 1`, ...); the best plan is kept (fewest
+    /// steps below the requirement, then highest P(success), then fewest steps).
+    pub seeds: u32,
+    /// A further seed is tried only while the best plan so far has a step below the
+    /// requirement or P(success) below this.
+    pub target_p: f64,
+    /// No further seed is started after this many seconds (the first always runs to the end).
+    pub timeout_s: f64,
 }
 
 impl PlanOptions {
@@ -68,6 +76,9 @@ impl PlanOptions {
             step_up: StepUp::Early,
             standoff_m: breadcrumb_noise::DEFAULT_STANDOFF_M,
             required_certainty: breadcrumb_noise::DEFAULT_REQUIRED_CERTAINTY,
+            seeds: 4,
+            target_p: 0.99,
+            timeout_s: 10.0,
             sight_domain: Domain::default(),
             refine: false,
         }
@@ -119,6 +130,8 @@ pub struct Planned {
     pub plan: Plan,
     /// Per layer, bottom up.
     pub layers: Vec<LayerPlan>,
+    /// How certain the plan is predicted to be.
+    pub prediction: Prediction,
 }
 
 /// Why no plan was made.
@@ -470,6 +483,110 @@ pub fn plan_with(
     options: PlanOptions,
     cert: &StepCertainty,
 ) -> Result<Planned, AssembleError> {
+    let started = std::time::Instant::now();
+    let mut best: Option<Planned> = None;
+    let mut first_error = None;
+    let mut tried = 0u64;
+    for n in 0..options.seeds.max(1) {
+        if n > 0 {
+            let good = best.as_ref().is_some_and(|b| {
+                b.prediction.below_required.is_empty() && b.prediction.p_success >= options.target_p
+            });
+            if good || started.elapsed().as_secs_f64() >= options.timeout_s {
+                break;
+            }
+        }
+        tried += 1;
+        let seeded = PlanOptions {
+            seed: options.seed.wrapping_add(u64::from(n)),
+            ..options
+        };
+        match plan_one(structure, seeded, cert) {
+            Ok(planned) => {
+                let better = best.as_ref().is_none_or(|b| {
+                    let (x, y) = (&planned.prediction, &b.prediction);
+                    (
+                        x.below_required.len(),
+                        -x.p_success,
+                        planned.plan.actions.len(),
+                    ) < (y.below_required.len(), -y.p_success, b.plan.actions.len())
+                });
+                if better {
+                    best = Some(planned);
+                }
+            }
+            Err(e) => {
+                if first_error.is_none() {
+                    first_error = Some(e);
+                }
+            }
+        }
+    }
+    match best {
+        Some(mut planned) => {
+            if let Some(serde_json::Value::Object(p)) = planned.plan.extra.get_mut("planner") {
+                p.insert("seeds_tried".to_owned(), json!(tried));
+            }
+            Ok(planned)
+        }
+        None => Err(first_error.unwrap_or(AssembleError::BadRadius(options.radius_m))),
+    }
+}
+
+/// How certain a plan is predicted to be, by the planner's own [`StepCertainty`] (the
+/// checker's model: a test holds them equal).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// Product of the steps' `C*`.
+    pub p_success: f64,
+    /// The smallest step `C*`.
+    pub min_certainty: f64,
+    /// Indices of the steps below the required certainty.
+    pub below_required: Vec<usize>,
+    /// Every step's `C*`, as `plan.actions`.
+    pub per_step: Vec<f64>,
+}
+
+/// Replays `plan` through `cert`.
+#[must_use]
+pub fn predict(plan: &Plan, cert: &StepCertainty) -> Prediction {
+    let mut occ = Occupancy::new(&plan.slots, plan.cell_size);
+    let mut markers: Vec<Slot> = plan.markers.iter().map(|m| m.slot).collect();
+    let mut per_step = Vec::with_capacity(plan.actions.len());
+    for action in &plan.actions {
+        let c = match *action {
+            Action::PlaceBlock { slot } => {
+                let c = cert.placement(slot, &markers, &occ);
+                occ.set(slot);
+                c
+            }
+            Action::MoveMarker { marker, to, .. } => {
+                let c = cert.move_certainty(marker as usize, to, &markers, &occ);
+                if let Some(m) = markers.get_mut(marker as usize) {
+                    *m = to;
+                }
+                c
+            }
+        };
+        per_step.push(c);
+    }
+    let required = cert.required();
+    Prediction {
+        p_success: per_step.iter().product(),
+        min_certainty: per_step.iter().copied().fold(1.0, f64::min),
+        below_required: (0..per_step.len())
+            .filter(|&i| per_step[i] < required)
+            .collect(),
+        per_step,
+    }
+}
+
+/// One plan, for `options.seed`.
+fn plan_one(
+    structure: &Structure,
+    options: PlanOptions,
+    cert: &StepCertainty,
+) -> Result<Planned, AssembleError> {
     let m = structure.marker_starts.len();
     let cell = structure.cell_size_m;
     let radius = options.radius_m;
@@ -574,7 +691,12 @@ pub fn plan_with(
         json!({"structure": structure.origin, "seed": options.seed, "markers": m}),
     );
     plan.validate().map_err(AssembleError::Invalid)?;
-    Ok(Planned { plan, layers })
+    let prediction = predict(&plan, cert);
+    Ok(Planned {
+        plan,
+        layers,
+        prediction,
+    })
 }
 
 fn centroid_m(slots: &[Slot], cell: f64) -> [f64; 2] {
