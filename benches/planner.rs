@@ -70,27 +70,34 @@ fn main() {
     group.finish();
     c.final_summary();
 
-    println!("\nscaling (3 markers, r = 1.5 m; one run each):");
-    println!("| structure | blocks | steps | plan s | check s | peak MiB |");
-    println!("|---|---:|---:|---:|---:|---:|");
-    for spec in [
-        "box:10,10,2",
-        "pyramid:30,24,18",
-        "box:40,40,2",
-        "box:50,50,4",
-        "box:50,50,8",
+    println!("\nscaling (3 markers, default options: the seed search included; one run each):");
+    println!(
+        "| structure | r (m) | blocks | steps | P(success) | min C* | below 0.92 | seeds | plan s | check s | peak MiB |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (spec, r) in [
+        ("pyramid:10,8,6", 1.5),
+        ("box:10,10,2", 1.5),
+        ("pyramid:30,24,18", 1.5),
+        ("box:40,40,2", 1.5),
+        ("box:50,50,4", 1.5),
+        ("box:50,50,8", 1.4),
     ] {
         let s = structure(spec);
         let t = Instant::now();
-        let p = plan(&s, PlanOptions::new(1.5)).expect("plans");
+        let p = plan(&s, PlanOptions::new(r)).expect("plans");
         let plan_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let r = check(&p.plan, &model, &calibration.camera, options).expect("checks");
+        let report = check(&p.plan, &model, &calibration.camera, options).expect("checks");
         let check_s = t.elapsed().as_secs_f64();
+        let seeds = p.plan.extra["planner"]["seeds_tried"].as_u64().unwrap_or(1);
         println!(
-            "| {spec} | {} | {} | {plan_s:.3} | {check_s:.3} | {:.0} |",
+            "| {spec} | {r} | {} | {} | {:.4} | {:.4} | {} | {seeds} | {plan_s:.3} | {check_s:.3} | {:.0} |",
             s.blocks.len(),
-            r.steps,
+            report.steps,
+            report.p_success,
+            report.min_certainty,
+            report.steps_below_required,
             peak_mib()
         );
     }

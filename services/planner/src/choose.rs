@@ -307,7 +307,6 @@ fn finish_step_with(
         left.retain(|s| w.marker_at(*s).is_none());
         left
     };
-    dbg_count(3, 1);
     // 1. A marker on the cluster steps up as soon as it can: onto a free top in reach, or onto
     //    a block placed beside it first; then a block goes where it stood.
     let mut best: Option<(f64, Vec<Action>)> = None;
@@ -510,7 +509,6 @@ fn finish_within(
 /// from above it, past the placed blocks), and a little per cell from the next cluster. A marker
 /// left behind, or sunk where its partners cannot see it, costs here what it will cost then.
 fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
-    dbg_count(1, w.markers.len());
     let required = w.cert.required();
     let level = c.level();
     (0..w.markers.len())
@@ -561,7 +559,6 @@ fn station_proxy_within(w: &World<'_>, sample: &[Slot], bound: f64) -> f64 {
 }
 
 fn station_proxy(w: &World<'_>, sample: &[Slot]) -> f64 {
-    dbg_count(0, sample.len());
     let required = w.cert.required();
     sample
         .iter()
@@ -700,7 +697,6 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
                     if probe.marker_at(t).is_some() {
                         continue;
                     }
-                    dbg_count(2, 1);
                     let put = probe
                         .cert
                         .vantage(t, &probe.markers, Some(i), &probe.occ, None);
@@ -779,12 +775,6 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
             break;
         }
     }
-    if std::env::var_os("BREADCRUMB_PLAN_COUNT").is_some() {
-        eprintln!(
-            "counts proxy {:?} readiness {:?} put {:?} finish_steps {:?}",
-            DBG[0], DBG[1], DBG[2], DBG[3]
-        );
-    }
     if std::env::var_os("BREADCRUMB_PLAN_DEBUG").is_some() {
         eprintln!(
             "cluster {:?}.. ({} slots) markers {:?}: start {:?}, best {:?}",
@@ -806,10 +796,4 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
     let (rest, _) = finish(w, c)?;
     out.extend(rest);
     Ok((out, stations))
-}
-
-pub(crate) static DBG: [std::sync::atomic::AtomicUsize; 6] =
-    [const { std::sync::atomic::AtomicUsize::new(0) }; 6];
-fn dbg_count(k: usize, n: usize) {
-    DBG[k].fetch_add(n, std::sync::atomic::Ordering::Relaxed);
 }
