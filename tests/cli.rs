@@ -1135,9 +1135,19 @@ fn plan_check_and_sweep_end_to_end() {
     std::fs::write(&bad, r#"{"schema":"breadcrumb.plan.v0"}"#).unwrap();
     fails(&["check", bad.to_str().unwrap()], 2, "breadcrumb.plan.v0");
     let mut broken: Value = file.clone();
-    broken["actions"][0]["from"] = serde_json::json!([40, 40, 0]);
+    let first_move = broken["actions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|a| a["kind"] == "move_marker")
+        .unwrap();
+    broken["actions"][first_move]["from"] = serde_json::json!([40, 40, 0]);
     std::fs::write(&bad, broken.to_string()).unwrap();
-    fails(&["check", bad.to_str().unwrap()], 1, "action 0");
+    fails(
+        &["check", bad.to_str().unwrap()],
+        1,
+        &format!("action {first_move}"),
+    );
     let mut broken: Value = file;
     broken["cell_size"] = serde_json::json!("wide");
     std::fs::write(&bad, broken.to_string()).unwrap();

@@ -3,6 +3,11 @@
 //! asks the planner service for the plan, shows the mission's progress live, checks the built
 //! structure and the marker map against the simulator's truth, and writes a report (JSON) and
 //! an SVG of the built structure with the markers' paths.
+//!
+//! The report's `prediction_vs_flight` checks the planner's prediction against the simulated
+//! world: per plan step, the certainty `C*` the plan checker predicts (`breadcrumb check` with
+//! the shipped calibration, standoff 1 m, required certainty 0.92) beside the position error the
+//! loop had while the mission did the step (see [`crate::flight`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,12 +19,15 @@ use breadcrumb_interfaces::topics::{MARKER_MAP, MISSION_STATUS, PLAN, PLAN_REQUE
 use breadcrumb_interfaces::{
     MissionState, Namespace, PlanAction, PlanActionKind, PlanReplyStatus, PlanRequest, Slot,
 };
-use breadcrumb_planner::Structure;
+use breadcrumb_noise::{Calibration, DEFAULT_REQUIRED_CERTAINTY, DEFAULT_STANDOFF_M, NoiseModel};
+use breadcrumb_planner::plan::{MarkerStart, SCHEMA};
+use breadcrumb_planner::{Action, CheckOptions, Plan, Structure};
 use iceoryx2_bb_container::string::String as _;
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::{Value, json};
 
 use crate::Failure;
+use crate::flight::{self, Step};
 use crate::graph::{BinarySearch, Graph};
 use crate::supervisor::{self, SupervisorOptions};
 
@@ -97,6 +105,72 @@ fn request(structure: &Structure, radius: f64, refine: bool) -> Result<PlanReque
     Ok(r)
 }
 
+/// The plan as flown: the request's structure and markers, the actions from the plan topic.
+fn flown_plan(request: &PlanRequest, actions: &[PlanAction]) -> Plan {
+    Plan {
+        schema: SCHEMA.to_owned(),
+        cell_size: request.cell_size_m,
+        coverage_radius: request.coverage_radius_m,
+        markers: request
+            .markers
+            .as_slice()
+            .iter()
+            .zip(0_u32..)
+            .map(|(&slot, id)| MarkerStart { id, slot })
+            .collect(),
+        slots: request.blocks.as_slice().to_vec(),
+        actions: actions
+            .iter()
+            .map(|a| match a.kind {
+                PlanActionKind::MoveMarker => Action::MoveMarker {
+                    marker: a.marker_id,
+                    from: a.from,
+                    to: a.to,
+                },
+                PlanActionKind::PlaceBlock => Action::PlaceBlock { slot: a.to },
+            })
+            .collect(),
+        extra: serde_json::Map::new(),
+    }
+}
+
+/// Each action of `plan` in words with the certainty `C*` `breadcrumb check` predicts for it
+/// (the shipped calibration, its α, standoff [`DEFAULT_STANDOFF_M`], required certainty
+/// [`DEFAULT_REQUIRED_CERTAINTY`]); no certainties if the checker refuses the plan (why, then).
+/// Also the acceptance radius α.
+fn predicted_steps(plan: &Plan) -> (Vec<Step>, f64, Option<String>) {
+    let calibration = Calibration::shipped();
+    let model = NoiseModel::new(calibration.predictor());
+    let options = CheckOptions {
+        standoff_m: DEFAULT_STANDOFF_M,
+        alpha_m: calibration.alpha_m,
+        required_certainty: DEFAULT_REQUIRED_CERTAINTY,
+        marker_side_m: calibration.marker_side_m,
+    };
+    let checked = breadcrumb_planner::check(plan, &model, &calibration.camera, options);
+    let certainty = |i: usize| {
+        checked
+            .as_ref()
+            .ok()
+            .and_then(|r| r.per_step.get(i))
+            .map(|s| s.certainty)
+    };
+    let steps = plan
+        .actions
+        .iter()
+        .enumerate()
+        .map(|(i, a)| Step {
+            action: breadcrumb_planner::plan::describe(a),
+            predicted: certainty(i),
+        })
+        .collect();
+    (
+        steps,
+        calibration.alpha_m,
+        checked.err().map(|e| e.to_string()),
+    )
+}
+
 /// Runs `breadcrumb demo`.
 #[allow(clippy::too_many_lines)]
 pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
@@ -153,14 +227,28 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         let (ns, stop) = (ns.clone(), Arc::clone(&watch_stop));
         std::thread::spawn(move || crate::localize::watch(&ns, f64::INFINITY, false, &stop))
     };
+    // Every pose's error and the mission's progress, to hold the plan's prediction to.
+    let recorder = {
+        let (ns, stop) = (ns.clone(), Arc::clone(&watch_stop));
+        std::thread::spawn(move || flight::record(&ns, &stop))
+    };
     let outcome = build(a, &ns, &request, &cancel, started);
     watch_stop.store(true, Ordering::Relaxed);
     let summary = watcher
         .join()
         .map_err(|_| Failure::Run("the pose watcher panicked".to_owned()))?;
+    let recorded = recorder
+        .join()
+        .map_err(|_| Failure::Run("the flight recorder panicked".to_owned()))?;
     let states = running.shutdown();
     let built = outcome?;
     let summary = summary.map_err(Failure::Run)?;
+    let recorded = recorded.map_err(Failure::Run)?;
+    let (steps, alpha_m, refused) = predicted_steps(&flown_plan(&request, &built.actions));
+    let mut prediction = flight::compare(&steps, &recorded, built.plan_id, alpha_m);
+    if let Some(why) = refused {
+        prediction["summary"]["check_error"] = Value::String(why);
+    }
     let progress: Value = std::fs::read_to_string(run_dir.join("mission.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
@@ -180,6 +268,8 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         "marker_map_matches_truth": built.map_matches,
         "restarts": states.iter().map(|s| u64::from(s.restarts)).sum::<u64>(),
         "namespace": ns_text,
+        "plan_id": built.plan_id,
+        "prediction_vs_flight": prediction,
     });
     let text = serde_json::to_string_pretty(&report)
         .map_err(|e| Failure::Run(format!("cannot write the report: {e}")))?;
@@ -188,6 +278,10 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     let svg = a.report.with_extension("svg");
     draw(&built.blocks, &built.actions, structure.cell_size_m, &svg)
         .map_err(|e| Failure::Run(format!("cannot draw {}: {e}", svg.display())))?;
+    eprintln!(
+        "demo: {}",
+        flight::summary_line(&report["prediction_vs_flight"]["summary"])
+    );
     if !(built.structure_matches && built.map_matches) {
         return Err(Failure::Run(format!(
             "the build finished but the world disagrees (structure {}, marker map {}); report in {}",
@@ -203,6 +297,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
 }
 
 struct Built {
+    plan_id: u64,
     seconds: f64,
     structure_matches: bool,
     map_matches: bool,
@@ -344,6 +439,7 @@ fn build(
         }) && m.markers.len() == world.markers.len()
     });
     Ok(Built {
+        plan_id: reply.plan_id,
         seconds,
         structure_matches: built == wanted,
         map_matches,

@@ -8,6 +8,7 @@ mod args;
 mod bench;
 mod coverage;
 mod demo;
+mod flight;
 mod graph;
 mod localize;
 mod noise;
