@@ -33,12 +33,8 @@ fn peak_mib() -> f64 {
 fn main() {
     let calibration = Calibration::shipped();
     let model = NoiseModel::new(calibration.predictor());
-    let options = CheckOptions {
-        standoff_m: DEFAULT_STANDOFF_M,
-        alpha_m: calibration.alpha_m,
-        required_certainty: DEFAULT_REQUIRED_CERTAINTY,
-        marker_side_m: calibration.marker_side_m,
-    };
+    let options =
+        CheckOptions::for_calibration(&calibration, DEFAULT_STANDOFF_M, DEFAULT_REQUIRED_CERTAINTY);
     let options_check = options;
     let pyramid = structure("pyramid:30,24,18");
     let mut c = Criterion::default().configure_from_args().sample_size(20);

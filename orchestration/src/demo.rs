@@ -141,12 +141,8 @@ fn flown_plan(request: &PlanRequest, actions: &[PlanAction]) -> Plan {
 fn predicted_steps(plan: &Plan) -> (Vec<Step>, f64, Option<String>) {
     let calibration = Calibration::shipped();
     let model = NoiseModel::new(calibration.predictor());
-    let options = CheckOptions {
-        standoff_m: DEFAULT_STANDOFF_M,
-        alpha_m: calibration.alpha_m,
-        required_certainty: DEFAULT_REQUIRED_CERTAINTY,
-        marker_side_m: calibration.marker_side_m,
-    };
+    let options =
+        CheckOptions::for_calibration(&calibration, DEFAULT_STANDOFF_M, DEFAULT_REQUIRED_CERTAINTY);
     let checked = breadcrumb_planner::check(plan, &model, &calibration.camera, options);
     let certainty = |i: usize| {
         checked

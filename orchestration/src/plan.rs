@@ -173,12 +173,11 @@ impl JudgeArgs {
             crate::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
         Ok(Judge {
             model: NoiseModel::new(calibration.predictor()),
-            options: CheckOptions {
-                standoff_m: self.standoff,
-                alpha_m: calibration.alpha_m,
-                required_certainty: self.required_certainty,
-                marker_side_m: calibration.marker_side_m,
-            },
+            options: CheckOptions::for_calibration(
+                &calibration,
+                self.standoff,
+                self.required_certainty,
+            ),
             calibration,
         })
     }

@@ -322,10 +322,7 @@ impl Builder<'_> {
             return Err(fail(v));
         }
         self.replay.apply(&action).map_err(fail)?;
-        match action {
-            Action::PlaceBlock { slot } => self.world.occ.set(slot),
-            Action::MoveMarker { marker, to, .. } => self.world.markers[marker as usize] = to,
-        }
+        self.world.apply(&action);
         self.actions.push(action);
         Ok(())
     }
@@ -463,12 +460,8 @@ pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
 pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, AssembleError> {
     let calibration = breadcrumb_noise::Calibration::shipped();
     let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
-    let judge = CheckOptions {
-        standoff_m: options.standoff_m,
-        alpha_m: calibration.alpha_m,
-        required_certainty: options.required_certainty,
-        marker_side_m: calibration.marker_side_m,
-    };
+    let judge =
+        CheckOptions::for_calibration(&calibration, options.standoff_m, options.required_certainty);
     let cert = StepCertainty::new(&model, &calibration.camera, judge, structure.cell_size_m);
     plan_with(structure, options, &cert)
 }

@@ -206,31 +206,6 @@ impl StepCertainty {
         self.table[idx as usize].as_ref()
     }
 
-    /// True when the marker resting at `marker` can be read from above `eye` at all (in the
-    /// image and the model's domain), ignoring placed blocks.
-    #[must_use]
-    pub fn in_view(&self, eye: Slot, marker: Slot) -> bool {
-        self.reading(offset(eye, marker)).is_some()
-    }
-
-    /// True when the camera above `eye` reads the marker resting at `marker`: in view and no
-    /// placed block (of `occupancy`, or `extra`) on the line of sight.
-    #[must_use]
-    pub fn sees(
-        &self,
-        eye: Slot,
-        marker: Slot,
-        occupancy: &Occupancy,
-        extra: Option<Slot>,
-    ) -> bool {
-        self.in_view(eye, marker) && !self.hidden(eye, marker, occupancy, extra)
-    }
-
-    fn hidden(&self, eye: Slot, marker: Slot, occupancy: &Occupancy, extra: Option<Slot>) -> bool {
-        self.reading(offset(eye, marker))
-            .is_some_and(|r| hidden_by(r, eye, occupancy, extra))
-    }
-
     /// `C*` from the camera above `eye` of the markers resting at `markers` other than index
     /// `except`, past the placed blocks of `occupancy` and `extra` (0 when none is read).
     #[must_use]
@@ -385,12 +360,11 @@ mod tests {
     fn shipped() -> (StepCertainty, Calibration) {
         let calibration = Calibration::shipped();
         let model = NoiseModel::new(calibration.predictor());
-        let options = CheckOptions {
-            standoff_m: DEFAULT_STANDOFF_M,
-            alpha_m: calibration.alpha_m,
-            required_certainty: DEFAULT_REQUIRED_CERTAINTY,
-            marker_side_m: calibration.marker_side_m,
-        };
+        let options = CheckOptions::for_calibration(
+            &calibration,
+            DEFAULT_STANDOFF_M,
+            DEFAULT_REQUIRED_CERTAINTY,
+        );
         (
             StepCertainty::new(&model, &calibration.camera, options, 0.4),
             calibration,
@@ -433,12 +407,11 @@ mod tests {
     fn the_cached_certainty_is_the_checkers() {
         let (cert, calibration) = shipped();
         let model = NoiseModel::new(calibration.predictor());
-        let options = CheckOptions {
-            standoff_m: DEFAULT_STANDOFF_M,
-            alpha_m: calibration.alpha_m,
-            required_certainty: DEFAULT_REQUIRED_CERTAINTY,
-            marker_side_m: calibration.marker_side_m,
-        };
+        let options = CheckOptions::for_calibration(
+            &calibration,
+            DEFAULT_STANDOFF_M,
+            DEFAULT_REQUIRED_CERTAINTY,
+        );
         for (spec, r) in [
             ("pyramid:10,8,6", 1.5),
             ("box:6,5,3", 2.0),
@@ -452,21 +425,8 @@ mod tests {
             let plan = &planned.plan;
             let report = crate::check(plan, &model, &calibration.camera, options)
                 .unwrap_or_else(|e| panic!("{e}"));
-            let mut occ = Occupancy::new(&plan.slots, plan.cell_size);
-            let mut markers: Vec<Slot> = plan.markers.iter().map(|m| m.slot).collect();
-            for (step, (action, want)) in plan.actions.iter().zip(&report.per_step).enumerate() {
-                let got = match *action {
-                    crate::Action::PlaceBlock { slot } => {
-                        let c = cert.placement(slot, &markers, &occ);
-                        occ.set(slot);
-                        c
-                    }
-                    crate::Action::MoveMarker { marker, to, .. } => {
-                        let c = cert.move_certainty(marker as usize, to, &markers, &occ);
-                        markers[marker as usize] = to;
-                        c
-                    }
-                };
+            let predicted = crate::predict(plan, &cert);
+            for (step, (got, want)) in predicted.per_step.iter().zip(&report.per_step).enumerate() {
                 assert!(
                     (got - want.certainty).abs() <= 1e-9,
                     "{spec} step {step}: planner {got}, checker {}",

@@ -38,6 +38,24 @@ pub struct CheckOptions {
     pub marker_side_m: f64,
 }
 
+impl CheckOptions {
+    /// The options for `calibration` (its α and marker side) at `standoff_m`, requiring
+    /// `required_certainty`.
+    #[must_use]
+    pub fn for_calibration(
+        calibration: &breadcrumb_noise::Calibration,
+        standoff_m: f64,
+        required_certainty: f64,
+    ) -> Self {
+        Self {
+            standoff_m,
+            alpha_m: calibration.alpha_m,
+            required_certainty,
+            marker_side_m: calibration.marker_side_m,
+        }
+    }
+}
+
 /// A step that cannot be carried out.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Infeasible {

@@ -70,10 +70,7 @@ pub(crate) struct Cost {
 
 impl Cost {
     fn add_step(&mut self, c: f64, required: f64) {
-        self.loss -= log_certainty(c);
-        if c < required {
-            self.loss += BELOW_REQUIRED;
-        }
+        self.loss += step_loss(c, required);
     }
 
     fn add_move(&mut self, c: f64, required: f64) {
@@ -171,7 +168,7 @@ impl World<'_> {
             && self.covered(s, None)
     }
 
-    fn apply(&mut self, a: &Action) {
+    pub fn apply(&mut self, a: &Action) {
         match *a {
             Action::PlaceBlock { slot } => self.occ.set(slot),
             Action::MoveMarker { marker, to, .. } => self.markers[marker as usize] = to,
@@ -415,10 +412,9 @@ fn finish_step_with(
     }
     // A step-off below the requirement waits while other blocks can be placed (the markers'
     // partners may yet be better placed for it); at the end it is taken all the same.
-    let others = c.slots.iter().any(|&s| w.placeable(s));
     let floor = station_proxy(w, &sample);
     if let Some((loss, acts)) = best
-        && (loss - floor < BELOW_REQUIRED || !others)
+        && (loss - floor < BELOW_REQUIRED || !others_left)
     {
         return Ok(Some(acts));
     }
@@ -539,8 +535,6 @@ fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
     out
 }
 
-/// Quick score of the markers' stations for the cluster: the loss of placing a spread sample of
-/// its unplaced slots from there (no simulation of what the placements hide).
 /// [`station_proxy`], stopping once the sum passes `bound` (it then only matters that it did).
 fn station_proxy_within(w: &World<'_>, sample: &[Slot], bound: f64) -> f64 {
     let required = w.cert.required();
@@ -558,18 +552,10 @@ fn station_proxy_within(w: &World<'_>, sample: &[Slot], bound: f64) -> f64 {
     sum
 }
 
+/// Quick score of the markers' stations for the cluster: the loss of placing a spread sample of
+/// its unplaced slots from there (no simulation of what the placements hide).
 fn station_proxy(w: &World<'_>, sample: &[Slot]) -> f64 {
-    let required = w.cert.required();
-    sample
-        .iter()
-        .map(|&s| {
-            if w.covered(s, None) {
-                step_loss(w.placement(s), required)
-            } else {
-                BELOW_REQUIRED * 2.0
-            }
-        })
-        .sum()
+    station_proxy_within(w, sample, f64::INFINITY)
 }
 
 /// Up to `n` unplaced slots of the cluster spread over it (farthest-point order).
