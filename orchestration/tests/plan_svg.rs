@@ -34,12 +34,12 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// `plan` of the small pyramid, with `extra` arguments.
-fn plan(out: &Path, extra: &[&str]) -> Output {
+/// `plan` of `structure` (3 markers, r = 1.5), with `extra` arguments.
+fn plan_of(structure: &str, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "plan",
         "--structure",
-        "pyramid:5,3,1",
+        structure,
         "--markers",
         "3",
         "--radius",
@@ -52,7 +52,11 @@ fn plan(out: &Path, extra: &[&str]) -> Output {
 }
 
 fn ok_plan(out: &Path, extra: &[&str]) -> Value {
-    let o = plan(out, extra);
+    ok_plan_of("pyramid:5,3,1", out, extra)
+}
+
+fn ok_plan_of(structure: &str, out: &Path, extra: &[&str]) -> Value {
+    let o = plan_of(structure, out, extra);
     assert!(
         o.status.success(),
         "plan {extra:?} failed: {}",
@@ -255,12 +259,15 @@ fn plan_and_check_draw_every_step_with_its_certainty() {
 #[test]
 fn strict_refuses_a_plan_below_the_requirement_and_writes_nothing() {
     const REQUIRED: &str = "0.9999999999";
+    // The planner meets even this on the small pyramid; on the one-block-thick wall some step
+    // cannot.
+    const STRUCTURE: &str = "wall:12,4";
     let required: f64 = REQUIRED.parse().unwrap();
     let dir = tempfile::tempdir().unwrap();
 
     // Without --strict: written, with the steps below the requirement listed.
     let out = dir.path().join("lenient.json");
-    let summary = ok_plan(&out, &["--required-certainty", REQUIRED]);
+    let summary = ok_plan_of(STRUCTURE, &out, &["--required-certainty", REQUIRED]);
     assert!(out.exists());
     let p = Plan::from_json_str(&std::fs::read_to_string(&out).unwrap(), "lenient.json").unwrap();
     let (report, certainty) = per_step(&out, &["--required-certainty", REQUIRED]);
@@ -291,7 +298,8 @@ fn strict_refuses_a_plan_below_the_requirement_and_writes_nothing() {
         dir.path().join("strict.json"),
         dir.path().join("strict.svg"),
     );
-    let o = plan(
+    let o = plan_of(
+        STRUCTURE,
         &out,
         &[
             "--required-certainty",
@@ -315,7 +323,7 @@ fn strict_refuses_a_plan_below_the_requirement_and_writes_nothing() {
     assert!(!svg.exists(), "--strict drew the refused plan");
 
     // At the default requirement the same plan passes --strict and is written.
-    let summary = ok_plan(&out, &["--strict"]);
+    let summary = ok_plan_of(STRUCTURE, &out, &["--strict"]);
     assert!(out.exists());
     assert_eq!(summary["steps_below_required"], serde_json::json!([]));
     assert!(

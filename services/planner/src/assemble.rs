@@ -735,10 +735,12 @@ fn build_cluster(
 
     // Approach: when no marker is in reach of the cluster, the gait brings them until one covers
     // the slot of the cluster nearest them.
-    let required = b.world.cert.required();
+    // Reached: some block of it can be placed with the required certainty (capped at the gait's:
+    // a requirement near 1 is the station search's to meet, not a reason to walk).
+    let enough = b.world.cert.required().min(WALK_CERTAINTY);
     let reached = slots
         .iter()
-        .any(|&s| b.replay.covered(s, None) && b.world.placement(s) >= required);
+        .any(|&s| b.replay.covered(s, None) && b.world.placement(s) >= enough);
     if !reached {
         approach(b, slots, &stranded)?;
     }

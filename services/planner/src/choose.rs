@@ -43,6 +43,11 @@ const STEP_OFF_CELLS: i32 = 2;
 /// Slots of a cluster the quick scores sample.
 const PROXY_SAMPLE: usize = 6;
 
+/// Loss charged for a marker left below the cluster's level at its end: it can no longer
+/// cover the layers above, so the plan may strand; far more than any step below the
+/// requirement (which only lowers P).
+const SUNK: f64 = 1000.0;
+
 /// Width of the station search's beam.
 const BEAM: usize = 3;
 
@@ -512,7 +517,7 @@ fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
             let t = w.markers[i];
             let pick = w.cert.vantage(t, &w.markers, Some(i), &w.occ, None);
             // A marker left below the cluster's level cannot cover the layers above it.
-            let sunk = if t[2] < level { BELOW_REQUIRED } else { 0.0 };
+            let sunk = if t[2] < level { SUNK } else { 0.0 };
             step_loss(pick, required) + sunk + TOWARD_NEXT * c.toward_next(t)
         })
         .sum()
@@ -752,8 +757,10 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
         if improved && let Some((s, b)) = full.first() {
             best = Some((*s, b.clone()));
         }
-        // A depth that improves on nothing ends the search (longer sequences only add moves).
-        if !improved && best.is_some() {
+        // A depth that improves on nothing ends the search (longer sequences only add moves),
+        // unless the best so far leaves a marker sunk: climbing can take more hops than one.
+        let sunk = best.as_ref().is_some_and(|(s, _)| *s >= SUNK);
+        if !improved && best.is_some() && !sunk {
             break;
         }
         beam = full.into_iter().take(BEAM).map(|(_, b)| b).collect();
