@@ -106,14 +106,18 @@ impl Setup {
     }
 
     /// `breadcrumb localize` on `graph` for `seconds`: its JSON summary.
-    fn localize(&self, graph: &Path, seconds: f64, ns: &str) -> Value {
+    /// Runs `breadcrumb localize` until `frames` poses have arrived (or two minutes, so a slow
+    /// machine measures as many frames as a fast one and a dead loop still ends).
+    fn localize(&self, graph: &Path, frames: usize, ns: &str) -> Value {
         let out = self
             .command(&[
                 "localize",
                 "--graph",
                 graph.to_str().unwrap(),
+                "--frames",
+                &frames.to_string(),
                 "--seconds",
-                &seconds.to_string(),
+                "120",
                 "--namespace",
                 ns,
                 "--quiet",
@@ -138,7 +142,7 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     let _one = one_graph();
     let s = Setup::new("loop");
     let g = s.write("localize.toml", &graph(&[]));
-    let summary = s.localize(&g, 10.0, &s.ns);
+    let summary = s.localize(&g, 60, &s.ns);
     assert!(f(&summary, "frames") >= 60.0, "{summary}");
     assert!(f(&summary, "frames_with_two_markers") >= 0.9, "{summary}");
     assert!(f(&summary, "pose_rmse_two_markers_m") < 0.01, "{summary}");
@@ -196,7 +200,7 @@ fn the_camera_swaps_for_a_replay_of_recorded_frames() {
         ),
     ]);
     let g = s.write("record.toml", &record);
-    s.localize(&g, 3.0, &format!("{}-rec", s.ns));
+    s.localize(&g, 10, &format!("{}-rec", s.ns));
     let recorded = std::fs::read_dir(&frames)
         .unwrap()
         .filter(|e| {
@@ -217,7 +221,7 @@ fn the_camera_swaps_for_a_replay_of_recorded_frames() {
         ),
     ]);
     let g = s.write("replay.toml", &replay);
-    let summary = s.localize(&g, 4.0, &format!("{}-play", s.ns));
+    let summary = s.localize(&g, 24, &format!("{}-play", s.ns));
     assert!(f(&summary, "frames") >= 20.0, "{summary}");
     assert!(f(&summary, "frames_localized") >= 20.0, "{summary}");
     assert!(f(&summary, "pose_rmse_m") < 0.01, "{summary}");
@@ -234,7 +238,7 @@ fn the_detector_swaps_for_one_reading_the_ground_truth() {
             "binary = \"breadcrumb-detector-truth\"",
         )]),
     );
-    let summary = s.localize(&g, 5.0, &s.ns);
+    let summary = s.localize(&g, 40, &s.ns);
     assert!(f(&summary, "frames") >= 40.0, "{summary}");
     assert!(f(&summary, "frames_with_two_markers") >= 0.9, "{summary}");
     // Exact observations and an exact attitude: the rest of the loop adds no error.

@@ -393,7 +393,7 @@ fn record_flight(dir: &Path, seconds: f64) -> Result<(), Failure> {
     let options =
         SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
-    let summary = crate::localize::watch(&ns, seconds, false, &AtomicBool::new(false));
+    let summary = crate::localize::watch(&ns, seconds, usize::MAX, false, &AtomicBool::new(false));
     let _states = running.shutdown();
     summary.map_err(Failure::Run)?;
     Ok(())
@@ -476,7 +476,7 @@ fn run_loop(
         SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let shm_before = shm_bytes();
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
-    let summary = crate::localize::watch(&ns, seconds, false, &AtomicBool::new(false));
+    let summary = crate::localize::watch(&ns, seconds, usize::MAX, false, &AtomicBool::new(false));
     let shm_during = shm_bytes();
     let mut peaks = Map::new();
     for s in running.services() {

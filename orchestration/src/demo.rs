@@ -221,7 +221,9 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     let watch_stop = Arc::new(AtomicBool::new(false));
     let watcher = {
         let (ns, stop) = (ns.clone(), Arc::clone(&watch_stop));
-        std::thread::spawn(move || crate::localize::watch(&ns, f64::INFINITY, false, &stop))
+        std::thread::spawn(move || {
+            crate::localize::watch(&ns, f64::INFINITY, usize::MAX, false, &stop)
+        })
     };
     // Every pose's error and the mission's progress, to hold the plan's prediction to.
     let recorder = {

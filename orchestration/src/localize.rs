@@ -160,13 +160,15 @@ struct Tally {
     out_of_order: usize,
 }
 
-/// Watches namespace `ns` for `seconds`, printing a live line on stderr when `live`.
+/// Watches namespace `ns` for `seconds` or until `frames` poses have arrived, whichever comes
+/// first, printing a live line on stderr when `live`.
 ///
 /// # Errors
 /// A transport error, as one line.
 pub(crate) fn watch(
     ns: &Namespace,
     seconds: f64,
+    frames: usize,
     live: bool,
     cancel: &AtomicBool,
 ) -> Result<Summary, String> {
@@ -191,7 +193,10 @@ pub(crate) fn watch(
     let mut t = Tally::default();
     let mut first_pose: Option<Instant> = None;
     let mut last = (0usize, 0.0f64, f64::NAN);
-    while start.elapsed().as_secs_f64() < seconds && !cancel.load(Ordering::Relaxed) {
+    while start.elapsed().as_secs_f64() < seconds
+        && t.frames < frames
+        && !cancel.load(Ordering::Relaxed)
+    {
         let left =
             Duration::from_secs_f64((seconds - start.elapsed().as_secs_f64()).clamp(0.0, 3600.0));
         let mut error = None;
@@ -345,6 +350,10 @@ pub(crate) struct LocalizeArgs {
     /// How long to watch the loop, seconds (after every service is ready).
     #[arg(long, default_value_t = 20.0)]
     seconds: f64,
+    /// Stop early once this many poses have arrived (`--seconds` stays the limit): a run that
+    /// measures a fixed number of frames whatever the machine's speed.
+    #[arg(long, value_name = "N")]
+    frames: Option<usize>,
     /// Namespace of the run [default: `localize-<pid>`, so it never meets another graph].
     #[arg(long, value_name = "NS")]
     namespace: Option<String>,
@@ -361,6 +370,9 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
             "--seconds",
             format!("{} must be positive", a.seconds),
         ));
+    }
+    if a.frames == Some(0) {
+        return Err(Failure::bad("--frames", "0 must be positive"));
     }
     let graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
@@ -385,7 +397,13 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
     }
     options.cancel = Some(Arc::clone(&cancel));
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
-    let summary = watch(&ns, a.seconds, !a.quiet, &cancel);
+    let summary = watch(
+        &ns,
+        a.seconds,
+        a.frames.unwrap_or(usize::MAX),
+        !a.quiet,
+        &cancel,
+    );
     let cpu_latency_us = running.cpu_latency_us();
     let states = running.shutdown();
     let summary = summary.map_err(Failure::Run)?;
