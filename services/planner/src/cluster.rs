@@ -1,10 +1,6 @@
 //! ClusterUntilRadius of Algorithm 2 (NOTES §5): split a layer into the fewest k-means clusters
 //! whose widths stay within the coverage radius and which each hold at least `m` slots.
 
-use linfa::DatasetBase;
-use linfa::traits::{Fit, Predict};
-use linfa_clustering::{KMeans, KMeansInit};
-use ndarray::Array2;
 use rand_xoshiro::Xoshiro256Plus;
 use rand_xoshiro::rand_core::SeedableRng;
 
@@ -26,12 +22,12 @@ pub enum ClusterError {
         /// The bound, metres.
         radius_m: f64,
     },
-    /// linfa refused.
+    /// k-means asked for no cluster or more clusters than points.
     #[error("k-means with {k} clusters failed: {detail}")]
     KMeans {
         /// Clusters asked for.
         k: usize,
-        /// linfa's message.
+        /// What was wrong.
         detail: String,
     },
 }
@@ -146,7 +142,86 @@ pub fn farthest_point_order(
     }
 }
 
-/// k-means of `slots` into `k` clusters (linfa), started from the first `k` points of the
+/// Lloyd iterations at most, as linfa's `max_n_iterations`.
+const KMEANS_MAX_ITERATIONS: usize = 100;
+/// Convergence: the centroids moved less than this in all (L2 over every coordinate), metres.
+const KMEANS_TOLERANCE: f64 = 1e-6;
+
+/// Squared distance of two plane points, summed in the order linfa's `sq_l2_dist` sums.
+#[inline]
+fn sq_dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let mut r = 0.0;
+    let d0 = a[0] - b[0];
+    r += d0 * d0;
+    let d1 = a[1] - b[1];
+    r += d1 * d1;
+    r
+}
+
+/// The index of the nearest centroid (the first on a tie) and its squared distance.
+#[inline]
+fn closest(centroids: &[[f64; 2]], p: [f64; 2]) -> usize {
+    let mut best = 0;
+    let mut best_d = f64::INFINITY;
+    for (i, &c) in centroids.iter().enumerate() {
+        let d = sq_dist(c, p);
+        if d < best_d {
+            best = i;
+            best_d = d;
+        }
+    }
+    best
+}
+
+/// k-means of plane points from the centroids `start`: linfa-clustering 0.8's algorithm
+/// (Lloyd's iteration in its "m_k-means" form, where each old centroid counts as one more member
+/// of its cluster so none empties), step for step and sum for sum, so its labels are linfa's
+/// (the test `lloyd_is_linfas_kmeans` holds them to it). Returns each point's cluster.
+///
+/// Written out rather than called because the layer clustering is the planner's hot loop: linfa
+/// is generic over dimension and distance and walks ndarray row views, about ten times slower on
+/// 2-D points than this flat loop (ClusterUntilRadius runs k-means a dozen times per layer).
+fn lloyd(
+    points: &[[f64; 2]],
+    mut centroids: Vec<[f64; 2]>,
+    max_iterations: usize,
+    tolerance: f64,
+) -> Vec<usize> {
+    let k = centroids.len();
+    let mut labels = vec![0usize; points.len()];
+    let mut sums = vec![[0.0f64; 2]; k];
+    let mut counts = vec![0usize; k];
+    for _ in 0..max_iterations {
+        sums.fill([0.0, 0.0]);
+        counts.fill(1);
+        for (p, label) in points.iter().zip(&mut labels) {
+            let c = closest(&centroids, *p);
+            *label = c;
+            sums[c][0] += p[0];
+            sums[c][1] += p[1];
+            counts[c] += 1;
+        }
+        let mut moved = 0.0;
+        for ((c, s), &n) in centroids.iter_mut().zip(&sums).zip(&counts) {
+            let n = n as f64;
+            let new = [(s[0] + c[0]) / n, (s[1] + c[1]) / n];
+            let d0 = c[0] - new[0];
+            moved += d0 * d0;
+            let d1 = c[1] - new[1];
+            moved += d1 * d1;
+            *c = new;
+        }
+        if moved.sqrt() < tolerance {
+            break;
+        }
+    }
+    for (p, label) in points.iter().zip(&mut labels) {
+        *label = closest(&centroids, *p);
+    }
+    labels
+}
+
+/// k-means of `slots` into `k` clusters ([`lloyd`]), started from the first `k` points of the
 /// seeded farthest-point traversal, widths computed from the labels.
 ///
 /// # Errors
@@ -172,20 +247,15 @@ fn kmeans_from(
     seed: u64,
 ) -> Result<Clusters, ClusterError> {
     let k = init.len();
-    let data = Array2::from_shape_fn((slots.len(), 2), |(i, j)| centres[i][j]);
-    let start = Array2::from_shape_fn((k, 2), |(i, j)| centres[init[i]][j]);
-    let dataset = DatasetBase::from(data.clone());
-    let model = KMeans::params_with_rng(k, Xoshiro256Plus::seed_from_u64(seed))
-        .init_method(KMeansInit::Precomputed(start))
-        .n_runs(1)
-        .max_n_iterations(100)
-        .tolerance(1e-6)
-        .fit(&dataset)
-        .map_err(|e| ClusterError::KMeans {
+    let _ = seed; // the start is the seeded traversal; Lloyd's iteration itself draws nothing
+    if k == 0 || k > centres.len() {
+        return Err(ClusterError::KMeans {
             k,
-            detail: e.to_string(),
-        })?;
-    let labels = model.predict(&data);
+            detail: format!("{k} clusters of {} points", centres.len()),
+        });
+    }
+    let start: Vec<[f64; 2]> = init.iter().map(|&i| centres[i]).collect();
+    let labels = lloyd(centres, start, KMEANS_MAX_ITERATIONS, KMEANS_TOLERANCE);
     let mut members: Vec<Vec<Slot>> = vec![Vec::new(); k];
     let mut points: Vec<Vec<[f64; 2]>> = vec![Vec::new(); k];
     for (i, &label) in labels.iter().enumerate() {
@@ -326,6 +396,59 @@ mod tests {
         assert!((width_m(&[[0.0, 0.0], [3.0, 4.0]]) - 5.0).abs() < 1e-12);
         // Collinear points.
         assert!((width_m(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]) - 2.0).abs() < 1e-12);
+    }
+
+    /// linfa-clustering's k-means from the same start, labels per point.
+    fn linfa_labels(points: &[[f64; 2]], start: &[[f64; 2]]) -> Vec<usize> {
+        use linfa::DatasetBase;
+        use linfa::traits::{Fit, Predict};
+        use linfa_clustering::{KMeans, KMeansInit};
+        use ndarray::Array2;
+        let data = Array2::from_shape_fn((points.len(), 2), |(i, j)| points[i][j]);
+        let init = Array2::from_shape_fn((start.len(), 2), |(i, j)| start[i][j]);
+        let model = KMeans::params_with_rng(start.len(), Xoshiro256Plus::seed_from_u64(0))
+            .init_method(KMeansInit::Precomputed(init))
+            .n_runs(1)
+            .max_n_iterations(KMEANS_MAX_ITERATIONS as u64)
+            .tolerance(KMEANS_TOLERANCE)
+            .fit(&DatasetBase::from(data.clone()))
+            .unwrap();
+        model.predict(&data).to_vec()
+    }
+
+    #[test]
+    fn lloyd_is_linfas_kmeans() {
+        // Grid layers (ties between equidistant centroids everywhere), a pyramid's rings and
+        // scattered points, at the k the search visits.
+        let mut rng = Xoshiro256Plus::seed_from_u64(3);
+        let scattered: Vec<[f64; 2]> = (0..700)
+            .map(|_| {
+                let u = rand_xoshiro::rand_core::RngCore::next_u64(&mut rng);
+                [(u >> 40) as f64 * 1e-5, (u & 0xff_ffff) as f64 * 1e-5]
+            })
+            .collect();
+        let ring: Vec<[f64; 2]> = square(30)
+            .into_iter()
+            .filter(|s| s[0].min(s[1]).min(29 - s[0]).min(29 - s[1]) < 4)
+            .map(|s| slot_centre_m(s, 0.2))
+            .collect();
+        let grid: Vec<[f64; 2]> = square(40).iter().map(|&s| slot_centre_m(s, 0.2)).collect();
+        let mut compared = 0;
+        for points in [&grid, &ring, &scattered] {
+            let (order, _) = farthest_point_order(points, 5, 0.0);
+            for k in [1, 2, 7, 40, 97, 150] {
+                let start: Vec<[f64; 2]> = order[..k].iter().map(|&i| points[i]).collect();
+                let ours = lloyd(
+                    points,
+                    start.clone(),
+                    KMEANS_MAX_ITERATIONS,
+                    KMEANS_TOLERANCE,
+                );
+                assert_eq!(ours, linfa_labels(points, &start), "k = {k}");
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 18);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //!   validation.
 //! - [`walk`]: the hopping gait (the paper's WalkToCoverage) that moves markers until a target is
 //!   covered, keeping every marker covered by another at pick-up and at put-down.
-//! - [`cluster`] and [`tour`]: ClusterUntilRadius (linfa k-means) and FindTour.
+//! - [`cluster`] and [`tour`]: ClusterUntilRadius (k-means, linfa's algorithm specialised to the plane) and FindTour.
 //! - [`assemble`]: Algorithm 2, the layer-by-layer traversal, emitting a [`plan::Plan`].
 //! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
 //! - [`refine`]: the convex refinement of marker destinations (clarabel SOCP).
