@@ -1093,12 +1093,14 @@ fn plan_check_and_sweep_end_to_end() {
         "{product} vs {p}"
     );
 
-    // --refine: the same plan file, plus what the cone program gained.
+    // --refine: the same plan file, plus what the cone program found beside it.
     let refined = dir.join("refined.json");
     let (summary, _) = ok_json(&[
         "plan",
         "--structure",
         "pyramid:10,8,6",
+        "--markers",
+        "3",
         "--radius",
         "1.5",
         "--refine",
@@ -1116,15 +1118,12 @@ fn plan_check_and_sweep_end_to_end() {
         f(&wd["refined"]["mean"]) < f(&wd["farthest_point"]["mean"]),
         "{gain}"
     );
-    for key in [
-        "p_success",
-        "min_certainty",
-        "mean_block_certainty",
-        "steps",
-    ] {
-        assert!(gain[key]["farthest_point"].is_number(), "{key}: {gain}");
-        assert!(gain[key]["refined"].is_number(), "{key}: {gain}");
-    }
+    assert!(f(&wd["stations"]["max"]) > 0.0, "{gain}");
+    assert_eq!(
+        std::fs::read_to_string(&refined).unwrap(),
+        std::fs::read_to_string(&plan).unwrap(),
+        "--refine changed the plan"
+    );
     let text = std::fs::read_to_string(&refined).unwrap();
     breadcrumb_planner::Plan::from_json_str(&text, "refined.json")
         .and_then(|p| p.validate())

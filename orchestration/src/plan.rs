@@ -72,25 +72,15 @@ impl PlanInput {
             .map_err(|e| Failure::Run(e.to_string()))
     }
 
+    /// Plans with every choice scored by `judge`'s noise model, standoff and requirement.
     fn try_plan(
         &self,
         structure: &Structure,
         radius_m: f64,
         judge: &Judge,
     ) -> Result<Planned, AssembleError> {
-        self.try_plan_with(structure, radius_m, self.refine, judge)
-    }
-
-    /// Plans with every choice scored by `judge`'s noise model, standoff and requirement.
-    fn try_plan_with(
-        &self,
-        structure: &Structure,
-        radius_m: f64,
-        refine: bool,
-        judge: &Judge,
-    ) -> Result<Planned, AssembleError> {
         let options = PlanOptions {
-            refine,
+            refine: self.refine,
             seed: self.seed,
             seeds: self.seeds,
             timeout_s: self.timeout,
@@ -278,7 +268,7 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
         "steps_below_required": below.iter().map(Below::to_json).collect::<Vec<_>>(),
     });
     if a.input.refine {
-        out["refine"] = refine_report(a, &judge, &structure, radius, &planned, &report)?;
+        out["refine"] = refine_report(&planned);
     }
     Ok(out)
 }
@@ -367,21 +357,13 @@ fn draw(
     crate::noise::write_atomic(path, &svg).map_err(|e| cannot(&e))
 }
 
-/// What `--refine` gains against the farthest-point destinations: the same structure planned
-/// without it, both plans checked with the same noise model.
-fn refine_report(
-    a: &PlanArgs,
-    judge: &Judge,
-    structure: &Structure,
-    radius: f64,
-    refined: &Planned,
-    rf: &CheckReport,
-) -> Result<Value, Failure> {
-    let farthest = a
-        .input
-        .try_plan_with(structure, radius, false, judge)
-        .map_err(|e| Failure::Run(format!("planning without --refine for comparison: {e}")))?;
-    let (mut before, mut after) = (Vec::new(), Vec::new());
+/// What `--refine`'s cone program finds beside the plan, cluster by cluster: the worst distance
+/// from a slot to its nearest marker destination for Algorithm 2's farthest-point destinations,
+/// the cone program's, and the stations the certainty-scored search chose (the plan's, which
+/// the refinement does not change).
+fn refine_report(refined: &Planned) -> Value {
+    let cell = refined.plan.cell_size;
+    let (mut farthest, mut cone, mut stations) = (Vec::new(), Vec::new(), Vec::new());
     let (mut adopted, mut failed, mut refinable) = (0, Vec::new(), 0);
     for (layer, c) in refined
         .layers
@@ -392,21 +374,15 @@ fn refine_report(
             Some(Ok(r)) => {
                 refinable += 1;
                 adopted += usize::from(r.adopted);
-                before.push(r.worst_before_m);
-                after.push(r.worst_after_m);
+                farthest.push(r.worst_before_m);
+                cone.push(r.worst_after_m);
+                stations.push(worst_distance_m(&c.slots, &c.destinations, cell));
             }
             Some(Err(e)) => {
                 refinable += 1;
                 failed.push(json!({"layer": layer, "cluster": c.slots[0], "why": e.to_string()}));
-                let w = worst_distance_m(&c.slots, &c.destinations, refined.plan.cell_size);
-                before.push(w);
-                after.push(w);
             }
-            None => {
-                let w = worst_distance_m(&c.slots, &c.destinations, refined.plan.cell_size);
-                before.push(w);
-                after.push(w);
-            }
+            None => {}
         }
     }
     let stats = |w: &[f64]| {
@@ -415,30 +391,17 @@ fn refine_report(
             "mean": w.iter().sum::<f64>() / w.len().max(1) as f64,
         })
     };
-    let fp = judge.check(&farthest.plan)?;
-    let mean_block_certainty = |r: &CheckReport, p: &Plan| {
-        let c: Vec<f64> = p
-            .actions
-            .iter()
-            .zip(&r.per_step)
-            .filter(|(act, _)| matches!(act, breadcrumb_planner::Action::PlaceBlock { .. }))
-            .map(|(_, s)| s.certainty)
-            .collect();
-        c.iter().sum::<f64>() / c.len().max(1) as f64
-    };
-    let side = |f: &dyn Fn(&CheckReport, &Plan) -> Value| json!({"farthest_point": f(&fp, &farthest.plan), "refined": f(rf, &refined.plan)});
-    Ok(json!({
+    json!({
         "clusters_refinable": refinable,
         "clusters_refined": adopted,
         "clusters_failed": failed,
-        "worst_distance_m": {"farthest_point": stats(&before), "refined": stats(&after)},
-        "p_success": side(&|r, _| json!(r.p_success)),
-        "min_certainty": side(&|r, _| json!(r.min_certainty)),
-        "mean_block_certainty": side(&|r, p| json!(mean_block_certainty(r, p))),
-        "steps": side(&|r, _| json!(r.steps)),
-        "infeasible_steps": side(&|r, _| json!(r.infeasible_steps.len())),
-        "steps_below_required": side(&|r, _| json!(r.steps_below_required)),
-    }))
+        "worst_distance_m": {
+            "farthest_point": stats(&farthest),
+            "refined": stats(&cone),
+            "stations": stats(&stations),
+        },
+        "plan": "unchanged: the station search scores every free rest of the cluster by certainty, the cone program's destinations among them",
+    })
 }
 
 /// The report as the JSON (plus the counts behind it).

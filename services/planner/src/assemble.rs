@@ -51,7 +51,11 @@ pub struct PlanOptions {
     /// Where the noise model can see a marker, in the camera's frame (downward camera, heading
     /// along world x): the planner's line of sight also requires the marker inside it.
     pub sight_domain: Domain,
-    /// Refine each cluster's destinations by the cone program of [`crate::refine`].
+    /// Also solve the cone program of [`crate::refine`] on each cluster and record its
+    /// destinations in [`ClusterPlan::refinement`]: an analysis beside the plan, which it does not
+    /// change. (The program's destinations are slots of the cluster, whose tops the station search
+    /// already scores by certainty among every free rest around it: feeding them in changed no
+    /// plan of Table I or of the 1800-block pyramid, so they are not fed in.)
     pub refine: bool,
     /// Certainty every step should reach: the planner's choices avoid steps below it wherever
     /// they can, and the plan reports those it could not avoid.
@@ -107,8 +111,8 @@ pub struct ClusterPlan {
     pub width_m: f64,
     /// The markers' destinations in it.
     pub destinations: Vec<Slot>,
-    /// What the convex refinement did (with [`PlanOptions::refine`], for clusters of more slots
-    /// than markers); on an error the farthest-point destinations were kept.
+    /// What the convex refinement found (with [`PlanOptions::refine`], for clusters of more slots
+    /// than markers): the analysis only, `destinations` are the station search's.
     pub refinement: Option<Result<Refinement, RefineError>>,
     /// The plan's actions for it: `actions[start..end]`.
     pub actions: core::ops::Range<usize>,
@@ -721,17 +725,9 @@ fn build_cluster(
         why,
         parts: parts.to_vec(),
     };
-    // The convex refinement's destinations are offered to the station search as candidates.
-    let mut refinement = None;
-    let mut hints = Vec::new();
-    if options.refine && slots.len() > m {
-        let farthest = farthest_slots(slots, m);
-        let r = refine_destinations(slots, &farthest, b.cell, b.radius);
-        if let Ok(r) = &r {
-            hints.clone_from(&r.destinations);
-        }
-        refinement = Some(r);
-    }
+    // The convex refinement, as an analysis beside the plan (see `PlanOptions::refine`).
+    let refinement = (options.refine && slots.len() > m)
+        .then(|| refine_destinations(slots, &farthest_slots(slots, m), b.cell, b.radius));
 
     // Approach: when no marker is in reach of the cluster, the gait brings them until one covers
     // the slot of the cluster nearest them.
@@ -752,7 +748,6 @@ fn build_cluster(
             let p = clusters.centres_m[n];
             [p[0] / b.cell - 0.5, p[1] / b.cell - 0.5]
         }),
-        hints,
         paper_order: options.step_up == StepUp::AfterCluster,
     };
     let mut world = b.world.clone();
@@ -894,11 +889,14 @@ mod tests {
         ] {
             for r in [1.0, 1.5, 2.0, 2.5] {
                 for m in [2, 3, 4] {
-                    planned(spec, m, r);
+                    let plain = planned(spec, m, r);
                     let refined = planned_with(spec, m, r, true);
-                    // Refinement never makes a cluster's worst slot-to-marker distance worse; its
-                    // destinations are candidates of the station search, which keeps them only
-                    // where they score better.
+                    // The refinement is an analysis: the plan is the same. It never makes a
+                    // cluster's worst slot-to-marker distance worse.
+                    assert_eq!(
+                        refined.plan.actions, plain.plan.actions,
+                        "{spec} r={r} m={m}"
+                    );
                     for c in refined.layers.iter().flat_map(|l| &l.clusters) {
                         if let Some(Ok(x)) = &c.refinement {
                             assert!(x.worst_after_m <= x.worst_before_m + 1e-12, "{spec}: {x:?}");

@@ -224,8 +224,6 @@ pub(crate) struct Cluster<'c> {
     pub members: HashSet<Slot>,
     /// The next cluster's centre (slot coordinates), where the markers should end up near.
     pub next: Option<[f64; 2]>,
-    /// Extra station candidates (the convex refinement's destinations).
-    pub hints: Vec<Slot>,
     /// Algorithm 2 as written: markers on the cluster step off only once every other block of
     /// it is placed.
     pub paper_order: bool,
@@ -523,7 +521,7 @@ fn readiness(w: &World<'_>, c: &Cluster<'_>) -> f64 {
         .sum()
 }
 
-/// Candidate stations around the cluster: free rests within two cells of its box, and the hints.
+/// Candidate stations around the cluster: free rests within two cells of its box.
 fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
     let (lo, hi) = c.bbox();
     // Below the cluster's level a marker is read from over a cell farther away and hidden by
@@ -531,12 +529,6 @@ fn candidates(w: &World<'_>, c: &Cluster<'_>) -> Vec<Slot> {
     let level = c.level();
     let mut out = w.rests_in([lo[0] - 2, lo[1] - 2], [hi[0] + 2, hi[1] + 2]);
     out.retain(|t| t[2] >= level);
-    for &h in &c.hints {
-        let t = w.top(h[0], h[1]);
-        if !out.contains(&t) && w.marker_at(t).is_none() {
-            out.push(t);
-        }
-    }
     out
 }
 
