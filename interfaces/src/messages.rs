@@ -1,7 +1,7 @@
 //! Message types of the graph. All are `#[repr(C)]`, fixed size and free of pointers.
 
 use iceoryx2::prelude::ZeroCopySend;
-use iceoryx2_bb_container::string::StaticString;
+use iceoryx2_bb_container::string::{StaticString, String as _};
 use iceoryx2_bb_container::vector::{StaticVec, Vector};
 
 /// Most markers one frame can report (observations, covariances, ids used in a fusion).
@@ -806,4 +806,134 @@ pub struct PlanReply {
     pub action_count: u32,
     /// Why not, when not planned.
     pub reason: StaticString<PLAN_ERROR_CAPACITY>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Node health (every node, through the runtime)
+
+/// Most inputs a [`NodeHealth`] reports on.
+pub const MAX_HEALTH_INPUTS: usize = 8;
+/// Capacity of a service or topic name in a [`NodeHealth`], bytes.
+pub const NAME_CAPACITY: usize = 64;
+
+/// What a node is doing, on the wire as an integer code ([`NodeState::code`],
+/// [`NodeState::from_code`]): a receiver checks the code rather than trusting a Rust enum from
+/// shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NodeState {
+    /// Ports open, working.
+    #[default]
+    Running,
+    /// Working but holding back on purpose (the reason says why: a stale input, say).
+    Holding,
+    /// Stopping on an error (the reason names it); the last health sample before the exit.
+    Failed,
+    /// Stopping on SIGINT / SIGTERM.
+    Stopping,
+}
+
+impl NodeState {
+    /// The wire code.
+    #[must_use]
+    pub const fn code(self) -> u32 {
+        match self {
+            Self::Running => 0,
+            Self::Holding => 1,
+            Self::Failed => 2,
+            Self::Stopping => 3,
+        }
+    }
+
+    /// The state of a wire code, `None` for a code no sender writes.
+    #[must_use]
+    pub const fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(Self::Running),
+            1 => Some(Self::Holding),
+            2 => Some(Self::Failed),
+            3 => Some(Self::Stopping),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name, as `breadcrumb status` prints it.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Running => "running",
+            Self::Holding => "holding",
+            Self::Failed => "failed",
+            Self::Stopping => "stopping",
+        }
+    }
+}
+
+/// One input's counters in a [`NodeHealth`].
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.InputHealth.v1")]
+pub struct InputHealth {
+    /// The topic, inside the namespace (`detector/observations`).
+    pub topic: StaticString<NAME_CAPACITY>,
+    /// Samples taken from it since the start.
+    pub received: u64,
+    /// Samples the node did not use: skipped by a latest-only input, or refused as invalid.
+    pub dropped: u64,
+    /// `CLOCK_MONOTONIC` ns of the last sample taken, 0 before the first.
+    pub last_ns: u64,
+}
+
+/// A node's heartbeat, published by the runtime once a second and on every change of state.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.NodeHealth.v1")]
+pub struct NodeHealth {
+    /// ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// The service (its iceoryx2 node name).
+    pub service: StaticString<NAME_CAPACITY>,
+    /// Its process id.
+    pub pid: u32,
+    /// [`NodeState::code`].
+    pub state: u32,
+    /// Heartbeats sent before this one.
+    pub sequence: u64,
+    /// Wake-ups handled since the start.
+    pub wakeups: u64,
+    /// Samples published since the start, every output together.
+    pub published: u64,
+    /// Warnings logged since the start (throttled ones included).
+    pub warnings: u64,
+    /// Why it holds or failed; empty while running.
+    pub reason: StaticString<REASON_CAPACITY>,
+    /// Its inputs, in the order declared (at most [`MAX_HEALTH_INPUTS`]).
+    pub inputs: StaticVec<InputHealth, MAX_HEALTH_INPUTS>,
+}
+
+/// `text` as a [`StaticString`] of capacity `N`: cut at a character boundary to fit (an
+/// ellipsis `...` marking the cut), NUL bytes replaced by `?`. The one rule by which every
+/// service puts free text on the wire.
+#[must_use]
+pub fn wire_text<const N: usize>(text: &str) -> StaticString<N> {
+    let clean: std::borrow::Cow<'_, str> = if text.contains('\0') {
+        text.replace('\0', "?").into()
+    } else {
+        text.into()
+    };
+    let mut s = clean.as_ref();
+    let cut = s.len() > N;
+    if cut {
+        let mut end = N.saturating_sub(3);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        s = &s[..end];
+    }
+    let mut out = StaticString::new();
+    // Both fit: `s` is at most N - 3 bytes when cut, at most N otherwise.
+    let _ = out.push_bytes(s.as_bytes());
+    if cut {
+        let _ = out.push_bytes(b"...");
+    }
+    out
 }

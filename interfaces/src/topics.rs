@@ -24,8 +24,8 @@ use iceoryx2::service::Service;
 
 use crate::messages::{
     FrameHeader, FrameTruth, ManipulatorCommand, ManipulatorReply, MarkerMap, MarkerObservations,
-    MarkerReply, MarkerRequest, MissionStatus, ObservationCovariances, PlanAction, PlanHeader,
-    PlanReply, PlanRequest, PoseEstimate, SimWorld, VehicleAttitude, VehicleSetpoint,
+    MarkerReply, MarkerRequest, MissionStatus, NodeHealth, ObservationCovariances, PlanAction,
+    PlanHeader, PlanReply, PlanRequest, PoseEstimate, SimWorld, VehicleAttitude, VehicleSetpoint,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -253,6 +253,20 @@ pub const MANIPULATOR: RequestTopic<ManipulatorCommand, ManipulatorReply> =
 pub const PLAN_REQUESTS: RequestTopic<PlanRequest, PlanReply> =
     RequestTopic::new("planner/requests");
 
+/// Every node's heartbeat ([`NodeHealth`]), published by the node runtime: one topic, one
+/// publisher per node, read by `breadcrumb status`. A late reader gets each node's last one.
+pub const HEALTH: Topic<NodeHealth> = Topic::new(
+    "node/health",
+    PubSubQos {
+        history_size: 1,
+        subscriber_max_buffer_size: 64,
+        safe_overflow: true,
+        max_publishers: 32,
+        max_subscribers: 8,
+        expected_period: Some(Duration::from_secs(1)),
+    },
+);
+
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
 pub const ALL_TOPIC_NAMES: [&str; 11] = [
@@ -418,6 +432,13 @@ impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + Defaul
 }
 
 impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<P, H> {
+    /// The payload's versioned type name (`breadcrumb.PoseEstimate.v1`), as iceoryx2 matches it.
+    #[must_use]
+    pub fn type_name(&self) -> &'static str {
+        // SAFETY: `type_name` only returns the derive's string literal.
+        unsafe { <P as ZeroCopySend>::type_name() }
+    }
+
     /// Opens (creating if needed) the topic and a publisher on it.
     ///
     /// # Errors
@@ -446,6 +467,19 @@ impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'sta
 }
 
 impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static> Topic<[T], H> {
+    /// The payload's type name: the element's and the user header's (`[u8] + breadcrumb.FrameHeader.v1`).
+    #[must_use]
+    pub fn type_name(&self) -> String {
+        // SAFETY: `type_name` only returns the derive's string literal.
+        let (t, h) = unsafe {
+            (
+                <T as ZeroCopySend>::type_name(),
+                <H as ZeroCopySend>::type_name(),
+            )
+        };
+        format!("[{t}] + {h}")
+    }
+
     /// Opens the topic and a publisher whose loans start at `initial_max_len` elements (a
     /// frame's bytes, a plan's actions) and grow by powers of two past that.
     ///
@@ -885,6 +919,12 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
 }
 
 impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S, Req, Resp> {
+    /// Full name of the service.
+    #[must_use]
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
     /// The listener to attach to a WaitSet: it fires when a request arrived.
     #[must_use]
     pub fn listener(&self) -> &Listener<S> {

@@ -233,6 +233,82 @@ impl Bookkeeper {
     }
 }
 
+/// The answer to one request, as the service sends it ([`Bookkeeper::respond`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Response {
+    /// The reply for the client.
+    pub reply: MarkerReply,
+    /// Whether the map changed (and is to be published before the reply is sent).
+    pub changed: bool,
+    /// One line for the log.
+    pub line: String,
+}
+
+impl Bookkeeper {
+    /// The service's start: the bookkeeper on the store at `store`, made from `initial` if the
+    /// store does not exist yet, under the rule `min_separation_m`; logged.
+    ///
+    /// # Errors
+    /// A bad rule, store or initial map, each named (no store and no initial map: the fix).
+    pub fn start(
+        store: &Path,
+        initial: Option<&Path>,
+        min_separation_m: f64,
+    ) -> Result<Self, BookError> {
+        let rules = Rules::with_min_separation(min_separation_m)?;
+        let (keeper, start) = Self::open(Store::new(store)?, initial, rules)?;
+        let (book, path) = (keeper.book(), keeper.store().path().display());
+        let (version, markers) = (book.version(), book.markers().len());
+        match start {
+            Start::Loaded => {
+                tracing::info!("loaded {path} (version {version}, {markers} markers)");
+                if let Some(initial) = initial {
+                    tracing::info!("the store exists, so {} is not read", initial.display());
+                }
+            }
+            Start::Created => tracing::info!(
+                "created {path} from the initial map (version {version}, {markers} markers)"
+            ),
+        }
+        Ok(keeper)
+    }
+
+    /// Decides `request` ([`Bookkeeper::handle`]) and says what to send: an accepted change is
+    /// persisted already, to be published, then acknowledged; one that could not be persisted
+    /// is answered [`MarkerReplyStatus::PersistFailed`] and not made.
+    pub fn respond(&mut self, request: &MarkerRequest) -> Response {
+        let (reply, changed, note) = match self.handle(request) {
+            Ok(outcome) => {
+                let note = match outcome {
+                    Outcome::Repeated(_) => {
+                        " (a retry: answered again, not applied again)".to_owned()
+                    }
+                    Outcome::Applied(_) | Outcome::Refused(_) => String::new(),
+                };
+                (outcome.reply(), outcome.changed(), note)
+            }
+            Err(unpersisted) => (
+                unpersisted.reply,
+                false,
+                format!(" (not persisted, so not made: {})", unpersisted.error),
+            ),
+        };
+        let line = format!(
+            "request {} {:?} marker {}: {:?}, map version {}{note}",
+            request.request_id,
+            request.operation,
+            request.marker_id,
+            reply.status,
+            reply.map_version
+        );
+        Response {
+            reply,
+            changed,
+            line,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use std::fs;

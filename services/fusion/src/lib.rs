@@ -13,6 +13,7 @@
 //! Numerical failures are values ([`FusionError`]), never panics.
 
 pub mod localize;
+pub mod service;
 
 use breadcrumb_camera_model::FisheyeCamera;
 use breadcrumb_noise::{NoiseError, NoiseModel, NoisePredictor, certainty, lambda_max};

@@ -503,6 +503,27 @@ pub struct Calibration {
 }
 
 impl Calibration {
+    /// Whether this calibration was made for `camera`; if not, why (both cameras named by size
+    /// and focal length).
+    ///
+    /// # Errors
+    /// The mismatch, as one sentence.
+    pub fn check_camera(&self, camera: &FisheyeCamera) -> Result<(), String> {
+        if *camera == self.camera {
+            return Ok(());
+        }
+        Err(format!(
+            "the calibration was made for camera {} ({} x {}, fx {}), not this one ({} x {}, fx {})",
+            self.camera_name,
+            self.camera.width,
+            self.camera.height,
+            self.camera.fx,
+            camera.width,
+            camera.height,
+            camera.fx,
+        ))
+    }
+
     /// The shipped calibration of the default camera at σ = 0.15 px.
     #[must_use]
     pub fn shipped() -> Self {

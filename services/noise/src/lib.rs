@@ -535,6 +535,51 @@ pub fn coverage_limit<P: NoisePredictor>(
     }
 }
 
+/// The noise service's work on one frame (`breadcrumb-noise`): the predicted covariance of every
+/// observation, in order, with the frame's sequence, stamp and trace. An observation outside the
+/// calibrated domain is flagged [`Usability::OutOfDomain`](breadcrumb_interfaces::Usability),
+/// one not finite or behind the camera [`Usability::InvalidReading`](breadcrumb_interfaces::Usability);
+/// neither is extrapolated.
+#[must_use]
+pub fn covariances_of<P: NoisePredictor>(
+    model: &NoiseModel<P>,
+    alpha_m: f64,
+    frame: &breadcrumb_interfaces::MarkerObservations,
+) -> breadcrumb_interfaces::ObservationCovariances {
+    use breadcrumb_interfaces::{ObservationCovariances, PredictedCovariance, Usability};
+    use iceoryx2_bb_container::vector::Vector as _;
+    let unusable = |id, usability| PredictedCovariance {
+        id,
+        usability,
+        ..PredictedCovariance::default()
+    };
+    let mut out = ObservationCovariances {
+        frame_seq: frame.frame_seq,
+        source_stamp_ns: frame.source_stamp_ns,
+        trace: frame.trace,
+        ..ObservationCovariances::default()
+    };
+    for o in frame.observations.as_slice() {
+        let p = Vector3::from(o.position_camera_m);
+        let entry = match model.covariance(&p) {
+            Ok(pred) => PredictedCovariance {
+                id: o.id,
+                usability: Usability::Usable,
+                lambda_max_m2: pred.lambda_max_m2,
+                covariance_camera_m2: pred.covariance_m2.transpose().into(),
+                certainty: certainty(pred.lambda_max_m2, alpha_m),
+            },
+            Err(NoiseError::NonFinite(_) | NoiseError::BehindCamera(_)) => {
+                unusable(o.id, Usability::InvalidReading)
+            }
+            Err(_) => unusable(o.id, Usability::OutOfDomain),
+        };
+        // As many entries as observations: both are bounded by MAX_OBSERVATIONS.
+        let _ = out.entries.push(entry);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,202 @@
+//! The fusion service's work (`breadcrumb-fusion`): one frame's observations, their predicted
+//! covariances, the marker map and the attitude in, one [`PoseEstimate`] out.
+
+use breadcrumb_camera_model::vehicle_from_downward_camera;
+use breadcrumb_interfaces::{
+    FusionStatus, MarkerMap, MarkerObservations, ObservationCovariances, PoseEstimate, Usability,
+};
+use iceoryx2_bb_container::vector::Vector as _;
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+
+use crate::FusionError;
+use crate::localize::{AttitudeHistory, CameraReading, LocalizeError, localize};
+
+/// Where the vehicle's attitude comes from.
+#[derive(Debug, Clone)]
+pub enum Attitude {
+    /// The AHRS samples (`vehicle/attitude`), interpolated at the frame's stamp.
+    Ahrs(AttitudeHistory),
+    /// A fixed `world_from_vehicle` rotation.
+    Constant(UnitQuaternion<f64>),
+}
+
+impl Attitude {
+    /// Parses `ahrs` or `constant:W,X,Y,Z` (a `world_from_vehicle` quaternion, normalised).
+    ///
+    /// # Errors
+    /// What is wrong with `spec`, naming it.
+    pub fn parse(spec: &str) -> Result<Self, String> {
+        if spec == "ahrs" {
+            return Ok(Self::Ahrs(AttitudeHistory::new(256)));
+        }
+        let Some(rest) = spec.strip_prefix("constant:") else {
+            return Err(format!("{spec:?}: expected ahrs or constant:W,X,Y,Z"));
+        };
+        let v: Vec<f64> = rest
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| format!("{spec:?}: not four numbers"))?;
+        let [w, x, y, z] = v.as_slice() else {
+            return Err(format!("{spec:?}: expected four numbers W,X,Y,Z"));
+        };
+        let q = Quaternion::new(*w, *x, *y, *z);
+        if !(q.coords.iter().all(|c| c.is_finite()) && q.norm() > 1e-9) {
+            return Err(format!("{spec:?}: not a rotation quaternion"));
+        }
+        Ok(Self::Constant(UnitQuaternion::from_quaternion(q)))
+    }
+
+    /// Records an AHRS sample (ignored by a constant attitude).
+    pub fn push(&mut self, stamp_ns: u64, world_from_vehicle: [f64; 4]) {
+        if let Self::Ahrs(h) = self {
+            let [w, x, y, z] = world_from_vehicle;
+            h.push(
+                stamp_ns,
+                UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+            );
+        }
+    }
+}
+
+/// The pose of one frame: every usable observation whose covariance entry matches it (same id,
+/// in order) and whose marker is a landmark of `map`, fused in the world frame. An id seen twice
+/// in one frame (a duplicate tag or a false decode) is not trusted at all. A frame with no
+/// attitude within `max_gap_ns` of its stamp, no usable marker or a degenerate fusion gets the
+/// status that says so and no position.
+#[must_use]
+pub fn estimate(
+    obs: &MarkerObservations,
+    cov: &ObservationCovariances,
+    map: Option<&MarkerMap>,
+    attitude: &Attitude,
+    max_gap_ns: u64,
+    alpha: f64,
+) -> PoseEstimate {
+    let mut out = PoseEstimate {
+        frame_seq: obs.frame_seq,
+        source_stamp_ns: obs.source_stamp_ns,
+        ..PoseEstimate::default()
+    };
+    let world_from_vehicle = match attitude {
+        Attitude::Constant(q) => Some(*q),
+        Attitude::Ahrs(h) => h.at(obs.source_stamp_ns, max_gap_ns),
+    };
+    let Some(world_from_vehicle) = world_from_vehicle else {
+        out.status = FusionStatus::NoAttitude;
+        return out;
+    };
+    let world_from_camera =
+        world_from_vehicle.to_rotation_matrix() * vehicle_from_downward_camera();
+    let observed = obs.observations.as_slice();
+    let twice = |id: u32| observed.iter().filter(|o| o.id == id).count() > 1;
+    let readings: Vec<CameraReading> = cov
+        .entries
+        .as_slice()
+        .iter()
+        .zip(observed)
+        .filter(|(e, o)| e.usability == Usability::Usable && e.id == o.id && !twice(e.id))
+        .map(|(e, o)| {
+            let c = e.covariance_camera_m2;
+            CameraReading {
+                id: e.id,
+                p_camera_m: Vector3::from(o.position_camera_m),
+                sigma_camera_m2: Matrix3::from_fn(|r, k| c[r][k]),
+            }
+        })
+        .collect();
+    let landmark = |id: u32| {
+        map.and_then(|m| m.landmark(id))
+            .map(|e| Vector3::from(e.pose.position_m()))
+    };
+    match localize(&readings, landmark, &world_from_camera, alpha) {
+        Ok(l) => {
+            out.status = FusionStatus::Ok;
+            out.position_world_m = l.position_m.into();
+            out.covariance_world_m2 = l.covariance_m2.transpose().into();
+            out.certainty = l.certainty;
+            for id in l.marker_ids {
+                let _ = out.marker_ids.push(id);
+            }
+        }
+        Err(LocalizeError::NoUsableMarkers) => out.status = FusionStatus::NoUsableMarkers,
+        Err(LocalizeError::Fusion(FusionError::NonFinite { .. })) => {
+            out.status = FusionStatus::NonFinite;
+        }
+        Err(_) => out.status = FusionStatus::NotPositiveDefinite,
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use breadcrumb_interfaces::{MarkerObservation, PredictedCovariance};
+
+    #[test]
+    fn attitudes_parse_or_are_named() {
+        assert!(matches!(Attitude::parse("ahrs"), Ok(Attitude::Ahrs(_))));
+        let Ok(Attitude::Constant(q)) = Attitude::parse("constant:2,0,0,0") else {
+            panic!("a constant attitude")
+        };
+        assert!((q.w - 1.0).abs() < 1e-12);
+        for bad in [
+            "constant:1,0,0",
+            "constant:0,0,0,0",
+            "constant:a,b,c,d",
+            "imu",
+            "constant:NaN,0,0,0",
+        ] {
+            let e = Attitude::parse(bad).unwrap_err();
+            assert!(e.contains(bad), "{e}");
+        }
+    }
+
+    fn frame(ids: &[u32]) -> (MarkerObservations, ObservationCovariances) {
+        let mut obs = MarkerObservations {
+            frame_seq: 7,
+            source_stamp_ns: 1_000,
+            ..MarkerObservations::default()
+        };
+        let mut cov = ObservationCovariances {
+            frame_seq: 7,
+            ..ObservationCovariances::default()
+        };
+        for &id in ids {
+            let _ = obs.observations.push(MarkerObservation {
+                id,
+                position_camera_m: [0.1 * f64::from(id), 0.0, 1.0],
+                ..MarkerObservation::default()
+            });
+            let _ = cov.entries.push(PredictedCovariance {
+                id,
+                usability: Usability::Usable,
+                covariance_camera_m2: [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 4e-6]],
+                ..PredictedCovariance::default()
+            });
+        }
+        (obs, cov)
+    }
+
+    #[test]
+    fn statuses_name_what_is_missing() {
+        let (obs, cov) = frame(&[1, 2]);
+        // An AHRS with no sample near the frame: no attitude.
+        let ahrs = Attitude::parse("ahrs").unwrap();
+        assert_eq!(
+            estimate(&obs, &cov, None, &ahrs, 1, 0.02).status,
+            FusionStatus::NoAttitude
+        );
+        // Level, but no map: no usable marker.
+        let level = Attitude::parse("constant:1,0,0,0").unwrap();
+        let e = estimate(&obs, &cov, None, &level, 1, 0.02);
+        assert_eq!(e.status, FusionStatus::NoUsableMarkers);
+        assert_eq!((e.frame_seq, e.source_stamp_ns), (7, 1_000));
+        // A duplicated id is not trusted, even with a map.
+        let (obs, cov) = frame(&[3, 3]);
+        assert_eq!(
+            estimate(&obs, &cov, None, &level, 1, 0.02).status,
+            FusionStatus::NoUsableMarkers
+        );
+    }
+}

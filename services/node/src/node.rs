@@ -1,0 +1,789 @@
+//! The node: its ports, its loop, its health.
+
+use std::cell::RefCell;
+use std::ffi::OsString;
+use std::fmt::Debug;
+use std::rc::Rc;
+use std::time::Duration;
+
+use anyhow::anyhow;
+use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
+use breadcrumb_interfaces::topics::{
+    Client, HEALTH, Publisher, RequestTopic, Server, Subscriber, Topic, TransportError,
+};
+use breadcrumb_interfaces::{
+    InputHealth, MAX_HEALTH_INPUTS, Namespace, NodeHealth, NodeState, monotonic_now_ns, wire_text,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::{CallbackProgression, IceoryxSend, WaitSetBuilder, ZeroCopySend, ipc};
+use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_container::vector::Vector;
+use serde_json::json;
+
+use crate::log::Throttle;
+
+/// The argument every service takes: print the ports as JSON and exit 0.
+pub const DESCRIBE_FLAG: &str = "--describe";
+
+/// Period of the health heartbeat.
+const HEARTBEAT: Duration = Duration::from_secs(1);
+
+/// Takes [`DESCRIBE_FLAG`] out of the command line (the service's own parser never sees it).
+pub(crate) fn split_describe(args: impl Iterator<Item = OsString>) -> (bool, Vec<OsString>) {
+    let mut describe = false;
+    let rest = args
+        .filter(|a| {
+            let is = a == DESCRIBE_FLAG;
+            describe |= is;
+            !is
+        })
+        .collect();
+    (describe, rest)
+}
+
+/// What a port does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PortKind {
+    /// Subscribes to a topic.
+    Input,
+    /// Publishes on a topic.
+    Output,
+    /// Answers a request-response service.
+    Server,
+    /// Asks a request-response service.
+    Client,
+}
+
+impl PortKind {
+    fn plural(self) -> &'static str {
+        match self {
+            Self::Input => "inputs",
+            Self::Output => "outputs",
+            Self::Server => "servers",
+            Self::Client => "clients",
+        }
+    }
+}
+
+/// A declared port: what `--describe` prints.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Port {
+    /// What it does.
+    pub kind: PortKind,
+    /// The topic inside the namespace.
+    pub topic: &'static str,
+    /// The payload's versioned type name.
+    pub type_name: String,
+}
+
+#[derive(Debug, Default)]
+struct Counters {
+    inputs: Vec<(&'static str, InputCounts)>,
+    published: u64,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct InputCounts {
+    received: u64,
+    dropped: u64,
+    last_ns: u64,
+}
+
+type Shared = Rc<RefCell<Counters>>;
+
+/// A service process: its namespace, its iceoryx2 node, its ports and its health.
+pub struct Node {
+    service: &'static str,
+    namespace: Namespace,
+    describe: bool,
+    iox: iceoryx2::node::Node<ipc::Service>,
+    ports: Vec<Port>,
+    counters: Shared,
+    health: Option<Publisher<ipc::Service, NodeHealth, ()>>,
+    sequence: u64,
+    wakeups: u64,
+    state: NodeState,
+    reason: String,
+    throttle: Throttle,
+    /// SIGINT / SIGTERM came during start-up.
+    terminated: bool,
+}
+
+impl Debug for Node {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Node")
+            .field("service", &self.service)
+            .field("namespace", &self.namespace)
+            .field("ports", &self.ports)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Node {
+    /// Opens the node `service` in the graph's namespace (from the environment), or, when
+    /// `describe`, in a private namespace of its own that nothing else uses.
+    ///
+    /// # Errors
+    /// An invalid namespace, or iceoryx2 refusing the node or the health topic.
+    pub fn open(service: &'static str, describe: bool) -> anyhow::Result<Self> {
+        let namespace = if describe {
+            Namespace::new(&format!("describe-{}-{service}", std::process::id()))?
+        } else {
+            namespace_from_env()?
+        };
+        let iox = node(service)?;
+        // Installs iceoryx2's SIGINT / SIGTERM handlers now (a WaitSet would only on its first
+        // wait), so a stop during start-up is a clean exit rather than death by the default
+        // disposition. It fails only on those signals.
+        let terminated = iox.wait(Duration::ZERO).is_err();
+        let health = if describe {
+            None
+        } else {
+            Some(HEALTH.publisher(&iox, &namespace)?)
+        };
+        Ok(Self {
+            service,
+            namespace,
+            describe,
+            iox,
+            ports: Vec::new(),
+            counters: Shared::default(),
+            health,
+            sequence: 0,
+            wakeups: 0,
+            state: NodeState::Running,
+            reason: String::new(),
+            throttle: Throttle::default(),
+            terminated,
+        })
+    }
+
+    /// The service's name (its iceoryx2 node's).
+    #[must_use]
+    pub fn service(&self) -> &'static str {
+        self.service
+    }
+
+    /// The namespace the ports open in.
+    #[must_use]
+    pub fn namespace(&self) -> &Namespace {
+        &self.namespace
+    }
+
+    /// The iceoryx2 node, for a port the runtime does not wrap (declare it with
+    /// [`Node::declare`]).
+    #[must_use]
+    pub fn iceoryx(&self) -> &iceoryx2::node::Node<ipc::Service> {
+        &self.iox
+    }
+
+    /// Whether this run only describes the ports (`--describe`).
+    #[must_use]
+    pub fn is_describing(&self) -> bool {
+        self.describe
+    }
+
+    /// The ports declared so far.
+    #[must_use]
+    pub fn ports(&self) -> &[Port] {
+        &self.ports
+    }
+
+    /// Records a port opened outside the runtime, so `--describe` lists it.
+    pub fn declare(&mut self, kind: PortKind, topic: &'static str, type_name: impl Into<String>) {
+        self.ports.push(Port {
+            kind,
+            topic,
+            type_name: type_name.into(),
+        });
+    }
+
+    fn new_input(&mut self, topic: &'static str) -> usize {
+        let mut c = self.counters.borrow_mut();
+        c.inputs.push((topic, InputCounts::default()));
+        c.inputs.len() - 1
+    }
+
+    /// Subscribes to `topic`.
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn input<P: Debug + ZeroCopySend + 'static>(
+        &mut self,
+        topic: &Topic<P>,
+    ) -> Result<Input<P>, TransportError> {
+        let sub = topic.subscriber(&self.iox, &self.namespace)?;
+        self.declare(PortKind::Input, topic.name, topic.type_name());
+        let index = self.new_input(topic.name);
+        Ok(Input {
+            sub,
+            index,
+            counters: Rc::clone(&self.counters),
+        })
+    }
+
+    /// Subscribes to the slice topic `topic` (camera frames).
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn input_slice<T, H>(
+        &mut self,
+        topic: &Topic<[T], H>,
+    ) -> Result<Input<[T], H>, TransportError>
+    where
+        T: Debug + ZeroCopySend + 'static,
+        H: Debug + ZeroCopySend + Default + 'static,
+    {
+        let sub = topic.subscriber(&self.iox, &self.namespace)?;
+        self.declare(PortKind::Input, topic.name, topic.type_name());
+        let index = self.new_input(topic.name);
+        Ok(Input {
+            sub,
+            index,
+            counters: Rc::clone(&self.counters),
+        })
+    }
+
+    /// Publishes on `topic`.
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn output<P: Debug + ZeroCopySend + Default + 'static>(
+        &mut self,
+        topic: &Topic<P>,
+    ) -> Result<Output<P>, TransportError> {
+        let publisher = topic.publisher(&self.iox, &self.namespace)?;
+        self.declare(PortKind::Output, topic.name, topic.type_name());
+        Ok(Output {
+            publisher,
+            counters: Rc::clone(&self.counters),
+        })
+    }
+
+    /// Publishes on the slice topic `topic`, at most `max_len` elements a sample.
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn output_slice<T, H>(
+        &mut self,
+        topic: &Topic<[T], H>,
+        max_len: usize,
+    ) -> Result<Output<[T], H>, TransportError>
+    where
+        T: Debug + ZeroCopySend + 'static,
+        H: Debug + ZeroCopySend + Default + 'static,
+    {
+        let publisher = topic.publisher(&self.iox, &self.namespace, max_len)?;
+        self.declare(PortKind::Output, topic.name, topic.type_name());
+        Ok(Output {
+            publisher,
+            counters: Rc::clone(&self.counters),
+        })
+    }
+
+    /// Serves the request-response service `topic`.
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn server<Req, Resp>(
+        &mut self,
+        topic: &RequestTopic<Req, Resp>,
+    ) -> Result<Server<ipc::Service, Req, Resp>, TransportError>
+    where
+        Req: Debug + ZeroCopySend + 'static,
+        Resp: Debug + ZeroCopySend + 'static,
+    {
+        let server = topic.server(&self.iox, &self.namespace)?;
+        self.declare(PortKind::Server, topic.name, request_type_name(topic));
+        Ok(server)
+    }
+
+    /// Asks the request-response service `topic`.
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, naming the topic.
+    pub fn client<Req, Resp>(
+        &mut self,
+        topic: &RequestTopic<Req, Resp>,
+    ) -> Result<Client<ipc::Service, Req, Resp>, TransportError>
+    where
+        Req: Debug + ZeroCopySend + 'static,
+        Resp: Debug + ZeroCopySend + 'static,
+    {
+        let client = topic.client(&self.iox, &self.namespace)?;
+        self.declare(PortKind::Client, topic.name, request_type_name(topic));
+        Ok(client)
+    }
+
+    /// The ports as the JSON `--describe` prints.
+    #[must_use]
+    pub fn description(&self) -> serde_json::Value {
+        let mut out = json!({"service": self.service});
+        for kind in [
+            PortKind::Input,
+            PortKind::Output,
+            PortKind::Server,
+            PortKind::Client,
+        ] {
+            out[kind.plural()] = self
+                .ports
+                .iter()
+                .filter(|p| p.kind == kind)
+                .map(|p| json!({"topic": p.topic, "type_name": p.type_name}))
+                .collect();
+        }
+        out
+    }
+
+    /// Announces that every port is open: the ready line for the supervisor, and a first
+    /// heartbeat. Under `--describe`, nothing (the description is printed by [`Node::run`]).
+    pub fn ready(&mut self) {
+        if self.describe {
+            return;
+        }
+        announce_ready();
+        tracing::debug!(namespace = self.namespace.as_str(), "ready");
+        self.beat();
+    }
+
+    /// Holds back on purpose (a stale input, say): `status` shows the reason.
+    pub fn hold(&mut self, reason: &str) {
+        if self.state != NodeState::Holding || self.reason != reason {
+            self.state = NodeState::Holding;
+            reason.clone_into(&mut self.reason);
+            self.beat();
+        }
+    }
+
+    /// Back at work after [`Node::hold`].
+    pub fn resume(&mut self) {
+        if self.state != NodeState::Running {
+            self.state = NodeState::Running;
+            self.reason.clear();
+            self.beat();
+        }
+    }
+
+    /// A warning throttled per `key` (see [`Throttle`]), counted in the health.
+    pub fn warn(&mut self, key: &'static str, message: impl std::fmt::Display) {
+        self.throttle.warn(key, message);
+    }
+
+    pub(crate) fn stopping(&mut self) {
+        self.state = NodeState::Stopping;
+        self.beat();
+    }
+
+    pub(crate) fn failed(&mut self, reason: &str) {
+        self.state = NodeState::Failed;
+        reason.clone_into(&mut self.reason);
+        self.beat();
+    }
+
+    /// The health sample as of now.
+    #[must_use]
+    pub fn health(&self) -> NodeHealth {
+        let c = self.counters.borrow();
+        let mut h = NodeHealth {
+            stamp_ns: monotonic_now_ns(),
+            service: wire_text(self.service),
+            pid: std::process::id(),
+            state: self.state.code(),
+            sequence: self.sequence,
+            wakeups: self.wakeups,
+            published: c.published,
+            warnings: self.throttle.total(),
+            reason: wire_text(&self.reason),
+            ..NodeHealth::default()
+        };
+        for (topic, n) in c.inputs.iter().take(MAX_HEALTH_INPUTS) {
+            // At most MAX_HEALTH_INPUTS, the capacity.
+            let _ = h.inputs.push(InputHealth {
+                topic: wire_text(topic),
+                received: n.received,
+                dropped: n.dropped,
+                last_ns: n.last_ns,
+            });
+        }
+        h
+    }
+
+    fn beat(&mut self) {
+        let Some(health) = &self.health else {
+            return;
+        };
+        let h = self.health();
+        self.sequence += 1;
+        if let Err(e) = health.publish(h) {
+            self.throttle
+                .warn("health", format!("cannot publish the heartbeat: {e}"));
+        }
+    }
+
+    /// The loop: waits on every `wakers` input and `timers` period in one WaitSet and calls
+    /// `handler` for each that fired (its notifications drained), until SIGINT / SIGTERM
+    /// (`Ok`), [`Ctx::stop`] (`Ok`) or the handler's first error (returned, with the topic or
+    /// timer that was being handled). An interrupted wait goes on waiting. Under `--describe`
+    /// it prints the ports and returns at once.
+    ///
+    /// # Errors
+    /// The handler's error, or the WaitSet's.
+    pub fn run(
+        &mut self,
+        wakers: &[&dyn Wakeable],
+        timers: &[Duration],
+        mut handler: impl FnMut(Wake, &mut Ctx<'_>) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        if self.describe {
+            println!("{}", self.description());
+            return Ok(());
+        }
+        if self.terminated {
+            return Ok(());
+        }
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow!("cannot create the WaitSet: {e:?}"))?;
+        let inputs = wakers
+            .iter()
+            .map(|w| waitset.attach_notification(w.listener()))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| anyhow!("cannot attach an input to the WaitSet: {e:?}"))?;
+        let ticks = timers
+            .iter()
+            .map(|&t| waitset.attach_interval(t))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| anyhow!("cannot attach a timer to the WaitSet: {e:?}"))?;
+        let heartbeat = waitset
+            .attach_interval(HEARTBEAT)
+            .map_err(|e| anyhow!("cannot attach the heartbeat to the WaitSet: {e:?}"))?;
+        let mut failure: Option<anyhow::Error> = None;
+        let mut stop = false;
+        loop {
+            let result = waitset.wait_and_process_once(|id| {
+                self.wakeups += 1;
+                if id.has_event_from(&heartbeat) {
+                    self.beat();
+                }
+                let mut fired = Vec::new();
+                for (i, g) in inputs.iter().enumerate() {
+                    if id.has_event_from(g) {
+                        if let Err(e) = wakers[i].drain() {
+                            failure = Some(e.into());
+                            return CallbackProgression::Stop;
+                        }
+                        fired.push(Wake::Input(i));
+                    }
+                }
+                for (j, g) in ticks.iter().enumerate() {
+                    if id.has_event_from(g) {
+                        fired.push(Wake::Timer(j));
+                    }
+                }
+                for wake in fired {
+                    let mut ctx = Ctx {
+                        node: self,
+                        stop: false,
+                    };
+                    let r = handler(wake, &mut ctx);
+                    stop |= ctx.stop;
+                    if let Err(e) = r {
+                        let what = match wake {
+                            Wake::Input(i) => format!("handling {}", wakers[i].topic()),
+                            Wake::Timer(j) => format!("on timer {j} ({:?})", timers[j]),
+                        };
+                        failure = Some(e.context(what));
+                        return CallbackProgression::Stop;
+                    }
+                }
+                if stop {
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
+                }
+            });
+            match result.map_err(|e| anyhow!("the WaitSet failed: {e:?}"))? {
+                WaitSetRunResult::TerminationRequest => return Ok(()),
+                WaitSetRunResult::Interrupt => {
+                    tracing::debug!("the wait was interrupted (SIGSTOP / SIGCONT?): waiting on");
+                }
+                WaitSetRunResult::StopRequest => {
+                    return match failure.take() {
+                        Some(e) => Err(e),
+                        None => Ok(()),
+                    };
+                }
+                WaitSetRunResult::AllEventsHandled => {}
+            }
+        }
+    }
+}
+
+fn request_type_name<Req: ZeroCopySend, Resp: ZeroCopySend>(_: &RequestTopic<Req, Resp>) -> String {
+    // SAFETY: `type_name` only returns the derive's string literal.
+    let (q, r) = unsafe {
+        (
+            <Req as ZeroCopySend>::type_name(),
+            <Resp as ZeroCopySend>::type_name(),
+        )
+    };
+    format!("{q} -> {r}")
+}
+
+/// What woke the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// The input at this index of `wakers` has samples (or requests).
+    Input(usize),
+    /// The timer at this index of `timers` is due.
+    Timer(usize),
+}
+
+/// What a handler may do to its node while it runs.
+pub struct Ctx<'a> {
+    node: &'a mut Node,
+    stop: bool,
+}
+
+impl Ctx<'_> {
+    /// Ends the loop after this wake-up ([`Node::run`] returns `Ok`).
+    pub fn stop(&mut self) {
+        self.stop = true;
+    }
+
+    /// See [`Node::hold`].
+    pub fn hold(&mut self, reason: &str) {
+        self.node.hold(reason);
+    }
+
+    /// See [`Node::resume`].
+    pub fn resume(&mut self) {
+        self.node.resume();
+    }
+
+    /// See [`Node::warn`].
+    pub fn warn(&mut self, key: &'static str, message: impl std::fmt::Display) {
+        self.node.warn(key, message);
+    }
+}
+
+/// Something the loop can wait on: an input or a request server.
+pub trait Wakeable {
+    /// The listener to attach.
+    fn listener(&self) -> &Listener<ipc::Service>;
+    /// Consumes its pending wake-ups.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    fn drain(&self) -> Result<usize, TransportError>;
+    /// The topic, for errors.
+    fn topic(&self) -> &str;
+}
+
+impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Wakeable
+    for Server<ipc::Service, Req, Resp>
+{
+    fn listener(&self) -> &Listener<ipc::Service> {
+        Server::listener(self)
+    }
+    fn drain(&self) -> Result<usize, TransportError> {
+        self.drain_notifications()
+    }
+    fn topic(&self) -> &str {
+        Server::topic(self)
+    }
+}
+
+/// A subscription, counting what it takes for the node's health.
+pub struct Input<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
+{
+    sub: Subscriber<ipc::Service, P, H>,
+    index: usize,
+    counters: Shared,
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Input<P, H> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Input")
+            .field("topic", &self.sub.topic())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Input<P, H> {
+    /// The subscriber underneath.
+    #[must_use]
+    pub fn port(&self) -> &Subscriber<ipc::Service, P, H> {
+        &self.sub
+    }
+
+    /// Counts a sample the node refused (invalid, stale, out of order) as dropped.
+    pub fn refuse(&self) {
+        self.count(0, 1);
+    }
+
+    fn count(&self, received: u64, dropped: u64) {
+        let mut c = self.counters.borrow_mut();
+        if let Some((_, n)) = c.inputs.get_mut(self.index) {
+            n.received += received;
+            n.dropped += dropped;
+            if received > 0 {
+                n.last_ns = monotonic_now_ns();
+            }
+        }
+    }
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Wakeable for Input<P, H> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.sub.listener()
+    }
+    fn drain(&self) -> Result<usize, TransportError> {
+        self.sub.drain_notifications()
+    }
+    fn topic(&self) -> &str {
+        self.sub.topic()
+    }
+}
+
+impl<P: Debug + ZeroCopySend, H: Debug + ZeroCopySend> Input<P, H> {
+    /// The oldest buffered sample, if any.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<Sample<ipc::Service, P, H>>, TransportError> {
+        let s = self.sub.receive()?;
+        if s.is_some() {
+            self.count(1, 0);
+        }
+        Ok(s)
+    }
+
+    /// The newest buffered sample; the older ones are counted as dropped.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<Sample<ipc::Service, P, H>>, TransportError> {
+        let mut newest = None;
+        let mut n = 0;
+        while let Some(s) = self.sub.receive()? {
+            n += 1;
+            newest = Some(s);
+        }
+        if n > 0 {
+            self.count(n, n - 1);
+        }
+        Ok(newest)
+    }
+}
+
+impl<T: Debug + ZeroCopySend, H: Debug + ZeroCopySend> Input<[T], H> {
+    /// The oldest buffered sample, if any.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<Sample<ipc::Service, [T], H>>, TransportError> {
+        let s = self.sub.receive()?;
+        if s.is_some() {
+            self.count(1, 0);
+        }
+        Ok(s)
+    }
+
+    /// The newest buffered sample; the older ones are counted as dropped.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<Sample<ipc::Service, [T], H>>, TransportError> {
+        let mut newest = None;
+        let mut n = 0;
+        while let Some(s) = self.sub.receive()? {
+            n += 1;
+            newest = Some(s);
+        }
+        if n > 0 {
+            self.count(n, n - 1);
+        }
+        Ok(newest)
+    }
+}
+
+/// A publisher, counting what it sends for the node's health.
+pub struct Output<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
+{
+    publisher: Publisher<ipc::Service, P, H>,
+    counters: Shared,
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Output<P, H> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Output")
+            .field("topic", &self.publisher.topic())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
+    /// The publisher underneath (to loan and write in place, then [`Output::send`]).
+    #[must_use]
+    pub fn port(&self) -> &Publisher<ipc::Service, P, H> {
+        &self.publisher
+    }
+
+    /// Sends a sample loaned from [`Output::port`] and wakes the receivers.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn send(
+        &self,
+        sample: iceoryx2::sample_mut::SampleMut<ipc::Service, P, H>,
+    ) -> Result<(), TransportError> {
+        self.publisher.send(sample)?;
+        self.counters.borrow_mut().published += 1;
+        Ok(())
+    }
+}
+
+impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default> Output<P, H> {
+    /// Publishes `value` and wakes the receivers.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn publish(&self, value: P) -> Result<(), TransportError> {
+        self.publisher.publish(value)?;
+        self.counters.borrow_mut().published += 1;
+        Ok(())
+    }
+}
+
+impl<T: Debug + ZeroCopySend + Copy, H: Debug + ZeroCopySend + Default> Output<[T], H> {
+    /// Copies `values` with `header` into a sample, sends it and wakes the receivers.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn publish_slice(&self, header: H, values: &[T]) -> Result<(), TransportError> {
+        self.publisher.publish_slice(header, values)?;
+        self.counters.borrow_mut().published += 1;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn describe_is_taken_out_of_the_arguments() {
+        let (d, rest) = split_describe(
+            ["svc", "--alpha", "1", "--describe"]
+                .into_iter()
+                .map(OsString::from),
+        );
+        assert!(d);
+        assert_eq!(rest, ["svc", "--alpha", "1"]);
+        let (d, rest) = split_describe(["svc"].into_iter().map(OsString::from));
+        assert!(!d);
+        assert_eq!(rest.len(), 1);
+    }
+}
