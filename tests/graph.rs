@@ -331,6 +331,99 @@ fn sigkill(pid: u32) {
     rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
 }
 
+fn signal(pid: u32, sig: rustix::process::Signal) {
+    let pid = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
+    rustix::process::kill_process(pid, sig).unwrap();
+}
+
+#[test]
+fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
+    let _one = one_graph();
+    let s = Setup::new("stop");
+    let g = s.write("localize.toml", &graph(&[]));
+    let up = Up::start(&s, &g);
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
+    let ns = Namespace::new(&s.ns).unwrap();
+    let poses = POSE.subscriber(&node, &ns).unwrap();
+    let located_after = |after_ns: u64, limit: Duration| -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            while let Some(p) = poses.receive().unwrap() {
+                if p.status == FusionStatus::Ok && p.source_stamp_ns > after_ns {
+                    return true;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    };
+    assert!(
+        located_after(0, Duration::from_secs(20)),
+        "never located:\n{}",
+        up.log()
+    );
+    let services = [
+        "camera",
+        "detector",
+        "noise",
+        "fusion",
+        "bookkeeping",
+        "sim",
+    ];
+    let pids: Vec<u32> = services.iter().map(|s| up.pid(s).unwrap()).collect();
+    // `status` shows every node's health from its heartbeat.
+    let out = s
+        .command(&["status", "--namespace", &s.ns, "--seconds", "1.5"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let status: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let nodes = status["nodes"].as_array().unwrap();
+    for (service, &pid) in services.iter().zip(&pids) {
+        let n = nodes
+            .iter()
+            .find(|n| n["service"] == *service && n["pid"] == pid)
+            .unwrap_or_else(|| panic!("no health of {service} ({pid}) in {status}"));
+        assert_eq!(n["state"], "running", "{n}");
+        assert!(f(n, "heartbeat_age_ms") < 2500.0, "{n}");
+    }
+    let fusion = nodes.iter().find(|n| n["service"] == "fusion").unwrap();
+    let covariances = fusion["inputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|i| i["topic"] == "noise/covariances")
+        .unwrap_or_else(|| panic!("{fusion}"));
+    assert!(covariances["received"].as_u64().unwrap() > 0, "{fusion}");
+    assert!(fusion["published"].as_u64().unwrap() > 0, "{fusion}");
+    for (service, &pid) in services.iter().zip(&pids) {
+        signal(pid, rustix::process::Signal::STOP);
+        std::thread::sleep(Duration::from_millis(300));
+        signal(pid, rustix::process::Signal::CONT);
+        let resumed_ns = monotonic_now_ns();
+        assert!(
+            located_after(resumed_ns, Duration::from_secs(5)),
+            "after SIGSTOP / SIGCONT of {service}, no located pose:\n{}",
+            up.log()
+        );
+    }
+    // The same processes, none restarted.
+    for (service, &pid) in services.iter().zip(&pids) {
+        assert_eq!(up.pid(service), Some(pid), "{service}:\n{}", up.log());
+    }
+    let restarts: u64 = up
+        .services()
+        .iter()
+        .map(|s| s["restarts"].as_u64().unwrap())
+        .sum();
+    assert_eq!(restarts, 0, "{:?}\n{}", up.services(), up.log());
+}
+
 #[test]
 fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
     let _one = one_graph();
@@ -659,9 +752,12 @@ impl Demo {
 
 /// The manipulator's acts as the simulator logged them (operation, marker, slot, command id) of
 /// every act actually done (not the ones answered "already done"): one line per physical act.
+/// The supervisor prefixes the service's lines with `[sim] `; the node runtime writes
+/// `<time> <LEVEL> sim: <message>`.
 fn acts_done(log: &str) -> Vec<String> {
     log.lines()
-        .filter_map(|l| l.split_once("[sim] sim: ").map(|(_, rest)| rest))
+        .filter_map(|l| l.split_once("[sim] ").map(|(_, rest)| rest))
+        .filter_map(|l| l.split_once(" sim: ").map(|(_, rest)| rest))
         .filter(|rest| rest.ends_with(": Done"))
         .map(str::to_owned)
         .collect()

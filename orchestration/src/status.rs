@@ -16,13 +16,15 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{
-    ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, MARKER_MAP, MISSION_STATUS, OBSERVATIONS, PLAN,
-    POSE, SETPOINT, SIM_WORLD, Topic,
+    ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, HEALTH, MARKER_MAP, MISSION_STATUS, OBSERVATIONS,
+    PLAN, POSE, SETPOINT, SIM_WORLD, Topic,
 };
-use breadcrumb_interfaces::{Namespace, TransportError, monotonic_now_ns};
+use breadcrumb_interfaces::{Namespace, NodeHealth, NodeState, TransportError, monotonic_now_ns};
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{NodeBuilder, NodeName, ZeroCopySend, ipc};
 use iceoryx2::service::Service;
+use iceoryx2_bb_container::string::String as _;
+use iceoryx2_bb_container::vector::Vector as _;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -467,6 +469,10 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
                 .to_string(),
             )
         })?;
+    // Every node's heartbeat (history gives each node's last one at once).
+    let health = HEALTH
+        .subscriber(&node, ns)
+        .map_err(|e| Failure::Run(e.to_string()))?;
     let mut counter = RateCounter::open(&node, ns);
     let elapsed = counter
         .measure(&node, Duration::from_secs_f64(args.seconds))
@@ -485,17 +491,99 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
         })
         .collect();
     drop(counter);
+    let mut latest: std::collections::BTreeMap<(String, u32), NodeHealth> = Default::default();
+    while let Some(h) = health.receive().map_err(|e| Failure::Run(e.to_string()))? {
+        let key = (h.service.as_str().to_owned(), h.pid);
+        if latest
+            .get(&key)
+            .is_none_or(|old| h.sequence >= old.sequence)
+        {
+            latest.insert(key, (*h).clone());
+        }
+    }
+    let now = monotonic_now_ns();
+    let nodes: Vec<Value> = latest.values().map(|h| health_json(h, now)).collect();
     Ok(json!({
         "namespace": status.namespace,
         "services": serde_json::to_value(&status.services)
             .map_err(|e| Failure::Run(format!("status: {e}")))?,
         "topics": topics,
+        "nodes": nodes,
     }))
+}
+
+/// One node's heartbeat as `status` prints it, ages from `now_ns`. Every field from shared
+/// memory is checked: an unknown state code is shown as such, text as the bytes allow.
+fn health_json(h: &NodeHealth, now_ns: u64) -> Value {
+    let age_ms = |t: u64| {
+        if t == 0 {
+            Value::Null
+        } else {
+            Value::from(now_ns.saturating_sub(t) as f64 / 1e6)
+        }
+    };
+    let state = NodeState::from_code(h.state).map_or_else(
+        || format!("unknown code {}", h.state),
+        |s| s.name().to_owned(),
+    );
+    let inputs: Vec<Value> = h
+        .inputs
+        .as_slice()
+        .iter()
+        .map(|i| {
+            json!({
+                "topic": i.topic.as_str(),
+                "received": i.received,
+                "dropped": i.dropped,
+                "last_age_ms": age_ms(i.last_ns),
+            })
+        })
+        .collect();
+    json!({
+        "service": h.service.as_str(),
+        "pid": h.pid,
+        "state": state,
+        "reason": h.reason.as_str(),
+        "heartbeat_age_ms": age_ms(h.stamp_ns),
+        "heartbeats": h.sequence + 1,
+        "wakeups": h.wakeups,
+        "published": h.published,
+        "warnings": h.warnings,
+        "inputs": inputs,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn health_is_shown_with_checked_codes_and_ages() {
+        let mut h = NodeHealth {
+            stamp_ns: 1_000_000,
+            service: breadcrumb_interfaces::wire_text("fusion"),
+            pid: 7,
+            state: NodeState::Holding.code(),
+            reason: breadcrumb_interfaces::wire_text("no attitude"),
+            sequence: 4,
+            ..NodeHealth::default()
+        };
+        let _ = h.inputs.push(breadcrumb_interfaces::InputHealth {
+            topic: breadcrumb_interfaces::wire_text("noise/covariances"),
+            received: 10,
+            dropped: 2,
+            last_ns: 0,
+        });
+        let v = health_json(&h, 3_000_000);
+        assert_eq!(v["state"], "holding");
+        assert_eq!(v["reason"], "no attitude");
+        assert_eq!(v["heartbeat_age_ms"], 2.0);
+        assert_eq!(v["heartbeats"], 5);
+        assert_eq!(v["inputs"][0]["dropped"], 2);
+        assert!(v["inputs"][0]["last_age_ms"].is_null());
+        h.state = 99;
+        assert_eq!(health_json(&h, 0)["state"], "unknown code 99");
+    }
     use breadcrumb_interfaces::PoseEstimate;
     use breadcrumb_interfaces::topics::ALL_TOPIC_NAMES;
     use iceoryx2::prelude::local;

@@ -446,3 +446,189 @@ pub fn record_png(
         })
     }
 }
+
+/// Where the camera service's frames come from (`--source`).
+#[derive(Debug)]
+pub enum SourceKind {
+    /// The simulator (`sim`), rendering from the latest `sim/world`.
+    Sim(Box<SimSource>),
+    /// An OpenCV `VideoCapture` (`opencv:DEVICE|FILE|PIPELINE`).
+    Opencv(OpencvSource),
+    /// A folder of recorded frames, replayed in a loop (`images:DIR`).
+    Images(ImagesSource),
+}
+
+/// How old the simulator's world may be before a frame of it is refused, milliseconds: a
+/// simulator that stopped must not look like a still world.
+pub const MAX_WORLD_AGE_MS: u128 = 250;
+
+/// The camera service's frame source: mono8 frames of the camera's size, rows `width` bytes.
+#[derive(Debug)]
+pub struct Source {
+    kind: SourceKind,
+    /// Frame width, pixels.
+    pub width: u32,
+    /// Frame height, pixels.
+    pub height: u32,
+    /// Frames rendered so far: the seed of each rendered frame's sensor noise, so a run
+    /// reproduces.
+    rendered: u64,
+    publish_stamp: bool,
+}
+
+impl Source {
+    /// Opens `spec` (`sim`, `opencv:...`, `images:DIR`) for `camera`. With `publish_stamp` a
+    /// frame is stamped with the moment it is sent (for latency benchmarks of the graph), else
+    /// with its exposure.
+    ///
+    /// # Errors
+    /// [`SourceError`] naming the spec, device or folder.
+    pub fn open(
+        spec: &str,
+        camera: FisheyeCamera,
+        render: RenderOptions,
+        publish_stamp: bool,
+    ) -> Result<Self, SourceError> {
+        let (width, height) = (camera.width, camera.height);
+        let kind = if spec == "sim" {
+            SourceKind::Sim(Box::new(SimSource::new(camera, render)))
+        } else if let Some(device) = spec.strip_prefix("opencv:") {
+            SourceKind::Opencv(OpencvSource::open(device)?)
+        } else if let Some(dir) = spec.strip_prefix("images:") {
+            SourceKind::Images(ImagesSource::open(Path::new(dir))?)
+        } else {
+            return Err(SourceError::Spec(spec.to_owned()));
+        };
+        Ok(Self {
+            kind,
+            width,
+            height,
+            rendered: 0,
+            publish_stamp,
+        })
+    }
+
+    /// Bytes of one frame.
+    #[must_use]
+    pub fn frame_bytes(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Whether frames need the simulator's world.
+    #[must_use]
+    pub fn needs_world(&self) -> bool {
+        matches!(self.kind, SourceKind::Sim(_))
+    }
+
+    /// Writes frame `seq` into `out` ([`Source::frame_bytes`] long) and returns its stamp and
+    /// its ground truth when the source has one (the simulator's, or the recorded one), stamped
+    /// alike: the simulated instant a rendered frame shows (its exposure), else `taken_ns`, or
+    /// the moment of the call with `publish_stamp`. `world` is the simulator's newest world, if
+    /// one came since the last frame.
+    ///
+    /// # Errors
+    /// [`SourceError`]: no world (or a stale one), a failed read, a frame of the wrong size.
+    pub fn fill(
+        &mut self,
+        world: Option<&SimWorld>,
+        seq: u64,
+        taken_ns: u64,
+        out: &mut [u8],
+    ) -> Result<(u64, Option<FrameTruth>), SourceError> {
+        let truth = self.produce(world, seq, out)?;
+        let stamp_ns = match (&truth, self.needs_world()) {
+            _ if self.publish_stamp => breadcrumb_interfaces::monotonic_now_ns(),
+            (Some(t), true) => t.source_stamp_ns,
+            _ => taken_ns,
+        };
+        let truth = truth.map(|mut t| {
+            t.frame_seq = seq;
+            t.source_stamp_ns = stamp_ns;
+            t
+        });
+        Ok((stamp_ns, truth))
+    }
+
+    fn produce(
+        &mut self,
+        world: Option<&SimWorld>,
+        seq: u64,
+        out: &mut [u8],
+    ) -> Result<Option<FrameTruth>, SourceError> {
+        let (width, height, stride) = (self.width, self.height, self.width as usize);
+        match &mut self.kind {
+            SourceKind::Sim(sim) => {
+                if let Some(w) = world {
+                    sim.update(w)?;
+                }
+                if !sim.has_world() {
+                    return Err(SourceError::World("waiting for sim/world".to_owned()));
+                }
+                if let Some(age) = sim.world_age().filter(|a| a.as_millis() > MAX_WORLD_AGE_MS) {
+                    return Err(SourceError::World(format!(
+                        "sim/world is {} ms old: is the simulator running?",
+                        age.as_millis()
+                    )));
+                }
+                let t = sim.render(self.rendered, out, stride)?;
+                self.rendered += 1;
+                Ok(Some(t))
+            }
+            SourceKind::Opencv(cap) => cap.read(width, height, out, stride).map(|()| None),
+            SourceKind::Images(images) => Ok(images
+                .read(width, height, out, stride)?
+                .map(|t| t.frame_truth(seq))),
+        }
+    }
+}
+
+/// `--record DIR`: every frame sent is also written as `frame_NNNNNN.png`, its truth as a line
+/// of `truth.jsonl` (what `images:DIR` replays).
+#[derive(Debug)]
+pub struct Recorder {
+    dir: std::path::PathBuf,
+    truth_log: std::fs::File,
+    recorded: u64,
+}
+
+impl Recorder {
+    /// Creates `dir` (if needed) and its `truth.jsonl`.
+    ///
+    /// # Errors
+    /// The file system's error, naming the path.
+    pub fn create(dir: &Path) -> Result<Self, String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let log = dir.join("truth.jsonl");
+        let truth_log =
+            std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            truth_log,
+            recorded: 0,
+        })
+    }
+
+    /// Records one frame and its truth.
+    ///
+    /// # Errors
+    /// Why the frame or its truth could not be written (the frame is then not counted).
+    pub fn record(
+        &mut self,
+        frame: &[u8],
+        width: u32,
+        height: u32,
+        stride: usize,
+        truth: Option<&FrameTruth>,
+    ) -> Result<(), String> {
+        use std::io::Write as _;
+        record_png(&self.dir, self.recorded, frame, width, height, stride)
+            .map_err(|e| e.to_string())?;
+        if let Some(t) = truth {
+            let line = serde_json::to_string(&RecordedTruth::of(self.recorded, t))
+                .map_err(|e| e.to_string())?;
+            writeln!(self.truth_log, "{line}").map_err(|e| e.to_string())?;
+        }
+        self.recorded += 1;
+        Ok(())
+    }
+}

@@ -4,6 +4,7 @@
 //! [`TrackingDetector`] looks only in windows around the tags it last saw ([`tracking`]).
 
 pub mod pose;
+pub mod service;
 pub mod tracking;
 
 use core::ptr::NonNull;

@@ -384,6 +384,10 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             } else {
                 if !progress.picked_up {
                     let c = self.wait_at(a.from, progress, &mut last_pose, "pick up the marker")?;
+                    // The map first: the marker stops being a landmark before it moves, so no
+                    // frame fuses a carried marker at the place it left (a wrong pose, not a
+                    // missing one). A pick-up that then fails leaves a marker the map ignores.
+                    self.book(index, MarkerOperation::PickUp, a.marker, a.from, plan_id, 4)?;
                     self.act(
                         index,
                         ManipulatorOperation::PickUpMarker,
@@ -392,7 +396,6 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                         plan_id,
                         0,
                     )?;
-                    self.book(index, MarkerOperation::PickUp, a.marker, a.from, plan_id, 4)?;
                     note_certainty(progress, c);
                     progress.picked_up = true;
                     self.store.save(progress)?;
@@ -623,6 +626,8 @@ mod tests {
         acts: Vec<(ManipulatorOperation, Slot)>,
         book: Vec<(u64, MarkerOperation)>,
         stale_polls: usize,
+        /// Acts and bookings in the order they came.
+        order: Vec<String>,
     }
 
     struct FakeVehicle(Rc<RefCell<World>>);
@@ -640,6 +645,7 @@ mod tests {
                 return Ok(ManipulatorStatus::AlreadyDone);
             }
             w.acts.push((c.operation, c.slot));
+            w.order.push(format!("{:?}", c.operation));
             Ok(ManipulatorStatus::Done)
         }
     }
@@ -663,6 +669,10 @@ mod tests {
     impl Bookkeeping for FakeBook {
         fn request(&mut self, r: MarkerRequest) -> Result<MarkerReply, MissionError> {
             self.0.borrow_mut().book.push((r.request_id, r.operation));
+            self.0
+                .borrow_mut()
+                .order
+                .push(format!("book {:?}", r.operation));
             Ok(MarkerReply {
                 request_id: r.request_id,
                 status: MarkerReplyStatus::Accepted,
@@ -727,6 +737,16 @@ mod tests {
             ]
         );
         assert_eq!(w.borrow().book.len(), 2);
+        // A marker leaves the map before it leaves its place, and comes back after it is down.
+        assert_eq!(
+            w.borrow().order[..4],
+            [
+                "book PickUp",
+                "PickUpMarker",
+                "PutDownMarker",
+                "book PutDown"
+            ]
+        );
         assert!(
             reports
                 .iter()

@@ -9,7 +9,9 @@
 pub mod control;
 pub mod manipulator;
 pub mod render;
+pub mod service;
 pub mod tags;
+pub mod truth;
 pub mod vehicle;
 pub mod world;
 
