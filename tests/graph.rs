@@ -249,6 +249,7 @@ fn the_detector_swaps_for_one_reading_the_ground_truth() {
 struct Up {
     child: Child,
     status_file: PathBuf,
+    run_dir: PathBuf,
     stderr: Arc<Mutex<String>>,
 }
 
@@ -272,8 +273,14 @@ impl Drop for Up {
 
 impl Up {
     fn start(s: &Setup, graph: &Path) -> Self {
+        Self::start_with(s, graph, &[])
+    }
+
+    fn start_with(s: &Setup, graph: &Path, extra: &[&str]) -> Self {
+        let mut args = vec!["up", graph.to_str().unwrap(), "--namespace", &s.ns];
+        args.extend_from_slice(extra);
         let mut child = s
-            .command(&["up", graph.to_str().unwrap(), "--namespace", &s.ns])
+            .command(&args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -301,6 +308,7 @@ impl Up {
         Self {
             child,
             status_file: PathBuf::from(ready["status_file"].as_str().unwrap()),
+            run_dir: PathBuf::from(ready["run_dir"].as_str().unwrap()),
             stderr,
         }
     }
@@ -341,7 +349,8 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
     let _one = one_graph();
     let s = Setup::new("stop");
     let g = s.write("localize.toml", &graph(&[]));
-    let up = Up::start(&s, &g);
+    // One service's log raised to debug, the others at the default info.
+    let up = Up::start_with(&s, &g, &["--log", "fusion=debug"]);
     let node =
         breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
     let ns = Namespace::new(&s.ns).unwrap();
@@ -401,6 +410,37 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
         .unwrap_or_else(|| panic!("{fusion}"));
     assert!(covariances["received"].as_u64().unwrap() > 0, "{fusion}");
     assert!(fusion["published"].as_u64().unwrap() > 0, "{fusion}");
+    // Each service's log in the run directory, every line `<UTC time> <LEVEL> <service>: ...`.
+    let log_of = |service: &str| {
+        std::fs::read_to_string(up.run_dir.join("logs").join(format!("{service}.log")))
+            .unwrap_or_else(|e| panic!("{service}.log: {e}"))
+    };
+    let fusion_log = log_of("fusion");
+    assert!(fusion_log.contains(" DEBUG fusion: ready"), "{fusion_log}");
+    for service in services {
+        let text = log_of(service);
+        assert!(!text.is_empty(), "{service}.log is empty");
+        for line in text.lines() {
+            let mut words = line.split_whitespace();
+            let time = words.next().unwrap_or_default();
+            let level = words.next().unwrap_or_default();
+            assert!(
+                time.ends_with('Z') && time.contains('T'),
+                "{service}: {line}"
+            );
+            assert!(
+                ["ERROR", "WARN", "INFO", "DEBUG", "TRACE"].contains(&level),
+                "{service}: {line}"
+            );
+            assert_eq!(words.next(), Some(format!("{service}:").as_str()), "{line}");
+        }
+        if service != "fusion" {
+            assert!(
+                !text.contains(" DEBUG "),
+                "{service} logged at debug:\n{text}"
+            );
+        }
+    }
     for (service, &pid) in services.iter().zip(&pids) {
         signal(pid, rustix::process::Signal::STOP);
         std::thread::sleep(Duration::from_millis(300));

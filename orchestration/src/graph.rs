@@ -110,6 +110,10 @@ impl ServiceSpec {
     }
 }
 
+/// The variable carrying a service's log filter (the node runtime reads it): set by a service's
+/// `log = "..."` in the graph file and by `breadcrumb up --log SERVICE=FILTER`.
+pub const LOG_ENV: &str = "BREADCRUMB_LOG";
+
 /// `text` with [`GRAPH_DIR_PLACEHOLDER`] and [`RUN_DIR_PLACEHOLDER`] replaced.
 fn expand(text: &str, graph_dir: &Path, run_dir: &Path) -> String {
     text.replace(GRAPH_DIR_PLACEHOLDER, &graph_dir.to_string_lossy())
@@ -303,6 +307,8 @@ struct ServiceFile {
     after: Vec<String>,
     #[serde(default)]
     env: BTreeMap<String, String>,
+    /// The service's log filter (`BREADCRUMB_LOG`, `tracing`'s `EnvFilter` syntax).
+    log: Option<String>,
     restart: Option<RestartPolicy>,
     backoff_initial_ms: Option<u64>,
     backoff_max_ms: Option<u64>,
@@ -647,13 +653,17 @@ impl Graph {
             let mut after = s.after;
             after.sort();
             after.dedup();
+            let mut env = s.env;
+            if let Some(filter) = s.log {
+                env.insert(LOG_ENV.to_owned(), filter);
+            }
             specs.push(ServiceSpec {
                 name: s.name,
                 binary,
                 binary_as_written: s.binary,
                 args: s.args,
                 after,
-                env: s.env,
+                env,
                 restart: resolved.restart,
                 backoff_initial_ms: resolved.backoff_initial_ms,
                 backoff_max_ms: resolved.backoff_max_ms,

@@ -25,7 +25,7 @@
 //! # Ok(()) }
 //! ```
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::fd::OwnedFd;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -42,7 +42,7 @@ use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
 use serde::{Deserialize, Serialize};
 
-use crate::graph::{Graph, ServiceSpec};
+use crate::graph::{Graph, LOG_ENV, ServiceSpec};
 use crate::status::{self, StatusFile};
 
 /// A service that stayed up this long is healthy again: its next crash restarts after
@@ -114,6 +114,8 @@ pub struct SupervisorOptions {
     /// When set (by a signal handler), a [`start`] in progress stops what it started and
     /// returns [`SupervisorError::Cancelled`].
     pub cancel: Option<Arc<AtomicBool>>,
+    /// Log filters by service, over the graph's (`breadcrumb up --log SERVICE=FILTER`).
+    pub log_filters: BTreeMap<String, String>,
 }
 
 impl SupervisorOptions {
@@ -130,6 +132,7 @@ impl SupervisorOptions {
             run_dir,
             namespace,
             cancel: None,
+            log_filters: BTreeMap::new(),
         })
     }
 }
@@ -395,6 +398,8 @@ struct Job {
     env: Vec<(String, String)>,
     namespace: String,
     supervisor_pid: Pid,
+    /// `<run dir>/logs/<service>.log`: every line of its standard error, across restarts.
+    log_file: Option<Arc<Mutex<std::fs::File>>>,
 }
 
 /// A graph whose services were all ready once; a monitor restarts the ones that exit. Stops
@@ -545,12 +550,18 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
                         .all(|&d| g.slots[d].state == ServiceState::Ready)
                 {
                     let spec = &graph.services[i];
+                    let mut env = spec.expanded_env(&graph.dir, &options.run_dir);
+                    if let Some(filter) = options.log_filters.get(&spec.name) {
+                        env.retain(|(k, _)| k != LOG_ENV);
+                        env.push((LOG_ENV.to_owned(), filter.clone()));
+                    }
                     let job = Job {
                         spec: spec.clone(),
                         args: spec.expanded_args(&graph.dir, &options.run_dir),
-                        env: spec.expanded_env(&graph.dir, &options.run_dir),
+                        env,
                         namespace: options.namespace.as_str().to_owned(),
                         supervisor_pid,
+                        log_file: open_log(&options.run_dir, &spec.name),
                     };
                     let worker_shared = Arc::clone(&shared);
                     match std::thread::Builder::new()
@@ -1077,9 +1088,23 @@ impl Worker {
         let shared = Arc::clone(&self.shared);
         let index = self.index;
         let name = self.job.spec.name.clone();
+        let file = match stream {
+            Stream::Stderr => self.job.log_file.clone(),
+            Stream::Stdout => None,
+        };
         let spawned = std::thread::Builder::new()
             .name(format!("{}-{}", stream.label(), self.job.spec.name))
-            .spawn(move || read_lines(&shared, index, generation, &name, pipe, stream));
+            .spawn(move || {
+                read_lines(
+                    &shared,
+                    index,
+                    generation,
+                    &name,
+                    pipe,
+                    stream,
+                    file.as_deref(),
+                )
+            });
         if let Err(e) = spawned {
             // The pipe is dropped with the closure: the service sees a closed output.
             pipe_closed(&self.shared, self.index, generation);
@@ -1095,6 +1120,38 @@ impl Worker {
 fn slot_generation(g: &Inner, index: usize) -> u64 {
     g.slots[index].generation
 }
+
+/// `<run dir>/logs/<service>.log`, opened for appending (created private to the user); `None`,
+/// with a warning, if it cannot be.
+fn open_log(run_dir: &Path, service: &str) -> Option<Arc<Mutex<std::fs::File>>> {
+    use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
+    let dir = run_dir.join(LOG_DIR);
+    let opened = std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(&dir)
+        .and_then(|()| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .mode(0o600)
+                .custom_flags(rustix::fs::OFlags::NOFOLLOW.bits() as i32)
+                .open(dir.join(format!("{service}.log")))
+        });
+    match opened {
+        Ok(f) => Some(Arc::new(Mutex::new(f))),
+        Err(e) => {
+            log(&format!(
+                "[supervisor] warning: no log file for {service} in {}: {e}",
+                dir.display()
+            ));
+            None
+        }
+    }
+}
+
+/// The folder of the run directory that holds each service's log.
+pub const LOG_DIR: &str = "logs";
 
 /// A reader of process `generation` is done with its pipe.
 fn pipe_closed(shared: &Shared, index: usize, generation: u64) {
@@ -1130,6 +1187,7 @@ fn read_lines(
     name: &str,
     pipe: impl Read,
     stream: Stream,
+    file: Option<&Mutex<std::fs::File>>,
 ) {
     let mut reader = BufReader::new(pipe);
     let mut buf = Vec::new();
@@ -1167,6 +1225,12 @@ fn read_lines(
             continue;
         }
         log(&format!("[{name}] {line}"));
+        if let Some(f) = file
+            && let Ok(mut f) = f.lock()
+        {
+            // A full disk must not stop the service's output reaching the console.
+            let _ = writeln!(f, "{line}");
+        }
         if stream == Stream::Stderr {
             let mut g = shared.lock();
             let slot = &mut g.slots[index];

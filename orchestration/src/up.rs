@@ -34,6 +34,19 @@ pub(crate) struct UpArgs {
     /// The namespace of the graph's topics; overrides the graph file's (default `breadcrumb`).
     #[arg(long, value_name = "NS", value_parser = namespace_arg)]
     namespace: Option<Namespace>,
+    /// A service's log filter, over the graph's `log = "..."` (repeatable): `fusion=debug`,
+    /// `camera=warn,breadcrumb_camera=trace` (the filter is `tracing`'s `EnvFilter` syntax).
+    #[arg(long = "log", value_name = "SERVICE=FILTER", value_parser = log_arg)]
+    log: Vec<(String, String)>,
+}
+
+fn log_arg(s: &str) -> Result<(String, String), String> {
+    match s.split_once('=') {
+        Some((service, filter)) if !service.is_empty() && !filter.trim().is_empty() => {
+            Ok((service.to_owned(), filter.to_owned()))
+        }
+        _ => Err(format!("{s:?}: expected SERVICE=FILTER, e.g. fusion=debug")),
+    }
 }
 
 /// Runs `breadcrumb up`.
@@ -54,6 +67,18 @@ pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
         }
     })?;
 
+    for (service, filter) in &args.log {
+        if !graph.services.iter().any(|s| &s.name == service) {
+            return Err(Failure::bad(
+                "--log",
+                format!(
+                    "{}: no service {service:?} in the graph",
+                    args.graph.display()
+                ),
+            ));
+        }
+        options.log_filters.insert(service.clone(), filter.clone());
+    }
     // Before any child exists: a signal during the start stops what was started.
     let cancel = Arc::new(AtomicBool::new(false));
     let mut signals = Signals::new([SIGINT, SIGTERM])
