@@ -1213,3 +1213,22 @@ fn bad_bench_input_is_refused_before_anything_is_measured() {
         "--svg",
     );
 }
+
+#[test]
+fn topics_lists_the_registry_and_the_readme_table_follows_it() {
+    let (topics, _) = ok_json(&["topics"]);
+    let topics = topics.as_array().unwrap();
+    assert!(topics.len() >= 15, "{topics:?}");
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
+    for t in topics {
+        let name = t["name"].as_str().unwrap();
+        let type_name = t["type_name"].as_str().unwrap();
+        assert!(type_name.contains("breadcrumb."), "{t}");
+        assert!(t.get("qos").is_some() && t.get("kind").is_some(), "{t}");
+        assert!(
+            readme.contains(&format!("| `{name}` |")),
+            "README's Interfaces table lacks {name}"
+        );
+    }
+}

@@ -962,3 +962,29 @@ fn a_starved_camera_makes_the_mission_hold_and_say_why() {
     assert_built(&report, &log);
     assert!(f(&report, "held_for_certainty_s") >= 3.0, "{report}");
 }
+
+#[test]
+fn every_service_on_the_runtime_describes_the_ports_it_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("map.json");
+    let initial = dir.path().join("initial.json");
+    std::fs::write(&initial, r#"{"markers":[]}"#).unwrap();
+    let (store, initial) = (store.to_str().unwrap(), initial.to_str().unwrap());
+    let cases: [(&str, Vec<&str>); 7] = [
+        ("breadcrumb-noise", vec![]),
+        ("breadcrumb-fusion", vec![]),
+        ("breadcrumb-detector", vec![]),
+        ("breadcrumb-detector-truth", vec![]),
+        ("breadcrumb-camera", vec!["--source", "sim"]),
+        ("breadcrumb-sim", vec![]),
+        (
+            "breadcrumb-bookkeeping",
+            vec!["--store", store, "--initial", initial],
+        ),
+    ];
+    for (binary, args) in cases {
+        let ns = format!("test-describe-{}/{binary}", std::process::id());
+        breadcrumb_node::testing::check_describe(&bin_dir().join(binary), &args, &[], &ns)
+            .unwrap_or_else(|e| panic!("{binary}: {e}"));
+    }
+}

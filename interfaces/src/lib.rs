@@ -20,6 +20,7 @@
 
 pub mod messages;
 pub mod process;
+pub mod registry;
 pub mod topics;
 
 pub use messages::*;

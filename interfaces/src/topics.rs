@@ -737,6 +737,19 @@ pub struct Server<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopyS
 }
 
 impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Resp> {
+    /// The request's and the reply's versioned type names, `request -> reply`.
+    #[must_use]
+    pub fn type_name(&self) -> String {
+        // SAFETY: `type_name` only returns the derive's string literal.
+        let (q, r) = unsafe {
+            (
+                <Req as ZeroCopySend>::type_name(),
+                <Resp as ZeroCopySend>::type_name(),
+            )
+        };
+        format!("{q} -> {r}")
+    }
+
     /// A request-response descriptor.
     #[must_use]
     pub const fn new(name: &'static str) -> Self {

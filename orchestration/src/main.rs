@@ -66,6 +66,9 @@ enum Command {
     Up(up::UpArgs),
     /// The services of a running graph and the rate of every topic.
     Status(status::StatusArgs),
+    /// Every topic of the graph (the registry): a JSON array of `name`, `kind`, `type_name`,
+    /// `qos`.
+    Topics,
     /// Run the localization loop on the simulated world and measure it: a live line, then a
     /// JSON summary (rate, RMS error against the truth, NEES, frames with two markers, latency).
     Localize(localize::LocalizeArgs),
@@ -176,6 +179,8 @@ fn main() -> ExitCode {
         Command::Sweep(a) => plan::run_sweep(a),
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
+        Command::Topics => serde_json::from_str(&breadcrumb_interfaces::registry::registry_json())
+            .map_err(|e| Failure::Run(format!("the registry's JSON: {e}"))),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),

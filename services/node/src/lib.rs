@@ -46,6 +46,7 @@ pub mod args;
 pub mod join;
 pub mod log;
 mod node;
+pub mod testing;
 
 pub use join::FrameJoin;
 pub use log::Throttle;

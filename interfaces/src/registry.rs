@@ -1,0 +1,292 @@
+//! The registry: every topic of the graph, listed once. Whatever lists topics derives from
+//! [`registry`]: the type-name and round-trip tests, the `breadcrumb topics` listing (and the
+//! README table made from it), the status probes' check.
+//!
+//! A topic is added by declaring its constant in [`crate::topics`] and one line in [`registry`];
+//! the tests that iterate the registry then hold it to a versioned type name and a round trip.
+//! Not yet checked: that no constant of [`crate::topics`] is left out of the registry (the
+//! constants should be declared through one macro that also registers them).
+
+use core::fmt::Debug;
+use core::time::Duration;
+
+use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, local};
+
+use crate::Namespace;
+use crate::topics::{
+    ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, HEALTH, MANIPULATOR, MARKER_MAP, MARKER_REQUESTS,
+    MISSION_STATUS, OBSERVATIONS, PLAN, PLAN_REQUESTS, POSE, PubSubQos, RequestTopic, SETPOINT,
+    SIM_WORLD, Topic,
+};
+
+/// How a registered topic's services are used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TopicKind {
+    /// Publish-subscribe of one value a sample.
+    PublishSubscribe,
+    /// Publish-subscribe of a slice with a user header (frames, plans).
+    PublishSubscribeSlice,
+    /// Request-response.
+    RequestResponse,
+}
+
+impl TopicKind {
+    /// The name `breadcrumb topics` prints.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::PublishSubscribe => "publish_subscribe",
+            Self::PublishSubscribeSlice => "publish_subscribe_slice",
+            Self::RequestResponse => "request_response",
+        }
+    }
+}
+
+/// One registered topic.
+#[derive(Debug, Clone)]
+pub struct TopicInfo {
+    /// Name inside the namespace (`fusion/pose`).
+    pub name: &'static str,
+    /// How it is used.
+    pub kind: TopicKind,
+    /// The payload's versioned type name (a slice's element and header; a request's request and
+    /// reply).
+    pub type_name: String,
+    /// Its QoS (publish-subscribe only).
+    pub qos: Option<PubSubQos>,
+    /// Sends a default payload through the topic in process (`local::Service`) in namespace
+    /// `ns` and checks it arrives equal.
+    pub roundtrip: fn(&Namespace) -> Result<(), String>,
+}
+
+fn local_node() -> Result<iceoryx2::node::Node<local::Service>, String> {
+    NodeBuilder::new()
+        .create::<local::Service>()
+        .map_err(|e| format!("{e:?}"))
+}
+
+fn roundtrip_value<P>(topic: &Topic<P>, ns: &Namespace) -> Result<(), String>
+where
+    P: Debug + ZeroCopySend + Default + PartialEq + 'static,
+{
+    let node = local_node()?;
+    let sub = topic.subscriber(&node, ns).map_err(|e| e.to_string())?;
+    let publisher = topic.publisher(&node, ns).map_err(|e| e.to_string())?;
+    publisher.publish(P::default()).map_err(|e| e.to_string())?;
+    let got = sub.receive().map_err(|e| e.to_string())?;
+    match got {
+        Some(s) if *s.payload() == P::default() => Ok(()),
+        Some(s) => Err(format!(
+            "{}: sent the default, got {:?}",
+            topic.name,
+            s.payload()
+        )),
+        None => Err(format!("{}: nothing arrived", topic.name)),
+    }
+}
+
+fn roundtrip_slice<T, H>(topic: &Topic<[T], H>, ns: &Namespace) -> Result<(), String>
+where
+    T: Debug + ZeroCopySend + Default + Copy + PartialEq + 'static,
+    H: Debug + ZeroCopySend + Default + PartialEq + 'static,
+{
+    let node = local_node()?;
+    let sub = topic.subscriber(&node, ns).map_err(|e| e.to_string())?;
+    let publisher = topic.publisher(&node, ns, 3).map_err(|e| e.to_string())?;
+    let values = [T::default(); 3];
+    publisher
+        .publish_slice(H::default(), &values)
+        .map_err(|e| e.to_string())?;
+    match sub.receive().map_err(|e| e.to_string())? {
+        Some(s) if s.payload() == values && *s.user_header() == H::default() => Ok(()),
+        Some(s) => Err(format!("{}: got {:?}", topic.name, s.payload())),
+        None => Err(format!("{}: nothing arrived", topic.name)),
+    }
+}
+
+fn roundtrip_request<Req, Resp>(
+    topic: &RequestTopic<Req, Resp>,
+    ns: &Namespace,
+) -> Result<(), String>
+where
+    Req: Debug + ZeroCopySend + Default + PartialEq + 'static,
+    Resp: Debug + ZeroCopySend + Default + Clone + PartialEq + 'static,
+{
+    let node = local_node()?;
+    let server = topic.server(&node, ns).map_err(|e| e.to_string())?;
+    let client = topic.client(&node, ns).map_err(|e| e.to_string())?;
+    let pending = client.request(Req::default()).map_err(|e| e.to_string())?;
+    let active = server
+        .receive()
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("{}: no request arrived", topic.name))?;
+    if *active.payload() != Req::default() {
+        return Err(format!(
+            "{}: got request {:?}",
+            topic.name,
+            active.payload()
+        ));
+    }
+    server
+        .reply(&active, Resp::default())
+        .map_err(|e| e.to_string())?;
+    let reply = client
+        .wait_reply_cloned(&pending, Duration::from_secs(1))
+        .map_err(|e| e.to_string())?;
+    if reply == Resp::default() {
+        Ok(())
+    } else {
+        Err(format!("{}: got reply {reply:?}", topic.name))
+    }
+}
+
+macro_rules! value {
+    ($t:expr) => {
+        TopicInfo {
+            name: $t.name,
+            kind: TopicKind::PublishSubscribe,
+            type_name: $t.type_name().to_owned(),
+            qos: Some($t.qos),
+            roundtrip: |ns| roundtrip_value(&$t, ns),
+        }
+    };
+}
+
+macro_rules! slice {
+    ($t:expr) => {
+        TopicInfo {
+            name: $t.name,
+            kind: TopicKind::PublishSubscribeSlice,
+            type_name: $t.type_name(),
+            qos: Some($t.qos),
+            roundtrip: |ns| roundtrip_slice(&$t, ns),
+        }
+    };
+}
+
+macro_rules! request {
+    ($t:expr) => {
+        TopicInfo {
+            name: $t.name,
+            kind: TopicKind::RequestResponse,
+            type_name: $t.type_name(),
+            qos: None,
+            roundtrip: |ns| roundtrip_request(&$t, ns),
+        }
+    };
+}
+
+/// Every topic of the graph.
+#[must_use]
+pub fn registry() -> Vec<TopicInfo> {
+    vec![
+        slice!(FRAMES),
+        value!(FRAME_TRUTH),
+        value!(OBSERVATIONS),
+        value!(COVARIANCES),
+        value!(POSE),
+        value!(MARKER_MAP),
+        value!(ATTITUDE),
+        value!(SIM_WORLD),
+        slice!(PLAN),
+        value!(MISSION_STATUS),
+        value!(SETPOINT),
+        value!(HEALTH),
+        request!(MANIPULATOR),
+        request!(PLAN_REQUESTS),
+        request!(MARKER_REQUESTS),
+    ]
+}
+
+/// The registry as the JSON `breadcrumb topics` prints: one object per topic with `name`,
+/// `kind`, `type_name` and (publish-subscribe) `qos`.
+#[must_use]
+pub fn registry_json() -> String {
+    let entries: Vec<String> = registry()
+        .iter()
+        .map(|t| {
+            let qos = t.qos.map_or_else(
+                || "null".to_owned(),
+                |q| {
+                    format!(
+                        "{{\"history_size\":{},\"subscriber_max_buffer_size\":{},\"safe_overflow\":{},\"max_publishers\":{},\"max_subscribers\":{},\"expected_period_ms\":{}}}",
+                        q.history_size,
+                        q.subscriber_max_buffer_size,
+                        q.safe_overflow,
+                        q.max_publishers,
+                        q.max_subscribers,
+                        q.expected_period.map_or_else(|| "null".to_owned(), |d| d.as_millis().to_string())
+                    )
+                },
+            );
+            format!(
+                "{{\"name\":\"{}\",\"kind\":\"{}\",\"type_name\":\"{}\",\"qos\":{qos}}}",
+                t.name,
+                t.kind.name(),
+                t.type_name
+            )
+        })
+        .collect();
+    format!("[{}]", entries.join(","))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn versioned(name: &str) -> bool {
+        let version = name.rsplit_once(".v").map(|(_, v)| v);
+        name.starts_with("breadcrumb.")
+            && version.is_some_and(|v| !v.is_empty() && v.bytes().all(|b| b.is_ascii_digit()))
+    }
+
+    #[test]
+    fn every_registered_topic_has_versioned_type_names_and_round_trips() {
+        let r = registry();
+        let mut names: Vec<&str> = r.iter().map(|t| t.name).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), r.len(), "a topic is registered twice");
+        for t in &r {
+            // Every named type of the payload: `[u8] + breadcrumb.FrameHeader.v1` has one, a
+            // request `A -> B` two.
+            let typed: Vec<&str> = t
+                .type_name
+                .split([' ', '[', ']', '+'])
+                .filter(|w| !w.is_empty() && *w != "->" && *w != "u8")
+                .collect();
+            assert!(!typed.is_empty(), "{}: {}", t.name, t.type_name);
+            for w in typed {
+                assert!(versioned(w), "{}: type {w} has no versioned name", t.name);
+            }
+            let ns = Namespace::new(&format!("test-{}/registry/{}", std::process::id(), t.name))
+                .expect("a valid namespace");
+            (t.roundtrip)(&ns).unwrap_or_else(|e| panic!("{}: {e}", t.name));
+        }
+    }
+
+    #[test]
+    fn the_status_probes_watch_every_registered_stream() {
+        // `breadcrumb status` counts the rate of every publish-subscribe topic but the health
+        // topic, which it reads as the nodes' health instead.
+        let streams: Vec<&str> = registry()
+            .iter()
+            .filter(|t| t.kind != TopicKind::RequestResponse && t.name != HEALTH.name)
+            .map(|t| t.name)
+            .collect();
+        assert_eq!(streams, crate::topics::ALL_TOPIC_NAMES);
+    }
+
+    #[test]
+    fn the_listing_is_json_with_every_topic() {
+        let text = registry_json();
+        assert!(text.starts_with('[') && text.ends_with(']'));
+        for t in registry() {
+            assert!(
+                text.contains(&format!("\"name\":\"{}\"", t.name)),
+                "{}",
+                t.name
+            );
+        }
+    }
+}
