@@ -647,67 +647,45 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Wakeable for Inpu
     }
 }
 
-impl<P: Debug + ZeroCopySend, H: Debug + ZeroCopySend> Input<P, H> {
-    /// The oldest buffered sample, if any.
-    ///
-    /// # Errors
-    /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Sample<ipc::Service, P, H>>, TransportError> {
-        let s = self.sub.receive()?;
-        if s.is_some() {
-            self.count(1, 0);
-        }
-        Ok(s)
-    }
+/// `receive` and `latest` for a payload `$p` (a value, or a slice of `T`): the same code over
+/// the two subscriber types iceoryx2 distinguishes.
+macro_rules! receiving {
+    ($($g:ident),* ; $p:ty) => {
+        impl<$($g: Debug + ZeroCopySend,)* H: Debug + ZeroCopySend> Input<$p, H> {
+            /// The oldest buffered sample, if any.
+            ///
+            /// # Errors
+            /// [`TransportError::Io`].
+            pub fn receive(&self) -> Result<Option<Sample<ipc::Service, $p, H>>, TransportError> {
+                let s = self.sub.receive()?;
+                if s.is_some() {
+                    self.count(1, 0);
+                }
+                Ok(s)
+            }
 
-    /// The newest buffered sample; the older ones are counted as dropped.
-    ///
-    /// # Errors
-    /// [`TransportError::Io`].
-    pub fn latest(&self) -> Result<Option<Sample<ipc::Service, P, H>>, TransportError> {
-        let mut newest = None;
-        let mut n = 0;
-        while let Some(s) = self.sub.receive()? {
-            n += 1;
-            newest = Some(s);
+            /// The newest buffered sample; the older ones are counted as dropped.
+            ///
+            /// # Errors
+            /// [`TransportError::Io`].
+            pub fn latest(&self) -> Result<Option<Sample<ipc::Service, $p, H>>, TransportError> {
+                let mut newest = None;
+                let mut n = 0;
+                while let Some(s) = self.sub.receive()? {
+                    n += 1;
+                    newest = Some(s);
+                }
+                if n > 0 {
+                    self.count(n, n - 1);
+                }
+                Ok(newest)
+            }
         }
-        if n > 0 {
-            self.count(n, n - 1);
-        }
-        Ok(newest)
-    }
+    };
 }
 
-impl<T: Debug + ZeroCopySend, H: Debug + ZeroCopySend> Input<[T], H> {
-    /// The oldest buffered sample, if any.
-    ///
-    /// # Errors
-    /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Sample<ipc::Service, [T], H>>, TransportError> {
-        let s = self.sub.receive()?;
-        if s.is_some() {
-            self.count(1, 0);
-        }
-        Ok(s)
-    }
-
-    /// The newest buffered sample; the older ones are counted as dropped.
-    ///
-    /// # Errors
-    /// [`TransportError::Io`].
-    pub fn latest(&self) -> Result<Option<Sample<ipc::Service, [T], H>>, TransportError> {
-        let mut newest = None;
-        let mut n = 0;
-        while let Some(s) = self.sub.receive()? {
-            n += 1;
-            newest = Some(s);
-        }
-        if n > 0 {
-            self.count(n, n - 1);
-        }
-        Ok(newest)
-    }
-}
+receiving!(P; P);
+receiving!(T; [T]);
 
 /// A publisher, counting what it sends for the node's health.
 pub struct Output<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
