@@ -41,7 +41,7 @@ fn main() -> std::process::ExitCode {
         let attitudes = node.input(&ATTITUDE)?;
         let pose = node.output(&POSE)?;
         node.ready();
-        tracing::info!("alpha {} m, attitude {attitude:?}", args.alpha);
+        tracing::info!("alpha {} m, attitude {}", args.alpha, attitude.describe());
         let mut map: Option<MarkerMap> = None;
         let mut pending: FrameJoin<MarkerObservations> = FrameJoin::new(PENDING_FRAMES);
         let wakers: [&dyn breadcrumb_node::Wakeable; 4] =

@@ -47,6 +47,18 @@ impl Attitude {
         Ok(Self::Constant(UnitQuaternion::from_quaternion(q)))
     }
 
+    /// What it is, for the log: `ahrs`, or `constant W,X,Y,Z`.
+    #[must_use]
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Ahrs(_) => "ahrs".to_owned(),
+            Self::Constant(q) => {
+                let q = q.quaternion();
+                format!("constant {},{},{},{}", q.w, q.i, q.j, q.k)
+            }
+        }
+    }
+
     /// Records an AHRS sample (ignored by a constant attitude).
     pub fn push(&mut self, stamp_ns: u64, world_from_vehicle: [f64; 4]) {
         if let Self::Ahrs(h) = self {
