@@ -99,6 +99,17 @@ impl Setup {
         cmd
     }
 
+    /// Runs `breadcrumb ARGS`, which must succeed; its JSON output.
+    fn json(&self, args: &[&str]) -> Value {
+        let out = self.command(args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "breadcrumb {args:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
     fn write(&self, name: &str, text: &str) -> PathBuf {
         let path = self.dir.path().join(name);
         std::fs::write(&path, text).unwrap();
@@ -382,16 +393,7 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
     ];
     let pids: Vec<u32> = services.iter().map(|s| up.pid(s).unwrap()).collect();
     // `status` shows every node's health from its heartbeat.
-    let out = s
-        .command(&["status", "--namespace", &s.ns, "--seconds", "1.5"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let status: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let status = s.json(&["status", "--namespace", &s.ns, "--seconds", "1.5"]);
     let nodes = status["nodes"].as_array().unwrap();
     for (service, &pid) in services.iter().zip(&pids) {
         let n = nodes
@@ -848,16 +850,7 @@ fn assert_prediction_against_flight(s: &Setup, run_dir: &Path, report: &Value, l
     let plan_file: Value = serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
     let actions = plan_file["actions"].as_array().unwrap().len();
     assert_eq!(per_step.len(), actions, "{pvf}");
-    let out = s
-        .command(&["check", "--per-step", plan.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "check failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let check: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let check = s.json(&["check", "--per-step", plan.to_str().unwrap()]);
     let expected = check["per_step"].as_array().unwrap();
     assert_eq!(expected.len(), actions, "{check}");
     for (i, (got, want)) in per_step.iter().zip(expected).enumerate() {

@@ -198,38 +198,6 @@ pub fn registry() -> Vec<TopicInfo> {
     ]
 }
 
-/// The registry as the JSON `breadcrumb topics` prints: one object per topic with `name`,
-/// `kind`, `type_name` and (publish-subscribe) `qos`.
-#[must_use]
-pub fn registry_json() -> String {
-    let entries: Vec<String> = registry()
-        .iter()
-        .map(|t| {
-            let qos = t.qos.map_or_else(
-                || "null".to_owned(),
-                |q| {
-                    format!(
-                        "{{\"history_size\":{},\"subscriber_max_buffer_size\":{},\"safe_overflow\":{},\"max_publishers\":{},\"max_subscribers\":{},\"expected_period_ms\":{}}}",
-                        q.history_size,
-                        q.subscriber_max_buffer_size,
-                        q.safe_overflow,
-                        q.max_publishers,
-                        q.max_subscribers,
-                        q.expected_period.map_or_else(|| "null".to_owned(), |d| d.as_millis().to_string())
-                    )
-                },
-            );
-            format!(
-                "{{\"name\":\"{}\",\"kind\":\"{}\",\"type_name\":\"{}\",\"qos\":{qos}}}",
-                t.name,
-                t.kind.name(),
-                t.type_name
-            )
-        })
-        .collect();
-    format!("[{}]", entries.join(","))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -275,18 +243,5 @@ mod tests {
             .map(|t| t.name)
             .collect();
         assert_eq!(streams, crate::topics::ALL_TOPIC_NAMES);
-    }
-
-    #[test]
-    fn the_listing_is_json_with_every_topic() {
-        let text = registry_json();
-        assert!(text.starts_with('[') && text.ends_with(']'));
-        for t in registry() {
-            assert!(
-                text.contains(&format!("\"name\":\"{}\"", t.name)),
-                "{}",
-                t.name
-            );
-        }
     }
 }

@@ -80,6 +80,33 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
+/// The registry as `breadcrumb topics` prints it: one object per topic with `name`, `kind`,
+/// `type_name` and (publish-subscribe) `qos`.
+fn topics_json() -> serde_json::Value {
+    let topics = breadcrumb_interfaces::registry::registry()
+        .into_iter()
+        .map(|t| {
+            let qos = t.qos.map(|q| {
+                serde_json::json!({
+                    "history_size": q.history_size,
+                    "subscriber_max_buffer_size": q.subscriber_max_buffer_size,
+                    "safe_overflow": q.safe_overflow,
+                    "max_publishers": q.max_publishers,
+                    "max_subscribers": q.max_subscribers,
+                    "expected_period_ms": q.expected_period.map(|d| d.as_millis() as u64),
+                })
+            });
+            serde_json::json!({
+                "name": t.name,
+                "kind": t.kind.name(),
+                "type_name": t.type_name,
+                "qos": qos,
+            })
+        })
+        .collect();
+    serde_json::Value::Array(topics)
+}
+
 /// A failure, reported as one line.
 #[derive(Debug)]
 pub(crate) enum Failure {
@@ -179,8 +206,7 @@ fn main() -> ExitCode {
         Command::Sweep(a) => plan::run_sweep(a),
         Command::Up(a) => up::run(a),
         Command::Status(a) => status::run(a),
-        Command::Topics => serde_json::from_str(&breadcrumb_interfaces::registry::registry_json())
-            .map_err(|e| Failure::Run(format!("the registry's JSON: {e}"))),
+        Command::Topics => Ok(topics_json()),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),

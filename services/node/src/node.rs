@@ -466,36 +466,31 @@ impl Node {
                 if id.has_event_from(&heartbeat) {
                     self.beat();
                 }
-                let mut fired = Vec::new();
-                for (i, g) in inputs.iter().enumerate() {
-                    if id.has_event_from(g) {
-                        if let Err(e) = wakers[i].drain() {
-                            failure = Some(e.into());
-                            return CallbackProgression::Stop;
-                        }
-                        fired.push(Wake::Input(i));
-                    }
-                }
-                for (j, g) in ticks.iter().enumerate() {
-                    if id.has_event_from(g) {
-                        fired.push(Wake::Timer(j));
-                    }
-                }
-                for wake in fired {
-                    let mut ctx = Ctx {
-                        node: self,
-                        stop: false,
-                    };
-                    let r = handler(wake, &mut ctx);
-                    stop |= ctx.stop;
-                    if let Err(e) = r {
-                        let what = match wake {
-                            Wake::Input(i) => format!("handling {}", wakers[i].topic()),
-                            Wake::Timer(j) => format!("on timer {j} ({:?})", timers[j]),
-                        };
-                        failure = Some(e.context(what));
+                // One attachment per call: the input or timer it belongs to, if any.
+                let wake = if let Some(i) = inputs.iter().position(|g| id.has_event_from(g)) {
+                    if let Err(e) = wakers[i].drain() {
+                        failure = Some(e.into());
                         return CallbackProgression::Stop;
                     }
+                    Wake::Input(i)
+                } else if let Some(j) = ticks.iter().position(|g| id.has_event_from(g)) {
+                    Wake::Timer(j)
+                } else {
+                    return CallbackProgression::Continue;
+                };
+                let mut ctx = Ctx {
+                    node: self,
+                    stop: false,
+                };
+                let r = handler(wake, &mut ctx);
+                stop |= ctx.stop;
+                if let Err(e) = r {
+                    let what = match wake {
+                        Wake::Input(i) => format!("handling {}", wakers[i].topic()),
+                        Wake::Timer(j) => format!("on timer {j} ({:?})", timers[j]),
+                    };
+                    failure = Some(e.context(what));
+                    return CallbackProgression::Stop;
                 }
                 if stop {
                     CallbackProgression::Stop

@@ -760,8 +760,9 @@ pub(crate) fn build(w: &mut World<'_>, c: &Cluster<'_>) -> Result<(Vec<Action>, 
             break;
         }
     }
-    if std::env::var_os("BREADCRUMB_PLAN_DEBUG").is_some() {
-        eprintln!(
+    // The start's score costs a simulation: only when someone listens.
+    if tracing::enabled!(tracing::Level::DEBUG) {
+        tracing::debug!(
             "cluster {:?}.. ({} slots) markers {:?}: start {:?}, best {:?}",
             c.slots.first(),
             c.slots.len(),

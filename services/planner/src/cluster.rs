@@ -237,17 +237,15 @@ pub fn kmeans(
         .map(|&s| slot_centre_m(s, cell_size_m))
         .collect();
     let (order, _) = farthest_point_order(&centres, seed, 0.0);
-    kmeans_from(slots, &centres, &order[..k.min(order.len())], seed)
+    kmeans_from(slots, &centres, &order[..k.min(order.len())])
 }
 
 fn kmeans_from(
     slots: &[Slot],
     centres: &[[f64; 2]],
     init: &[usize],
-    seed: u64,
 ) -> Result<Clusters, ClusterError> {
     let k = init.len();
-    let _ = seed; // the start is the seeded traversal; Lloyd's iteration itself draws nothing
     if k == 0 || k > centres.len() {
         return Err(ClusterError::KMeans {
             k,
@@ -322,7 +320,7 @@ pub fn cluster_until_radius(
         .collect();
     let (order, radii) = farthest_point_order(&centres, seed, 0.0);
     let fits = |c: &Clusters| c.widths_m.iter().all(|&w| w <= radius_m + 1e-9);
-    let run = |k: usize| kmeans_from(slots, &centres, &order[..k.min(order.len())], seed);
+    let run = |k: usize| kmeans_from(slots, &centres, &order[..k.min(order.len())]);
     let k_lo = radii
         .iter()
         .position(|&r| r <= radius_m + 1e-9)

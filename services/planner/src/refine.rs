@@ -35,8 +35,8 @@ const MAX_ROUNDS: usize = 6;
 /// What refining one cluster's destinations did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Refinement {
-    /// The destinations to use: the refined ones, or the farthest-point ones if refining did not
-    /// help.
+    /// The refined destinations, or the farthest-point ones if refining did not help (an
+    /// analysis: the planner's stations are its own, see `PlanOptions::refine`).
     pub destinations: Vec<Slot>,
     /// Worst distance from a slot to its nearest farthest-point destination, metres.
     pub worst_before_m: f64,
