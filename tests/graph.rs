@@ -981,3 +981,72 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
             .unwrap_or_else(|e| panic!("{binary}: {e}"));
     }
 }
+
+#[test]
+fn the_shipped_graphs_pass_the_check_and_build_toml_draws_the_real_flow() {
+    let s = Setup::new("shipped");
+    let graphs = Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs");
+    for name in ["localize.toml", "build.toml", "perception.toml"] {
+        let path = graphs.join(name);
+        let out = s
+            .command(&["graph", "check", path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        assert!(out.stdout.is_empty(), "{name}");
+    }
+    let build = graphs.join("build.toml");
+    let out = s
+        .command(&["graph", "dot", build.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let dot = String::from_utf8(out.stdout).unwrap();
+    assert!(dot.starts_with("digraph \"build.toml\" {"), "{dot}");
+    for line in [
+        // Services are boxes, topics ellipses (requests dashed).
+        r#""camera" [shape=box];"#,
+        r#""camera/frames" [shape=ellipse, label="camera/frames"];"#,
+        r#""bookkeeping/marker_requests" [shape=ellipse, label="bookkeeping/marker_requests", style=dashed];"#,
+        // A frame's way to a pose, from the ports the binaries describe.
+        r#""sim" -> "sim/world";"#,
+        r#""sim/world" -> "camera";"#,
+        r#""camera" -> "camera/frames";"#,
+        r#""camera/frames" -> "detector";"#,
+        r#""bookkeeping/marker_map" -> "detector";"#,
+        r#""detector/observations" -> "noise";"#,
+        r#""noise/covariances" -> "fusion";"#,
+        r#""vehicle/attitude" -> "fusion";"#,
+        r#""fusion" -> "fusion/pose";"#,
+        // The mission flies on the pose, asks bookkeeping and the vehicle, steers the sim.
+        r#""fusion/pose" -> "mission";"#,
+        r#""planner/plan" -> "mission";"#,
+        r#""mission" -> "bookkeeping/marker_requests" [style=dashed];"#,
+        r#""bookkeeping/marker_requests" -> "bookkeeping" [style=dashed];"#,
+        r#""mission" -> "vehicle/manipulator" [style=dashed];"#,
+        r#""vehicle/manipulator" -> "sim" [style=dashed];"#,
+        r#""mission" -> "vehicle/setpoint";"#,
+        r#""vehicle/setpoint" -> "sim";"#,
+    ] {
+        assert!(dot.lines().any(|l| l.trim() == line), "{line} in\n{dot}");
+    }
+    // localize.toml's simulator flies its own path: it reads no setpoints there.
+    let out = s
+        .command(&[
+            "graph",
+            "dot",
+            graphs.join("localize.toml").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let dot = String::from_utf8(out.stdout).unwrap();
+    assert!(!dot.contains("vehicle/setpoint"), "{dot}");
+}

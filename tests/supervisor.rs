@@ -248,30 +248,50 @@ fn wait_until(timeout: Duration, mut done: impl FnMut() -> bool) -> bool {
     done()
 }
 
-/// A `[[service]]` running `sh -c script`.
-fn service(name: &str, after: &[&str], script: &str, extra: &str) -> String {
-    let after: Vec<String> = after.iter().map(|a| format!("\"{a}\"")).collect();
+/// The ports a stand-in declares (it cannot describe itself): `a`, `b` and `c` pass data down
+/// a chain (`a` publishes `sim/world`, `b` reads it and publishes `camera/frames`, `c` reads
+/// that); any other has none.
+fn ports(name: &str) -> &'static str {
+    match name {
+        "a" => r#"ports = { outputs = ["sim/world"] }"#,
+        "b" => r#"ports = { inputs = ["sim/world"], outputs = ["camera/frames"] }"#,
+        "c" => r#"ports = { inputs = ["camera/frames"] }"#,
+        _ => "ports = {}",
+    }
+}
+
+/// A `[[service]]` running `sh -c script` with `ports` (a `ports = ...` line); `after` left out
+/// when `None`.
+fn entry(name: &str, after: Option<&[&str]>, script: &str, ports: &str, extra: &str) -> String {
+    let after = after.map_or_else(String::new, |after| {
+        let after: Vec<String> = after.iter().map(|a| format!("\"{a}\"")).collect();
+        format!("after = [{}]\n", after.join(", "))
+    });
     format!(
-        "[[service]]\nname = \"{name}\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", '{script}']\nafter = [{}]\n{extra}\n",
-        after.join(", ")
+        "[[service]]\nname = \"{name}\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", '{script}']\n{after}{ports}\n{extra}\n"
     )
 }
 
-/// A stand-in service: records its pid and namespace in the run directory, checks the services
-/// it starts after are ready, announces itself ready and sleeps until signalled.
-fn stand_in(name: &str, after: &[&str]) -> String {
-    let checks: String = after
+/// A `[[service]]` running `sh -c script`, with its [`ports`].
+fn service(name: &str, after: &[&str], script: &str, extra: &str) -> String {
+    entry(name, Some(after), script, ports(name), extra)
+}
+
+/// The script of a stand-in service: records its pid and namespace in the run directory,
+/// checks the services `waits_for` are ready, announces itself ready and sleeps until signalled.
+fn stand_in_script(name: &str, waits_for: &[&str]) -> String {
+    let checks: String = waits_for
         .iter()
         .map(|a| format!("test -f \"{{run_dir}}/{a}.ready\" || exit 3; "))
         .collect();
-    service(
-        name,
-        after,
-        &format!(
-            "{checks}echo $$ > \"{{run_dir}}/{name}.pid\"; echo \"$BREADCRUMB_NAMESPACE\" > \"{{run_dir}}/{name}.ns\"; touch \"{{run_dir}}/{name}.ready\"; echo {name} starting >&2; echo BREADCRUMB_READY; exec sleep 1000"
-        ),
-        "",
+    format!(
+        "{checks}echo $$ > \"{{run_dir}}/{name}.pid\"; echo \"$BREADCRUMB_NAMESPACE\" > \"{{run_dir}}/{name}.ns\"; touch \"{{run_dir}}/{name}.ready\"; echo {name} starting >&2; echo BREADCRUMB_READY; exec sleep 1000"
     )
+}
+
+/// A stand-in service (see [`stand_in_script`]) started after `after`.
+fn stand_in(name: &str, after: &[&str]) -> String {
+    service(name, after, &stand_in_script(name, after), "")
 }
 
 /// Three stand-ins in a chain: a, then b, then c.
@@ -663,4 +683,208 @@ fn a_service_that_exits_before_it_is_ready_fails_the_start() {
         last,
         "error: service broken did not become ready: exit status 4; last stderr: no config file"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The graph's data flow: `breadcrumb graph check` and the same checks in `breadcrumb up`.
+
+/// `breadcrumb graph check` on `graph`: its exit code and the lines of its stdout.
+fn graph_check(setup: &Setup, graph: &str) -> (Option<i32>, Vec<String>, String) {
+    let path = setup.write_graph(graph);
+    let out = setup
+        .command(&["graph", "check", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    (
+        out.status.code(),
+        stdout.lines().map(str::to_owned).collect(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `graph check` refuses `graph` with exactly one problem line naming every one of `names`;
+/// `up` refuses it before anything starts (exit `up_code`, one line naming them).
+fn assert_flow_refused(setup: &Setup, graph: &str, names: &[&str], up_code: i32) {
+    let (code, lines, stderr) = graph_check(setup, graph);
+    assert_eq!(code, Some(1), "{lines:?} {stderr}");
+    assert_eq!(lines.len(), 1, "one problem: {lines:?}");
+    assert!(lines[0].starts_with(&format!("{}: ", setup.write_graph(graph).display())));
+    for name in names {
+        assert!(lines[0].contains(name), "{:?} should name {name}", lines[0]);
+    }
+    assert_refused(&setup.up_output(graph), up_code, names);
+    assert!(
+        !setup.run_dir().join("free.pid").exists(),
+        "nothing started"
+    );
+}
+
+#[test]
+fn graph_check_passes_a_sound_graph_quietly() {
+    let setup = Setup::new("checkok");
+    let (code, lines, stderr) = graph_check(&setup, &chain());
+    assert_eq!(code, Some(0), "{lines:?} {stderr}");
+    assert!(lines.is_empty(), "{lines:?}");
+    assert!(
+        stderr.trim_end().ends_with(": ok, 3 services, 2 topics"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_input_nobody_produces_is_refused_naming_the_service_and_the_topic() {
+    let setup = Setup::new("unfed");
+    let graph = format!(
+        "{}{}",
+        stand_in("free", &[]),
+        entry(
+            "fusion",
+            Some(&[]),
+            &stand_in_script("fusion", &[]),
+            r#"ports = { inputs = ["detector/observations"] }"#,
+            "",
+        )
+    );
+    assert_flow_refused(
+        &setup,
+        &graph,
+        &[
+            "service fusion",
+            "input detector/observations",
+            "no service of the graph publishes it",
+        ],
+        2,
+    );
+    // A client without a server is the same, on the request side.
+    let graph = format!(
+        "{}{}",
+        stand_in("free", &[]),
+        entry(
+            "mission",
+            Some(&[]),
+            &stand_in_script("mission", &[]),
+            r#"ports = { clients = ["bookkeeping/marker_requests"] }"#,
+            "",
+        )
+    );
+    assert_flow_refused(
+        &setup,
+        &graph,
+        &[
+            "service mission",
+            "bookkeeping/marker_requests",
+            "serves it",
+        ],
+        2,
+    );
+}
+
+#[test]
+fn two_producers_of_a_topic_with_one_publisher_are_refused() {
+    let setup = Setup::new("twoprod");
+    // `a2` publishes sim/world beside `a`; both publish the health topic, which allows many.
+    let a2 = entry(
+        "a2",
+        Some(&[]),
+        &stand_in_script("a2", &[]),
+        r#"ports = { outputs = ["sim/world", "node/health"] }"#,
+        "",
+    );
+    let graph = format!("{}{}", chain(), a2).replace(
+        r#"ports = { outputs = ["sim/world"] }"#,
+        r#"ports = { outputs = ["sim/world", "node/health"] }"#,
+    );
+    assert_flow_refused(
+        &setup,
+        &graph,
+        &["topic sim/world", "2 publishers (a, a2)", "it allows 1"],
+        2,
+    );
+}
+
+#[test]
+fn an_after_against_the_flow_is_refused() {
+    let setup = Setup::new("against");
+    // b waits for c, which reads b's camera/frames; b reads nothing of c's.
+    let graph = format!(
+        "{}{}{}",
+        stand_in("a", &[]),
+        stand_in("b", &["a", "c"]),
+        stand_in("c", &[]),
+    );
+    assert_flow_refused(
+        &setup,
+        &graph,
+        &[
+            "service b",
+            "after \"c\" contradicts the flow",
+            "camera/frames",
+        ],
+        2,
+    );
+}
+
+#[test]
+fn an_include_cycle_is_refused() {
+    let setup = Setup::new("include");
+    std::fs::write(
+        setup.dir.path().join("other.toml"),
+        "extends = \"graph.toml\"\n",
+    )
+    .unwrap();
+    let graph = format!("extends = \"other.toml\"\n{}", stand_in("free", &[]));
+    let (code, lines, _) = graph_check(&setup, &graph);
+    assert_eq!(code, Some(1), "{lines:?}");
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0].contains("include cycle") && lines[0].contains("other.toml"),
+        "{lines:?}"
+    );
+    assert_refused(&setup.up_output(&graph), 2, &["include cycle"]);
+}
+
+#[test]
+fn a_service_that_cannot_describe_itself_is_named_with_its_binary() {
+    let setup = Setup::new("nodescribe");
+    // No declared ports: the supervisor asks `/bin/sh -c SCRIPT --describe`, which fails.
+    let graph = format!(
+        "{}[[service]]\nname = \"mute\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", \"echo what describe >&2; exit 3\"]\n",
+        stand_in("free", &[])
+    );
+    let (code, lines, _) = graph_check(&setup, &graph);
+    assert_eq!(code, Some(1), "{lines:?}");
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0]
+            .contains("service mute: /bin/sh --describe exited with exit status 3: what describe"),
+        "{lines:?}"
+    );
+    // A broken binary is a failure of the run (1), not bad input.
+    assert_refused(&setup.up_output(&graph), 1, &["service mute", "/bin/sh"]);
+    assert!(
+        !setup.run_dir().join("free.pid").exists(),
+        "nothing started"
+    );
+}
+
+#[test]
+fn after_left_out_is_derived_from_the_ports() {
+    let setup = Setup::new("derived");
+    // Listed backwards, no `after`: each starts once the one feeding it is ready.
+    let graph = format!(
+        "[defaults]\nstop_timeout_s = 2\n{}{}{}",
+        entry("c", None, &stand_in_script("c", &["b"]), ports("c"), ""),
+        entry("b", None, &stand_in_script("b", &["a"]), ports("b"), ""),
+        entry("a", None, &stand_in_script("a", &[]), ports("a"), ""),
+    );
+    let _up = setup.up(&graph);
+    let status = setup.status_json();
+    let services = status["services"].as_array().unwrap();
+    let names: Vec<&str> = services
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["a", "b", "c"], "start order");
+    assert!(services.iter().all(|s| s["state"] == "ready"), "{status}");
 }

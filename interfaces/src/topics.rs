@@ -696,6 +696,11 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 's
     }
 }
 
+/// Most servers of a request topic: one answers.
+pub const REQUEST_MAX_SERVERS: usize = 1;
+/// Most clients of a request topic.
+pub const REQUEST_MAX_CLIENTS: usize = 8;
+
 /// A request-response service with `Req` requests and `Resp` replies.
 #[derive(Debug)]
 pub struct RequestTopic<Req, Resp> {
@@ -771,8 +776,8 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
             .request_response::<Req, Resp>()
             .max_active_requests_per_client(4)
             .max_response_buffer_size(2)
-            .max_servers(1)
-            .max_clients(8)
+            .max_servers(REQUEST_MAX_SERVERS)
+            .max_clients(REQUEST_MAX_CLIENTS)
             .open_or_create()
             .map_err(|e| open_error(&topic, e))?;
         Ok(Opened {

@@ -359,9 +359,9 @@ fn windows_only(threads: u8) -> Result<TrackingDetector, Failure> {
 /// The localization graph as the bench runs it: frames stamped at the camera's publish, the
 /// camera's source and the detector's extra arguments as given.
 fn bench_graph(camera_args: &[&str], detector_args: &[&str]) -> Result<Graph, Failure> {
-    let mut graph = Graph::parse(
-        crate::localize::LOCALIZE_GRAPH,
-        Path::new("built-in localize.toml (bench)"),
+    let mut graph = Graph::embedded(
+        "localize.toml",
+        crate::localize::BUILT_IN_GRAPHS,
         &BinarySearch::from_env(),
     )
     .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;

@@ -183,9 +183,9 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         .map_err(|e| Failure::bad("--structure", e))?;
     let graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
-        None => Graph::parse(
-            BUILD_GRAPH,
-            Path::new("built-in build.toml"),
+        None => Graph::embedded(
+            "build.toml",
+            crate::localize::BUILT_IN_GRAPHS,
             &BinarySearch::from_env(),
         )
         .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,

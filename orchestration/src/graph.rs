@@ -1,5 +1,6 @@
 //! The service graph as data: a TOML file naming the services, their binaries and arguments,
-//! the order they start in (`after`) and what happens when one exits (`restart`).
+//! the ports of those that cannot describe themselves, the order they start in (`after`) and what
+//! happens when one exits (`restart`).
 //!
 //! ```toml
 //! namespace = "breadcrumb"          # optional; `breadcrumb up --namespace` overrides it
@@ -14,14 +15,40 @@
 //! name = "camera"
 //! binary = "breadcrumb-camera"
 //! args = ["--source", "sim", "--log", "{run_dir}/camera.log"]
-//! after = ["sim"]
+//! after = ["sim"]                   # optional: derived from the data flow when left out
 //! restart = "on-failure"
 //! env = { RUST_LOG = "info" }
+//! [[service]]
+//! name = "driver"                   # a process that cannot describe itself: its ports here
+//! binary = "./vehicle-driver.py"
+//! ports = { outputs = ["vehicle/attitude"], inputs = ["vehicle/setpoint"] }
 //! ```
 //!
-//! [`Graph::load`] parses and validates the whole file before anything is started: unknown
-//! fields, bad names, unknown or cyclic dependencies and binaries that do not resolve to an
-//! executable file are all refused, each with an error naming the file and what is wrong.
+//! **Ports.** A service on the node runtime describes its own ports: the supervisor runs
+//! `BINARY ARGS --describe` ([`crate::flow`]). A service that cannot (a shell stand-in, a driver
+//! from elsewhere, a node in another language) declares them instead, as topic names of the
+//! registry: `ports = { inputs = [...], outputs = [...], servers = [...], clients = [...] }`
+//! (each list optional; `ports = {}` is a service with no ports). A service whose ports are
+//! declared is never asked to describe itself. `optional_inputs = ["TOPIC", ...]` names inputs
+//! the service works without, so that nobody producing them in this graph is not a problem (the
+//! detector reads the marker map only as a hint).
+//!
+//! **`after`.** A service starts once every service named in its `after` is ready. Left out,
+//! `after` is derived from the data flow ([`crate::flow`] says how); `after = []` starts the
+//! service without waiting. A written `after` that contradicts the flow is refused.
+//!
+//! **`extends`.** `extends = "base.toml"` (relative to the file) starts from another graph
+//! file: its services in its order, then this file's. A `[[service]]` here whose `name` is one of
+//! the base's changes that service: each field it gives replaces the base's (`args` as a whole),
+//! the others stay. Any other `[[service]]` is added. `namespace` and `cpu_latency_us` given here
+//! replace the base's; `[defaults]` is merged field by field, this file's winning, and applies to
+//! the base's services too. A base may extend another; a cycle is refused. Relative binaries and
+//! `{graph_dir}` are always relative to the file given to `breadcrumb` (the last in the chain).
+//!
+//! [`Graph::load`] parses and validates the whole file (and what it extends) before anything is
+//! started: unknown fields, bad names, unknown or cyclic dependencies and binaries that do not
+//! resolve to an executable file are all refused, each with an error naming the file and what is
+//! wrong. The checks that need every service's ports are [`crate::flow`]'s.
 
 use std::collections::{BTreeMap, HashMap};
 use std::os::unix::fs::PermissionsExt;
@@ -74,8 +101,16 @@ pub struct ServiceSpec {
     /// Arguments, with [`GRAPH_DIR_PLACEHOLDER`] and [`RUN_DIR_PLACEHOLDER`] not yet expanded
     /// (the run directory depends on the namespace, known only at start).
     pub args: Vec<String>,
-    /// Services that must be ready before this one starts.
+    /// Services that must be ready before this one starts: as written, or, when the file leaves
+    /// `after` out, none until [`crate::flow::Flow::start_after`] derives them.
     pub after: Vec<String>,
+    /// Whether the file wrote `after` (else it is derived from the data flow).
+    pub after_written: bool,
+    /// The ports the graph file declares for a binary that cannot describe itself; `None`: the
+    /// binary describes them (`--describe`).
+    pub ports: Option<DeclaredPorts>,
+    /// Inputs the service works without: nobody producing them is not a problem.
+    pub optional_inputs: Vec<String>,
     /// Extra environment, values with the same placeholders as `args`.
     pub env: BTreeMap<String, String>,
     /// What happens when the service exits.
@@ -108,6 +143,25 @@ impl ServiceSpec {
             .map(|(k, v)| (k.clone(), expand(v, graph_dir, run_dir)))
             .collect()
     }
+}
+
+/// A service's ports as the graph file declares them (`ports = { inputs = [...], ... }`): topic
+/// names of the registry ([`breadcrumb_interfaces::registry`]).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeclaredPorts {
+    /// Topics it subscribes to.
+    #[serde(default)]
+    pub inputs: Vec<String>,
+    /// Topics it publishes.
+    #[serde(default)]
+    pub outputs: Vec<String>,
+    /// Request topics it answers.
+    #[serde(default)]
+    pub servers: Vec<String>,
+    /// Request topics it asks.
+    #[serde(default)]
+    pub clients: Vec<String>,
 }
 
 /// The variable carrying a service's log filter (the node runtime reads it): set by a service's
@@ -223,6 +277,24 @@ pub enum GraphError {
         /// The unknown name.
         after: String,
     },
+    /// `extends` names a file that cannot be read.
+    #[error("{path}: extends {extends:?}: {detail}")]
+    Extends {
+        /// The file that extends it.
+        path: String,
+        /// The file as written.
+        extends: String,
+        /// Why it cannot be read.
+        detail: String,
+    },
+    /// A chain of `extends` that comes back to a file already in it.
+    #[error("{path}: include cycle: {}", cycle.join(" -> "))]
+    IncludeCycle {
+        /// The graph file given.
+        path: String,
+        /// The files of the cycle, the first repeated at the end.
+        cycle: Vec<String>,
+    },
     /// The `after` relation has a cycle.
     #[error("{path}: dependency cycle: {}", cycle.join(" -> "))]
     Cycle {
@@ -274,7 +346,7 @@ impl BinarySearch {
 }
 
 /// The `[defaults]` table and the per-service overrides share these fields.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Timing {
     restart: Option<RestartPolicy>,
@@ -284,9 +356,24 @@ struct Timing {
     stop_timeout_s: Option<f64>,
 }
 
+impl Timing {
+    /// These fields, else `base`'s.
+    fn or(self, base: Self) -> Self {
+        Self {
+            restart: self.restart.or(base.restart),
+            backoff_initial_ms: self.backoff_initial_ms.or(base.backoff_initial_ms),
+            backoff_max_ms: self.backoff_max_ms.or(base.backoff_max_ms),
+            ready_timeout_s: self.ready_timeout_s.or(base.ready_timeout_s),
+            stop_timeout_s: self.stop_timeout_s.or(base.stop_timeout_s),
+        }
+    }
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GraphFile {
+    /// The graph file this one starts from, relative to it.
+    extends: Option<String>,
     namespace: Option<String>,
     cpu_latency_us: Option<u32>,
     #[serde(default)]
@@ -303,8 +390,11 @@ struct ServiceFile {
     binary: String,
     #[serde(default)]
     args: Vec<String>,
+    /// Left out: derived from the data flow.
+    after: Option<Vec<String>>,
+    ports: Option<DeclaredPorts>,
     #[serde(default)]
-    after: Vec<String>,
+    optional_inputs: Vec<String>,
     #[serde(default)]
     env: BTreeMap<String, String>,
     /// The service's log filter (`BREADCRUMB_LOG`, `tracing`'s `EnvFilter` syntax).
@@ -459,6 +549,132 @@ fn resolve_binary(
     }
 }
 
+/// How an embedded graph file's path is shown, before its name.
+const EMBEDDED_PREFIX: &str = "built-in ";
+
+/// Where a graph file and the files it extends are read from.
+#[derive(Debug, Clone, Copy)]
+enum Files<'a> {
+    /// The file system; `extends` is relative to the extending file.
+    Disk,
+    /// Graph files compiled into the program (name, text); `extends` is one of their names.
+    Embedded(&'a [(&'a str, &'a str)]),
+}
+
+impl Files<'_> {
+    /// The path of the file `extends` names, from the file at `from`.
+    fn resolve(self, from: &Path, extends: &str) -> PathBuf {
+        match self {
+            Files::Disk => from.parent().unwrap_or(Path::new("")).join(extends),
+            Files::Embedded(_) => PathBuf::from(format!("{EMBEDDED_PREFIX}{extends}")),
+        }
+    }
+
+    /// The file's identity in a chain of `extends` (two spellings of one file are one).
+    fn key(self, path: &Path) -> PathBuf {
+        match self {
+            Files::Disk => path
+                .canonicalize()
+                .or_else(|_| std::path::absolute(path))
+                .unwrap_or_else(|_| path.to_path_buf()),
+            Files::Embedded(_) => path.to_path_buf(),
+        }
+    }
+
+    fn read(self, path: &Path) -> Result<String, String> {
+        match self {
+            Files::Disk => std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display())),
+            Files::Embedded(files) => {
+                let name = path
+                    .to_str()
+                    .and_then(|p| p.strip_prefix(EMBEDDED_PREFIX))
+                    .unwrap_or_default();
+                files
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, text)| (*text).to_owned())
+                    .ok_or_else(|| format!("no built-in graph file {name:?}"))
+            }
+        }
+    }
+}
+
+/// The graph file `text`, read from `path`, over the files it extends: one file. `chain` holds
+/// the files on the way here (their key and how they are shown), the given one first.
+fn merged_file(
+    text: &str,
+    path: &Path,
+    files: Files<'_>,
+    chain: &mut Vec<(PathBuf, String)>,
+) -> Result<GraphFile, GraphError> {
+    let shown = path.display().to_string();
+    let mut file: GraphFile = toml::from_str(text).map_err(|e| GraphError::Syntax {
+        path: shown.clone(),
+        line: e.span().map(|s| line_of(text, s.start)),
+        message: e.message().trim().replace('\n', " "),
+    })?;
+    let Some(extends) = file.extends.take() else {
+        return Ok(file);
+    };
+    let base_path = files.resolve(path, &extends);
+    let key = files.key(&base_path);
+    if let Some(at) = chain.iter().position(|(k, _)| *k == key) {
+        let mut cycle: Vec<String> = chain[at..].iter().map(|(_, s)| s.clone()).collect();
+        cycle.push(chain[at].1.clone());
+        return Err(GraphError::IncludeCycle {
+            path: chain[0].1.clone(),
+            cycle,
+        });
+    }
+    let base_text = files
+        .read(&base_path)
+        .map_err(|detail| GraphError::Extends {
+            path: shown,
+            extends,
+            detail,
+        })?;
+    chain.push((key, base_path.display().to_string()));
+    let base = merged_file(&base_text, &base_path, files, chain)?;
+    Ok(merge(base, file))
+}
+
+fn table_name(table: &toml::Table) -> Option<&str> {
+    table.get("name").and_then(toml::Value::as_str)
+}
+
+/// `child` over the graph file it extends, `base`: a base service that `child` names takes the
+/// fields `child` gives it; the other services of `child` are added after the base's.
+fn merge(mut base: GraphFile, child: GraphFile) -> GraphFile {
+    let mut changed: Vec<String> = Vec::new();
+    for table in child.service {
+        let name = table_name(&table).map(str::to_owned);
+        // A second table of one name in `child` is added, so that it is refused as a duplicate.
+        let at = name
+            .as_ref()
+            .filter(|n| !changed.contains(n))
+            .and_then(|n| {
+                base.service
+                    .iter()
+                    .position(|t| table_name(t) == Some(n.as_str()))
+            });
+        match (at, name) {
+            (Some(at), Some(name)) => {
+                base.service[at].extend(table);
+                changed.push(name);
+            }
+            _ => base.service.push(table),
+        }
+    }
+    GraphFile {
+        extends: None,
+        namespace: child.namespace.or(base.namespace),
+        cpu_latency_us: child.cpu_latency_us.or(base.cpu_latency_us),
+        defaults: child.defaults.or(base.defaults),
+        service: base.service,
+    }
+}
+
 /// Services in start order (Kahn's algorithm, ties in file order), or the first cycle found.
 fn start_order(services: &[ServiceFile]) -> Result<Vec<usize>, Vec<String>> {
     let index: HashMap<&str, usize> = services
@@ -469,7 +685,12 @@ fn start_order(services: &[ServiceFile]) -> Result<Vec<usize>, Vec<String>> {
     let deps: Vec<Vec<usize>> = services
         .iter()
         .map(|s| {
-            let mut d: Vec<usize> = s.after.iter().map(|a| index[a.as_str()]).collect();
+            let mut d: Vec<usize> = s
+                .after
+                .iter()
+                .flatten()
+                .map(|a| index[a.as_str()])
+                .collect();
             d.sort_unstable();
             d.dedup();
             d
@@ -530,18 +751,69 @@ impl Graph {
         Self::parse(&text, path, &BinarySearch::from_env())
     }
 
-    /// Validates the graph file `text`, read from `path` (binaries and `{graph_dir}` are
-    /// relative to its directory).
+    /// Validates the graph file `text`, read from `path` (binaries, `{graph_dir}` and `extends`
+    /// are relative to its directory; the files it extends are read from disk).
     ///
     /// # Errors
     /// [`GraphError`] naming the file and what is wrong.
     pub fn parse(text: &str, path: &Path, search: &BinarySearch) -> Result<Self, GraphError> {
-        let shown = path.display().to_string();
-        let file: GraphFile = toml::from_str(text).map_err(|e| GraphError::Syntax {
-            path: shown.clone(),
-            line: e.span().map(|s| line_of(text, s.start)),
-            message: e.message().trim().replace('\n', " "),
+        let dir = path
+            .parent()
+            .map(|p| {
+                if p.as_os_str().is_empty() {
+                    Path::new(".")
+                } else {
+                    p
+                }
+            })
+            .unwrap_or(Path::new("."));
+        let dir = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
+        Self::parse_from(text, path, dir, search, Files::Disk)
+    }
+
+    /// The graph file `name` of `files` (name, text), graph files compiled into the program, shown
+    /// as `built-in NAME`; `extends` names another of `files`. `{graph_dir}` and relative
+    /// binaries are relative to the working directory.
+    ///
+    /// ```
+    /// use breadcrumb_runtime::graph::{BinarySearch, Graph};
+    ///
+    /// let files = [
+    ///     ("base.toml", "[[service]]\nname = \"a\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", \"x\"]\n"),
+    ///     ("more.toml", "extends = \"base.toml\"\n[[service]]\nname = \"a\"\nargs = [\"-c\", \"y\"]\n"),
+    /// ];
+    /// let graph = Graph::embedded("more.toml", &files, &BinarySearch::default()).unwrap();
+    /// assert_eq!(graph.path.display().to_string(), "built-in more.toml");
+    /// assert_eq!(graph.services[0].args, ["-c", "y"]);
+    /// ```
+    ///
+    /// # Errors
+    /// [`GraphError`] naming the file and what is wrong.
+    pub fn embedded(
+        name: &str,
+        files: &[(&str, &str)],
+        search: &BinarySearch,
+    ) -> Result<Self, GraphError> {
+        let path = PathBuf::from(format!("{EMBEDDED_PREFIX}{name}"));
+        let embedded = Files::Embedded(files);
+        let text = embedded.read(&path).map_err(|detail| GraphError::Read {
+            path: path.display().to_string(),
+            detail,
         })?;
+        let dir = std::path::absolute(".").unwrap_or_else(|_| PathBuf::from("."));
+        Self::parse_from(&text, &path, dir, search, embedded)
+    }
+
+    fn parse_from(
+        text: &str,
+        path: &Path,
+        dir: PathBuf,
+        search: &BinarySearch,
+        files: Files<'_>,
+    ) -> Result<Self, GraphError> {
+        let shown = path.display().to_string();
+        let mut chain = vec![(files.key(path), shown.clone())];
+        let file = merged_file(text, path, files, &mut chain)?;
         let namespace = file
             .namespace
             .as_deref()
@@ -601,6 +873,7 @@ impl Graph {
             if let Some(unknown) = s
                 .after
                 .iter()
+                .flatten()
                 .find(|a| !services.iter().any(|o| &o.name == *a))
             {
                 return Err(GraphError::UnknownDependency {
@@ -614,18 +887,6 @@ impl Graph {
             path: shown.clone(),
             cycle,
         })?;
-
-        let dir = path
-            .parent()
-            .map(|p| {
-                if p.as_os_str().is_empty() {
-                    Path::new(".")
-                } else {
-                    p
-                }
-            })
-            .unwrap_or(Path::new("."));
-        let dir = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
 
         let mut slots: Vec<Option<ServiceFile>> = services.into_iter().map(Some).collect();
         let mut specs = Vec::with_capacity(slots.len());
@@ -650,7 +911,8 @@ impl Graph {
                     looked_in: looked,
                 }
             })?;
-            let mut after = s.after;
+            let after_written = s.after.is_some();
+            let mut after = s.after.unwrap_or_default();
             after.sort();
             after.dedup();
             let mut env = s.env;
@@ -663,6 +925,9 @@ impl Graph {
                 binary_as_written: s.binary,
                 args: s.args,
                 after,
+                after_written,
+                ports: s.ports,
+                optional_inputs: s.optional_inputs,
                 env,
                 restart: resolved.restart,
                 backoff_initial_ms: resolved.backoff_initial_ms,
@@ -921,6 +1186,147 @@ after = ["p"]
         )
         .unwrap();
         assert_eq!(g.services[0].binary, dir.path().join("svc.sh"));
+    }
+
+    /// Writes `files` (name, text) into a temporary directory; the directory.
+    fn files(files: &[(&str, &str)]) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, text) in files {
+            std::fs::write(dir.path().join(name), text).unwrap();
+        }
+        dir
+    }
+
+    const BASE: &str = r#"
+namespace = "base-ns"
+[defaults]
+restart = "on-failure"
+stop_timeout_s = 2
+[[service]]
+name = "sim"
+binary = "sh"
+args = ["-c", "sim"]
+[[service]]
+name = "camera"
+binary = "sh"
+args = ["-c", "camera"]
+after = ["sim"]
+"#;
+
+    #[test]
+    fn an_extending_file_changes_services_by_name_and_adds_others() {
+        let dir = files(&[
+            ("base.toml", BASE),
+            (
+                "more.toml",
+                r#"
+extends = "base.toml"
+[defaults]
+stop_timeout_s = 5
+[[service]]
+name = "sim"
+args = ["-c", "other world"]
+[[service]]
+name = "mission"
+binary = "sh"
+ports = { inputs = ["fusion/pose"] }
+"#,
+            ),
+        ]);
+        let g = Graph::parse(
+            &std::fs::read_to_string(dir.path().join("more.toml")).unwrap(),
+            &dir.path().join("more.toml"),
+            &search(),
+        )
+        .unwrap();
+        let names: Vec<&str> = g.services.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["sim", "camera", "mission"]);
+        let sim = g.service("sim").unwrap();
+        assert_eq!(sim.args, ["-c", "other world"]);
+        assert!(sim.binary.ends_with("sh"), "the base's binary stays");
+        assert_eq!(g.service("camera").unwrap().after, ["sim"]);
+        assert!(g.service("camera").unwrap().after_written);
+        assert!(!sim.after_written);
+        // The base's namespace and restart default, the extending file's stop timeout.
+        assert_eq!(g.namespace.as_ref().map(Namespace::as_str), Some("base-ns"));
+        assert!(
+            g.services
+                .iter()
+                .all(|s| s.restart == RestartPolicy::OnFailure)
+        );
+        assert!(
+            g.services
+                .iter()
+                .all(|s| (s.stop_timeout_s - 5.0).abs() < 1e-12)
+        );
+        let mission = g.service("mission").unwrap();
+        assert_eq!(
+            mission.ports.as_ref().map(|p| p.inputs.clone()),
+            Some(vec!["fusion/pose".to_owned()])
+        );
+    }
+
+    #[test]
+    fn an_include_cycle_and_a_missing_base_are_named() {
+        let dir = files(&[
+            ("a.toml", "extends = \"b.toml\"\n"),
+            ("b.toml", "extends = \"a.toml\"\n"),
+            ("self.toml", "extends = \"self.toml\"\n"),
+            ("lost.toml", "extends = \"nowhere.toml\"\n"),
+        ]);
+        let load = |name: &str| Graph::load(&dir.path().join(name)).unwrap_err().to_string();
+        let (a, b) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
+        assert_eq!(
+            load("a.toml"),
+            format!(
+                "{}: include cycle: {} -> {} -> {}",
+                a.display(),
+                a.display(),
+                b.display(),
+                a.display()
+            )
+        );
+        assert!(
+            load("self.toml").contains("include cycle"),
+            "{}",
+            load("self.toml")
+        );
+        let e = load("lost.toml");
+        assert!(
+            e.contains("extends \"nowhere.toml\"") && e.contains("cannot read"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn built_in_files_extend_each_other_by_name() {
+        let more = "extends = \"base.toml\"\n[[service]]\nname = \"sim\"\nargs = []\n";
+        let g = Graph::embedded(
+            "more.toml",
+            &[("base.toml", BASE), ("more.toml", more)],
+            &search(),
+        )
+        .unwrap();
+        assert_eq!(g.path, PathBuf::from("built-in more.toml"));
+        assert!(g.service("sim").unwrap().args.is_empty());
+        let e = Graph::embedded("more.toml", &[("more.toml", more)], &search())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no built-in graph file \"base.toml\""), "{e}");
+    }
+
+    #[test]
+    fn after_left_out_is_not_written_after_empty_is() {
+        let g = parse(
+            "[[service]]\nname = \"a\"\nbinary = \"sh\"\n[[service]]\nname = \"b\"\nbinary = \"sh\"\nafter = []\noptional_inputs = [\"bookkeeping/marker_map\"]\n",
+        )
+        .unwrap();
+        assert!(!g.service("a").unwrap().after_written);
+        let b = g.service("b").unwrap();
+        assert!(b.after_written && b.after.is_empty());
+        assert_eq!(b.optional_inputs, ["bookkeeping/marker_map"]);
+        let e = err("[[service]]\nname = \"a\"\nbinary = \"sh\"\nports = { input = [] }\n");
+        assert!(e.contains("service a") && e.contains("input"), "{e}");
     }
 
     #[test]

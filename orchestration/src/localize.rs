@@ -4,7 +4,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -341,6 +341,12 @@ pub(crate) fn watch(
 /// The built-in graph of `breadcrumb localize` (`orchestration/graphs/localize.toml`).
 pub(crate) const LOCALIZE_GRAPH: &str = include_str!("../graphs/localize.toml");
 
+/// The graph files compiled in, by name (`build.toml` extends `localize.toml`).
+pub(crate) const BUILT_IN_GRAPHS: &[(&str, &str)] = &[
+    ("localize.toml", LOCALIZE_GRAPH),
+    ("build.toml", crate::demo::BUILD_GRAPH),
+];
+
 /// `breadcrumb localize`: run the loop on the simulated world and measure it.
 #[derive(Debug, clap::Args)]
 pub(crate) struct LocalizeArgs {
@@ -376,12 +382,8 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
     }
     let graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
-        None => Graph::parse(
-            LOCALIZE_GRAPH,
-            Path::new("built-in localize.toml"),
-            &BinarySearch::from_env(),
-        )
-        .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
+        None => Graph::embedded("localize.toml", BUILT_IN_GRAPHS, &BinarySearch::from_env())
+            .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
     };
     let ns_text = a
         .namespace

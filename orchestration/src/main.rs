@@ -1,15 +1,19 @@
 //! `breadcrumb`: the command line of the breadcrumb system.
 //!
-//! Every subcommand prints JSON on stdout (`sweep` prints a markdown table unless `--json`). On bad input it exits with status 2 and one line on
-//! stderr naming the bad argument; on a failure of the work itself (a walk that cannot reach its
-//! target), status 1 and one line.
+//! Every subcommand prints JSON on stdout (`sweep` prints a markdown table unless `--json`,
+//! `graph dot` a Graphviz digraph, `graph check` nothing). On bad input it exits with status 2
+//! and one line on stderr naming the bad argument; on a failure of the work itself (a walk that
+//! cannot reach its target), status 1 and one line; `graph check` reports a graph's problems with
+//! status 1 and one line each on stdout.
 
 mod args;
 mod bench;
 mod coverage;
 mod demo;
 mod flight;
+mod flow;
 mod graph;
+mod graph_cmd;
 mod localize;
 mod noise;
 mod plan;
@@ -64,6 +68,9 @@ enum Command {
     Calibration(noise::CalibrationCommand),
     /// Start a graph of services (a TOML file) and supervise it until SIGINT or SIGTERM.
     Up(up::UpArgs),
+    /// A graph file's data flow from the services' real ports: `check` it, or draw it (`dot`).
+    #[command(subcommand)]
+    Graph(graph_cmd::GraphCommand),
     /// The services of a running graph and the rate of every topic.
     Status(status::StatusArgs),
     /// Every topic of the graph (the registry): a JSON array of `name`, `kind`, `type_name`,
@@ -114,6 +121,8 @@ pub(crate) enum Failure {
     Usage(String),
     /// The work failed: exit status 1.
     Run(String),
+    /// A graph's problems (`graph check`): exit status 1, one line each on stdout.
+    Problems(Vec<String>),
 }
 
 impl Failure {
@@ -179,7 +188,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up or status (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph or status (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -205,6 +214,7 @@ fn main() -> ExitCode {
         Command::Check(a) => plan::run_check(a),
         Command::Sweep(a) => plan::run_sweep(a),
         Command::Up(a) => up::run(a),
+        Command::Graph(c) => graph_cmd::run(c),
         Command::Status(a) => status::run(a),
         Command::Topics => Ok(topics_json()),
         Command::Localize(a) => localize::run(a),
@@ -212,6 +222,8 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench::run(a),
     };
     match result {
+        // Nothing to print (`graph check` of a sound graph).
+        Ok(serde_json::Value::Null) => ExitCode::SUCCESS,
         Ok(value) => {
             let text = if let serde_json::Value::String(text) = &value {
                 // A text report (`sweep`'s markdown table), printed as is.
@@ -235,6 +247,13 @@ fn main() -> ExitCode {
         }
         Err(Failure::Run(msg)) => {
             eprintln!("error: {msg}");
+            ExitCode::FAILURE
+        }
+        Err(Failure::Problems(lines)) => {
+            let mut out = std::io::stdout().lock();
+            for line in lines {
+                let _ = writeln!(out, "{line}");
+            }
             ExitCode::FAILURE
         }
     }

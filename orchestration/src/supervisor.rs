@@ -42,6 +42,7 @@ use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
 use serde::{Deserialize, Serialize};
 
+use crate::flow::{self, CheckError};
 use crate::graph::{Graph, LOG_ENV, ServiceSpec};
 use crate::status::{self, StatusFile};
 
@@ -140,6 +141,9 @@ impl SupervisorOptions {
 /// A graph that could not be started; nothing it started is left running.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SupervisorError {
+    /// The graph's flow is wrong, or a service could not describe its ports: nothing started.
+    #[error("{0}")]
+    Check(CheckError),
     /// The run directory cannot be made.
     #[error("run directory: {0}")]
     RunDir(String),
@@ -419,8 +423,10 @@ pub struct RunningGraph {
     cpu_latency: Option<CpuLatencyRequest>,
 }
 
-/// Starts `graph`: removes the stale resources of dead iceoryx2 nodes, then launches each
-/// service once the services it starts `after` are ready, and returns when all are ready.
+/// Starts `graph`: checks its flow ([`flow::check`]: every service's ports, described or
+/// declared; nothing starts if a problem is found), removes the stale resources of dead iceoryx2
+/// nodes, then launches each service once the services it starts `after` (written or derived)
+/// are ready, and returns when all are ready.
 ///
 /// # Errors
 /// [`SupervisorError`]; everything started is stopped again first.
@@ -436,6 +442,8 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
             status_file: file.display().to_string(),
         });
     }
+    let checked = flow::check(graph).map_err(SupervisorError::Check)?;
+    let graph = &checked.graph;
     std::fs::create_dir_all(&options.run_dir).map_err(|e| {
         SupervisorError::RunDir(format!("cannot create {}: {e}", options.run_dir.display()))
     })?;

@@ -89,7 +89,12 @@ pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
     }
     options.cancel = Some(cancel);
 
-    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let running = supervisor::start(&graph, &options).map_err(|e| match e {
+        // A graph whose flow is wrong is bad input, like a cycle of `after`s; a binary that
+        // cannot describe itself is a failure of the work.
+        supervisor::SupervisorError::Check(c) if !c.is_describe() => Failure::Usage(c.to_string()),
+        e => Failure::Run(e.to_string()),
+    })?;
     let services: Vec<Value> = running
         .services()
         .iter()

@@ -39,7 +39,12 @@ const HISTORY_REFRESH: Duration = Duration::from_millis(100);
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("bookkeeping", |args: Args, node| {
-        // The files first: a bad store or map is reported before any port is open.
+        let publisher = node.output(&MARKER_MAP)?;
+        let server = node.server(&MARKER_REQUESTS)?;
+        // `--describe` is asked before the run's files exist: the ports do not depend on them.
+        if node.is_describing() {
+            return node.run(&[], &[], |_, _| Ok(()));
+        }
         let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
         let mut keeper = match start {
             Err(BookError::NoInitialMap { path }) => bail!(
@@ -48,8 +53,6 @@ fn main() -> std::process::ExitCode {
             ),
             other => other?,
         };
-        let publisher = node.output(&MARKER_MAP)?;
-        let server = node.server(&MARKER_REQUESTS)?;
         // Late subscribers get this through the topic's history.
         publisher.publish(keeper.book().message_now())?;
         let mut serve = || -> anyhow::Result<()> {

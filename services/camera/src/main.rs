@@ -58,12 +58,13 @@ fn main() -> std::process::ExitCode {
         let mut source = Source::open(&args.source, args.camera.camera(), render, publish)?;
         let (width, height) = (source.width, source.height);
         let mut recorder = match &args.record {
-            Some(dir) => Some(
+            // `--describe` writes nothing.
+            Some(dir) if !node.is_describing() => Some(
                 Recorder::create(dir)
                     .map_err(anyhow::Error::msg)
                     .context("--record")?,
             ),
-            None => None,
+            _ => None,
         };
         let frames = node.output_slice(&FRAMES, source.frame_bytes())?;
         let truth = node.output(&FRAME_TRUTH)?;

@@ -105,6 +105,15 @@ pub struct MotionSpec {
     pub seed: u64,
 }
 
+impl MotionSpec {
+    /// Whether the vehicle follows `vehicle/setpoint` (`--path setpoint[:X,Y,Z]`), so the
+    /// service subscribes to it. A malformed path is refused by [`Motion::from_spec`].
+    #[must_use]
+    pub fn follows_setpoints(&self) -> bool {
+        self.path.starts_with("setpoint")
+    }
+}
+
 /// How the vehicle moves.
 #[derive(Debug)]
 pub enum Motion {

@@ -42,15 +42,24 @@ fn main() -> std::process::ExitCode {
         if args.rate_hz > 1000.0 {
             breadcrumb_node::usage_error("--rate-hz", format!("{} is above 1000", args.rate_hz));
         }
+        // The ports first: they depend on the arguments only, so `--describe` needs no world
+        // file (the supervisor asks before the run's files exist).
+        let truth = node.output(&SIM_WORLD)?;
+        let attitude = node.output(&ATTITUDE)?;
+        let setpoints = if args.motion.follows_setpoints() {
+            Some(node.input(&SETPOINT)?)
+        } else {
+            None
+        };
+        let server = node.server(&MANIPULATOR)?;
+        if node.is_describing() {
+            return node.run(&[], &[], |_, _| Ok(()));
+        }
         let mut w = world_from_spec(&args.world)?;
         let mut motion = Motion::from_spec(&args.motion, &w)?;
         if let Some(file) = &args.export_map {
             export_map(&w, file)?;
         }
-        let truth = node.output(&SIM_WORLD)?;
-        let attitude = node.output(&ATTITUDE)?;
-        let setpoints = node.input(&SETPOINT)?;
-        let server = node.server(&MANIPULATOR)?;
         let mut manipulator = Manipulator::default();
         let mut noise = AhrsNoise::new(args.motion.seed, args.ahrs_noise_deg.to_radians());
         let (started, mut last_tick) = (Instant::now(), Instant::now());
@@ -59,7 +68,7 @@ fn main() -> std::process::ExitCode {
          -> anyhow::Result<()> {
             let dt = last_tick.elapsed().as_secs_f64();
             last_tick = Instant::now();
-            if motion.follows_setpoints()
+            if let Some(setpoints) = &setpoints
                 && let Some(sp) = setpoints.latest()?
                 && let Err(e) = motion.set_target(&sp)
             {
