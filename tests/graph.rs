@@ -606,7 +606,8 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
             ),
         ]),
     );
-    // The noise service never becomes ready: `up` names it and stops the others cleanly.
+    // The noise service refuses its calibration (already when `up` asks for its ports, before
+    // anything starts): `up` names it.
     let out = s
         .command(&["up", g.to_str().unwrap(), "--namespace", &s.ns])
         .output()

@@ -31,9 +31,6 @@ use crate::flight::{self, Step};
 use crate::graph::{BinarySearch, Graph};
 use crate::supervisor::{self, SupervisorOptions};
 
-/// The built-in graph of `breadcrumb demo`.
-pub(crate) const BUILD_GRAPH: &str = include_str!("../graphs/build.toml");
-
 /// `breadcrumb demo`.
 #[derive(Debug, clap::Args)]
 pub(crate) struct DemoArgs {

@@ -341,10 +341,11 @@ pub(crate) fn watch(
 /// The built-in graph of `breadcrumb localize` (`orchestration/graphs/localize.toml`).
 pub(crate) const LOCALIZE_GRAPH: &str = include_str!("../graphs/localize.toml");
 
-/// The graph files compiled in, by name (`build.toml` extends `localize.toml`).
+/// The graph files compiled in, by name: `localize.toml`, and `build.toml` (`breadcrumb demo`'s),
+/// which extends it.
 pub(crate) const BUILT_IN_GRAPHS: &[(&str, &str)] = &[
     ("localize.toml", LOCALIZE_GRAPH),
-    ("build.toml", crate::demo::BUILD_GRAPH),
+    ("build.toml", include_str!("../graphs/build.toml")),
 ];
 
 /// `breadcrumb localize`: run the loop on the simulated world and measure it.
