@@ -910,30 +910,61 @@ pub struct NodeHealth {
     pub inputs: StaticVec<InputHealth, MAX_HEALTH_INPUTS>,
 }
 
-/// `text` as a [`StaticString`] of capacity `N`: cut at a character boundary to fit (an
-/// ellipsis `...` marking the cut), NUL bytes replaced by `?`. The one rule by which every
-/// service puts free text on the wire.
+/// `text` as a [`StaticString`] of capacity `N`: the one rule by which every service puts free
+/// text on the wire. iceoryx2's strings hold ASCII without NUL only, so a few common symbols are
+/// spelled in ASCII (`±` as `+/-`, `≤` as `<=`, `—` as `-`, ...), any other character becomes
+/// `?` and NUL a space; a text longer than `N` is cut, ending in `...`.
 #[must_use]
 pub fn wire_text<const N: usize>(text: &str) -> StaticString<N> {
-    let clean: std::borrow::Cow<'_, str> = if text.contains('\0') {
-        text.replace('\0', "?").into()
-    } else {
-        text.into()
-    };
-    let mut s = clean.as_ref();
-    let cut = s.len() > N;
-    if cut {
-        let mut end = N.saturating_sub(3);
-        while !s.is_char_boundary(end) {
-            end -= 1;
+    let mut ascii = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '\0' => ascii.push(' '),
+            c if c.is_ascii() => ascii.push(c),
+            '±' => ascii.push_str("+/-"),
+            '≤' => ascii.push_str("<="),
+            '≥' => ascii.push_str(">="),
+            '×' => ascii.push('x'),
+            '²' => ascii.push_str("^2"),
+            '…' => ascii.push_str("..."),
+            '–' | '—' | '−' => ascii.push('-'),
+            _ => ascii.push('?'),
         }
-        s = &s[..end];
+        if ascii.len() > N {
+            break;
+        }
+    }
+    if ascii.len() > N {
+        // All ASCII, so every byte index is a character boundary.
+        ascii.truncate(N.saturating_sub(3));
+        ascii.push_str(&"..."[..N.min(3)]);
     }
     let mut out = StaticString::new();
-    // Both fit: `s` is at most N - 3 bytes when cut, at most N otherwise.
-    let _ = out.push_bytes(s.as_bytes());
-    if cut {
-        let _ = out.push_bytes(b"...");
-    }
+    // ASCII without NUL, at most N bytes: always accepted.
+    let pushed = out.push_bytes(ascii.as_bytes());
+    debug_assert!(
+        pushed.is_ok(),
+        "wire_text made text iceoryx2 refuses: {ascii:?}"
+    );
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wire_text_is_ascii_and_cut_to_the_capacity() {
+        const N: usize = PLAN_ERROR_CAPACITY;
+        let r = wire_text::<N>("slot within ±5, k ≥ 0 — ok").to_string();
+        assert_eq!(r, "slot within +/-5, k >= 0 - ok");
+        let long = "é".repeat(N) + "tail";
+        let r = wire_text::<N>(&long).to_string();
+        assert_eq!(r.len(), N);
+        assert!(r.ends_with("...") && r.starts_with("???"), "{r}");
+        assert_eq!(wire_text::<N>("a\0b").to_string(), "a b");
+        // Short non-ASCII text is kept (iceoryx2 would refuse it whole).
+        assert_eq!(wire_text::<8>("10 µm").to_string(), "10 ?m");
+        assert_eq!(wire_text::<4>("abcdef").to_string(), "a...");
+    }
 }

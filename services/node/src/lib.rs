@@ -67,7 +67,15 @@ pub fn main<A: clap::Parser>(
     body: impl FnOnce(A, &mut Node) -> anyhow::Result<()>,
 ) -> ExitCode {
     let (describe, argv) = node::split_describe(std::env::args_os());
-    let args = A::parse_from(argv);
+    let args = match A::try_parse_from(argv) {
+        Ok(args) => args,
+        // --help and --version print and exit 0.
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            eprintln!("error: {} (see --help)", one_line(&e));
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
     log::init(service);
     let mut node = match Node::open(service, describe) {
         Ok(n) => n,
@@ -88,6 +96,21 @@ pub fn main<A: clap::Parser>(
             ExitCode::from(EXIT_FAILURE)
         }
     }
+}
+
+/// clap's multi-line message as one line: the message and the arguments it names, without the
+/// usage block or the `error: ` prefix.
+#[must_use]
+pub fn one_line(err: &clap::Error) -> String {
+    let text = err.render().to_string();
+    let parts: Vec<&str> = text
+        .lines()
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let joined = parts.join(" ");
+    joined.strip_prefix("error: ").unwrap_or(&joined).to_owned()
 }
 
 /// A usage error: one line naming the argument, exit [`EXIT_USAGE`], as clap does for the ones it

@@ -9,6 +9,8 @@
 //! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
 //! - [`refine`]: the convex refinement of marker destinations (clarabel SOCP).
 //! - [`check`]: the plan checker: occlusion, fused predicted covariance, P(success).
+//! - [`service`]: the planner service's logic: a planning request from the wire validated,
+//!   planned and answered (the only module that speaks the wire types of `interfaces`).
 
 pub mod assemble;
 pub mod certainty;
@@ -17,6 +19,7 @@ mod choose;
 pub mod cluster;
 pub mod plan;
 pub mod refine;
+pub mod service;
 pub mod structure;
 pub mod tour;
 pub mod walk;
