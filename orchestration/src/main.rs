@@ -6,28 +6,32 @@
 //! cannot reach its target), status 1 and one line; `graph check` reports a graph's problems with
 //! status 1 and one line each on stdout.
 
+//!
+//! The runtime (the graph file, its flow, the supervisor, the status of a running graph) is the
+//! library `breadcrumb-runtime` (`orchestration/runtime/`); this crate is the command line over
+//! it and the rest of the house, in three parts:
+//! - [`run`]: running a graph and looking at it (`up`, `status`, `graph`, `topics`);
+//! - [`experiments`]: the measured runs on the simulated world (`localize`, `demo`, `bench`);
+//! - [`offline`]: the paper's computations, no process started (`walk`, `coverage`,
+//!   `coverage-radius`, `simulate-noise`, `calibrate`, `calibration`, `structure`, `plan`, `check`,
+//!   `sweep`).
+
 mod args;
-mod bench;
-mod coverage;
-mod demo;
-mod flight;
-mod flow;
-mod graph;
-mod graph_cmd;
-mod localize;
-mod noise;
-mod plan;
-mod plan_svg;
-mod status;
-mod structure;
-mod supervisor;
-mod up;
-mod walk;
+mod experiments;
+mod failure;
+mod files;
+mod offline;
+mod run;
 
 use std::io::Write;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+use crate::experiments::{bench, demo, localize};
+use crate::failure::Failure;
+use crate::offline::{coverage, noise, plan, structure, walk};
+use crate::run::{graph, status, topics, up};
 
 /// Localization and assembly planning for an underwater vehicle that moves its own fiducial
 /// markers.
@@ -70,7 +74,7 @@ enum Command {
     Up(up::UpArgs),
     /// A graph file's data flow from the services' real ports: `check` it, or draw it (`dot`).
     #[command(subcommand)]
-    Graph(graph_cmd::GraphCommand),
+    Graph(graph::GraphCommand),
     /// The services of a running graph and the rate of every topic.
     Status(status::StatusArgs),
     /// Every topic of the graph (the registry): a JSON array of `name`, `kind`, `type_name`,
@@ -85,51 +89,6 @@ enum Command {
     /// Latency benchmarks of the loop: the transport hop against a socket, the stages, the whole
     /// loop across processes, the authors' Python pipeline; JSON (`--quick`: under a minute).
     Bench(bench::BenchArgs),
-}
-
-/// The registry as `breadcrumb topics` prints it: one object per topic with `name`, `kind`,
-/// `type_name` and (publish-subscribe) `qos`.
-fn topics_json() -> serde_json::Value {
-    let topics = breadcrumb_interfaces::registry::registry()
-        .into_iter()
-        .map(|t| {
-            let qos = t.qos.map(|q| {
-                serde_json::json!({
-                    "history_size": q.history_size,
-                    "subscriber_max_buffer_size": q.subscriber_max_buffer_size,
-                    "safe_overflow": q.safe_overflow,
-                    "max_publishers": q.max_publishers,
-                    "max_subscribers": q.max_subscribers,
-                    "expected_period_ms": q.expected_period.map(|d| d.as_millis() as u64),
-                })
-            });
-            serde_json::json!({
-                "name": t.name,
-                "kind": t.kind.name(),
-                "type_name": t.type_name,
-                "qos": qos,
-            })
-        })
-        .collect();
-    serde_json::Value::Array(topics)
-}
-
-/// A failure, reported as one line.
-#[derive(Debug)]
-pub(crate) enum Failure {
-    /// Bad input: exit status 2.
-    Usage(String),
-    /// The work failed: exit status 1.
-    Run(String),
-    /// A graph's problems (`graph check`): exit status 1, one line each on stdout.
-    Problems(Vec<String>),
-}
-
-impl Failure {
-    /// A bad value of `arg`.
-    pub(crate) fn bad(arg: &str, why: impl std::fmt::Display) -> Self {
-        Failure::Usage(format!("invalid value for '{arg}': {why}"))
-    }
 }
 
 /// Collapses clap's multi-line message into one line: the message and the arguments it names,
@@ -214,9 +173,9 @@ fn main() -> ExitCode {
         Command::Check(a) => plan::run_check(a),
         Command::Sweep(a) => plan::run_sweep(a),
         Command::Up(a) => up::run(a),
-        Command::Graph(c) => graph_cmd::run(c),
+        Command::Graph(c) => graph::run(c),
         Command::Status(a) => status::run(a),
-        Command::Topics => Ok(topics_json()),
+        Command::Topics => Ok(topics::run()),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),

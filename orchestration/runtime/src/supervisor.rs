@@ -13,16 +13,37 @@
 //! pipes; they wake the worker. Signals go through a pidfd where the kernel has them, so a pid
 //! reused after the process was reaped is never signalled.
 //!
-//! ```no_run
-//! # fn demo() -> Result<(), Box<dyn std::error::Error>> {
-//! let graph = Graph::load(std::path::Path::new("graphs/loop.toml"))?;
-//! let options = SupervisorOptions::for_namespace(Namespace::new("vehicle-1")?)?;
-//! let running = supervisor::start(&graph, &options)?; // every service ready
+//! ```
+//! use breadcrumb_interfaces::Namespace;
+//! use breadcrumb_runtime::graph::{BinarySearch, Graph};
+//! use breadcrumb_runtime::supervisor::{self, ServiceState, SupervisorOptions};
+//!
+//! // A stand-in service: ready at once, then asleep until it is stopped. It cannot describe
+//! // itself, so its (no) ports are declared.
+//! let text = r#"
+//! [[service]]
+//! name = "idle"
+//! binary = "/bin/sh"
+//! args = ["-c", "echo BREADCRUMB_READY; exec sleep 60"]
+//! ports = {}
+//! "#;
+//! let graph = Graph::parse(text, "graph.toml".as_ref(), &BinarySearch::default())?;
+//! let run_dir = tempfile::tempdir()?;
+//! let options = SupervisorOptions {
+//!     namespace: Namespace::new(&format!("doc-supervisor-{}", std::process::id()))?,
+//!     run_dir: run_dir.path().to_path_buf(),
+//!     status_file: None,
+//!     cancel: None,
+//!     log_filters: Default::default(),
+//! };
+//! let running = supervisor::start(&graph, &options)?; // checked, then every service ready
 //! for s in running.services() {
 //!     eprintln!("{} {:?} pid {:?}", s.name, s.state, s.pid);
+//!     assert_eq!(s.state, ServiceState::Ready);
 //! }
 //! let final_states = running.shutdown(); // reverse order: SIGTERM, then SIGKILL
-//! # Ok(()) }
+//! assert_eq!(final_states[0].state, ServiceState::Stopped);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 use std::collections::{BTreeMap, VecDeque};
@@ -40,11 +61,11 @@ use breadcrumb_interfaces::Namespace;
 use breadcrumb_interfaces::process::{CpuLatencyRequest, NAMESPACE_ENV, READY_LINE};
 use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
-use serde::{Deserialize, Serialize};
 
 use crate::flow::{self, CheckError};
 use crate::graph::{Graph, LOG_ENV, ServiceSpec};
 use crate::status::{self, StatusFile};
+pub use crate::status::{ServiceState, ServiceStatus};
 
 /// A service that stayed up this long is healthy again: its next crash restarts after
 /// `backoff_initial_ms`, not after the grown delay.
@@ -69,39 +90,6 @@ const STATUS_PERIOD: Duration = Duration::from_secs(1);
 /// Grace, beyond `stop_timeout_s`, for a SIGKILLed process to be reaped before shutdown gives
 /// up on it.
 const KILL_GRACE: Duration = Duration::from_secs(5);
-
-/// The lifecycle state of one service.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ServiceState {
-    /// Launched (or waiting for the services it starts after), not ready yet.
-    Starting,
-    /// Printed its ready line and is running.
-    Ready,
-    /// Exited; waiting out the backoff before it is started again.
-    Restarting,
-    /// Exited and will not be restarted (its policy, or it failed before it was first ready).
-    Failed,
-    /// Stopped by the supervisor, or exited cleanly under a policy that keeps it stopped.
-    Stopped,
-}
-
-/// A snapshot of one service, as listed by [`RunningGraph::services`] and the status file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ServiceStatus {
-    /// The service's name.
-    pub name: String,
-    /// Process id of the running process, if there is one.
-    pub pid: Option<u32>,
-    /// Its state.
-    pub state: ServiceState,
-    /// How many times it was restarted.
-    pub restarts: u32,
-    /// How its last process ended (`exit status 1`, `signal 9 (SIGKILL)`, ...), if one did.
-    pub last_exit: Option<String>,
-    /// When it entered its state, seconds since the Unix epoch.
-    pub since_unix_s: f64,
-}
 
 /// How [`start`] runs a graph.
 #[derive(Debug, Clone)]
@@ -354,6 +342,8 @@ struct Inner {
     slots: Vec<Slot>,
     /// Bumped on every change the status file shows.
     version: u64,
+    /// The last version the status writer wrote (or failed to write).
+    written: Option<u64>,
     /// The status writer should finish.
     closing: bool,
 }
@@ -503,6 +493,7 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
         inner: Mutex::new(Inner {
             slots,
             version: 0,
+            written: None,
             closing: false,
         }),
         changed: Condvar::new(),
@@ -613,7 +604,19 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
             drop(g);
         };
     match outcome {
-        Ok(()) => Ok(running),
+        Ok(()) => {
+            // Return once the status file shows every service ready, so a reader of the file
+            // who learns of the start (the ready line of `breadcrumb up`) finds them there.
+            if running.writer.is_some() {
+                let deadline = Instant::now() + 2 * STATUS_PERIOD;
+                let mut g = shared.lock();
+                let ready_version = g.version;
+                while g.written.is_none_or(|w| w < ready_version) && Instant::now() < deadline {
+                    g = shared.wait_for(g, deadline.saturating_duration_since(Instant::now()));
+                }
+            }
+            Ok(running)
+        }
         Err(e) => {
             running.stop_all();
             Err(e)
@@ -753,6 +756,10 @@ impl StatusWriter {
                 }
                 warned = true;
             }
+            let mut g = self.shared.lock();
+            g.written = written;
+            // Not a change of the status (no version bump): wakes a start waiting for the file.
+            self.shared.changed.notify_all();
         }
     }
 }

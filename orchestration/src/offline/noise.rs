@@ -13,8 +13,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
 use serde_json::{Value, json};
 
-use crate::Failure;
 use crate::args;
+use crate::failure::Failure;
 
 /// The simulated camera and marker.
 #[derive(Debug, Args)]
@@ -185,51 +185,11 @@ pub(crate) fn summary(v: &Validation) -> Value {
     })
 }
 
-/// Whether a calibration can be written at `path`: not a directory, and its directory exists and
-/// takes a new file.
-pub(crate) fn check_writable(path: &Path) -> Result<(), String> {
-    if path.is_dir() {
-        return Err(format!("{} is a directory", path.display()));
-    }
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    if !dir.is_dir() {
-        return Err(format!("{}: no such directory", dir.display()));
-    }
-    let probe = dir.join(format!(".breadcrumb-write-probe-{}", std::process::id()));
-    std::fs::File::create(&probe)
-        .and_then(|_| std::fs::remove_file(&probe))
-        .map_err(|e| format!("cannot write in {}: {e}", dir.display()))
-}
-
-/// Writes `text` to `path` atomically: a temporary file beside it, synced, then renamed.
-pub(crate) fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path.file_name().map_or_else(
-        || "calibration".into(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
-}
-
 /// Runs `breadcrumb calibrate`.
 pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
     let (camera, camera_name) = a.sim.camera()?;
     // Refuse unwritable destinations before minutes of work.
-    check_writable(&a.out).map_err(|why| Failure::bad("--out", why))?;
+    crate::files::check_writable(&a.out).map_err(|why| Failure::bad("--out", why))?;
     if let Some(dir) = &a.report_dir {
         std::fs::create_dir_all(dir)
             .map_err(|e| Failure::bad("--report-dir", format!("{}: {e}", dir.display())))?;
@@ -271,7 +231,7 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs) -> Result<Value, Failure> {
             "calibrate: the result is not a valid calibration: {e}"
         ))
     })?;
-    write_atomic(&a.out, &text)
+    crate::files::write_atomic(&a.out, &text)
         .map_err(|e| Failure::Run(format!("calibrate: {}: {e}", a.out.display())))?;
     if let Some(dir) = &a.report_dir {
         bar.set_message("simulating sweeps");

@@ -26,10 +26,10 @@ use iceoryx2_bb_container::string::String as _;
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::{Value, json};
 
-use crate::Failure;
-use crate::flight::{self, Step};
-use crate::graph::{BinarySearch, Graph};
-use crate::supervisor::{self, SupervisorOptions};
+use crate::experiments::flight::{self, Step};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::{BinarySearch, Graph};
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 /// `breadcrumb demo`.
 #[derive(Debug, clap::Args)]
@@ -174,7 +174,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
             format!("{} must be positive", a.radius),
         ));
     }
-    crate::noise::check_writable(&a.report).map_err(|e| Failure::bad("--report", e))?;
+    crate::files::check_writable(&a.report).map_err(|e| Failure::bad("--report", e))?;
     let structure = Structure::from_arg(&a.structure)
         .and_then(|s| s.with_markers(a.markers as usize))
         .map_err(|e| Failure::bad("--structure", e))?;
@@ -182,7 +182,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
         None => Graph::embedded(
             "build.toml",
-            crate::localize::BUILT_IN_GRAPHS,
+            crate::experiments::built_in::GRAPHS,
             &BinarySearch::from_env(),
         )
         .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
@@ -201,7 +201,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     for stale in ["mission.json", "marker_map.json", "initial_markers.json"] {
         let _ = std::fs::remove_file(run_dir.join(stale));
     }
-    crate::noise::write_atomic(&run_dir.join("world.json"), &world_file(&structure))
+    crate::files::write_atomic(&run_dir.join("world.json"), &world_file(&structure))
         .map_err(|e| Failure::Run(format!("cannot write the world file: {e}")))?;
     let request = request(&structure, a.radius, a.refine)?;
 
@@ -219,7 +219,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     let watcher = {
         let (ns, stop) = (ns.clone(), Arc::clone(&watch_stop));
         std::thread::spawn(move || {
-            crate::localize::watch(&ns, f64::INFINITY, usize::MAX, false, &stop)
+            crate::experiments::localize::watch(&ns, f64::INFINITY, usize::MAX, false, &stop)
         })
     };
     // Every pose's error and the mission's progress, to hold the plan's prediction to.
@@ -268,7 +268,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     });
     let text = serde_json::to_string_pretty(&report)
         .map_err(|e| Failure::Run(format!("cannot write the report: {e}")))?;
-    crate::noise::write_atomic(&a.report, &text)
+    crate::files::write_atomic(&a.report, &text)
         .map_err(|e| Failure::Run(format!("cannot write {}: {e}", a.report.display())))?;
     let svg = a.report.with_extension("svg");
     draw(&built.blocks, &built.actions, structure.cell_size_m, &svg)

@@ -14,9 +14,9 @@ use std::path::PathBuf;
 
 use serde_json::Value;
 
-use crate::Failure;
-use crate::flow::{self, Flow};
-use crate::graph::Graph;
+use crate::failure::Failure;
+use breadcrumb_runtime::flow::{self, Flow};
+use breadcrumb_runtime::graph::Graph;
 
 /// `breadcrumb graph`: look at a graph file's data flow.
 #[derive(Debug, clap::Subcommand)]

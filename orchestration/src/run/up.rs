@@ -17,9 +17,9 @@ use serde_json::{Value, json};
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
-use crate::Failure;
-use crate::graph::Graph;
-use crate::supervisor::{self, SupervisorOptions};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::Graph;
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 fn namespace_arg(s: &str) -> Result<Namespace, String> {
     Namespace::new(s).map_err(|e| e.to_string())

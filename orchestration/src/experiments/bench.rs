@@ -25,9 +25,9 @@ use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Matrix3, Vector3};
 use serde_json::{Map, Value, json};
 
-use crate::Failure;
-use crate::graph::{BinarySearch, Graph};
-use crate::supervisor::{self, SupervisorOptions};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::{BinarySearch, Graph};
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 /// `breadcrumb bench`.
 #[derive(Debug, clap::Args)]
@@ -94,7 +94,7 @@ type PlacedHops = (Placement, Map<String, Value>, Map<String, Value>);
 pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     if let Some(svg) = &a.svg {
-        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+        crate::files::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
     // Held until the run returns: the hops, the stages, the loop and the baseline all see it.
     // What is in force is recorded either way: another process (tuned, cyclictest) may hold a
@@ -361,7 +361,7 @@ fn windows_only(threads: u8) -> Result<TrackingDetector, Failure> {
 fn bench_graph(camera_args: &[&str], detector_args: &[&str]) -> Result<Graph, Failure> {
     let mut graph = Graph::embedded(
         "localize.toml",
-        crate::localize::BUILT_IN_GRAPHS,
+        crate::experiments::built_in::GRAPHS,
         &BinarySearch::from_env(),
     )
     .map_err(|e| Failure::Run(format!("the bench graph: {e}")))?;
@@ -393,7 +393,13 @@ fn record_flight(dir: &Path, seconds: f64) -> Result<(), Failure> {
     let options =
         SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
-    let summary = crate::localize::watch(&ns, seconds, usize::MAX, false, &AtomicBool::new(false));
+    let summary = crate::experiments::localize::watch(
+        &ns,
+        seconds,
+        usize::MAX,
+        false,
+        &AtomicBool::new(false),
+    );
     let _states = running.shutdown();
     summary.map_err(Failure::Run)?;
     Ok(())
@@ -476,7 +482,13 @@ fn run_loop(
         SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let shm_before = shm_bytes();
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
-    let summary = crate::localize::watch(&ns, seconds, usize::MAX, false, &AtomicBool::new(false));
+    let summary = crate::experiments::localize::watch(
+        &ns,
+        seconds,
+        usize::MAX,
+        false,
+        &AtomicBool::new(false),
+    );
     let shm_during = shm_bytes();
     let mut peaks = Map::new();
     for s in running.services() {

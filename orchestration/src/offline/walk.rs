@@ -8,8 +8,8 @@ use clap::{ArgGroup, Args, ValueEnum};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::Failure;
 use crate::args;
+use crate::failure::Failure;
 
 /// Coordinates `X[,Y[,Z]]` as given.
 #[derive(Debug, Clone, PartialEq)]

@@ -4,7 +4,7 @@ use breadcrumb_planner::Structure;
 use clap::Args;
 use serde_json::{Value, json};
 
-use crate::Failure;
+use crate::failure::Failure;
 
 /// Arguments of `breadcrumb structure`.
 #[derive(Debug, Args)]

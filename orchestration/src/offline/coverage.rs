@@ -14,8 +14,8 @@ use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::Failure;
 use crate::args::{self, MarkerSpec};
+use crate::failure::Failure;
 
 /// The noise model's parameters, shared by the queries.
 #[derive(Debug, Args)]
@@ -83,7 +83,7 @@ impl ModelArgs {
             });
         }
         let (calibration, name) =
-            crate::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
+            crate::offline::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
         let mismatch = |arg: &str, what: String| {
             Failure::bad(
                 arg,

@@ -11,7 +11,7 @@ use breadcrumb_planner::{CheckOptions, CheckReport, Plan, PlanOptions, Planned, 
 use clap::Args;
 use serde_json::{Value, json};
 
-use crate::Failure;
+use crate::failure::Failure;
 
 /// What a plan is made of: the structure, the markers and the radius.
 #[derive(Debug, Args)]
@@ -160,7 +160,7 @@ impl JudgeArgs {
             ));
         }
         let (calibration, _) =
-            crate::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
+            crate::offline::noise::load_calibration(self.calibration.as_deref(), "--calibration")?;
         Ok(Judge {
             model: NoiseModel::new(calibration.predictor()),
             options: CheckOptions::for_calibration(
@@ -229,9 +229,9 @@ fn check_radius(r: f64) -> Result<f64, Failure> {
 /// Runs `breadcrumb plan`.
 pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
     let radius = check_radius(a.radius)?;
-    crate::noise::check_writable(&a.out).map_err(|e| Failure::bad("--out", e))?;
+    crate::files::check_writable(&a.out).map_err(|e| Failure::bad("--out", e))?;
     if let Some(svg) = &a.svg {
-        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+        crate::files::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
     let judge = a.judge.judge()?;
     let structure = a.input.structure()?;
@@ -247,7 +247,7 @@ pub(crate) fn run_plan(a: &PlanArgs) -> Result<Value, Failure> {
             report.required_certainty,
         )));
     }
-    crate::noise::write_atomic(&a.out, &planned.plan.to_json())
+    crate::files::write_atomic(&a.out, &planned.plan.to_json())
         .map_err(|e| Failure::Run(format!("cannot write {}: {e}", a.out.display())))?;
     if let Some(svg) = &a.svg {
         draw(&planned.plan, &report, Some(&planned.layers), svg)?;
@@ -353,8 +353,8 @@ fn draw(
 ) -> Result<(), Failure> {
     let cannot =
         |e: &dyn std::fmt::Display| Failure::Run(format!("cannot draw {}: {e}", path.display()));
-    let svg = crate::plan_svg::render(plan, report, layers).map_err(|e| cannot(&e))?;
-    crate::noise::write_atomic(path, &svg).map_err(|e| cannot(&e))
+    let svg = crate::offline::plan_svg::render(plan, report, layers).map_err(|e| cannot(&e))?;
+    crate::files::write_atomic(path, &svg).map_err(|e| cannot(&e))
 }
 
 /// What `--refine`'s cone program finds beside the plan, cluster by cluster: the worst distance
@@ -423,7 +423,7 @@ fn report_json(r: &CheckReport) -> Value {
 /// Runs `breadcrumb check`.
 pub(crate) fn run_check(a: &CheckArgs) -> Result<Value, Failure> {
     if let Some(svg) = &a.svg {
-        crate::noise::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
+        crate::files::check_writable(svg).map_err(|e| Failure::bad("--svg", e))?;
     }
     let plan = Plan::from_file(&a.plan).map_err(|e| Failure::bad("PLAN", e))?;
     let judge = a.judge.judge()?;

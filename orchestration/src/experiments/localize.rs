@@ -11,9 +11,9 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::Failure;
-use crate::graph::{BinarySearch, Graph};
-use crate::supervisor::{self, SupervisorOptions};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::{BinarySearch, Graph};
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 use breadcrumb_interfaces::process::node;
 use breadcrumb_interfaces::topics::{FRAME_TRUTH, POSE};
@@ -338,16 +338,6 @@ pub(crate) fn watch(
     })
 }
 
-/// The built-in graph of `breadcrumb localize` (`orchestration/graphs/localize.toml`).
-pub(crate) const LOCALIZE_GRAPH: &str = include_str!("../graphs/localize.toml");
-
-/// The graph files compiled in, by name: `localize.toml`, and `build.toml` (`breadcrumb demo`'s),
-/// which extends it.
-pub(crate) const BUILT_IN_GRAPHS: &[(&str, &str)] = &[
-    ("localize.toml", LOCALIZE_GRAPH),
-    ("build.toml", include_str!("../graphs/build.toml")),
-];
-
 /// `breadcrumb localize`: run the loop on the simulated world and measure it.
 #[derive(Debug, clap::Args)]
 pub(crate) struct LocalizeArgs {
@@ -383,8 +373,12 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
     }
     let graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
-        None => Graph::embedded("localize.toml", BUILT_IN_GRAPHS, &BinarySearch::from_env())
-            .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
+        None => Graph::embedded(
+            "localize.toml",
+            crate::experiments::built_in::GRAPHS,
+            &BinarySearch::from_env(),
+        )
+        .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
     };
     let ns_text = a
         .namespace
