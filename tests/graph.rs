@@ -962,10 +962,15 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
     let store = dir.path().join("map.json");
     let initial = dir.path().join("initial.json");
     std::fs::write(&initial, r#"{"markers":[]}"#).unwrap();
+    let progress = dir.path().join("mission.json");
+    let plans = dir.path().join("plans");
     let (store, initial) = (store.to_str().unwrap(), initial.to_str().unwrap());
-    let cases: [(&str, Vec<&str>); 7] = [
+    let (progress, plans) = (progress.to_str().unwrap(), plans.to_str().unwrap());
+    let cases: [(&str, Vec<&str>); 10] = [
         ("breadcrumb-noise", vec![]),
         ("breadcrumb-fusion", vec![]),
+        // A constant attitude: no attitude topic read.
+        ("breadcrumb-fusion", vec!["--attitude", "constant:1,0,0,0"]),
         ("breadcrumb-detector", vec![]),
         ("breadcrumb-detector-truth", vec![]),
         ("breadcrumb-camera", vec!["--source", "sim"]),
@@ -974,6 +979,8 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
             "breadcrumb-bookkeeping",
             vec!["--store", store, "--initial", initial],
         ),
+        ("breadcrumb-planner", vec!["--out-dir", plans]),
+        ("breadcrumb-mission", vec!["--progress", progress]),
     ];
     for (binary, args) in cases {
         let ns = format!("test-describe-{}/{binary}", std::process::id());

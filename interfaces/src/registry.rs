@@ -13,6 +13,7 @@ use core::time::Duration;
 use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, local};
 
 use crate::Namespace;
+use crate::layout::{Layout, Shape, TypeLayout};
 use crate::topics::{
     ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, HEALTH, MANIPULATOR, MARKER_MAP, MARKER_REQUESTS,
     MISSION_STATUS, OBSERVATIONS, PLAN, PLAN_REQUESTS, POSE, PubSubQos, RequestTopic, SETPOINT,
@@ -57,6 +58,37 @@ pub struct TopicInfo {
     /// Sends a default payload through the topic in process (`local::Service`) in namespace
     /// `ns` and checks it arrives equal.
     pub roundtrip: fn(&Namespace) -> Result<(), String>,
+    /// The layouts of the payload's types: the value; a slice's element and header; a
+    /// request's request and reply ([`crate::layout`]).
+    pub layouts: fn() -> Vec<TypeLayout>,
+}
+
+fn value_layouts<P: Layout>(_: &Topic<P>) -> Vec<TypeLayout> {
+    vec![P::layout()]
+}
+
+fn slice_layouts<T: Layout, H: Layout>(_: &Topic<[T], H>) -> Vec<TypeLayout> {
+    vec![T::layout(), H::layout()]
+}
+
+fn request_layouts<Req: Layout, Resp: Layout>(_: &RequestTopic<Req, Resp>) -> Vec<TypeLayout> {
+    vec![Req::layout(), Resp::layout()]
+}
+
+/// The layout of every struct a registered topic carries, once each, by wire type name.
+#[must_use]
+pub fn layouts() -> Vec<(&'static str, TypeLayout)> {
+    let mut out: Vec<(&'static str, TypeLayout)> = Vec::new();
+    for t in registry() {
+        for l in (t.layouts)() {
+            if let Shape::Struct { type_name, .. } = l.shape
+                && !out.iter().any(|(n, _)| *n == type_name)
+            {
+                out.push((type_name, l));
+            }
+        }
+    }
+    out
 }
 
 fn local_node() -> Result<iceoryx2::node::Node<local::Service>, String> {
@@ -148,6 +180,7 @@ macro_rules! value {
             type_name: $t.type_name().to_owned(),
             qos: Some($t.qos),
             roundtrip: |ns| roundtrip_value(&$t, ns),
+            layouts: || value_layouts(&$t),
         }
     };
 }
@@ -160,6 +193,7 @@ macro_rules! slice {
             type_name: $t.type_name(),
             qos: Some($t.qos),
             roundtrip: |ns| roundtrip_slice(&$t, ns),
+            layouts: || slice_layouts(&$t),
         }
     };
 }
@@ -172,6 +206,7 @@ macro_rules! request {
             type_name: $t.type_name(),
             qos: None,
             roundtrip: |ns| roundtrip_request(&$t, ns),
+            layouts: || request_layouts(&$t),
         }
     };
 }

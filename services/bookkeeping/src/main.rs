@@ -39,7 +39,11 @@ const HISTORY_REFRESH: Duration = Duration::from_millis(100);
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("bookkeeping", |args: Args, node| {
-        // The files first: a bad store or map is reported before any port is open.
+        let publisher = node.output(&MARKER_MAP)?;
+        let server = node.server(&MARKER_REQUESTS)?;
+        if node.describe_now() {
+            return Ok(()); // before the store is read or made
+        }
         let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
         let mut keeper = match start {
             Err(BookError::NoInitialMap { path }) => bail!(
@@ -48,8 +52,6 @@ fn main() -> std::process::ExitCode {
             ),
             other => other?,
         };
-        let publisher = node.output(&MARKER_MAP)?;
-        let server = node.server(&MARKER_REQUESTS)?;
         // Late subscribers get this through the topic's history.
         publisher.publish(keeper.book().message_now())?;
         let mut serve = || -> anyhow::Result<()> {

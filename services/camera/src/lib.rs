@@ -514,6 +514,13 @@ impl Source {
         self.width as usize * self.height as usize
     }
 
+    /// Whether the source `spec` names needs the simulator's world (known before it is
+    /// opened, so a service can open its ports, and describe them, without touching a device).
+    #[must_use]
+    pub fn spec_needs_world(spec: &str) -> bool {
+        spec == "sim"
+    }
+
     /// Whether frames need the simulator's world.
     #[must_use]
     pub fn needs_world(&self) -> bool {

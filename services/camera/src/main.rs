@@ -54,24 +54,19 @@ fn main() -> std::process::ExitCode {
             seed: args.seed,
             supersample: args.supersample,
         };
-        let publish = args.stamp == "publish";
-        let mut source = Source::open(&args.source, args.camera.camera(), render, publish)?;
-        let (width, height) = (source.width, source.height);
-        let mut recorder = match &args.record {
-            Some(dir) => Some(
-                Recorder::create(dir)
-                    .map_err(anyhow::Error::msg)
-                    .context("--record")?,
-            ),
-            None => None,
-        };
-        let frames = node.output_slice(&FRAMES, source.frame_bytes())?;
+        let camera = args.camera.camera();
+        let frames = node.output_slice(&FRAMES, camera.width as usize * camera.height as usize)?;
         let truth = node.output(&FRAME_TRUTH)?;
-        let world = if source.needs_world() {
-            Some(node.input(&SIM_WORLD)?)
-        } else {
-            None
-        };
+        let needs_world = Source::spec_needs_world(&args.source);
+        let world = needs_world.then(|| node.input(&SIM_WORLD)).transpose()?;
+        if node.describe_now() {
+            return Ok(()); // before any device, folder or recording is opened
+        }
+        let publish = args.stamp == "publish";
+        let mut source = Source::open(&args.source, camera, render, publish)?;
+        let (width, height) = (source.width, source.height);
+        let recorder = args.record.as_deref().map(Recorder::create).transpose();
+        let mut recorder = recorder.map_err(anyhow::Error::msg).context("--record")?;
         node.ready();
         tracing::info!(
             "{} at {} Hz, {width} x {height} mono8",

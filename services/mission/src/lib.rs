@@ -18,6 +18,8 @@
 //! bookkeeping answer an id they have seen as done without acting again, so a step interrupted
 //! between the act and the persist is completed, not repeated.
 
+pub mod ports;
+
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -232,6 +234,22 @@ impl StoredAction {
 }
 
 impl Progress {
+    /// One line for the log: the plan, where it stands, and whether a marker is held.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let picked = if self.picked_up {
+            " (marker picked up)"
+        } else {
+            ""
+        };
+        format!(
+            "plan {} at action {} of {}{picked}",
+            self.plan_id,
+            self.next_action,
+            self.actions.len()
+        )
+    }
+
     /// The start of a plan.
     #[must_use]
     pub fn start(plan_id: u64, cell_size_m: f64, actions: &[PlanAction]) -> Self {
@@ -342,6 +360,22 @@ pub struct Report {
     pub certainty: f64,
     /// Why it holds (or what it does).
     pub reason: String,
+}
+
+impl Report {
+    /// Idle, with no plan: `reason` says what it waits for.
+    #[must_use]
+    pub fn idle(reason: String) -> Self {
+        Self {
+            state: MissionState::Idle,
+            next_action: 0,
+            actions_total: 0,
+            blocks_placed: 0,
+            markers_moved: 0,
+            certainty: 0.0,
+            reason,
+        }
+    }
 }
 
 /// The mission.

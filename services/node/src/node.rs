@@ -4,7 +4,7 @@ use std::cell::RefCell;
 use std::ffi::OsString;
 use std::fmt::Debug;
 use std::rc::Rc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
@@ -106,8 +106,10 @@ pub struct Node {
     state: NodeState,
     reason: String,
     throttle: Throttle,
-    /// SIGINT / SIGTERM came during start-up.
+    /// SIGINT / SIGTERM came (iceoryx2 reports it once; the node remembers).
     terminated: bool,
+    last_beat: Option<Instant>,
+    described: bool,
 }
 
 impl Debug for Node {
@@ -156,6 +158,8 @@ impl Node {
             reason: String::new(),
             throttle: Throttle::default(),
             terminated,
+            last_beat: None,
+            described: false,
         })
     }
 
@@ -336,6 +340,17 @@ impl Node {
         out
     }
 
+    /// Under `--describe`: prints the ports declared so far (once) and returns true, so the
+    /// service can return before it reads a file or makes anything; otherwise false. Call it
+    /// once every port is open ([`Node::run`] calls it too).
+    pub fn describe_now(&mut self) -> bool {
+        if self.describe && !self.described {
+            println!("{}", self.description());
+            self.described = true;
+        }
+        self.describe
+    }
+
     /// Announces that every port is open: the ready line for the supervisor, and a first
     /// heartbeat. Under `--describe`, nothing (the description is printed by [`Node::run`]).
     pub fn ready(&mut self) {
@@ -409,10 +424,28 @@ impl Node {
         h
     }
 
+    /// Blocking mode, for a service that makes long calls of its own between waits (the mission
+    /// flies a plan step by step): false once SIGINT / SIGTERM has come, for good; publishes the
+    /// heartbeat when it is due. Call it often: a stop takes effect, and the heartbeat beats,
+    /// only as often as it is called. An interrupted wait (SIGSTOP / SIGCONT) is no stop.
+    pub fn keep_going(&mut self) -> bool {
+        if !self.terminated {
+            self.terminated = matches!(
+                self.iox.wait(Duration::ZERO),
+                Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+            );
+        }
+        if !self.terminated && self.last_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
+            self.beat();
+        }
+        !self.terminated
+    }
+
     fn beat(&mut self) {
         let Some(health) = &self.health else {
             return;
         };
+        self.last_beat = Some(Instant::now());
         let h = self.health();
         self.sequence += 1;
         if let Err(e) = health.publish(h) {
@@ -435,8 +468,7 @@ impl Node {
         timers: &[Duration],
         mut handler: impl FnMut(Wake, &mut Ctx<'_>) -> anyhow::Result<()>,
     ) -> anyhow::Result<()> {
-        if self.describe {
-            println!("{}", self.description());
+        if self.describe_now() {
             return Ok(());
         }
         if self.terminated {
@@ -499,7 +531,10 @@ impl Node {
                 }
             });
             match result.map_err(|e| anyhow!("the WaitSet failed: {e:?}"))? {
-                WaitSetRunResult::TerminationRequest => return Ok(()),
+                WaitSetRunResult::TerminationRequest => {
+                    self.terminated = true;
+                    return Ok(());
+                }
                 WaitSetRunResult::Interrupt => {
                     tracing::debug!("the wait was interrupted (SIGSTOP / SIGCONT?): waiting on");
                 }

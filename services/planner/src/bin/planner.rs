@@ -41,13 +41,15 @@ const INITIAL_MAX_ACTIONS: usize = 1024;
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("planner", |args: Args, node| {
-        // The directory first: a bad --out-dir is reported before any port is open.
-        if let Some(dir) = args.out_dir.as_ref().filter(|_| !node.is_describing()) {
+        let plans = node.output_slice(&PLAN, INITIAL_MAX_ACTIONS)?;
+        let server = node.server(&PLAN_REQUESTS)?;
+        if node.describe_now() {
+            return Ok(()); // before --out-dir is made
+        }
+        if let Some(dir) = &args.out_dir {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("--out-dir {}: cannot create it", dir.display()))?;
         }
-        let plans = node.output_slice(&PLAN, INITIAL_MAX_ACTIONS)?;
-        let server = node.server(&PLAN_REQUESTS)?;
         let mut planner = Planner::new(args.out_dir);
         let mut serve = || -> anyhow::Result<()> {
             while let Some(active) = server.receive()? {

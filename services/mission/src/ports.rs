@@ -1,0 +1,334 @@
+//! The mission's traits over the graph's ports: [`Vehicle`] on the setpoint topic and the
+//! manipulator service (the simulated vehicle's, or any driver serving the same two), the fused
+//! pose topic as [`Localization`], bookkeeping's request service as [`Bookkeeping`]; and the
+//! status message a [`Report`] becomes.
+//!
+//! A request that goes unanswered is sent again with the same id (peers answer a repeated id
+//! as done without acting again) until it is answered or the service is asked to stop.
+
+use std::cell::RefCell;
+use std::time::{Duration, Instant};
+
+use breadcrumb_interfaces::topics::{Client, TransportError};
+use breadcrumb_interfaces::{
+    ManipulatorCommand, ManipulatorReply, ManipulatorStatus, MarkerReply, MarkerRequest,
+    MissionState, MissionStatus, PlanAction, PlanHeader, PoseEstimate, VehicleSetpoint,
+    monotonic_now_ns, wire_text,
+};
+use breadcrumb_node::{Input, Node, Output};
+use iceoryx2::prelude::{ZeroCopySend, ipc};
+
+use crate::{
+    Bookkeeping, Localization, Mission, MissionConfig, MissionError, Progress, ProgressStore,
+    Report, Site, Vehicle,
+};
+
+/// Polled between attempts: true asks to give up ([`MissionError::Stopped`]).
+pub type StopCheck<'a> = &'a dyn Fn() -> bool;
+
+/// Sends again (same id: idempotent) until answered or stopped; says once that it waits.
+fn with_retries<T>(
+    stop: StopCheck<'_>,
+    what: &str,
+    mut attempt: impl FnMut() -> Result<T, TransportError>,
+) -> Result<T, MissionError> {
+    let mut said = false;
+    loop {
+        match attempt() {
+            Ok(v) => return Ok(v),
+            Err(e) => {
+                if stop() {
+                    return Err(MissionError::Stopped);
+                }
+                if !said {
+                    tracing::warn!("{what}: {e}; sending again until it answers");
+                    said = true;
+                }
+            }
+        }
+    }
+}
+
+/// Sends `request` on `client` until answered (or stopped), waiting `timeout` for each reply.
+fn ask<Req, Resp>(
+    client: &Client<ipc::Service, Req, Resp>,
+    request: Req,
+    timeout: Duration,
+    stop: StopCheck<'_>,
+    what: &str,
+) -> Result<Resp, MissionError>
+where
+    Req: Copy + std::fmt::Debug + ZeroCopySend,
+    Resp: Copy + std::fmt::Debug + ZeroCopySend,
+{
+    with_retries(stop, what, || {
+        let pending = client.request(request)?;
+        client.wait_reply(&pending, timeout)
+    })
+}
+
+/// The vehicle on `vehicle/setpoint` and `vehicle/manipulator`.
+pub struct PortVehicle<'a> {
+    /// Position setpoints.
+    pub setpoints: Output<VehicleSetpoint>,
+    /// The manipulator's service.
+    pub manipulator: Client<ipc::Service, ManipulatorCommand, ManipulatorReply>,
+    /// How long a reply may take before the command is sent again.
+    pub timeout: Duration,
+    /// Asks the retries to give up.
+    pub stop: StopCheck<'a>,
+}
+
+impl Vehicle for PortVehicle<'_> {
+    fn go_to(&mut self, site: &Site, speed_m_s: f64) -> Result<(), MissionError> {
+        self.setpoints
+            .publish(VehicleSetpoint {
+                stamp_ns: monotonic_now_ns(),
+                position_m: site.position_m,
+                yaw_rad: site.yaw_rad,
+                max_speed_m_s: speed_m_s,
+            })
+            .map_err(|e| MissionError::Vehicle(e.to_string()))
+    }
+
+    fn manipulate(
+        &mut self,
+        command: ManipulatorCommand,
+    ) -> Result<ManipulatorStatus, MissionError> {
+        let reply = ask(
+            &self.manipulator,
+            command,
+            self.timeout,
+            self.stop,
+            "the manipulator",
+        )?;
+        Ok(reply.status)
+    }
+}
+
+/// The fused pose on `fusion/pose`.
+pub struct PortPoses {
+    /// The pose topic.
+    pub poses: Input<PoseEstimate>,
+}
+
+impl Localization for PortPoses {
+    fn next_pose(&mut self, timeout: Duration) -> Result<Option<PoseEstimate>, MissionError> {
+        let err = |e: String| MissionError::Localization(e);
+        let mut newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
+        if newest.is_none() {
+            // Block on the pose topic's event, not in a busy loop.
+            self.poses
+                .port()
+                .listener()
+                .timed_wait(|_| {}, timeout)
+                .map_err(|e| err(format!("{e:?}")))?;
+            newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
+        }
+        Ok(newest.map(|s| (*s).clone()))
+    }
+}
+
+/// Bookkeeping on `bookkeeping/requests`.
+pub struct PortBookkeeping<'a> {
+    /// The request service.
+    pub client: Client<ipc::Service, MarkerRequest, MarkerReply>,
+    /// How long a reply may take before the request is sent again.
+    pub timeout: Duration,
+    /// Asks the retries to give up.
+    pub stop: StopCheck<'a>,
+}
+
+impl Bookkeeping for PortBookkeeping<'_> {
+    fn request(&mut self, request: MarkerRequest) -> Result<MarkerReply, MissionError> {
+        ask(
+            &self.client,
+            request,
+            self.timeout,
+            self.stop,
+            "bookkeeping",
+        )
+    }
+}
+
+/// Waits in `node`'s loop for a plan on `plans`, calling `say` with an idle report every second
+/// meanwhile. `None` once stopped (or under `--describe`).
+///
+/// # Errors
+/// The plan topic failing.
+pub fn wait_for_plan(
+    node: &mut Node,
+    plans: &Input<[PlanAction], PlanHeader>,
+    say: impl Fn(&Report),
+) -> anyhow::Result<Option<(PlanHeader, Vec<PlanAction>)>> {
+    let mut plan = None;
+    let mut said: Option<Instant> = None;
+    // Polled as well as woken: a plan from the topic's history arrives without an event.
+    node.run(&[plans], &[Duration::from_millis(200)], |_wake, ctx| {
+        while let Some(s) = plans.receive()? {
+            plan = Some((*s.user_header(), s.payload().to_vec()));
+        }
+        if plan.is_some() {
+            ctx.stop();
+        } else if said.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            say(&Report::idle(
+                "waiting for a plan on planner/plan".to_owned(),
+            ));
+            said = Some(Instant::now());
+        }
+        Ok(())
+    })?;
+    Ok(plan)
+}
+
+/// The ports a flight uses.
+pub struct FlightPorts {
+    /// Position setpoints.
+    pub setpoints: Output<VehicleSetpoint>,
+    /// The manipulator's service.
+    pub manipulator: Client<ipc::Service, ManipulatorCommand, ManipulatorReply>,
+    /// The fused pose.
+    pub poses: Input<PoseEstimate>,
+    /// Bookkeeping's request service.
+    pub book: Client<ipc::Service, MarkerRequest, MarkerReply>,
+    /// How long a peer may take to answer before a request is sent again.
+    pub timeout: Duration,
+}
+
+/// Flies `progress` to its end ([`Mission::run`]) on `ports`, in `node`'s blocking mode: every
+/// poll of the mission and of its retries asks [`Node::keep_going`], which also beats the
+/// heartbeat.
+///
+/// # Errors
+/// As [`Mission::run`]; [`MissionError::Stopped`] after SIGINT / SIGTERM.
+pub fn fly(
+    node: &mut Node,
+    ports: FlightPorts,
+    config: MissionConfig,
+    store: ProgressStore,
+    report: &mut dyn FnMut(&Report),
+    progress: &mut Progress,
+) -> Result<(), MissionError> {
+    let node = RefCell::new(node);
+    let stop = || !node.borrow_mut().keep_going();
+    let timeout = ports.timeout;
+    let mut mission = Mission {
+        vehicle: PortVehicle {
+            setpoints: ports.setpoints,
+            manipulator: ports.manipulator,
+            timeout,
+            stop: &stop,
+        },
+        localization: PortPoses { poses: ports.poses },
+        bookkeeping: PortBookkeeping {
+            client: ports.book,
+            timeout,
+            stop: &stop,
+        },
+        config,
+        store,
+        report,
+        stop: &stop,
+    };
+    mission.run(progress)
+}
+
+/// `say` for every report whose state differs from the last one said, and otherwise at most
+/// once per `period`.
+pub fn on_change_or_every(period: Duration, say: impl Fn(&Report)) -> impl FnMut(&Report) {
+    let mut last: Option<(MissionState, Instant)> = None;
+    move |r| {
+        if last.is_none_or(|(s, t)| s != r.state || t.elapsed() >= period) {
+            say(r);
+            last = Some((r.state, Instant::now()));
+        }
+    }
+}
+
+/// The status message of `report` for plan `plan_id` under the requirement `required`.
+#[must_use]
+pub fn status_message(report: &Report, plan_id: u64, required: f64) -> MissionStatus {
+    MissionStatus {
+        stamp_ns: monotonic_now_ns(),
+        plan_id,
+        state: report.state,
+        next_action: report.next_action,
+        actions_total: report.actions_total,
+        blocks_placed: report.blocks_placed,
+        markers_moved: report.markers_moved,
+        certainty: report.certainty,
+        required_certainty: required,
+        reason: wire_text(&report.reason),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use breadcrumb_interfaces::REASON_CAPACITY;
+
+    #[test]
+    fn a_status_carries_the_report_and_a_reason_cut_to_the_wire() {
+        let report = Report {
+            state: MissionState::HoldingLowCertainty,
+            next_action: 4,
+            actions_total: 9,
+            blocks_placed: 2,
+            markers_moved: 1,
+            certainty: 0.8,
+            reason: format!("C* 0.80 ≤ 0.92 {}", "x".repeat(2 * REASON_CAPACITY)),
+        };
+        let m = status_message(&report, 77, 0.92);
+        assert_eq!((m.plan_id, m.state, m.next_action), (77, report.state, 4));
+        assert_eq!(
+            (m.actions_total, m.blocks_placed, m.markers_moved),
+            (9, 2, 1)
+        );
+        assert_eq!((m.certainty, m.required_certainty), (0.8, 0.92));
+        let reason = m.reason.to_string();
+        assert!(reason.starts_with("C* 0.80 <= 0.92 x"), "{reason}");
+        assert!(reason.ends_with("...") && reason.len() == REASON_CAPACITY);
+    }
+
+    fn no_answer() -> TransportError {
+        TransportError::Io {
+            topic: "peer".into(),
+            operation: "wait for the reply",
+            detail: "no answer".into(),
+        }
+    }
+
+    #[test]
+    fn reports_are_said_on_a_change_of_state_or_once_a_period() {
+        let said = std::cell::RefCell::new(Vec::new());
+        let mut report = on_change_or_every(Duration::from_secs(3600), |r| {
+            said.borrow_mut().push(r.state);
+        });
+        let mut r = Report::idle(String::new());
+        report(&r);
+        report(&r);
+        r.state = MissionState::Flying;
+        report(&r);
+        report(&r);
+        drop(report);
+        assert_eq!(*said.borrow(), [MissionState::Idle, MissionState::Flying]);
+    }
+
+    #[test]
+    fn retries_go_on_until_answered_and_give_up_on_a_stop() {
+        let mut calls = 0;
+        let never = || false;
+        let r = with_retries(&never, "peer", || {
+            calls += 1;
+            if calls < 3 {
+                Err(no_answer())
+            } else {
+                Ok(calls)
+            }
+        });
+        assert_eq!(r.unwrap(), 3);
+        let always = || true;
+        let r: Result<(), _> = with_retries(&always, "peer", || Err(no_answer()));
+        assert!(matches!(r, Err(MissionError::Stopped)));
+    }
+}
