@@ -2,7 +2,7 @@
 //! compiler (`size_of`, `align_of`, `offset_of!`), never from source text. Recorder schemas and
 //! the types of other languages are generated from it (`breadcrumb topics --layouts`).
 //!
-//! A struct's layout is declared by [`struct_layout!`] with the list of its fields; the macro also
+//! A struct's layout is declared by `struct_layout!` with the list of its fields; the macro also
 //! emits a destructuring of the struct without `..`, so a field added to the struct but not to its
 //! layout is a compile error. An enum's layout lists its variants under an exhaustive `match`,
 //! for the same reason. Units come from the field's name, by the conventions of the crate root
@@ -241,7 +241,6 @@ macro_rules! struct_layout {
         }
     };
 }
-pub(crate) use struct_layout;
 
 /// Declares the [`Layout`] of a `#[repr(C)]` field-less enum from the list of its variants (all
 /// of them: a missing one does not compile).
@@ -267,7 +266,6 @@ macro_rules! enum_layout {
         }
     };
 }
-pub(crate) use enum_layout;
 
 // ---------------------------------------------------------------------------------------------
 // The layouts of the messages (every `#[repr(C)]` type of `messages`).
