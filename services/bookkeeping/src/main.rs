@@ -41,9 +41,8 @@ fn main() -> std::process::ExitCode {
     breadcrumb_node::main("bookkeeping", |args: Args, node| {
         let publisher = node.output(&MARKER_MAP)?;
         let server = node.server(&MARKER_REQUESTS)?;
-        // `--describe` is asked before the run's files exist: the ports do not depend on them.
-        if node.is_describing() {
-            return node.run(&[], &[], |_, _| Ok(()));
+        if node.describe_now() {
+            return Ok(()); // before the store is read or made
         }
         let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
         let mut keeper = match start {

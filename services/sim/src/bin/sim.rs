@@ -52,8 +52,8 @@ fn main() -> std::process::ExitCode {
             None
         };
         let server = node.server(&MANIPULATOR)?;
-        if node.is_describing() {
-            return node.run(&[], &[], |_, _| Ok(()));
+        if node.describe_now() {
+            return Ok(()); // before the world file is read or the map exported
         }
         let mut w = world_from_spec(&args.world)?;
         let mut motion = Motion::from_spec(&args.motion, &w)?;
