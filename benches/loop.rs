@@ -16,7 +16,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use breadcrumb_interfaces::process::CpuLatencyRequest;
+use breadcrumb_node::cpu::CpuLatencyRequest;
 use serde_json::{Value, json};
 
 /// The shipped graph, as the binaries built beside this bench run it.

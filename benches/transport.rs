@@ -11,7 +11,7 @@
 use std::time::Duration;
 
 use breadcrumb_benches::transport::{PAYLOAD_SIZES, Placement, iceoryx2_hops, socket_hops};
-use breadcrumb_interfaces::process::CpuLatencyRequest;
+use breadcrumb_node::cpu::CpuLatencyRequest;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn hops(c: &mut Criterion) {

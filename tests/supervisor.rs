@@ -387,7 +387,7 @@ fn a_graph_starts_in_order_and_status_lists_every_service_ready() {
 
 #[test]
 fn the_graphs_cpu_latency_request_is_in_force_while_it_runs_and_released_after() {
-    use breadcrumb_interfaces::process::cpu_latency_in_force_us;
+    use breadcrumb_node::cpu::cpu_latency_in_force_us;
     let setup = Setup::new("latency");
     let before = cpu_latency_in_force_us();
     let mut up = setup.up(&format!("cpu_latency_us = 0\n{}", stand_in("a", &[])));

@@ -6,7 +6,10 @@
 //! the scheduler, a run lands in one mode or the other depending on what ran before it, so the
 //! benches pin both ends and report each placement on its own.
 
-use crate::transport::TransportBenchError;
+/// Why the CPUs of a hop cannot be had.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct PlacementError(pub String);
 
 /// The CPUs of a hop's sender and receiver.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,13 +36,13 @@ impl Placement {
     /// The (sender, receiver) CPUs among those this process may run on.
     ///
     /// # Errors
-    /// [`TransportBenchError`] if the affinity mask cannot be read, or cross-core is asked for
+    /// [`PlacementError`] if the affinity mask cannot be read, or cross-core is asked for
     /// with a single CPU allowed.
-    pub fn cpus(self) -> Result<(usize, usize), TransportBenchError> {
+    pub fn cpus(self) -> Result<(usize, usize), PlacementError> {
         let allowed = allowed_cpus()?;
         let first = *allowed
             .first()
-            .ok_or_else(|| TransportBenchError("no CPU in the affinity mask".to_owned()))?;
+            .ok_or_else(|| PlacementError("no CPU in the affinity mask".to_owned()))?;
         match self {
             Placement::SameCore => Ok((first, first)),
             Placement::CrossCore => {
@@ -47,9 +50,7 @@ impl Placement {
                     .get(1)
                     .map(|&second| (first, second))
                     .ok_or_else(|| {
-                        TransportBenchError(
-                            "a cross-core hop needs two CPUs; one is allowed".to_owned(),
-                        )
+                        PlacementError("a cross-core hop needs two CPUs; one is allowed".to_owned())
                     })
             }
         }
@@ -59,10 +60,10 @@ impl Placement {
 /// The CPUs the calling thread may run on, ascending.
 ///
 /// # Errors
-/// [`TransportBenchError`] if the mask cannot be read.
-pub fn allowed_cpus() -> Result<Vec<usize>, TransportBenchError> {
-    breadcrumb_interfaces::process::allowed_cpus()
-        .map_err(|e| TransportBenchError(format!("sched_getaffinity: {e}")))
+/// [`PlacementError`] if the mask cannot be read.
+pub fn allowed_cpus() -> Result<Vec<usize>, PlacementError> {
+    breadcrumb_node::cpu::allowed_cpus()
+        .map_err(|e| PlacementError(format!("sched_getaffinity: {e}")))
 }
 
 /// Pins the calling thread to `cpu` until the guard is dropped, which restores its mask.
@@ -75,11 +76,11 @@ impl Pinned {
     /// Pins the calling thread to `cpu`.
     ///
     /// # Errors
-    /// [`TransportBenchError`] if the mask cannot be read or set.
-    pub fn to(cpu: usize) -> Result<Self, TransportBenchError> {
+    /// [`PlacementError`] if the mask cannot be read or set.
+    pub fn to(cpu: usize) -> Result<Self, PlacementError> {
         let saved = allowed_cpus()?;
-        breadcrumb_interfaces::process::pin_current_thread(cpu)
-            .map_err(|e| TransportBenchError(format!("sched_setaffinity to CPU {cpu}: {e}")))?;
+        breadcrumb_node::cpu::pin_current_thread(cpu)
+            .map_err(|e| PlacementError(format!("sched_setaffinity to CPU {cpu}: {e}")))?;
         Ok(Self { saved })
     }
 }

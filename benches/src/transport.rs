@@ -18,8 +18,8 @@ use std::time::Duration;
 
 use breadcrumb_interfaces::monotonic_now_ns;
 
-use crate::placement::Pinned;
 pub use crate::placement::Placement;
+use crate::placement::{Pinned, PlacementError};
 use iceoryx2::prelude::{CallbackProgression, NodeBuilder, ServiceName, WaitSetBuilder, ipc};
 
 /// The payload sizes of the issue: 64 B, 4 KiB, 64 KiB, one 1440 x 1080 frame, 4 MB.
@@ -29,6 +29,12 @@ pub const PAYLOAD_SIZES: [usize; 5] = [64, 4096, 65_536, 1_555_200, 4_194_304];
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct TransportBenchError(pub String);
+
+impl From<PlacementError> for TransportBenchError {
+    fn from(e: PlacementError) -> Self {
+        Self(e.0)
+    }
+}
 
 fn err(what: &str) -> impl Fn(String) -> TransportBenchError + '_ {
     move |e| TransportBenchError(format!("{what}: {e}"))

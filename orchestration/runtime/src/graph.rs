@@ -185,7 +185,7 @@ pub struct Graph {
     /// The file's namespace, if it names one.
     pub namespace: Option<Namespace>,
     /// The CPU wake-up latency the supervisor asks the kernel for while the graph runs,
-    /// microseconds ([`breadcrumb_interfaces::process::CpuLatencyRequest`]; 0: idle CPUs poll).
+    /// microseconds ([`breadcrumb_node::cpu::CpuLatencyRequest`]; 0: idle CPUs poll).
     /// Unset: the machine idles as it is configured to.
     pub cpu_latency_us: Option<u32>,
     /// The services in start order.

@@ -58,7 +58,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
 use breadcrumb_interfaces::Namespace;
-use breadcrumb_interfaces::process::{CpuLatencyRequest, NAMESPACE_ENV, READY_LINE};
+use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
+use breadcrumb_node::cpu::CpuLatencyRequest;
 use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
 

@@ -18,8 +18,8 @@ use breadcrumb_detector::{
     hints_from_map,
 };
 use breadcrumb_fusion::{Reading, fuse};
-use breadcrumb_interfaces::process::{CpuLatencyRequest, cpu_latency_in_force_us};
 use breadcrumb_interfaces::{MarkerMap, MarkerMapEntry, Namespace};
+use breadcrumb_node::cpu::{CpuLatencyRequest, cpu_latency_in_force_us};
 use breadcrumb_noise::{Calibration, NoiseModel};
 use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Matrix3, Vector3};

@@ -29,8 +29,8 @@
 //! frame does (the tests check they agree to a thousandth of a pixel).
 
 use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_interfaces::process::{allowed_cpus, current_cpu, pin_current_thread};
 use breadcrumb_interfaces::{MarkerMap, MarkerObservation, MarkerPose};
+use breadcrumb_node::cpu::{allowed_cpus, current_cpu, pin_current_thread};
 use iceoryx2_bb_container::vector::Vector;
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 

@@ -43,6 +43,7 @@
 //! ```
 
 pub mod args;
+pub mod cpu;
 pub mod join;
 pub mod log;
 mod node;

@@ -22,12 +22,13 @@ use breadcrumb_noise::Domain;
 use rayon::prelude::*;
 use serde_json::json;
 
-use crate::certainty::{Occupancy, StepCertainty};
-use crate::check::{CheckOptions, segment_blocked};
+use crate::certainty::StepCertainty;
+use crate::check::CheckOptions;
 use crate::choose::{self, Cluster, Stuck, World, linked};
 use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
+use crate::occlusion::{Occupancy, segment_blocked};
 use crate::plan::{Action, MarkerStart, Plan, PlanError, Replay, SCHEMA, covers, describe};
-use crate::refine::{RefineError, Refinement, refine_destinations};
+use crate::refine::{RefineError, Refinement, farthest_slots, refine_destinations};
 use crate::structure::{Slot, Structure, components};
 use crate::tour::find_tour;
 use crate::walk::{Point, Rest, WalkError, WalkOptions, walk_to_coverage};
@@ -381,78 +382,6 @@ impl Builder<'_> {
         }
         out
     }
-}
-
-/// `q` slots of `slots` as far from each other as possible: the subset maximising the smallest
-/// pairwise distance (ties: the larger sum, then the first found), exactly when there are at
-/// most 20 000 subsets, else greedily (farthest-point: start from the slot farthest from the
-/// centre, add the slot farthest from those chosen).
-#[must_use]
-pub fn farthest_slots(slots: &[Slot], q: usize) -> Vec<Slot> {
-    let n = slots.len();
-    let q = q.min(n);
-    if q == 0 {
-        return Vec::new();
-    }
-    let d = |a: Slot, b: Slot| f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1]));
-    let subsets = (0..q).fold(1.0_f64, |acc, i| acc * (n - i) as f64 / (i + 1) as f64);
-    if subsets <= 20_000.0 {
-        let mut best: Option<(f64, f64, Vec<usize>)> = None;
-        let mut idx: Vec<usize> = (0..q).collect();
-        loop {
-            let mut min = f64::INFINITY;
-            let mut sum = 0.0;
-            for a in 0..q {
-                for b in a + 1..q {
-                    let v = d(slots[idx[a]], slots[idx[b]]);
-                    min = min.min(v);
-                    sum += v;
-                }
-            }
-            let better = best.as_ref().is_none_or(|(bm, bs, _)| {
-                min > *bm + 1e-12 || (min > *bm - 1e-12 && sum > *bs + 1e-12)
-            });
-            if better {
-                best = Some((min, sum, idx.clone()));
-            }
-            // Next combination in lexicographic order.
-            let Some(pos) = (0..q).rev().find(|&p| idx[p] < n - q + p) else {
-                break;
-            };
-            idx[pos] += 1;
-            for p in pos + 1..q {
-                idx[p] = idx[p - 1] + 1;
-            }
-        }
-        return best.map_or_else(Vec::new, |(_, _, idx)| {
-            idx.iter().map(|&i| slots[i]).collect()
-        });
-    }
-    let cx = slots.iter().map(|s| f64::from(s[0])).sum::<f64>() / n as f64;
-    let cy = slots.iter().map(|s| f64::from(s[1])).sum::<f64>() / n as f64;
-    let first = slots
-        .iter()
-        .copied()
-        .max_by(|a, b| {
-            let da = (f64::from(a[0]) - cx).hypot(f64::from(a[1]) - cy);
-            let db = (f64::from(b[0]) - cx).hypot(f64::from(b[1]) - cy);
-            da.total_cmp(&db).then(b.cmp(a))
-        })
-        .unwrap_or(slots[0]);
-    let mut chosen = vec![first];
-    let mut nearest: Vec<f64> = slots.iter().map(|&s| d(s, first)).collect();
-    while chosen.len() < q {
-        let (i, _) = nearest
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
-            .unwrap_or((0, &0.0));
-        chosen.push(slots[i]);
-        for (k, &s) in slots.iter().enumerate() {
-            nearest[k] = nearest[k].min(d(s, slots[i]));
-        }
-    }
-    chosen
 }
 
 /// Plans the assembly of `structure` (with its marker starts) by Algorithm 2, every choice scored

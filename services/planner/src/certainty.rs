@@ -19,82 +19,9 @@ use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
 use breadcrumb_noise::{NoiseModel, NoisePredictor, certainty};
 use nalgebra::{Matrix3, Vector3};
 
-use crate::check::{CheckOptions, segment_blocked_within};
+use crate::check::CheckOptions;
+use crate::occlusion::{Occupancy, segment_enters_box};
 use crate::structure::Slot;
-
-/// Placed blocks as a dense grid over a bounding box, for exact line-of-sight tests.
-#[derive(Debug, Clone)]
-pub struct Occupancy {
-    lo: Slot,
-    dims: [i32; 3],
-    filled: Vec<bool>,
-    cell: f64,
-}
-
-impl Occupancy {
-    /// An empty grid over the bounding box of `slots` (cell side `cell` metres).
-    #[must_use]
-    pub fn new(slots: &[Slot], cell: f64) -> Self {
-        let mut lo = [i32::MAX; 3];
-        let mut hi = [i32::MIN; 3];
-        for s in slots {
-            for a in 0..3 {
-                lo[a] = lo[a].min(s[a]);
-                hi[a] = hi[a].max(s[a]);
-            }
-        }
-        if slots.is_empty() {
-            (lo, hi) = ([0; 3], [-1; 3]);
-        }
-        let dims = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
-        let len = dims.iter().map(|&d| d.max(0) as usize).product();
-        Self {
-            lo,
-            dims,
-            filled: vec![false; len],
-            cell,
-        }
-    }
-
-    fn index(&self, s: Slot) -> Option<usize> {
-        let mut idx = 0usize;
-        for a in (0..3).rev() {
-            let v = i64::from(s[a]) - i64::from(self.lo[a]);
-            if v < 0 || v >= i64::from(self.dims[a]) {
-                return None;
-            }
-            idx = idx * self.dims[a] as usize + v as usize;
-        }
-        Some(idx)
-    }
-
-    /// Marks `s` placed (a slot outside the box is ignored: it can hold no block).
-    pub fn set(&mut self, s: Slot) {
-        if let Some(i) = self.index(s) {
-            self.filled[i] = true;
-        }
-    }
-
-    /// Marks `s` empty again.
-    pub fn clear(&mut self, s: Slot) {
-        if let Some(i) = self.index(s) {
-            self.filled[i] = false;
-        }
-    }
-
-    /// True when `s` holds a placed block.
-    #[must_use]
-    pub fn get(&self, s: Slot) -> bool {
-        self.index(s).is_some_and(|i| self.filled[i])
-    }
-
-    /// True when the segment `a`–`b` passes through the interior of a placed block.
-    #[must_use]
-    pub fn blocks(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
-        let hi = [0, 1, 2].map(|ax| self.lo[ax] + self.dims[ax] - 1);
-        segment_blocked_within(|s| self.get(s), a, b, self.cell, Some((self.lo, hi)))
-    }
-}
 
 /// One reading in the table: the information matrix of a marker at an offset, world frame.
 type Information = Matrix3<f64>;
@@ -295,7 +222,7 @@ fn sightline(cell: f64, standoff: f64, offset: [i32; 3]) -> Vec<[i32; 3]> {
     for k in lo[2]..=hi[2] {
         for j in lo[1]..=hi[1] {
             for i in lo[0]..=hi[0] {
-                if crate::check::segment_enters_box(&eye, &marker, [i, j, k], cell) {
+                if segment_enters_box(&eye, &marker, [i, j, k], cell) {
                     out.push([i, j, k]);
                 }
             }

@@ -27,7 +27,8 @@ use std::collections::HashSet;
 
 use rayon::prelude::*;
 
-use crate::certainty::{Occupancy, StepCertainty, log_certainty};
+use crate::certainty::{StepCertainty, log_certainty};
+use crate::occlusion::Occupancy;
 use crate::plan::{Action, covers};
 use crate::structure::Slot;
 

@@ -17,6 +17,7 @@ pub mod certainty;
 pub mod check;
 mod choose;
 pub mod cluster;
+pub mod occlusion;
 pub mod plan;
 pub mod refine;
 pub mod service;

@@ -1,7 +1,7 @@
 //! The CPU latency QoS request: what it writes, how it fails, and (where this process may)
 //! that the kernel enforces it while it is held and not after.
 
-use breadcrumb_interfaces::process::{
+use breadcrumb_node::cpu::{
     CPU_LATENCY_DEVICE, CpuLatencyError, CpuLatencyRequest, cpu_latency_in_force_us,
 };
 
