@@ -2,10 +2,9 @@
 //! [`registry`]: the type-name and round-trip tests, the `breadcrumb topics` listing (and the
 //! README table made from it), the status probes' check.
 //!
-//! A topic is added by declaring its constant in [`crate::topics`] and one line in [`registry`];
-//! the tests that iterate the registry then hold it to a versioned type name and a round trip.
-//! Not yet checked: that no constant of [`crate::topics`] is left out of the registry (the
-//! constants should be declared through one macro that also registers them).
+//! A topic is added by declaring it in the `topics!` block of [`crate::topics`] (its kind,
+//! constant, type and QoS), which also registers it; the tests that iterate the registry then
+//! hold it to a versioned type name, a round trip and a layout for every payload type.
 
 use core::fmt::Debug;
 use core::time::Duration;
@@ -14,11 +13,7 @@ use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, local};
 
 use crate::Namespace;
 use crate::layout::{Layout, Shape, TypeLayout};
-use crate::topics::{
-    ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, HEALTH, MANIPULATOR, MARKER_MAP, MARKER_REQUESTS,
-    MISSION_STATUS, OBSERVATIONS, PLAN, PLAN_REQUESTS, POSE, PubSubQos, RequestTopic, SETPOINT,
-    SIM_WORLD, Topic,
-};
+use crate::topics::{PubSubQos, RequestTopic, Topic};
 
 /// How a registered topic's services are used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -63,15 +58,17 @@ pub struct TopicInfo {
     pub layouts: fn() -> Vec<TypeLayout>,
 }
 
-fn value_layouts<P: Layout>(_: &Topic<P>) -> Vec<TypeLayout> {
+pub(crate) fn value_layouts<P: Layout>(_: &Topic<P>) -> Vec<TypeLayout> {
     vec![P::layout()]
 }
 
-fn slice_layouts<T: Layout, H: Layout>(_: &Topic<[T], H>) -> Vec<TypeLayout> {
+pub(crate) fn slice_layouts<T: Layout, H: Layout>(_: &Topic<[T], H>) -> Vec<TypeLayout> {
     vec![T::layout(), H::layout()]
 }
 
-fn request_layouts<Req: Layout, Resp: Layout>(_: &RequestTopic<Req, Resp>) -> Vec<TypeLayout> {
+pub(crate) fn request_layouts<Req: Layout, Resp: Layout>(
+    _: &RequestTopic<Req, Resp>,
+) -> Vec<TypeLayout> {
     vec![Req::layout(), Resp::layout()]
 }
 
@@ -97,7 +94,7 @@ fn local_node() -> Result<iceoryx2::node::Node<local::Service>, String> {
         .map_err(|e| format!("{e:?}"))
 }
 
-fn roundtrip_value<P>(topic: &Topic<P>, ns: &Namespace) -> Result<(), String>
+pub(crate) fn roundtrip_value<P>(topic: &Topic<P>, ns: &Namespace) -> Result<(), String>
 where
     P: Debug + ZeroCopySend + Default + PartialEq + 'static,
 {
@@ -117,7 +114,7 @@ where
     }
 }
 
-fn roundtrip_slice<T, H>(topic: &Topic<[T], H>, ns: &Namespace) -> Result<(), String>
+pub(crate) fn roundtrip_slice<T, H>(topic: &Topic<[T], H>, ns: &Namespace) -> Result<(), String>
 where
     T: Debug + ZeroCopySend + Default + Copy + PartialEq + 'static,
     H: Debug + ZeroCopySend + Default + PartialEq + 'static,
@@ -136,7 +133,7 @@ where
     }
 }
 
-fn roundtrip_request<Req, Resp>(
+pub(crate) fn roundtrip_request<Req, Resp>(
     topic: &RequestTopic<Req, Resp>,
     ns: &Namespace,
 ) -> Result<(), String>
@@ -174,68 +171,56 @@ where
 
 macro_rules! value {
     ($t:expr) => {
-        TopicInfo {
+        $crate::registry::TopicInfo {
             name: $t.name,
-            kind: TopicKind::PublishSubscribe,
+            kind: $crate::registry::TopicKind::PublishSubscribe,
             type_name: $t.type_name().to_owned(),
             qos: Some($t.qos),
-            roundtrip: |ns| roundtrip_value(&$t, ns),
-            layouts: || value_layouts(&$t),
+            roundtrip: |ns| $crate::registry::roundtrip_value(&$t, ns),
+            layouts: || $crate::registry::value_layouts(&$t),
         }
     };
 }
+pub(crate) use value;
 
 macro_rules! slice {
     ($t:expr) => {
-        TopicInfo {
+        $crate::registry::TopicInfo {
             name: $t.name,
-            kind: TopicKind::PublishSubscribeSlice,
+            kind: $crate::registry::TopicKind::PublishSubscribeSlice,
             type_name: $t.type_name(),
             qos: Some($t.qos),
-            roundtrip: |ns| roundtrip_slice(&$t, ns),
-            layouts: || slice_layouts(&$t),
+            roundtrip: |ns| $crate::registry::roundtrip_slice(&$t, ns),
+            layouts: || $crate::registry::slice_layouts(&$t),
         }
     };
 }
+pub(crate) use slice;
 
 macro_rules! request {
     ($t:expr) => {
-        TopicInfo {
+        $crate::registry::TopicInfo {
             name: $t.name,
-            kind: TopicKind::RequestResponse,
+            kind: $crate::registry::TopicKind::RequestResponse,
             type_name: $t.type_name(),
             qos: None,
-            roundtrip: |ns| roundtrip_request(&$t, ns),
-            layouts: || request_layouts(&$t),
+            roundtrip: |ns| $crate::registry::roundtrip_request(&$t, ns),
+            layouts: || $crate::registry::request_layouts(&$t),
         }
     };
 }
+pub(crate) use request;
 
-/// Every topic of the graph.
+/// Every topic of the graph: those declared in [`crate::topics`].
 #[must_use]
 pub fn registry() -> Vec<TopicInfo> {
-    vec![
-        slice!(FRAMES),
-        value!(FRAME_TRUTH),
-        value!(OBSERVATIONS),
-        value!(COVARIANCES),
-        value!(POSE),
-        value!(MARKER_MAP),
-        value!(ATTITUDE),
-        value!(SIM_WORLD),
-        slice!(PLAN),
-        value!(MISSION_STATUS),
-        value!(SETPOINT),
-        value!(HEALTH),
-        request!(MANIPULATOR),
-        request!(PLAN_REQUESTS),
-        request!(MARKER_REQUESTS),
-    ]
+    crate::topics::declared()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::topics::HEALTH;
 
     fn versioned(name: &str) -> bool {
         let version = name.rsplit_once(".v").map(|(_, v)| v);

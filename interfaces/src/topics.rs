@@ -187,85 +187,99 @@ impl<P: ?Sized, H> Topic<P, H> {
     }
 }
 
-/// Camera frames: mono8 pixels as a `[u8]` slice with a [`FrameHeader`]. Frames are written once
-/// into the loaned sample and never copied between services. A subscriber that falls behind
-/// loses its oldest frames, never the newest.
-pub const FRAMES: Topic<[u8], FrameHeader> = Topic::new(
-    "camera/frames",
-    PubSubQos {
-        subscriber_max_buffer_size: 2,
-        expected_period: Some(Duration::from_millis(500)),
-        ..SENSOR_QOS
-    },
-);
-/// Markers detected in a frame.
-pub const OBSERVATIONS: Topic<MarkerObservations> = Topic::new("detector/observations", SENSOR_QOS);
-/// Predicted covariances of the observations of a frame.
-pub const COVARIANCES: Topic<ObservationCovariances> = Topic::new("noise/covariances", SENSOR_QOS);
-/// The fused pose. A late subscriber gets the latest one at once.
-pub const POSE: Topic<PoseEstimate> = Topic::new("fusion/pose", STATE_QOS);
-/// The marker map, published on every change; a late subscriber gets the current map.
-pub const MARKER_MAP: Topic<MarkerMap> = Topic::new("bookkeeping/marker_map", STATE_QOS);
-/// The vehicle's attitude. Fusion looks up the attitude at each frame's exposure, tens of
-/// milliseconds back: a late subscriber gets the last 320 ms (at 100 Hz), and one starved of the
-/// CPU for a while still finds the samples around a frame.
-pub const ATTITUDE: Topic<VehicleAttitude> = Topic::new(
-    "vehicle/attitude",
-    PubSubQos {
-        history_size: 32,
-        subscriber_max_buffer_size: 32,
-        ..SENSOR_QOS
-    },
-);
-/// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest;
-/// a subscriber that stops reading loses old plans rather than stalling the planner.
-pub const PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
-    "planner/plan",
-    PubSubQos {
-        subscriber_max_buffer_size: 2,
-        ..STATE_QOS
-    },
-);
-/// Progress of the mission.
-pub const MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
+/// Declares the topic constants and lists them for the registry ([`crate::registry`]): a topic
+/// is declared here, once, and the registry (with every test and listing that iterates it)
+/// follows.
+macro_rules! topics {
+    ($( $(#[$doc:meta])* $kind:ident $name:ident : $ty:ty = $init:expr; )*) => {
+        $( $(#[$doc])* pub const $name: $ty = $init; )*
 
-/// The simulated world's ground truth, published by the simulator as the vehicle moves; a late
-/// subscriber gets the current state at once.
-pub const SIM_WORLD: Topic<SimWorld> = Topic::new("sim/world", STATE_QOS);
-/// The ground truth of each frame the `sim` camera renders. Buffered deeper than sensor data:
-/// reports and tests pair every pose with its frame's truth.
-pub const FRAME_TRUTH: Topic<FrameTruth> = Topic::new(
-    "camera/frame_truth",
-    PubSubQos {
-        subscriber_max_buffer_size: 64,
-        ..SENSOR_QOS
-    },
-);
+        /// Every topic declared in this module, in declaration order.
+        pub(crate) fn declared() -> Vec<crate::registry::TopicInfo> {
+            vec![$( crate::registry::$kind!($name) ),*]
+        }
+    };
+}
 
-/// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
-pub const SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
-
-/// Manipulator commands to the vehicle (the simulator's, or a real one's driver).
-pub const MANIPULATOR: RequestTopic<ManipulatorCommand, ManipulatorReply> =
-    RequestTopic::new("vehicle/manipulator");
-
-/// Planning requests to the planner service; the plan itself goes out on [`PLAN`].
-pub const PLAN_REQUESTS: RequestTopic<PlanRequest, PlanReply> =
-    RequestTopic::new("planner/requests");
-
-/// Every node's heartbeat ([`NodeHealth`]), published by the node runtime: one topic, one
-/// publisher per node, read by `breadcrumb status`. A late reader gets each node's last one.
-pub const HEALTH: Topic<NodeHealth> = Topic::new(
-    "node/health",
-    PubSubQos {
-        history_size: 1,
-        subscriber_max_buffer_size: 64,
-        safe_overflow: true,
-        max_publishers: 32,
-        max_subscribers: 8,
-        expected_period: Some(Duration::from_secs(1)),
-    },
-);
+topics! {
+    /// Camera frames: mono8 pixels as a `[u8]` slice with a [`FrameHeader`]. Frames are written once
+    /// into the loaned sample and never copied between services. A subscriber that falls behind
+    /// loses its oldest frames, never the newest.
+    slice FRAMES: Topic<[u8], FrameHeader> = Topic::new(
+        "camera/frames",
+        PubSubQos {
+            subscriber_max_buffer_size: 2,
+            expected_period: Some(Duration::from_millis(500)),
+            ..SENSOR_QOS
+        },
+    );
+    /// The ground truth of each frame the `sim` camera renders. Buffered deeper than sensor data:
+    /// reports and tests pair every pose with its frame's truth.
+    value FRAME_TRUTH: Topic<FrameTruth> = Topic::new(
+        "camera/frame_truth",
+        PubSubQos {
+            subscriber_max_buffer_size: 64,
+            ..SENSOR_QOS
+        },
+    );
+    /// Markers detected in a frame.
+    value OBSERVATIONS: Topic<MarkerObservations> = Topic::new("detector/observations", SENSOR_QOS);
+    /// Predicted covariances of the observations of a frame.
+    value COVARIANCES: Topic<ObservationCovariances> = Topic::new("noise/covariances", SENSOR_QOS);
+    /// The fused pose. A late subscriber gets the latest one at once.
+    value POSE: Topic<PoseEstimate> = Topic::new("fusion/pose", STATE_QOS);
+    /// The marker map, published on every change; a late subscriber gets the current map.
+    value MARKER_MAP: Topic<MarkerMap> = Topic::new("bookkeeping/marker_map", STATE_QOS);
+    /// The vehicle's attitude. Fusion looks up the attitude at each frame's exposure, tens of
+    /// milliseconds back: a late subscriber gets the last 320 ms (at 100 Hz), and one starved of the
+    /// CPU for a while still finds the samples around a frame.
+    value ATTITUDE: Topic<VehicleAttitude> = Topic::new(
+        "vehicle/attitude",
+        PubSubQos {
+            history_size: 32,
+            subscriber_max_buffer_size: 32,
+            ..SENSOR_QOS
+        },
+    );
+    /// The simulated world's ground truth, published by the simulator as the vehicle moves; a late
+    /// subscriber gets the current state at once.
+    value SIM_WORLD: Topic<SimWorld> = Topic::new("sim/world", STATE_QOS);
+    /// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest;
+    /// a subscriber that stops reading loses old plans rather than stalling the planner.
+    slice PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
+        "planner/plan",
+        PubSubQos {
+            subscriber_max_buffer_size: 2,
+            ..STATE_QOS
+        },
+    );
+    /// Progress of the mission.
+    value MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
+    /// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
+    value SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
+    /// Every node's heartbeat ([`NodeHealth`]), published by the node runtime: one topic, one
+    /// publisher per node, read by `breadcrumb status`. A late reader gets each node's last one.
+    value HEALTH: Topic<NodeHealth> = Topic::new(
+        "node/health",
+        PubSubQos {
+            history_size: 1,
+            subscriber_max_buffer_size: 64,
+            safe_overflow: true,
+            max_publishers: 32,
+            max_subscribers: 8,
+            expected_period: Some(Duration::from_secs(1)),
+        },
+    );
+    /// Manipulator commands to the vehicle (the simulator's, or a real one's driver).
+    request MANIPULATOR: RequestTopic<ManipulatorCommand, ManipulatorReply> =
+        RequestTopic::new("vehicle/manipulator");
+    /// Planning requests to the planner service; the plan itself goes out on [`PLAN`].
+    request PLAN_REQUESTS: RequestTopic<PlanRequest, PlanReply> =
+        RequestTopic::new("planner/requests");
+    /// Marker pick-up and put-down requests to the bookkeeping service.
+    request MARKER_REQUESTS: RequestTopic<MarkerRequest, MarkerReply> =
+        RequestTopic::new("bookkeeping/marker_requests");
+}
 
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
@@ -282,10 +296,6 @@ pub const ALL_TOPIC_NAMES: [&str; 11] = [
     MISSION_STATUS.name,
     SETPOINT.name,
 ];
-
-/// Marker pick-up and put-down requests to the bookkeeping service.
-pub const MARKER_REQUESTS: RequestTopic<MarkerRequest, MarkerReply> =
-    RequestTopic::new("bookkeeping/marker_requests");
 
 /// A sender: an iceoryx2 publisher and the notifier that wakes the receivers.
 #[derive(Debug)]
