@@ -17,9 +17,9 @@ use serde_json::{Value, json};
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
-use crate::Failure;
-use crate::graph::Graph;
-use crate::supervisor::{self, SupervisorOptions};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::Graph;
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 fn namespace_arg(s: &str) -> Result<Namespace, String> {
     Namespace::new(s).map_err(|e| e.to_string())
@@ -89,7 +89,12 @@ pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
     }
     options.cancel = Some(cancel);
 
-    let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let running = supervisor::start(&graph, &options).map_err(|e| match e {
+        // A graph whose flow is wrong is bad input, like a cycle of `after`s; a binary that
+        // cannot describe itself is a failure of the work.
+        supervisor::SupervisorError::Check(c) if !c.is_describe() => Failure::Usage(c.to_string()),
+        e => Failure::Run(e.to_string()),
+    })?;
     let services: Vec<Value> = running
         .services()
         .iter()

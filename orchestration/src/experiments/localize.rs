@@ -4,16 +4,16 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::Failure;
-use crate::graph::{BinarySearch, Graph};
-use crate::supervisor::{self, SupervisorOptions};
+use crate::failure::Failure;
+use breadcrumb_runtime::graph::{BinarySearch, Graph};
+use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 use breadcrumb_interfaces::process::node;
 use breadcrumb_interfaces::topics::{FRAME_TRUTH, POSE};
@@ -338,9 +338,6 @@ pub(crate) fn watch(
     })
 }
 
-/// The built-in graph of `breadcrumb localize` (`orchestration/graphs/localize.toml`).
-pub(crate) const LOCALIZE_GRAPH: &str = include_str!("../graphs/localize.toml");
-
 /// `breadcrumb localize`: run the loop on the simulated world and measure it.
 #[derive(Debug, clap::Args)]
 pub(crate) struct LocalizeArgs {
@@ -376,9 +373,9 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
     }
     let graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
-        None => Graph::parse(
-            LOCALIZE_GRAPH,
-            Path::new("built-in localize.toml"),
+        None => Graph::embedded(
+            "localize.toml",
+            crate::experiments::built_in::GRAPHS,
             &BinarySearch::from_env(),
         )
         .map_err(|e| Failure::Run(format!("the built-in graph: {e}")))?,
