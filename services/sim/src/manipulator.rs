@@ -4,7 +4,9 @@
 
 use std::collections::{HashMap, VecDeque};
 
-use breadcrumb_interfaces::{ManipulatorCommand, ManipulatorOperation, ManipulatorStatus, Slot};
+use breadcrumb_interfaces::{
+    ManipulatorCommand, ManipulatorOperation, ManipulatorReply, ManipulatorStatus, Slot,
+};
 
 use crate::world::World;
 
@@ -34,6 +36,20 @@ impl Manipulator {
     #[must_use]
     pub fn carried(&self) -> Option<u32> {
         self.carried
+    }
+
+    /// [`Manipulator::apply`] with the vehicle where `world` has it, logged, as the reply.
+    pub fn respond(&mut self, world: &mut World, cmd: &ManipulatorCommand) -> ManipulatorReply {
+        let status = self.apply(world, world.vehicle.position_m, cmd);
+        let (op, id, slot) = (cmd.operation, cmd.marker_id, cmd.slot);
+        tracing::info!(
+            "{op:?} marker {id} slot {slot:?} (command {:#x}): {status:?}",
+            cmd.command_id
+        );
+        ManipulatorReply {
+            command_id: cmd.command_id,
+            status,
+        }
     }
 
     /// Carries out `cmd` on `world` with the vehicle at `vehicle_m`; a command id seen before is

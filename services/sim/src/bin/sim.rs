@@ -8,7 +8,7 @@
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{ATTITUDE, MANIPULATOR, SETPOINT, SIM_WORLD};
-use breadcrumb_interfaces::{ManipulatorReply, VehicleAttitude, monotonic_now_ns};
+use breadcrumb_interfaces::{VehicleAttitude, monotonic_now_ns};
 use breadcrumb_node::Wake;
 use breadcrumb_node::args::{non_negative, positive};
 use breadcrumb_sim::manipulator::Manipulator;
@@ -46,11 +46,8 @@ fn main() -> std::process::ExitCode {
         // file (the supervisor asks before the run's files exist).
         let truth = node.output(&SIM_WORLD)?;
         let attitude = node.output(&ATTITUDE)?;
-        let setpoints = if args.motion.follows_setpoints() {
-            Some(node.input(&SETPOINT)?)
-        } else {
-            None
-        };
+        let follows = args.motion.follows_setpoints();
+        let setpoints = follows.then(|| node.input(&SETPOINT)).transpose()?;
         let server = node.server(&MANIPULATOR)?;
         if node.describe_now() {
             return Ok(());
@@ -102,18 +99,7 @@ fn main() -> std::process::ExitCode {
                 return tick(&mut w, Some(ctx));
             }
             while let Some(active) = server.receive()? {
-                let cmd = *active.payload();
-                let at = w.vehicle.position_m;
-                let status = manipulator.apply(&mut w, at, &cmd);
-                let (op, id, slot) = (cmd.operation, cmd.marker_id, cmd.slot);
-                tracing::info!(
-                    "{op:?} marker {id} slot {slot:?} (command {:#x}): {status:?}",
-                    cmd.command_id
-                );
-                let reply = ManipulatorReply {
-                    command_id: cmd.command_id,
-                    status,
-                };
+                let reply = manipulator.respond(&mut w, active.payload());
                 if let Err(e) = server.reply(&active, reply) {
                     ctx.warn(
                         "reply",
