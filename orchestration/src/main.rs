@@ -91,20 +91,6 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
-/// Collapses clap's multi-line message into one line: the message and the arguments it names,
-/// without the usage block.
-fn one_line(err: &clap::Error) -> String {
-    let text = err.render().to_string();
-    let parts: Vec<&str> = text
-        .lines()
-        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect();
-    let joined = parts.join(" ");
-    joined.strip_prefix("error: ").unwrap_or(&joined).to_owned()
-}
-
 /// Indented JSON in which an array of scalars (a point, a matrix row) stays on one line.
 fn pretty(value: &serde_json::Value, depth: usize, out: &mut String) {
     use serde_json::Value;
@@ -157,7 +143,7 @@ fn main() -> ExitCode {
             return ExitCode::SUCCESS;
         }
         Err(err) => {
-            eprintln!("error: {}", one_line(&err));
+            eprintln!("error: {}", breadcrumb_node::one_line(&err));
             return ExitCode::from(2);
         }
     };

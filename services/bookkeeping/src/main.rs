@@ -6,17 +6,14 @@
 //!
 //! iceoryx2 hands a late subscriber the topic's history only when the publisher updates its
 //! connections, which it does by itself only when it sends. The map changes rarely, so the loop
-//! also ticks every [`HISTORY_REFRESH`] to update them: a subscriber that joins gets the current
+//! also ticks every [`breadcrumb_node::HISTORY_REFRESH`] to update them: a subscriber that joins gets the current
 //! map within that time (it is not woken for it; it finds it on its next receive).
 
-use core::time::Duration;
 use std::path::PathBuf;
 
 use anyhow::bail;
 use breadcrumb_bookkeeping::{BookError, Bookkeeper, DEFAULT_MIN_SEPARATION_M};
 use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS};
-use breadcrumb_node::Wake;
-use iceoryx2::port::update_connections::UpdateConnections as _;
 
 /// The marker map service of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -33,9 +30,6 @@ struct Args {
           value_parser = breadcrumb_node::args::non_negative, allow_negative_numbers = true)]
     min_separation: f64,
 }
-
-/// How often the map publisher looks for new subscribers to hand the current map to.
-const HISTORY_REFRESH: Duration = Duration::from_millis(100);
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("bookkeeping", |args: Args, node| {
@@ -54,7 +48,7 @@ fn main() -> std::process::ExitCode {
         };
         // Late subscribers get this through the topic's history.
         publisher.publish(keeper.book().message_now())?;
-        let mut serve = || -> anyhow::Result<()> {
+        node.serve(&server, &publisher, |_| {
             while let Some(active) = server.receive()? {
                 let response = keeper.respond(active.payload());
                 // Published before the reply, so a client holding `Accepted` finds the version.
@@ -65,24 +59,6 @@ fn main() -> std::process::ExitCode {
                 if let Err(e) = server.reply(&active, response.reply) {
                     // Not fatal: the client retries and is answered from memory.
                     tracing::warn!("request {}: {e}", response.reply.request_id);
-                }
-            }
-            Ok(())
-        };
-        // Requests sent before the server existed woke nobody.
-        serve()?;
-        node.ready();
-        node.run(&[&server], &[HISTORY_REFRESH], |wake, ctx| {
-            match wake {
-                Wake::Input(_) => serve()?,
-                Wake::Timer(_) => {
-                    // Not fatal: only delays the map for a subscriber iceoryx2 cannot reach yet.
-                    if let Err(e) = publisher.port().port().update_connections() {
-                        ctx.warn(
-                            "refresh",
-                            format!("{}: cannot update connections: {e}", MARKER_MAP.name),
-                        );
-                    }
                 }
             }
             Ok(())

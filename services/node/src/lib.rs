@@ -50,7 +50,9 @@ pub mod testing;
 
 pub use join::FrameJoin;
 pub use log::Throttle;
-pub use node::{Ctx, DESCRIBE_FLAG, Input, Node, Output, Port, PortKind, Wake, Wakeable};
+pub use node::{
+    Ctx, DESCRIBE_FLAG, HISTORY_REFRESH, Input, Node, Output, Port, PortKind, State, Wake, Wakeable,
+};
 
 use std::process::ExitCode;
 

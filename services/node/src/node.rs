@@ -29,6 +29,9 @@ pub const DESCRIBE_FLAG: &str = "--describe";
 /// Period of the health heartbeat.
 const HEARTBEAT: Duration = Duration::from_secs(1);
 
+/// How often [`Node::serve`] hands a state topic's history to subscribers that joined since.
+pub const HISTORY_REFRESH: Duration = Duration::from_millis(100);
+
 /// Takes [`DESCRIBE_FLAG`] out of the command line (the service's own parser never sees it).
 pub(crate) fn split_describe(args: impl Iterator<Item = OsString>) -> (bool, Vec<OsString>) {
     let mut describe = false;
@@ -261,6 +264,7 @@ impl Node {
         self.declare(PortKind::Output, topic.name, topic.type_name());
         Ok(Output {
             publisher,
+            topic: topic.name,
             counters: Rc::clone(&self.counters),
         })
     }
@@ -282,6 +286,7 @@ impl Node {
         self.declare(PortKind::Output, topic.name, topic.type_name());
         Ok(Output {
             publisher,
+            topic: topic.name,
             counters: Rc::clone(&self.counters),
         })
     }
@@ -550,6 +555,65 @@ impl Node {
     }
 }
 
+/// Something a state topic's subscribers can join late: see [`Node::serve`].
+pub trait State {
+    /// Hands the history to subscribers that joined since the last call.
+    ///
+    /// # Errors
+    /// Why not, as text.
+    fn update_connections(&self) -> Result<(), String>;
+    /// The topic, for warnings.
+    fn topic(&self) -> &'static str;
+}
+
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> State for Output<P, H> {
+    fn update_connections(&self) -> Result<(), String> {
+        Output::update_connections(self)
+    }
+    fn topic(&self) -> &'static str {
+        self.topic
+    }
+}
+
+impl Node {
+    /// The loop of a request server that publishes a state on the side (bookkeeping's map, the
+    /// planner's plan): `serve` once now (requests sent before the server existed woke nobody),
+    /// the ready line, then `serve` at every request; every [`HISTORY_REFRESH`] the state
+    /// hands its history to subscribers that joined since, so a late one gets the current
+    /// state within that time. A refresh that fails is a throttled warning, not a stop. Stops
+    /// as [`Node::run`].
+    ///
+    /// # Errors
+    /// `serve`'s error, or the WaitSet's.
+    pub fn serve(
+        &mut self,
+        server: &dyn Wakeable,
+        state: &dyn State,
+        mut serve: impl FnMut(&mut Ctx<'_>) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        if !self.describe {
+            serve(&mut Ctx {
+                node: self,
+                stop: false,
+            })?;
+        }
+        self.ready();
+        self.run(&[server], &[HISTORY_REFRESH], |wake, ctx| match wake {
+            Wake::Input(_) => serve(ctx),
+            Wake::Timer(_) => {
+                if let Err(e) = state.update_connections() {
+                    let topic = state.topic();
+                    ctx.warn(
+                        "refresh",
+                        format!("{topic}: cannot update connections: {e}"),
+                    );
+                }
+                Ok(())
+            }
+        })
+    }
+}
+
 fn request_type_name<Req: ZeroCopySend, Resp: ZeroCopySend>(_: &RequestTopic<Req, Resp>) -> String {
     // SAFETY: `type_name` only returns the derive's string literal.
     let (q, r) = unsafe {
@@ -721,6 +785,7 @@ receiving!(T; [T]);
 pub struct Output<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
 {
     publisher: Publisher<ipc::Service, P, H>,
+    topic: &'static str,
     counters: Shared,
 }
 
@@ -733,6 +798,20 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Output<
 }
 
 impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
+    /// Lets subscribers that joined since the last send get the topic's history (iceoryx2
+    /// hands it only when the publisher updates its connections, which it does by itself only
+    /// when it sends).
+    ///
+    /// # Errors
+    /// iceoryx2's refusal, as text.
+    pub fn update_connections(&self) -> Result<(), String> {
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.publisher
+            .port()
+            .update_connections()
+            .map_err(|e| format!("{e:?}"))
+    }
+
     /// The publisher underneath (to loan and write in place, then [`Output::send`]).
     #[must_use]
     pub fn port(&self) -> &Publisher<ipc::Service, P, H> {

@@ -12,17 +12,14 @@
 //!
 //! iceoryx2 hands a late subscriber the topic's history only when the publisher updates its
 //! connections, which it does by itself only when it sends. Plans are rare, so the loop also
-//! ticks every [`HISTORY_REFRESH`] to update them: a subscriber that joins gets the latest plan
+//! ticks every [`breadcrumb_node::HISTORY_REFRESH`] to update them: a subscriber that joins gets the latest plan
 //! within that time.
 
-use core::time::Duration;
 use std::path::PathBuf;
 
 use anyhow::Context as _;
 use breadcrumb_interfaces::topics::{PLAN, PLAN_REQUESTS};
-use breadcrumb_node::Wake;
 use breadcrumb_planner::service::Planner;
-use iceoryx2::port::update_connections::UpdateConnections as _;
 
 /// The assembly planner service of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -32,9 +29,6 @@ struct Args {
     #[arg(long, value_name = "DIR")]
     out_dir: Option<PathBuf>,
 }
-
-/// How often the plan publisher looks for new subscribers to hand the latest plan to.
-const HISTORY_REFRESH: Duration = Duration::from_millis(100);
 
 /// Actions the plan publisher's first loan holds; larger plans grow it by powers of two.
 const INITIAL_MAX_ACTIONS: usize = 1024;
@@ -51,7 +45,8 @@ fn main() -> std::process::ExitCode {
                 .with_context(|| format!("--out-dir {}: cannot create it", dir.display()))?;
         }
         let mut planner = Planner::new(args.out_dir);
-        let mut serve = || -> anyhow::Result<()> {
+        tracing::info!("serving {} on {}", PLAN_REQUESTS.name, PLAN.name);
+        node.serve(&server, &plans, |_| {
             while let Some(active) = server.receive()? {
                 let id = active.payload().request_id;
                 let reply = planner.answer(active.payload(), |header, actions| {
@@ -60,25 +55,6 @@ fn main() -> std::process::ExitCode {
                 if let Err(e) = server.reply(&active, reply) {
                     // Not fatal: the client is gone or will ask again.
                     tracing::warn!("request {id}: the reply was not sent: {e}");
-                }
-            }
-            Ok(())
-        };
-        // Requests sent before the server existed woke nobody.
-        serve()?;
-        node.ready();
-        tracing::info!("serving {} on {}", PLAN_REQUESTS.name, PLAN.name);
-        node.run(&[&server], &[HISTORY_REFRESH], |wake, ctx| {
-            match wake {
-                Wake::Input(_) => serve()?,
-                Wake::Timer(_) => {
-                    // Not fatal: only delays the plan for a subscriber iceoryx2 cannot reach yet.
-                    if let Err(e) = plans.port().port().update_connections() {
-                        ctx.warn(
-                            "refresh",
-                            format!("{}: cannot update connections: {e}", PLAN.name),
-                        );
-                    }
                 }
             }
             Ok(())
