@@ -1232,3 +1232,48 @@ fn topics_lists_the_registry_and_the_readme_table_follows_it() {
         );
     }
 }
+
+#[test]
+fn topics_gives_each_payloads_field_layout_from_the_compiler() {
+    let (topics, _) = ok_json(&["topics"]);
+    let pose = topics
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "fusion/pose")
+        .expect("fusion/pose is registered");
+    let layout = &pose["layouts"][0];
+    assert_eq!(layout["kind"], "struct", "{layout}");
+    assert_eq!(layout["type_name"], "breadcrumb.PoseEstimate.v2");
+    assert_eq!(
+        layout["size"].as_u64().unwrap() as usize,
+        size_of::<breadcrumb_interfaces::PoseEstimate>()
+    );
+    let field = |name: &str| {
+        layout["fields"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|f| f["name"] == name)
+            .unwrap_or_else(|| panic!("no field {name} in {layout}"))
+            .clone()
+    };
+    let position = field("position_world_m");
+    assert_eq!(
+        position["offset"].as_u64().unwrap() as usize,
+        core::mem::offset_of!(breadcrumb_interfaces::PoseEstimate, position_world_m)
+    );
+    assert_eq!(position["unit"], "m");
+    assert_eq!(position["type"]["kind"], "array");
+    assert_eq!(position["type"]["len"], 3);
+    assert_eq!(position["type"]["element"]["name"], "f64");
+    let ids = field("marker_ids");
+    assert_eq!(ids["type"]["kind"], "vec");
+    assert_eq!(
+        ids["type"]["capacity"],
+        breadcrumb_interfaces::MAX_OBSERVATIONS
+    );
+    let status = field("status");
+    assert_eq!(status["type"]["kind"], "enum");
+    assert_eq!(status["type"]["variants"][0]["name"], "Ok");
+}

@@ -2,7 +2,9 @@
 //! ([`breadcrumb_interfaces::registry`]).
 
 /// The registry as `breadcrumb topics` prints it: one object per topic with `name`, `kind`,
-/// `type_name` and (publish-subscribe) `qos`.
+/// `type_name`, (publish-subscribe) `qos` and `layouts`, the field layout of each of its types
+/// ([`breadcrumb_interfaces::layout`]: the value; a slice's element and header; a request's
+/// request and reply).
 pub(crate) fn run() -> serde_json::Value {
     let topics = breadcrumb_interfaces::registry::registry()
         .into_iter()
@@ -22,6 +24,7 @@ pub(crate) fn run() -> serde_json::Value {
                 "kind": t.kind.name(),
                 "type_name": t.type_name,
                 "qos": qos,
+                "layouts": serde_json::to_value((t.layouts)()).unwrap_or_default(),
             })
         })
         .collect();
