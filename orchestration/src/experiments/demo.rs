@@ -7,7 +7,7 @@
 //! The report's `prediction_vs_flight` checks the planner's prediction against the simulated
 //! world: per plan step, the certainty `C*` the plan checker predicts (`breadcrumb check` with
 //! the shipped calibration, standoff 1 m, required certainty 0.92) beside the position error the
-//! loop had while the mission did the step (see [`crate::flight`]).
+//! loop had while the mission did the step (see [`crate::experiments::flight`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -52,7 +52,7 @@ pub(crate) struct DemoArgs {
     /// The graph to run [default: the built-in build graph].
     #[arg(long, value_name = "FILE")]
     graph: Option<PathBuf>,
-    /// Namespace of the run [default: `demo-<pid>`].
+    /// Namespace of the run [default: demo-PID, this process's id].
     #[arg(long, value_name = "NS")]
     namespace: Option<String>,
     /// Give up after this long, seconds.

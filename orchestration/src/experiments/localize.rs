@@ -351,7 +351,7 @@ pub(crate) struct LocalizeArgs {
     /// measures a fixed number of frames whatever the machine's speed.
     #[arg(long, value_name = "N")]
     frames: Option<usize>,
-    /// Namespace of the run [default: `localize-<pid>`, so it never meets another graph].
+    /// Namespace of the run [default: localize-PID, this process's id, so it never meets another graph].
     #[arg(long, value_name = "NS")]
     namespace: Option<String>,
     /// No live line on stderr.

@@ -125,7 +125,7 @@ impl ModelArgs {
 /// Arguments of `breadcrumb coverage`.
 #[derive(Debug, Args)]
 pub(crate) struct CoverageArgs {
-    /// A marker: ID:X,Y,Z[:YAW], world position in metres (z up) and heading in degrees; repeat.
+    /// A marker: `ID:X,Y,Z[:YAW]`, world position in metres (z up) and heading in degrees; repeat.
     #[arg(long = "marker", value_name = "ID:X,Y,Z[:YAW]", required = true,
           allow_hyphen_values = true, value_parser = args::marker_spec)]
     markers: Vec<MarkerSpec>,

@@ -344,7 +344,7 @@ fn refusal(below: &[Below], steps: usize, required: f64) -> String {
     )
 }
 
-/// Draws `plan` coloured by the certainties of `report` into `path` (see [`crate::plan_svg`]).
+/// Draws `plan` coloured by the certainties of `report` into `path` (see [`crate::offline::plan_svg`]).
 fn draw(
     plan: &Plan,
     report: &CheckReport,

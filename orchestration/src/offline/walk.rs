@@ -30,7 +30,7 @@ pub(crate) enum Model {
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("coverage").required(true).args(["radius", "model"])))]
 pub(crate) struct WalkArgs {
-    /// A marker's start position, X[,Y[,Z]] metres; repeat for each marker (index = order given).
+    /// A marker's start position, `X[,Y[,Z]]` metres; repeat for each marker (index = order given).
     #[arg(long = "marker", value_name = "X[,Y[,Z]]", required = true,
           allow_hyphen_values = true, value_parser = coords)]
     markers: Vec<Coords>,

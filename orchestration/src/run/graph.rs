@@ -1,5 +1,5 @@
 //! `breadcrumb graph check FILE` and `breadcrumb graph dot FILE`: a graph file's data flow,
-//! from the services' real ports ([`crate::flow`]), without starting anything.
+//! from the services' real ports ([`breadcrumb_runtime::flow`]), without starting anything.
 //!
 //! - `check`: exit 0 and nothing on standard output when the graph is sound (one line
 //!   `FILE: ok, N services, M topics` on standard error); otherwise exit 1 and one line per problem on

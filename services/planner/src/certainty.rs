@@ -1,5 +1,5 @@
 //! The planner's currency: the predicted certainty `C*` of a step, from the same noise model,
-//! fusion and occlusion test the plan checker uses ([`crate::check`]), made cheap enough to
+//! fusion and occlusion test the plan checker uses ([`crate::check`](mod@crate::check)), made cheap enough to
 //! score every choice the planner makes.
 //!
 //! A step's vantage point is the camera at the working standoff above the slot worked on,

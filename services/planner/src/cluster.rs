@@ -221,7 +221,7 @@ fn lloyd(
     labels
 }
 
-/// k-means of `slots` into `k` clusters ([`lloyd`]), started from the first `k` points of the
+/// k-means of `slots` into `k` clusters (`lloyd`), started from the first `k` points of the
 /// seeded farthest-point traversal, widths computed from the labels.
 ///
 /// # Errors

@@ -6,9 +6,9 @@
 //!   covered, keeping every marker covered by another at pick-up and at put-down.
 //! - [`cluster`] and [`tour`]: ClusterUntilRadius (k-means, linfa's algorithm specialised to the plane) and FindTour.
 //! - [`assemble`]: Algorithm 2, the layer-by-layer traversal, emitting a [`plan::Plan`].
-//! - [`plan`]: the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
+//! - [`plan`](mod@plan): the plan file `breadcrumb.plan.v1` and the replay that checks its invariants.
 //! - [`refine`]: the convex refinement of marker destinations (clarabel SOCP).
-//! - [`check`]: the plan checker: occlusion, fused predicted covariance, P(success).
+//! - [`check`](mod@check): the plan checker: occlusion, fused predicted covariance, P(success).
 //! - [`service`]: the planner service's logic: a planning request from the wire validated,
 //!   planned and answered (the only module that speaks the wire types of `interfaces`).
 

@@ -1,5 +1,5 @@
 //! Lines of sight through placed blocks, tested exactly (segment against box): the occupancy
-//! grid and the segment tests that the plan checker ([`crate::check`]) and the planner's
+//! grid and the segment tests that the plan checker ([`crate::check`](mod@crate::check)) and the planner's
 //! certainty table ([`crate::certainty`]) share.
 
 use nalgebra::Vector3;
