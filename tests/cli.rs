@@ -3,15 +3,15 @@
 // A failed unwrap here is the test failing, which is what it should do.
 #![allow(clippy::unwrap_used)]
 
-use std::process::{Command, Output};
+use std::process::Output;
 
+use breadcrumb_test_support::Sandbox;
 use serde_json::Value;
 
+/// Runs `breadcrumb ARGS` to its end, in a sandbox of its own (namespace, run directory): a
+/// command that starts a graph cannot meet another one, and leaves nothing behind.
 fn breadcrumb(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_breadcrumb"))
-        .args(args)
-        .output()
-        .expect("the breadcrumb binary runs")
+    Sandbox::new("cli", "run").output(env!("CARGO_BIN_EXE_breadcrumb"), args)
 }
 
 /// Runs a command that must succeed; returns its JSON and its raw stdout.

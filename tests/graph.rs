@@ -16,20 +16,20 @@
 // A failed unwrap here is the test failing, which is what it should do.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read};
+use std::ops::Deref;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::process::Command;
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS, POSE};
 use breadcrumb_interfaces::{
     FusionStatus, MarkerOperation, MarkerReplyStatus, MarkerRequest, Namespace, monotonic_now_ns,
 };
+use breadcrumb_test_support::{Process, Sandbox, Up, signal};
 use iceoryx2_bb_container::string::String as _;
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::Value;
-use tempfile::TempDir;
 
 /// One whole graph at a time: two would not fit on two cores.
 static ONE_GRAPH: Mutex<()> = Mutex::new(());
@@ -77,43 +77,45 @@ fn graph(edits: &[(&str, &str)]) -> String {
     text
 }
 
-struct Setup {
-    dir: TempDir,
-    ns: String,
+/// A test's namespace and directories (the harness's [`Sandbox`]) and the `breadcrumb` binary.
+struct Setup(Sandbox);
+
+impl Deref for Setup {
+    type Target = Sandbox;
+
+    fn deref(&self) -> &Sandbox {
+        &self.0
+    }
 }
 
 impl Setup {
     fn new(test: &str) -> Self {
         bin_dir();
-        Self {
-            dir: tempfile::tempdir().unwrap(),
-            ns: format!("g-{test}-{}", std::process::id()),
-        }
+        Self(Sandbox::new("g", test))
     }
 
     fn command(&self, args: &[&str]) -> Command {
-        let runtime = self.dir.path().join("runtime");
-        std::fs::create_dir_all(&runtime).unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_breadcrumb"));
-        cmd.args(args).env("XDG_RUNTIME_DIR", runtime);
+        let mut cmd = self.0.command(env!("CARGO_BIN_EXE_breadcrumb"));
+        cmd.args(args);
         cmd
     }
 
     /// Runs `breadcrumb ARGS`, which must succeed; its JSON output.
     fn json(&self, args: &[&str]) -> Value {
-        let out = self.command(args).output().unwrap();
-        assert!(
-            out.status.success(),
-            "breadcrumb {args:?} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        self.0.json(env!("CARGO_BIN_EXE_breadcrumb"), args)
     }
 
-    fn write(&self, name: &str, text: &str) -> PathBuf {
-        let path = self.dir.path().join(name);
-        std::fs::write(&path, text).unwrap();
-        path
+    /// `breadcrumb up GRAPH EXTRA...` in the test's sandbox, once every service is ready (as
+    /// long as the supervisor takes: each service has its own ready timeout); stopped and
+    /// reaped when dropped.
+    fn up(&self, graph: &Path, extra: &[&str]) -> Up {
+        Up::start(
+            &self.0,
+            env!("CARGO_BIN_EXE_breadcrumb"),
+            graph,
+            extra,
+            Duration::from_secs(600),
+        )
     }
 
     /// `breadcrumb localize` on `graph` for `seconds`: its JSON summary.
@@ -256,103 +258,8 @@ fn the_detector_swaps_for_one_reading_the_ground_truth() {
     assert!(f(&summary, "pose_rmse_m") < 1e-6, "{summary}");
 }
 
-/// A running `breadcrumb up`, stopped on drop.
-struct Up {
-    child: Child,
-    status_file: PathBuf,
-    run_dir: PathBuf,
-    stderr: Arc<Mutex<String>>,
-}
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        let _ = rustix::process::kill_process(
-            rustix::process::Pid::from_child(&self.child),
-            rustix::process::Signal::TERM,
-        );
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Up {
-    fn start(s: &Setup, graph: &Path) -> Self {
-        Self::start_with(s, graph, &[])
-    }
-
-    fn start_with(s: &Setup, graph: &Path, extra: &[&str]) -> Self {
-        let mut args = vec!["up", graph.to_str().unwrap(), "--namespace", &s.ns];
-        args.extend_from_slice(extra);
-        let mut child = s
-            .command(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = Arc::new(Mutex::new(String::new()));
-        let mut err = child.stderr.take().unwrap();
-        let sink = Arc::clone(&stderr);
-        std::thread::spawn(move || {
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = err.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                sink.lock()
-                    .unwrap()
-                    .push_str(&String::from_utf8_lossy(&buf[..n]));
-            }
-        });
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let ready: Value = serde_json::from_str(&line)
-            .unwrap_or_else(|e| panic!("{e}: {line:?}\n{}", stderr.lock().unwrap()));
-        Self {
-            child,
-            status_file: PathBuf::from(ready["status_file"].as_str().unwrap()),
-            run_dir: PathBuf::from(ready["run_dir"].as_str().unwrap()),
-            stderr,
-        }
-    }
-
-    fn services(&self) -> Vec<Value> {
-        let text = std::fs::read_to_string(&self.status_file).unwrap();
-        let v: Value = serde_json::from_str(&text).unwrap();
-        v["services"].as_array().unwrap().clone()
-    }
-
-    /// The service's pid (`None` while it is being restarted).
-    fn pid(&self, name: &str) -> Option<u32> {
-        let services = self.services();
-        let s = services
-            .iter()
-            .find(|s| s["name"] == name)
-            .unwrap_or_else(|| panic!("{name} in {services:?}"));
-        s["pid"].as_u64().map(|p| u32::try_from(p).unwrap())
-    }
-
-    fn log(&self) -> String {
-        self.stderr.lock().unwrap().clone()
-    }
-}
-
 fn sigkill(pid: u32) {
-    let pid = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
-    rustix::process::kill_process(pid, rustix::process::Signal::KILL).unwrap();
-}
-
-fn signal(pid: u32, sig: rustix::process::Signal) {
-    let pid = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
-    rustix::process::kill_process(pid, sig).unwrap();
+    signal(pid, rustix::process::Signal::KILL);
 }
 
 #[test]
@@ -361,7 +268,7 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
     let s = Setup::new("stop");
     let g = s.write("localize.toml", &graph(&[]));
     // One service's log raised to debug, the others at the default info.
-    let up = Up::start_with(&s, &g, &["--log", "fusion=debug"]);
+    let up = s.up(&g, &["--log", "fusion=debug"]);
     let node =
         breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
     let ns = Namespace::new(&s.ns).unwrap();
@@ -414,7 +321,7 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
     assert!(fusion["published"].as_u64().unwrap() > 0, "{fusion}");
     // Each service's log in the run directory, every line `<UTC time> <LEVEL> <service>: ...`.
     let log_of = |service: &str| {
-        std::fs::read_to_string(up.run_dir.join("logs").join(format!("{service}.log")))
+        std::fs::read_to_string(up.run_dir().join("logs").join(format!("{service}.log")))
             .unwrap_or_else(|e| panic!("{service}.log: {e}"))
     };
     let fusion_log = log_of("fusion");
@@ -471,7 +378,7 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
     let _one = one_graph();
     let s = Setup::new("kill");
     let g = s.write("localize.toml", &graph(&[]));
-    let up = Up::start(&s, &g);
+    let up = s.up(&g, &[]);
     let node =
         breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
     let ns = Namespace::new(&s.ns).unwrap();
@@ -632,7 +539,7 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
             ),
         )]),
     );
-    let up = Up::start(&s, &g);
+    let up = s.up(&g, &[]);
     let detector = up.pid("detector").unwrap();
     std::thread::sleep(Duration::from_secs(3));
     assert_eq!(
@@ -655,77 +562,31 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
 // ---------------------------------------------------------------------------------------------
 // The whole build (issue 6): `breadcrumb demo` drives the build graph.
 
-/// A running `breadcrumb demo`, killed on drop.
+/// A running `breadcrumb demo` (the harness's process: stopped and reaped on drop).
 struct Demo {
-    child: Child,
+    process: Process,
     run_dir: PathBuf,
-    stderr: Arc<Mutex<String>>,
     report: PathBuf,
-}
-
-impl Drop for Demo {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = rustix::process::kill_process(
-                rustix::process::Pid::from_child(&self.child),
-                rustix::process::Signal::TERM,
-            );
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while Instant::now() < deadline {
-                if let Ok(Some(_)) = self.child.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
 }
 
 impl Demo {
     fn start(s: &Setup, structure: &str) -> Self {
-        let report = s.dir.path().join("report.json");
-        let mut child = s
-            .command(&[
-                "demo",
-                "--structure",
-                structure,
-                "--quiet",
-                "--namespace",
-                &s.ns,
-                "--timeout",
-                "240",
-                "--report",
-                report.to_str().unwrap(),
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = Arc::new(Mutex::new(String::new()));
-        let mut err = child.stderr.take().unwrap();
-        let sink = Arc::clone(&stderr);
-        std::thread::spawn(move || {
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = err.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                sink.lock()
-                    .unwrap()
-                    .push_str(&String::from_utf8_lossy(&buf[..n]));
-            }
-        });
+        let report = s.path().join("report.json");
+        let process = Process::spawn(&mut s.command(&[
+            "demo",
+            "--structure",
+            structure,
+            "--quiet",
+            "--namespace",
+            &s.ns,
+            "--timeout",
+            "240",
+            "--report",
+            report.to_str().unwrap(),
+        ]));
         Self {
-            child,
-            run_dir: s
-                .dir
-                .path()
-                .join("runtime")
-                .join("breadcrumb-run")
-                .join(&s.ns),
-            stderr,
+            process,
+            run_dir: s.run_dir(),
             report,
         }
     }
@@ -766,14 +627,14 @@ impl Demo {
     }
 
     fn log(&self) -> String {
-        self.stderr.lock().unwrap().clone()
+        self.process.stderr()
     }
 
     /// Waits for the end; the report.
     fn finish(mut self) -> (Value, String) {
         let t0 = Instant::now();
         let status = loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
+            if let Some(st) = self.process.try_wait() {
                 break st;
             }
             assert!(

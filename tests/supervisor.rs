@@ -2,123 +2,77 @@
 //! follow the process contract (print `BREADCRUMB_READY`, stop on SIGTERM).
 //!
 //! Every test has its own namespace and its own run directory (`XDG_RUNTIME_DIR` points into a
-//! temporary directory), and a guard stops its supervisor even when the test fails.
+//! temporary directory), and the harness (`breadcrumb-test-support`) stops its supervisor even
+//! when the test fails.
 
 // A failed unwrap here is the test failing, which is what it should do.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read};
+use std::ops::Deref;
 use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use breadcrumb_test_support::{Sandbox, Up, alive, wait_until};
 use serde_json::Value;
-use tempfile::TempDir;
 
 /// Generous: a loaded CI machine may be slow to fork.
 const START_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// A test's namespace and directories.
-struct Setup {
-    dir: TempDir,
-    ns: String,
+/// A test's namespace and directories (the harness's [`Sandbox`]) and the `breadcrumb` binary.
+struct Setup(Sandbox);
+
+impl Deref for Setup {
+    type Target = Sandbox;
+
+    fn deref(&self) -> &Sandbox {
+        &self.0
+    }
 }
 
 impl Setup {
     fn new(test: &str) -> Self {
-        Self {
-            dir: tempfile::tempdir().unwrap(),
-            ns: format!("sup-{test}-{}", std::process::id()),
-        }
-    }
-
-    fn runtime_dir(&self) -> PathBuf {
-        self.dir.path().join("runtime")
-    }
-
-    fn run_dir(&self) -> PathBuf {
-        self.runtime_dir().join("breadcrumb-run").join(&self.ns)
-    }
-
-    fn status_file(&self) -> PathBuf {
-        self.run_dir().join("status.json")
+        Self(Sandbox::new("sup", test))
     }
 
     fn command(&self, args: &[&str]) -> Command {
-        std::fs::create_dir_all(self.runtime_dir()).unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_breadcrumb"));
-        cmd.args(args).env("XDG_RUNTIME_DIR", self.runtime_dir());
+        let mut cmd = self.0.command(env!("CARGO_BIN_EXE_breadcrumb"));
+        cmd.args(args);
         cmd
     }
 
     fn write_graph(&self, text: &str) -> PathBuf {
-        let path = self.dir.path().join("graph.toml");
-        std::fs::write(&path, text).unwrap();
-        path
+        self.write("graph.toml", text)
     }
 
     /// Runs `breadcrumb up` on a graph that must be refused; returns its output.
     fn up_output(&self, graph: &str) -> Output {
         let path = self.write_graph(graph);
-        self.command(&["up", path.to_str().unwrap(), "--namespace", &self.ns])
-            .stdin(Stdio::null())
-            .output()
-            .unwrap()
+        self.0.output(
+            env!("CARGO_BIN_EXE_breadcrumb"),
+            &["up", path.to_str().unwrap(), "--namespace", &self.ns],
+        )
     }
 
     /// Starts `breadcrumb up` and waits for its ready line.
     fn up(&self, graph: &str) -> Up {
         let path = self.write_graph(graph);
-        let mut child = self
-            .command(&["up", path.to_str().unwrap(), "--namespace", &self.ns])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let lines = lines_of(child.stdout.take().unwrap());
-        let stderr = Arc::new(Mutex::new(String::new()));
-        let mut pipe = child.stderr.take().unwrap();
-        let sink = Arc::clone(&stderr);
-        std::thread::spawn(move || {
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = pipe.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                sink.lock()
-                    .unwrap()
-                    .push_str(&String::from_utf8_lossy(&buf[..n]));
-            }
-        });
-        let up = Up {
-            child,
-            lines,
-            stderr,
-            ready: Value::Null,
-        };
-        let ready = up.next_line(START_TIMEOUT);
-        up.ready_check(ready)
+        let up = Up::start(
+            &self.0,
+            env!("CARGO_BIN_EXE_breadcrumb"),
+            &path,
+            &[],
+            START_TIMEOUT,
+        );
+        assert!(up.ready["services"].is_array(), "{}", up.ready);
+        up
     }
 
     fn status_json(&self) -> Value {
-        let out = self
-            .command(&["status", "--namespace", &self.ns, "--seconds", "0.2"])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "status failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
-    }
-
-    fn status_file_json(&self) -> Option<Value> {
-        let text = std::fs::read_to_string(self.status_file()).ok()?;
-        Some(serde_json::from_str(&text).unwrap())
+        self.json(
+            env!("CARGO_BIN_EXE_breadcrumb"),
+            &["status", "--namespace", &self.ns, "--seconds", "0.2"],
+        )
     }
 
     /// The status file's entry for `service`.
@@ -138,114 +92,6 @@ impl Setup {
             .trim()
             .to_owned()
     }
-}
-
-fn lines_of(pipe: impl Read + Send + 'static) -> Receiver<String> {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(pipe).lines() {
-            let Ok(line) = line else { break };
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    rx
-}
-
-/// A running `breadcrumb up`: stopped (SIGTERM, then SIGKILL) when dropped.
-struct Up {
-    child: Child,
-    lines: Receiver<String>,
-    stderr: Arc<Mutex<String>>,
-    /// The ready line.
-    ready: Value,
-}
-
-impl Up {
-    fn stderr(&self) -> String {
-        self.stderr.lock().unwrap().clone()
-    }
-
-    fn next_line(&self, timeout: Duration) -> Result<String, RecvTimeoutError> {
-        self.lines.recv_timeout(timeout)
-    }
-
-    fn ready_check(mut self, line: Result<String, RecvTimeoutError>) -> Self {
-        match line {
-            Ok(line) => {
-                let json: Value = serde_json::from_str(&line).unwrap();
-                assert!(json["services"].is_array(), "{line}");
-                self.ready = json;
-                self
-            }
-            Err(e) => panic!("no ready line ({e:?}); stderr:\n{}", self.stderr()),
-        }
-    }
-
-    fn signal(&self, sig: rustix::process::Signal) {
-        let pid = rustix::process::Pid::from_child(&self.child);
-        rustix::process::kill_process(pid, sig).unwrap();
-    }
-
-    /// Waits for the supervisor to exit.
-    fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "the supervisor did not exit; stderr:\n{}",
-                self.stderr()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let pid = rustix::process::Pid::from_child(&self.child);
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while Instant::now() < deadline {
-                if let Ok(Some(_)) = self.child.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-/// Whether the process runs: a zombie (exited, not yet reaped by whoever inherited it) does not.
-fn alive(pid: u64) -> bool {
-    let raw = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
-    if rustix::process::test_kill_process(raw).is_err() {
-        return false;
-    }
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let state = stat
-        .rsplit_once(')')
-        .and_then(|(_, rest)| rest.split_whitespace().next())
-        .unwrap_or("");
-    state != "Z" && state != "X"
-}
-
-fn wait_until(timeout: Duration, mut done: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if done() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    done()
 }
 
 /// The ports a stand-in declares (it cannot describe itself): `a`, `b` and `c` pass data down

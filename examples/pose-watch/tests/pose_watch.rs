@@ -2,27 +2,16 @@
 //! health while `C*` is low and says why, describes the ports it opens, and stops with exit 0 on
 //! SIGTERM.
 
-use std::io::{BufRead as _, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE, node};
 use breadcrumb_interfaces::topics::{HEALTH, POSE};
 use breadcrumb_interfaces::{FusionStatus, Namespace, NodeState, PoseEstimate};
+use breadcrumb_test_support::Process;
 
 const BINARY: &str = env!("CARGO_BIN_EXE_breadcrumb-pose-watch");
 const TIMEOUT: Duration = Duration::from_secs(20);
-
-/// The running example, killed when dropped so a failing test leaves nothing behind.
-struct Running(Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn pose(frame_seq: u64, certainty: f64) -> PoseEstimate {
     PoseEstimate {
@@ -38,23 +27,9 @@ fn pose(frame_seq: u64, certainty: f64) -> PoseEstimate {
 fn the_example_prints_poses_and_holds_while_the_certainty_is_low() {
     let ns_name = format!("test-pose-watch-{}", std::process::id());
     let ns = Namespace::new(&ns_name).unwrap();
-    let mut child = Command::new(BINARY)
-        .env(NAMESPACE_ENV, &ns_name)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the example runs");
-    let stdout = child.stdout.take().unwrap();
-    let mut running = Running(child);
-    let (tx, lines) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    let first = lines.recv_timeout(TIMEOUT).expect("a ready line");
+    // The harness's process: stopped and reaped when dropped, so a failing test leaves nothing.
+    let mut running = Process::spawn(Command::new(BINARY).env(NAMESPACE_ENV, &ns_name));
+    let first = running.next_line(TIMEOUT).expect("a ready line");
     assert_eq!(first, READY_LINE);
 
     let test_node = node(&format!("test-{}", std::process::id())).unwrap();
@@ -62,10 +37,10 @@ fn the_example_prints_poses_and_holds_while_the_certainty_is_low() {
     let health = HEALTH.subscriber(&test_node, &ns).unwrap();
 
     // A certain pose: printed, no hold.
-    let line = publish_until_printed(&publisher, &lines, &pose(7, 0.97));
+    let line = publish_until_printed(&publisher, &running, &pose(7, 0.97));
     assert_eq!(line, "7 1.0000 2.0000 0.5000 0.9700");
     // An uncertain one: printed, and the health holds with the reason.
-    let line = publish_until_printed(&publisher, &lines, &pose(8, 0.5));
+    let line = publish_until_printed(&publisher, &running, &pose(8, 0.5));
     assert_eq!(line, "8 1.0000 2.0000 0.5000 0.5000");
     let deadline = Instant::now() + TIMEOUT;
     let held = loop {
@@ -83,11 +58,10 @@ fn the_example_prints_poses_and_holds_while_the_certainty_is_low() {
     };
     assert_eq!(held, "C* 0.500 is below 0.92");
 
-    let pid = rustix::process::Pid::from_child(&running.0);
-    rustix::process::kill_process(pid, rustix::process::Signal::TERM).unwrap();
+    running.signal(rustix::process::Signal::TERM);
     let deadline = Instant::now() + TIMEOUT;
     let status = loop {
-        if let Some(s) = running.0.try_wait().unwrap() {
+        if let Some(s) = running.try_wait() {
             break s;
         }
         assert!(
@@ -106,7 +80,7 @@ fn publish_until_printed(
         PoseEstimate,
         (),
     >,
-    lines: &mpsc::Receiver<String>,
+    running: &Process,
     p: &PoseEstimate,
 ) -> String {
     let deadline = Instant::now() + TIMEOUT;
@@ -118,7 +92,7 @@ fn publish_until_printed(
             p.frame_seq
         );
         publisher.publish(p.clone()).expect("a pose published");
-        while let Ok(line) = lines.recv_timeout(Duration::from_millis(50)) {
+        while let Ok(line) = running.next_line(Duration::from_millis(50)) {
             if line.starts_with(&prefix) {
                 return line;
             }

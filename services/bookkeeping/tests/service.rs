@@ -1,17 +1,16 @@
 //! The `breadcrumb-bookkeeping` process over `ipc::Service`: requests, the published map, a
 //! SIGKILL and a restart on the same store, SIGTERM.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
+use breadcrumb_interfaces::process::NAMESPACE_ENV;
 use breadcrumb_interfaces::topics::{Client, MARKER_MAP, MARKER_REQUESTS, Subscriber};
 use breadcrumb_interfaces::{
     MarkerMap, MarkerOperation, MarkerPose, MarkerReply, MarkerReplyStatus, MarkerRequest,
     Namespace,
 };
+use breadcrumb_test_support::Process;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{NodeBuilder, ipc};
 
@@ -23,75 +22,16 @@ const INITIAL: &str = r#"{"markers": [
     {"id": 1, "pose": {"x_m": 0.6, "y_m": 0.2, "z_m": 0.0, "yaw_rad": 0.0}}
 ]}"#;
 
-/// A running service, killed when dropped, so a failing test leaves no process behind.
-struct Running {
-    child: Child,
-}
-
-impl Running {
-    /// Starts the binary and waits for its ready line.
-    fn start(namespace: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Self {
-        let mut command = Command::new(BINARY);
-        for arg in args {
-            command.arg(arg);
-        }
-        let mut child = command
-            .env(NAMESPACE_ENV, namespace)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("the binary starts");
-        let stdout = child.stdout.take().expect("stdout is piped");
-        let running = Self { child };
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        // Everything but the ready line goes to stderr, so the first line must be it.
-        match rx.recv_timeout(TIMEOUT) {
-            Ok(line) if line == READY_LINE => running,
-            Ok(line) => panic!("unexpected line on stdout: {line:?}"),
-            Err(e) => panic!("no {READY_LINE} within {TIMEOUT:?}: {e}"),
-        }
+/// Starts the binary in `namespace` and waits for its ready line; the harness's process, stopped
+/// and reaped when dropped, so a failing test leaves no process behind.
+fn start(namespace: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Process {
+    let mut command = Command::new(BINARY);
+    for arg in args {
+        command.arg(arg);
     }
-
-    fn pid(&self) -> rustix::process::Pid {
-        rustix::process::Pid::from_child(&self.child)
-    }
-
-    /// SIGKILL: a crash, nothing runs on the way out.
-    fn crash(mut self) {
-        self.child.kill().expect("SIGKILL");
-        self.child.wait().expect("reaped");
-    }
-
-    /// SIGTERM, then the exit status.
-    fn terminate(mut self) -> ExitStatus {
-        rustix::process::kill_process(self.pid(), rustix::process::Signal::TERM).expect("SIGTERM");
-        let deadline = Instant::now() + TIMEOUT;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "no exit within {TIMEOUT:?} of SIGTERM"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+    let running = Process::spawn(command.env(NAMESPACE_ENV, namespace));
+    running.expect_ready(TIMEOUT);
+    running
 }
 
 /// The newest map with `version`, waiting for it (history reaches a new subscriber within the
@@ -188,7 +128,7 @@ fn requests_change_the_map_and_survive_a_crash() {
     let ns = Namespace::new(&namespace).unwrap();
     let node = node();
 
-    let service = Running::start(
+    let service = start(
         &namespace,
         &[
             &"--store",
@@ -248,7 +188,7 @@ fn requests_change_the_map_and_survive_a_crash() {
     drop(map_sub);
 
     // Restarted without the initial map: everything acknowledged is there.
-    let service = Running::start(&namespace, &[&"--store", &store]);
+    let service = start(&namespace, &[&"--store", &store]);
     let map_sub = MARKER_MAP.subscriber(&node, &ns).unwrap();
     let map = map_version(&map_sub, 3);
     assert_eq!(map.landmark(0).unwrap().pose, target);
@@ -265,6 +205,6 @@ fn requests_change_the_map_and_survive_a_crash() {
     );
     assert!(map_version(&map_sub, 4).get(1).unwrap().in_gripper);
 
-    let status = service.terminate();
+    let status = service.terminate(TIMEOUT);
     assert!(status.success(), "SIGTERM is a clean stop: {status:?}");
 }

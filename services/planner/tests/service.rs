@@ -3,18 +3,17 @@
 //! handed the latest plan, SIGTERM; bad arguments refused in one line.
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::mpsc;
+use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
+use breadcrumb_interfaces::process::NAMESPACE_ENV;
 use breadcrumb_interfaces::topics::{Client, PLAN, PLAN_REQUESTS, Subscriber};
 use breadcrumb_interfaces::{
     Namespace, PlanAction, PlanActionKind, PlanHeader, PlanReply, PlanReplyStatus, PlanRequest,
     Slot,
 };
 use breadcrumb_planner::{Action, Plan};
+use breadcrumb_test_support::Process;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{LogLevel, NodeBuilder, ipc, set_log_level_from_env_or};
 use iceoryx2_bb_container::vector::Vector;
@@ -22,66 +21,16 @@ use iceoryx2_bb_container::vector::Vector;
 const BINARY: &str = env!("CARGO_BIN_EXE_breadcrumb-planner");
 const TIMEOUT: Duration = Duration::from_secs(30);
 
-/// A running service, killed when dropped, so a failing test leaves no process behind.
-struct Running {
-    child: Child,
-}
-
-impl Running {
-    /// Starts the binary and waits for its ready line.
-    fn start(namespace: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Self {
-        let mut command = Command::new(BINARY);
-        for arg in args {
-            command.arg(arg);
-        }
-        let mut child = command
-            .env(NAMESPACE_ENV, namespace)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("the binary starts");
-        let stdout = child.stdout.take().expect("stdout is piped");
-        let running = Self { child };
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        // Everything but the ready line goes to stderr, so the first line must be it.
-        match rx.recv_timeout(TIMEOUT) {
-            Ok(line) if line == READY_LINE => running,
-            Ok(line) => panic!("unexpected line on stdout: {line:?}"),
-            Err(e) => panic!("no {READY_LINE} within {TIMEOUT:?}: {e}"),
-        }
+/// Starts the binary in `namespace` and waits for its ready line; the harness's process, stopped
+/// and reaped when dropped, so a failing test leaves no process behind.
+fn start(namespace: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Process {
+    let mut command = Command::new(BINARY);
+    for arg in args {
+        command.arg(arg);
     }
-
-    /// SIGTERM, then the exit status.
-    fn terminate(mut self) -> ExitStatus {
-        let pid = rustix::process::Pid::from_child(&self.child);
-        rustix::process::kill_process(pid, rustix::process::Signal::TERM).expect("SIGTERM");
-        let deadline = Instant::now() + TIMEOUT;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "no exit within {TIMEOUT:?} of SIGTERM"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+    let running = Process::spawn(command.env(NAMESPACE_ENV, namespace));
+    running.expect_ready(TIMEOUT);
+    running
 }
 
 type PlanSubscriber = Subscriber<ipc::Service, [PlanAction], PlanHeader>;
@@ -159,7 +108,7 @@ fn plans_are_published_answered_and_written_and_bad_requests_refused() {
     let ns_name = namespace("service");
     let out = tempfile::tempdir().expect("a temporary directory");
     let out_dir = out.path().join("plans");
-    let running = Running::start(&ns_name, &[&"--out-dir", &out_dir]);
+    let running = start(&ns_name, &[&"--out-dir", &out_dir]);
 
     // iceoryx2 warns that it runs on its default configuration, which is how breadcrumb runs it.
     set_log_level_from_env_or(LogLevel::Error);
@@ -261,7 +210,7 @@ fn plans_are_published_answered_and_written_and_bad_requests_refused() {
     );
     plan(&subscriber, again.plan_id);
 
-    let status = running.terminate();
+    let status = running.terminate(TIMEOUT);
     assert_eq!(status.code(), Some(0), "clean exit on SIGTERM: {status:?}");
 }
 
