@@ -50,7 +50,7 @@ fn main() -> std::process::ExitCode {
         let setpoints = follows.then(|| node.input(&SETPOINT)).transpose()?;
         let server = node.server(&MANIPULATOR)?;
         if node.describe_now() {
-            return Ok(());
+            return Ok(()); // before the world file is read or the map exported
         }
         let mut w = world_from_spec(&args.world)?;
         let mut motion = Motion::from_spec(&args.motion, &w)?;
