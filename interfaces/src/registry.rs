@@ -181,7 +181,6 @@ macro_rules! value {
         }
     };
 }
-pub(crate) use value;
 
 macro_rules! slice {
     ($t:expr) => {
@@ -195,7 +194,6 @@ macro_rules! slice {
         }
     };
 }
-pub(crate) use slice;
 
 macro_rules! request {
     ($t:expr) => {
@@ -209,12 +207,18 @@ macro_rules! request {
         }
     };
 }
-pub(crate) use request;
 
-/// Every topic of the graph: those declared in [`crate::topics`].
+/// The registry's entries of the topics `with_declared!` lists.
+macro_rules! entries {
+    ($( $kind:ident $name:ident ),*) => {
+        vec![$( $kind!(crate::topics::$name) ),*]
+    };
+}
+
+/// Every topic of the graph: those declared in [`crate::topics`], in their order.
 #[must_use]
 pub fn registry() -> Vec<TopicInfo> {
-    crate::topics::declared()
+    crate::topics::with_declared!(entries)
 }
 
 #[cfg(test)]

@@ -187,17 +187,21 @@ impl<P: ?Sized, H> Topic<P, H> {
     }
 }
 
-/// Declares the topic constants and lists them for the registry ([`crate::registry`]): a topic
-/// is declared here, once, and the registry (with every test and listing that iterates it)
-/// follows.
+/// Declares the topic constants, and `with_declared!(callback)`, which calls `callback!` with
+/// every topic as `kind NAME` (kind: `value`, `slice` or `request`), in declaration order: a
+/// topic is declared here, once, and the registry (with every test and listing that iterates
+/// it) is made from that list, without this module knowing it.
 macro_rules! topics {
     ($( $(#[$doc:meta])* $kind:ident $name:ident : $ty:ty = $init:expr; )*) => {
         $( $(#[$doc])* pub const $name: $ty = $init; )*
 
-        /// Every topic declared in this module, in declaration order.
-        pub(crate) fn declared() -> Vec<crate::registry::TopicInfo> {
-            vec![$( crate::registry::$kind!($name) ),*]
+        /// Calls `$callback!` with every topic declared in this module (`kind NAME, ...`).
+        macro_rules! with_declared {
+            ($callback:ident) => {
+                $callback!($( $kind $name ),*)
+            };
         }
+        pub(crate) use with_declared;
     };
 }
 
