@@ -490,7 +490,7 @@ impl Source {
         publish_stamp: bool,
     ) -> Result<Self, SourceError> {
         let (width, height) = (camera.width, camera.height);
-        let kind = if spec == "sim" {
+        let kind = if Self::spec_needs_world(spec) {
             SourceKind::Sim(Box::new(SimSource::new(camera, render)))
         } else if let Some(device) = spec.strip_prefix("opencv:") {
             SourceKind::Opencv(OpencvSource::open(device)?)
@@ -514,8 +514,9 @@ impl Source {
         self.width as usize * self.height as usize
     }
 
-    /// Whether the source `spec` names needs the simulator's world (known before it is
-    /// opened, so a service can open its ports, and describe them, without touching a device).
+    /// Whether the source `spec` names needs the simulator's world, i.e. is `sim` (known before
+    /// it is opened, so a service can open its ports, and describe them, without touching a
+    /// device).
     #[must_use]
     pub fn spec_needs_world(spec: &str) -> bool {
         spec == "sim"

@@ -557,7 +557,9 @@ impl Node {
 
 /// Something a state topic's subscribers can join late: see [`Node::serve`].
 pub trait State {
-    /// Hands the history to subscribers that joined since the last call.
+    /// Hands the history to subscribers that joined since the last call (iceoryx2 hands it
+    /// only when the publisher updates its connections, which it does by itself only when it
+    /// sends).
     ///
     /// # Errors
     /// Why not, as text.
@@ -568,7 +570,11 @@ pub trait State {
 
 impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> State for Output<P, H> {
     fn update_connections(&self) -> Result<(), String> {
-        Output::update_connections(self)
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.publisher
+            .port()
+            .update_connections()
+            .map_err(|e| format!("{e:?}"))
     }
     fn topic(&self) -> &'static str {
         self.topic
@@ -798,20 +804,6 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Output<
 }
 
 impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
-    /// Lets subscribers that joined since the last send get the topic's history (iceoryx2
-    /// hands it only when the publisher updates its connections, which it does by itself only
-    /// when it sends).
-    ///
-    /// # Errors
-    /// iceoryx2's refusal, as text.
-    pub fn update_connections(&self) -> Result<(), String> {
-        use iceoryx2::port::update_connections::UpdateConnections as _;
-        self.publisher
-            .port()
-            .update_connections()
-            .map_err(|e| format!("{e:?}"))
-    }
-
     /// The publisher underneath (to loan and write in place, then [`Output::send`]).
     #[must_use]
     pub fn port(&self) -> &Publisher<ipc::Service, P, H> {
