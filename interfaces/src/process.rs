@@ -14,6 +14,7 @@ use std::io::Write;
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{LogLevel, NodeBuilder, NodeName, ipc, set_log_level_from_env_or};
+use iceoryx2::service::Service;
 
 use crate::topics::{Namespace, TransportError};
 
@@ -40,6 +41,15 @@ pub fn namespace_from_env() -> Result<Namespace, TransportError> {
 /// # Errors
 /// [`TransportError::Open`] naming the node.
 pub fn node(service: &str) -> Result<Node<ipc::Service>, TransportError> {
+    node_of::<ipc::Service>(service)
+}
+
+/// An iceoryx2 node named `service` over the service type `S` (`local::Service` for a node
+/// tested inside one process).
+///
+/// # Errors
+/// [`TransportError::Open`] naming the node.
+pub fn node_of<S: Service>(service: &str) -> Result<Node<S>, TransportError> {
     // iceoryx2 warns on every start that it runs on its default configuration, which is how
     // breadcrumb runs it; its errors still reach stderr (`IOX2_LOG_LEVEL` overrides).
     set_log_level_from_env_or(LogLevel::Error);
@@ -49,7 +59,7 @@ pub fn node(service: &str) -> Result<Node<ipc::Service>, TransportError> {
     })?;
     NodeBuilder::new()
         .name(&name)
-        .create::<ipc::Service>()
+        .create::<S>()
         .map_err(|e| TransportError::Open {
             topic: format!("node {service}"),
             detail: format!("{e:?}"),

@@ -6,6 +6,7 @@
 
 use breadcrumb_interfaces::FusionStatus;
 use breadcrumb_interfaces::topics::POSE;
+use breadcrumb_node::{Node, Transport};
 
 /// Watches the fused pose.
 #[derive(Debug, clap::Parser)]
@@ -17,25 +18,28 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("pose-watch", |args: Args, node| {
-        let poses = node.input(&POSE)?;
-        node.ready();
-        node.run(&[&poses], &[], |_wake, ctx| {
-            while let Some(pose) = poses.receive()? {
-                if pose.status != FusionStatus::Ok {
-                    ctx.hold(&format!("frame {}: {:?}", pose.frame_seq, pose.status));
-                    continue;
-                }
-                let [x, y, z] = pose.position_world_m;
-                let c = pose.certainty;
-                println!("{} {x:.4} {y:.4} {z:.4} {c:.4}", pose.frame_seq);
-                if c < args.below {
-                    ctx.hold(&format!("C* {c:.3} is below {}", args.below));
-                } else {
-                    ctx.resume();
-                }
+    breadcrumb_node::main("pose-watch", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let poses = node.input(&POSE)?;
+    node.ready();
+    node.run(&[&poses], &[], |_wake, ctx| {
+        while let Some(pose) = poses.receive()? {
+            if pose.status != FusionStatus::Ok {
+                ctx.hold(&format!("frame {}: {:?}", pose.frame_seq, pose.status));
+                continue;
             }
-            Ok(())
-        })
+            let [x, y, z] = pose.position_world_m;
+            let c = pose.certainty;
+            println!("{} {x:.4} {y:.4} {z:.4} {c:.4}", pose.frame_seq);
+            if c < args.below {
+                ctx.hold(&format!("C* {c:.3} is below {}", args.below));
+            } else {
+                ctx.resume();
+            }
+        }
+        Ok(())
     })
 }

@@ -14,6 +14,7 @@ use std::path::PathBuf;
 use anyhow::bail;
 use breadcrumb_bookkeeping::{BookError, Bookkeeper, DEFAULT_MIN_SEPARATION_M};
 use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS};
+use breadcrumb_node::{Node, Transport};
 
 /// The marker map service of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -32,36 +33,43 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("bookkeeping", |args: Args, node| {
-        let publisher = node.output(&MARKER_MAP)?;
-        let server = node.server(&MARKER_REQUESTS)?;
-        if node.describe_now() {
-            return Ok(()); // before the store is read or made
-        }
-        let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
-        let mut keeper = match start {
-            Err(BookError::NoInitialMap { path }) => bail!(
-                "store {} does not exist: give --initial FILE to create it",
-                path.display()
-            ),
-            other => other?,
-        };
-        // Late subscribers get this through the topic's history.
-        publisher.publish(keeper.book().message_now())?;
-        node.serve(&server, &publisher, |_| {
-            while let Some(active) = server.receive()? {
-                let response = keeper.respond(active.payload());
-                // Published before the reply, so a client holding `Accepted` finds the version.
-                if response.changed {
-                    publisher.publish(keeper.book().message_now())?;
-                }
-                tracing::info!("{}", response.line);
-                if let Err(e) = server.reply(&active, response.reply) {
-                    // Not fatal: the client retries and is answered from memory.
-                    tracing::warn!("request {}: {e}", response.reply.request_id);
-                }
+    breadcrumb_node::main("bookkeeping", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let publisher = node.output(&MARKER_MAP)?;
+    let server = node.server(&MARKER_REQUESTS)?;
+    if node.describe_now() {
+        return Ok(()); // before the store is read or made
+    }
+    let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
+    let mut keeper = match start {
+        Err(BookError::NoInitialMap { path }) => bail!(
+            "store {} does not exist: give --initial FILE to create it",
+            path.display()
+        ),
+        other => other?,
+    };
+    // Late subscribers get this through the topic's history.
+    publisher.publish(keeper.book().message_now())?;
+    node.serve(&server, &publisher, |_| {
+        while let Some(active) = server.receive()? {
+            let response = keeper.respond(active.payload());
+            // Published before the reply, so a client holding `Accepted` finds the version.
+            if response.changed {
+                publisher.publish(keeper.book().message_now())?;
             }
-            Ok(())
-        })
+            tracing::info!("{}", response.line);
+            if let Err(e) = server.reply(&active, response.reply) {
+                // Not fatal: the client retries and is answered from memory.
+                tracing::warn!("request {}: {e}", response.reply.request_id);
+            }
+        }
+        Ok(())
     })
 }
+
+#[cfg(test)]
+#[path = "wiring_tests.rs"]
+mod wiring_tests;

@@ -12,6 +12,7 @@ use breadcrumb_camera::{Recorder, Source};
 use breadcrumb_interfaces::topics::{FRAME_TRUTH, FRAMES, SIM_WORLD};
 use breadcrumb_interfaces::{FrameHeader, monotonic_now_ns};
 use breadcrumb_node::args::{CameraArg, non_negative, positive};
+use breadcrumb_node::{Node, Transport};
 use breadcrumb_sim::RenderOptions;
 
 /// The camera service.
@@ -45,71 +46,74 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("camera", |args: Args, node| {
-        if args.rate_hz > 1000.0 {
-            breadcrumb_node::usage_error("--rate-hz", format!("{} is above 1000", args.rate_hz));
-        }
-        let render = RenderOptions {
-            noise_sigma_dn: args.noise_sigma,
-            seed: args.seed,
-            supersample: args.supersample,
+    breadcrumb_node::main("camera", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    if args.rate_hz > 1000.0 {
+        breadcrumb_node::usage_error("--rate-hz", format!("{} is above 1000", args.rate_hz));
+    }
+    let render = RenderOptions {
+        noise_sigma_dn: args.noise_sigma,
+        seed: args.seed,
+        supersample: args.supersample,
+    };
+    let camera = args.camera.camera();
+    let frames = node.output_slice(&FRAMES, camera.width as usize * camera.height as usize)?;
+    let truth = node.output(&FRAME_TRUTH)?;
+    let needs_world = Source::spec_needs_world(&args.source);
+    let world = needs_world.then(|| node.input(&SIM_WORLD)).transpose()?;
+    if node.describe_now() {
+        return Ok(()); // before any device, folder or recording is opened
+    }
+    let publish = args.stamp == "publish";
+    let mut source = Source::open(&args.source, camera, render, publish)?;
+    let (width, height) = (source.width, source.height);
+    let recorder = args.record.as_deref().map(Recorder::create).transpose();
+    let mut recorder = recorder.map_err(anyhow::Error::msg).context("--record")?;
+    node.ready();
+    tracing::info!(
+        "{} at {} Hz, {width} x {height} mono8",
+        args.source,
+        args.rate_hz
+    );
+    // Sequence numbers start at the start's monotonic microseconds, so a restarted camera
+    // never reuses one (consumers pair messages by frame).
+    let mut seq: u64 = monotonic_now_ns() / 1_000;
+    let tick = Duration::from_secs_f64(1.0 / args.rate_hz);
+    node.run(&[], &[tick], |_, ctx| {
+        let taken_ns = monotonic_now_ns();
+        let newest = match &world {
+            Some(w) => w.latest()?,
+            None => None,
         };
-        let camera = args.camera.camera();
-        let frames = node.output_slice(&FRAMES, camera.width as usize * camera.height as usize)?;
-        let truth = node.output(&FRAME_TRUTH)?;
-        let needs_world = Source::spec_needs_world(&args.source);
-        let world = needs_world.then(|| node.input(&SIM_WORLD)).transpose()?;
-        if node.describe_now() {
-            return Ok(()); // before any device, folder or recording is opened
-        }
-        let publish = args.stamp == "publish";
-        let mut source = Source::open(&args.source, camera, render, publish)?;
-        let (width, height) = (source.width, source.height);
-        let recorder = args.record.as_deref().map(Recorder::create).transpose();
-        let mut recorder = recorder.map_err(anyhow::Error::msg).context("--record")?;
-        node.ready();
-        tracing::info!(
-            "{} at {} Hz, {width} x {height} mono8",
-            args.source,
-            args.rate_hz
-        );
-        // Sequence numbers start at the start's monotonic microseconds, so a restarted camera
-        // never reuses one (consumers pair messages by frame).
-        let mut seq: u64 = monotonic_now_ns() / 1_000;
-        let tick = Duration::from_secs_f64(1.0 / args.rate_hz);
-        node.run(&[], &[tick], |_, ctx| {
-            let taken_ns = monotonic_now_ns();
-            let newest = match &world {
-                Some(w) => w.latest()?,
-                None => None,
+        let mut sample = frames
+            .port()
+            .port()
+            .loan_slice(source.frame_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: loan failed: {e:?}", FRAMES.name))?;
+        let (stamp_ns, frame_truth) =
+            match source.fill(newest.as_deref(), seq, taken_ns, sample.payload_mut()) {
+                Ok(f) => f,
+                Err(e) => {
+                    ctx.warn("frame", format!("frame skipped: {e}"));
+                    return Ok(());
+                }
             };
-            let mut sample = frames
-                .port()
-                .port()
-                .loan_slice(source.frame_bytes())
-                .map_err(|e| anyhow::anyhow!("{}: loan failed: {e:?}", FRAMES.name))?;
-            let (stamp_ns, frame_truth) =
-                match source.fill(newest.as_deref(), seq, taken_ns, sample.payload_mut()) {
-                    Ok(f) => f,
-                    Err(e) => {
-                        ctx.warn("frame", format!("frame skipped: {e}"));
-                        return Ok(());
-                    }
-                };
-            // Recording copies the frame (it is a replay tool): the frame goes out first.
-            let copy = recorder.as_ref().map(|_| sample.payload().to_vec());
-            *sample.user_header_mut() = FrameHeader::mono8(seq, stamp_ns, width, height);
-            frames.send(sample)?;
-            if let Some(t) = frame_truth {
-                truth.publish(t)?;
-            }
-            if let (Some(r), Some(copy)) = (&mut recorder, copy)
-                && let Err(e) = r.record(&copy, width, height, width as usize, frame_truth.as_ref())
-            {
-                ctx.warn("record", format!("frame {seq} sent but not recorded: {e}"));
-            }
-            seq += 1;
-            Ok(())
-        })
+        // Recording copies the frame (it is a replay tool): the frame goes out first.
+        let copy = recorder.as_ref().map(|_| sample.payload().to_vec());
+        *sample.user_header_mut() = FrameHeader::mono8(seq, stamp_ns, width, height);
+        frames.send(sample)?;
+        if let Some(t) = frame_truth {
+            truth.publish(t)?;
+        }
+        if let (Some(r), Some(copy)) = (&mut recorder, copy)
+            && let Err(e) = r.record(&copy, width, height, width as usize, frame_truth.as_ref())
+        {
+            ctx.warn("record", format!("frame {seq} sent but not recorded: {e}"));
+        }
+        seq += 1;
+        Ok(())
     })
 }

@@ -10,6 +10,7 @@ use breadcrumb_detector::{PoseStage, TrackingDetector, hints_from_map};
 use breadcrumb_interfaces::topics::{FRAMES, MARKER_MAP, OBSERVATIONS};
 use breadcrumb_interfaces::{MarkerMap, StageSpan, monotonic_now_ns};
 use breadcrumb_node::args::CameraArg;
+use breadcrumb_node::{Node, Transport};
 use iceoryx2_bb_container::vector::Vector as _;
 
 /// The detector service.
@@ -23,67 +24,70 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("detector", |args: Args, node| {
-        let camera = args.camera.camera();
-        let o = &args.options;
-        let (config, tracking) = o.configs();
-        let mut detector = TrackingDetector::new(&config, tracking)?;
-        let mut pose = PoseStage::new(&camera, o.marker_side)?;
-        let frames = node.input_slice(&FRAMES)?;
-        // The map: where known markers will come into view (read at each frame, not waited on).
-        let maps = node.input(&MARKER_MAP)?;
-        let observations = node.output(&OBSERVATIONS)?;
-        node.ready();
-        tracing::info!(
-            "{} (decimate {}, {} threads, a full pass every {} frames) for a {} x {} camera",
-            o.family,
-            o.decimate,
-            o.threads,
-            o.full_frame_every,
-            camera.width,
-            camera.height
-        );
-        let mut map: Option<MarkerMap> = None;
-        node.run(&[&frames], &[], |_, ctx| {
-            while let Some(m) = maps.receive()? {
-                if map.as_ref().is_none_or(|old| m.version >= old.version) {
-                    map = Some((*m).clone());
-                }
+    breadcrumb_node::main("detector", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let camera = args.camera.camera();
+    let o = &args.options;
+    let (config, tracking) = o.configs();
+    let mut detector = TrackingDetector::new(&config, tracking)?;
+    let mut pose = PoseStage::new(&camera, o.marker_side)?;
+    let frames = node.input_slice(&FRAMES)?;
+    // The map: where known markers will come into view (read at each frame, not waited on).
+    let maps = node.input(&MARKER_MAP)?;
+    let observations = node.output(&OBSERVATIONS)?;
+    node.ready();
+    tracing::info!(
+        "{} (decimate {}, {} threads, a full pass every {} frames) for a {} x {} camera",
+        o.family,
+        o.decimate,
+        o.threads,
+        o.full_frame_every,
+        camera.width,
+        camera.height
+    );
+    let mut map: Option<MarkerMap> = None;
+    node.run(&[&frames], &[], |_, ctx| {
+        while let Some(m) = maps.receive()? {
+            if map.as_ref().is_none_or(|old| m.version >= old.version) {
+                map = Some((*m).clone());
             }
-            let Some(frame) = frames.latest()? else {
-                return Ok(());
-            };
-            // The detector's span starts as it takes the frame.
-            let received_ns = monotonic_now_ns();
-            let header = *frame.user_header();
-            if let Err(why) = check_frame(&header, frame.payload().len(), &camera) {
-                frames.refuse();
-                ctx.warn("frame", format!("{why} (frame skipped)"));
-                return Ok(());
-            }
-            let tags = detector
-                .detect(
-                    frame.payload(),
-                    header.width as usize,
-                    header.height as usize,
-                    header.stride_bytes as usize,
-                )?
-                .tags;
-            drop(frame);
-            let (mut out, skipped) = observe_frame(&mut pose, &header, &tags);
-            for (id, why) in skipped {
-                ctx.warn(
-                    "tag",
-                    format!("frame {}: tag {id} skipped: {why}", header.seq),
-                );
-            }
-            if let Some(map) = &map {
-                let seen = out.observations.as_slice();
-                detector.expect(hints_from_map(&camera, o.marker_side, map, seen));
-            }
-            out.trace.detector = StageSpan::since(received_ns);
-            observations.publish(out)?;
-            Ok(())
-        })
+        }
+        let Some(frame) = frames.latest()? else {
+            return Ok(());
+        };
+        // The detector's span starts as it takes the frame.
+        let received_ns = monotonic_now_ns();
+        let header = *frame.user_header();
+        if let Err(why) = check_frame(&header, frame.payload().len(), &camera) {
+            frames.refuse();
+            ctx.warn("frame", format!("{why} (frame skipped)"));
+            return Ok(());
+        }
+        let tags = detector
+            .detect(
+                frame.payload(),
+                header.width as usize,
+                header.height as usize,
+                header.stride_bytes as usize,
+            )?
+            .tags;
+        drop(frame);
+        let (mut out, skipped) = observe_frame(&mut pose, &header, &tags);
+        for (id, why) in skipped {
+            ctx.warn(
+                "tag",
+                format!("frame {}: tag {id} skipped: {why}", header.seq),
+            );
+        }
+        if let Some(map) = &map {
+            let seen = out.observations.as_slice();
+            detector.expect(hints_from_map(&camera, o.marker_side, map, seen));
+        }
+        out.trace.detector = StageSpan::since(received_ns);
+        observations.publish(out)?;
+        Ok(())
     })
 }

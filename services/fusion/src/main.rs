@@ -10,6 +10,7 @@ use breadcrumb_fusion::service::{Attitude, estimate};
 use breadcrumb_interfaces::topics::{ATTITUDE, COVARIANCES, MARKER_MAP, OBSERVATIONS, POSE};
 use breadcrumb_interfaces::{MarkerMap, MarkerObservations, StageSpan, monotonic_now_ns};
 use breadcrumb_node::FrameJoin;
+use breadcrumb_node::{Node, Transport};
 
 /// The fusion service.
 #[derive(Debug, clap::Parser)]
@@ -32,47 +33,53 @@ struct Args {
 const PENDING_FRAMES: usize = 8;
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("fusion", |args: Args, node| {
-        let mut attitude = args.attitude;
-        let max_gap_ns = args.max_attitude_gap_ms.saturating_mul(1_000_000);
-        let observations = node.input(&OBSERVATIONS)?;
-        let covariances = node.input(&COVARIANCES)?;
-        let maps = node.input(&MARKER_MAP)?;
-        let attitudes = node.input(&ATTITUDE)?;
-        let pose = node.output(&POSE)?;
-        node.ready();
-        tracing::info!("alpha {} m, attitude {}", args.alpha, attitude.describe());
-        let mut map: Option<MarkerMap> = None;
-        let mut pending: FrameJoin<MarkerObservations> = FrameJoin::new(PENDING_FRAMES);
-        let wakers: [&dyn breadcrumb_node::Wakeable; 4] =
-            [&maps, &attitudes, &observations, &covariances];
-        node.run(&wakers, &[], |_, _| {
-            // The map: the newest version wins (history gives it to a late start).
-            while let Some(m) = maps.receive()? {
-                if map.as_ref().is_none_or(|old| m.version >= old.version) {
-                    map = Some((*m).clone());
-                }
+    breadcrumb_node::main("fusion", wiring)
+}
+
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let mut attitude = args.attitude;
+    let max_gap_ns = args.max_attitude_gap_ms.saturating_mul(1_000_000);
+    let observations = node.input(&OBSERVATIONS)?;
+    let covariances = node.input(&COVARIANCES)?;
+    let maps = node.input(&MARKER_MAP)?;
+    let attitudes = node.input(&ATTITUDE)?;
+    let pose = node.output(&POSE)?;
+    node.ready();
+    tracing::info!("alpha {} m, attitude {}", args.alpha, attitude.describe());
+    let mut map: Option<MarkerMap> = None;
+    let mut pending: FrameJoin<MarkerObservations> = FrameJoin::new(PENDING_FRAMES);
+    let wakers: [&dyn breadcrumb_node::Wakeable<S>; 4] =
+        [&maps, &attitudes, &observations, &covariances];
+    node.run(&wakers, &[], |_, _| {
+        // The map: the newest version wins (history gives it to a late start).
+        while let Some(m) = maps.receive()? {
+            if map.as_ref().is_none_or(|old| m.version >= old.version) {
+                map = Some((*m).clone());
             }
-            while let Some(a) = attitudes.receive()? {
-                attitude.push(a.stamp_ns, a.world_from_vehicle);
-            }
-            while let Some(o) = observations.receive()? {
-                pending.push(o.frame_seq, (*o).clone());
-            }
-            while let Some(c) = covariances.receive()? {
-                // The span starts as fusion takes the covariances (not at the wake-up: they may
-                // arrive while it handles the other inputs of an earlier one).
-                let received_ns = monotonic_now_ns();
-                let Some(obs) = pending.take(c.frame_seq) else {
-                    covariances.refuse(); // its observations were dropped: a stale frame
-                    continue;
-                };
-                let mut e = estimate(&obs, &c, map.as_ref(), &attitude, max_gap_ns, args.alpha);
-                e.trace = c.trace;
-                e.trace.fusion = StageSpan::since(received_ns);
-                pose.publish(e)?;
-            }
-            Ok(())
-        })
+        }
+        while let Some(a) = attitudes.receive()? {
+            attitude.push(a.stamp_ns, a.world_from_vehicle);
+        }
+        while let Some(o) = observations.receive()? {
+            pending.push(o.frame_seq, (*o).clone());
+        }
+        while let Some(c) = covariances.receive()? {
+            // The span starts as fusion takes the covariances (not at the wake-up: they may
+            // arrive while it handles the other inputs of an earlier one).
+            let received_ns = monotonic_now_ns();
+            let Some(obs) = pending.take(c.frame_seq) else {
+                covariances.refuse(); // its observations were dropped: a stale frame
+                continue;
+            };
+            let mut e = estimate(&obs, &c, map.as_ref(), &attitude, max_gap_ns, args.alpha);
+            e.trace = c.trace;
+            e.trace.fusion = StageSpan::since(received_ns);
+            pose.publish(e)?;
+        }
+        Ok(())
     })
 }
+
+#[cfg(test)]
+#[path = "wiring_tests.rs"]
+mod wiring_tests;

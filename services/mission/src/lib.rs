@@ -20,7 +20,7 @@
 
 pub mod ports;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::{
@@ -283,10 +283,8 @@ pub struct ProgressStore {
 impl ProgressStore {
     /// A store at `path`.
     #[must_use]
-    pub fn new(path: &Path) -> Self {
-        Self {
-            path: path.to_path_buf(),
-        }
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        Self { path: path.into() }
     }
 
     fn err(&self, detail: impl std::fmt::Display) -> MissionError {
@@ -754,7 +752,7 @@ mod tests {
     #[test]
     fn the_plan_is_carried_out_in_order_and_holds_on_a_stale_pose() {
         let dir = tempfile::tempdir().expect("tmp");
-        let store = ProgressStore::new(&dir.path().join("progress.json"));
+        let store = ProgressStore::new(dir.path().join("progress.json"));
         let w = Rc::new(RefCell::new(World {
             stale_polls: 3,
             ..World::default()
@@ -796,7 +794,7 @@ mod tests {
     #[test]
     fn a_restart_resumes_without_repeating_an_act() {
         let dir = tempfile::tempdir().expect("tmp");
-        let store = ProgressStore::new(&dir.path().join("progress.json"));
+        let store = ProgressStore::new(dir.path().join("progress.json"));
         let w = Rc::new(RefCell::new(World::default()));
         // The pick-up was done and saved; the put-down was done but the crash came before the
         // save: on restart the put-down is re-sent with the same id, answered AlreadyDone.

@@ -16,6 +16,7 @@ use breadcrumb_mission::ports::{
 };
 use breadcrumb_mission::{MissionConfig, MissionError, Progress, ProgressStore, Report};
 use breadcrumb_node::args;
+use breadcrumb_node::{Node, Transport};
 
 /// The mission service.
 #[derive(Debug, clap::Parser)]
@@ -45,63 +46,65 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("mission", |args: Args, node| {
-        let status = node.output(&MISSION_STATUS)?;
-        let (setpoints, manipulator) = (node.output(&SETPOINT)?, node.client(&MANIPULATOR)?);
-        let (poses, book) = (node.input(&POSE)?, node.client(&MARKER_REQUESTS)?);
-        let plans = node.input_slice(&PLAN)?;
-        if node.describe_now() {
-            return Ok(()); // before the progress file is read
+    breadcrumb_node::main("mission", wiring)
+}
+
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let status = node.output(&MISSION_STATUS)?;
+    let (setpoints, manipulator) = (node.output(&SETPOINT)?, node.client(&MANIPULATOR)?);
+    let (poses, book) = (node.input(&POSE)?, node.client(&MARKER_REQUESTS)?);
+    let plans = node.input_slice(&PLAN)?;
+    if node.describe_now() {
+        return Ok(()); // before the progress file is read
+    }
+    let store = ProgressStore::new(args.progress);
+    let saved = store.load()?;
+    node.ready();
+    let say = |r: &Report, plan_id| {
+        let message = status_message(r, plan_id, args.required_certainty);
+        if let Err(e) = status.publish(message) {
+            tracing::warn!("status not published: {e}");
         }
-        let store = ProgressStore::new(&args.progress);
-        let saved = store.load()?;
-        node.ready();
-        let say = |r: &Report, plan_id| {
-            let message = status_message(r, plan_id, args.required_certainty);
-            if let Err(e) = status.publish(message) {
-                tracing::warn!("status not published: {e}");
-            }
+    };
+    let mut progress = if let Some(p) = saved {
+        tracing::info!("resuming {}", p.summary());
+        p
+    } else {
+        let Some((header, actions)) = wait_for_plan(node, &plans, |r| say(r, 0))? else {
+            return Ok(()); // stopped (or --describe)
         };
-        let mut progress = if let Some(p) = saved {
-            tracing::info!("resuming {}", p.summary());
-            p
-        } else {
-            let Some((header, actions)) = wait_for_plan(node, &plans, |r| say(r, 0))? else {
-                return Ok(()); // stopped (or --describe)
-            };
-            tracing::info!("plan {} with {} actions", header.plan_id, actions.len());
-            let p = Progress::start(header.plan_id, header.cell_size_m, &actions);
-            store.save(&p)?;
-            p
-        };
-        let config = MissionConfig {
-            cell_size_m: progress.cell_size_m,
-            standoff_m: args.standoff,
-            required_certainty: args.required_certainty,
-            max_pose_age_ms: args.max_pose_age_ms,
-            arrive_tolerance_m: args.tolerance,
-            speed_m_s: args.speed,
-        };
-        let plan_id = progress.plan_id;
-        let timeout = Duration::from_millis(args.reply_timeout_ms);
-        // Every change of state at once, otherwise ten a second.
-        let mut report = on_change_or_every(Duration::from_millis(100), |r| say(r, plan_id));
-        let ports = FlightPorts {
-            setpoints,
-            manipulator,
-            poses,
-            book,
-            timeout,
-        };
-        let flown = fly(node, ports, config, store, &mut report, &mut progress);
-        match flown {
-            Ok(()) => {
-                let (b, m) = (progress.blocks_placed, progress.markers_moved);
-                tracing::info!("done: {b} blocks placed, {m} markers moved");
-            }
-            Err(MissionError::Stopped) => return Ok(()),
-            Err(e) => return Err(e.into()),
+        tracing::info!("plan {} with {} actions", header.plan_id, actions.len());
+        let p = Progress::start(header.plan_id, header.cell_size_m, &actions);
+        store.save(&p)?;
+        p
+    };
+    let config = MissionConfig {
+        cell_size_m: progress.cell_size_m,
+        standoff_m: args.standoff,
+        required_certainty: args.required_certainty,
+        max_pose_age_ms: args.max_pose_age_ms,
+        arrive_tolerance_m: args.tolerance,
+        speed_m_s: args.speed,
+    };
+    let plan_id = progress.plan_id;
+    let timeout = Duration::from_millis(args.reply_timeout_ms);
+    // Every change of state at once, otherwise ten a second.
+    let mut report = on_change_or_every(Duration::from_millis(100), |r| say(r, plan_id));
+    let ports = FlightPorts {
+        setpoints,
+        manipulator,
+        poses,
+        book,
+        timeout,
+    };
+    let flown = fly(node, ports, config, store, &mut report, &mut progress);
+    match flown {
+        Ok(()) => {
+            let (b, m) = (progress.blocks_placed, progress.markers_moved);
+            tracing::info!("done: {b} blocks placed, {m} markers moved");
         }
-        node.run(&[], &[], |_, _| Ok(()))
-    })
+        Err(MissionError::Stopped) => return Ok(()),
+        Err(e) => return Err(e.into()),
+    }
+    node.run(&[], &[], |_, _| Ok(()))
 }

@@ -15,7 +15,7 @@ use breadcrumb_interfaces::{
     MissionState, MissionStatus, PlanAction, PlanHeader, PoseEstimate, VehicleSetpoint,
     monotonic_now_ns, wire_text,
 };
-use breadcrumb_node::{Input, Node, Output};
+use breadcrumb_node::{Input, Node, Output, Transport};
 use iceoryx2::prelude::{ZeroCopySend, ipc};
 
 use crate::{
@@ -50,8 +50,8 @@ fn with_retries<T>(
 }
 
 /// Sends `request` on `client` until answered (or stopped), waiting `timeout` for each reply.
-fn ask<Req, Resp>(
-    client: &Client<ipc::Service, Req, Resp>,
+fn ask<S: Transport, Req, Resp>(
+    client: &Client<S, Req, Resp>,
     request: Req,
     timeout: Duration,
     stop: StopCheck<'_>,
@@ -68,18 +68,18 @@ where
 }
 
 /// The vehicle on `vehicle/setpoint` and `vehicle/manipulator`.
-pub struct PortVehicle<'a> {
+pub struct PortVehicle<'a, S: Transport = ipc::Service> {
     /// Position setpoints.
-    pub setpoints: Output<VehicleSetpoint>,
+    pub setpoints: Output<VehicleSetpoint, (), S>,
     /// The manipulator's service.
-    pub manipulator: Client<ipc::Service, ManipulatorCommand, ManipulatorReply>,
+    pub manipulator: Client<S, ManipulatorCommand, ManipulatorReply>,
     /// How long a reply may take before the command is sent again.
     pub timeout: Duration,
     /// Asks the retries to give up.
     pub stop: StopCheck<'a>,
 }
 
-impl Vehicle for PortVehicle<'_> {
+impl<S: Transport> Vehicle for PortVehicle<'_, S> {
     fn go_to(&mut self, site: &Site, speed_m_s: f64) -> Result<(), MissionError> {
         self.setpoints
             .publish(VehicleSetpoint {
@@ -107,12 +107,12 @@ impl Vehicle for PortVehicle<'_> {
 }
 
 /// The fused pose on `fusion/pose`.
-pub struct PortPoses {
+pub struct PortPoses<S: Transport = ipc::Service> {
     /// The pose topic.
-    pub poses: Input<PoseEstimate>,
+    pub poses: Input<PoseEstimate, (), S>,
 }
 
-impl Localization for PortPoses {
+impl<S: Transport> Localization for PortPoses<S> {
     fn next_pose(&mut self, timeout: Duration) -> Result<Option<PoseEstimate>, MissionError> {
         let err = |e: String| MissionError::Localization(e);
         let mut newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
@@ -130,16 +130,16 @@ impl Localization for PortPoses {
 }
 
 /// Bookkeeping on `bookkeeping/requests`.
-pub struct PortBookkeeping<'a> {
+pub struct PortBookkeeping<'a, S: Transport = ipc::Service> {
     /// The request service.
-    pub client: Client<ipc::Service, MarkerRequest, MarkerReply>,
+    pub client: Client<S, MarkerRequest, MarkerReply>,
     /// How long a reply may take before the request is sent again.
     pub timeout: Duration,
     /// Asks the retries to give up.
     pub stop: StopCheck<'a>,
 }
 
-impl Bookkeeping for PortBookkeeping<'_> {
+impl<S: Transport> Bookkeeping for PortBookkeeping<'_, S> {
     fn request(&mut self, request: MarkerRequest) -> Result<MarkerReply, MissionError> {
         ask(
             &self.client,
@@ -156,9 +156,9 @@ impl Bookkeeping for PortBookkeeping<'_> {
 ///
 /// # Errors
 /// The plan topic failing.
-pub fn wait_for_plan(
-    node: &mut Node,
-    plans: &Input<[PlanAction], PlanHeader>,
+pub fn wait_for_plan<S: Transport>(
+    node: &mut Node<S>,
+    plans: &Input<[PlanAction], PlanHeader, S>,
     say: impl Fn(&Report),
 ) -> anyhow::Result<Option<(PlanHeader, Vec<PlanAction>)>> {
     let mut plan = None;
@@ -182,15 +182,15 @@ pub fn wait_for_plan(
 }
 
 /// The ports a flight uses.
-pub struct FlightPorts {
+pub struct FlightPorts<S: Transport = ipc::Service> {
     /// Position setpoints.
-    pub setpoints: Output<VehicleSetpoint>,
+    pub setpoints: Output<VehicleSetpoint, (), S>,
     /// The manipulator's service.
-    pub manipulator: Client<ipc::Service, ManipulatorCommand, ManipulatorReply>,
+    pub manipulator: Client<S, ManipulatorCommand, ManipulatorReply>,
     /// The fused pose.
-    pub poses: Input<PoseEstimate>,
+    pub poses: Input<PoseEstimate, (), S>,
     /// Bookkeeping's request service.
-    pub book: Client<ipc::Service, MarkerRequest, MarkerReply>,
+    pub book: Client<S, MarkerRequest, MarkerReply>,
     /// How long a peer may take to answer before a request is sent again.
     pub timeout: Duration,
 }
@@ -201,9 +201,9 @@ pub struct FlightPorts {
 ///
 /// # Errors
 /// As [`Mission::run`]; [`MissionError::Stopped`] after SIGINT / SIGTERM.
-pub fn fly(
-    node: &mut Node,
-    ports: FlightPorts,
+pub fn fly<S: Transport>(
+    node: &mut Node<S>,
+    ports: FlightPorts<S>,
     config: MissionConfig,
     store: ProgressStore,
     report: &mut dyn FnMut(&Report),

@@ -52,7 +52,8 @@ pub mod testing;
 pub use join::FrameJoin;
 pub use log::Throttle;
 pub use node::{
-    Ctx, DESCRIBE_FLAG, HISTORY_REFRESH, Input, Node, Output, Port, PortKind, State, Wake, Wakeable,
+    Ctx, DESCRIBE_FLAG, HISTORY_REFRESH, Input, Node, Output, Port, PortKind, State, StopHandle,
+    Transport, Wake, Wakeable,
 };
 
 use std::process::ExitCode;

@@ -4,10 +4,12 @@ use std::cell::RefCell;
 use std::ffi::OsString;
 use std::fmt::Debug;
 use std::rc::Rc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
-use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node};
+use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node_of};
 use breadcrumb_interfaces::topics::{
     Client, HEALTH, Publisher, RequestTopic, Server, Subscriber, Topic, TransportError,
 };
@@ -15,9 +17,12 @@ use breadcrumb_interfaces::{
     InputHealth, MAX_HEALTH_INPUTS, Namespace, NodeHealth, NodeState, monotonic_now_ns, wire_text,
 };
 use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::local;
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, WaitSetBuilder, ZeroCopySend, ipc};
 use iceoryx2::sample::Sample;
+use iceoryx2::service::Service;
 use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::{WaitSet, WaitSetAttachmentError, WaitSetGuard};
 use iceoryx2_bb_container::vector::Vector;
 use serde_json::json;
 
@@ -96,14 +101,17 @@ struct InputCounts {
 type Shared = Rc<RefCell<Counters>>;
 
 /// A service process: its namespace, its iceoryx2 node, its ports and its health.
-pub struct Node {
+///
+/// `S` is the iceoryx2 service type: `ipc::Service` between processes (every binary), or
+/// `local::Service` for a node's wiring tested inside one process ([`crate::testing::InProcess`]).
+pub struct Node<S: Transport = ipc::Service> {
     service: &'static str,
     namespace: Namespace,
     describe: bool,
-    iox: iceoryx2::node::Node<ipc::Service>,
+    iox: iceoryx2::node::Node<S>,
     ports: Vec<Port>,
     counters: Shared,
-    health: Option<Publisher<ipc::Service, NodeHealth, ()>>,
+    health: Option<Publisher<S, NodeHealth, ()>>,
     sequence: u64,
     wakeups: u64,
     state: NodeState,
@@ -113,9 +121,13 @@ pub struct Node {
     terminated: bool,
     last_beat: Option<Instant>,
     described: bool,
+    /// Set by a [`StopHandle`] (a test stopping an in-process node).
+    stop: Arc<AtomicBool>,
+    /// Where the ready line goes: stdout (the supervisor), or a test's channel.
+    ready: Option<mpsc::Sender<()>>,
 }
 
-impl Debug for Node {
+impl<S: Transport> Debug for Node<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Node")
             .field("service", &self.service)
@@ -125,7 +137,7 @@ impl Debug for Node {
     }
 }
 
-impl Node {
+impl Node<ipc::Service> {
     /// Opens the node `service` in the graph's namespace (from the environment), or, when
     /// `describe`, in a private namespace of its own that nothing else uses.
     ///
@@ -137,7 +149,22 @@ impl Node {
         } else {
             namespace_from_env()?
         };
-        let iox = node(service)?;
+        Self::open_in(service, namespace, describe)
+    }
+}
+
+impl<S: Transport> Node<S> {
+    /// Opens the node `service` in `namespace`, over any iceoryx2 service type: what
+    /// [`Node::open`] does for a process, and [`crate::testing::InProcess`] for a test.
+    ///
+    /// # Errors
+    /// iceoryx2 refusing the node or the health topic.
+    pub fn open_in(
+        service: &'static str,
+        namespace: Namespace,
+        describe: bool,
+    ) -> anyhow::Result<Self> {
+        let iox = node_of::<S>(service)?;
         // Installs iceoryx2's SIGINT / SIGTERM handlers now (a WaitSet would only on its first
         // wait), so a stop during start-up is a clean exit rather than death by the default
         // disposition. It fails only on those signals.
@@ -163,7 +190,25 @@ impl Node {
             terminated,
             last_beat: None,
             described: false,
+            stop: Arc::default(),
+            ready: None,
         })
+    }
+
+    /// A handle that stops [`Node::run`] and [`Node::keep_going`] from another thread, as
+    /// SIGTERM does a process (within a heartbeat period, as the loop wakes at least that often).
+    #[must_use]
+    pub fn stop_handle(&self) -> StopHandle {
+        StopHandle(Arc::clone(&self.stop))
+    }
+
+    /// Sends the ready announcement to `to` instead of standard output (an in-process test).
+    pub fn announce_ready_to(&mut self, to: mpsc::Sender<()>) {
+        self.ready = Some(to);
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.terminated || self.stop.load(Ordering::Relaxed)
     }
 
     /// The service's name (its iceoryx2 node's).
@@ -181,7 +226,7 @@ impl Node {
     /// The iceoryx2 node, for a port the runtime does not wrap (declare it with
     /// [`Node::declare`]).
     #[must_use]
-    pub fn iceoryx(&self) -> &iceoryx2::node::Node<ipc::Service> {
+    pub fn iceoryx(&self) -> &iceoryx2::node::Node<S> {
         &self.iox
     }
 
@@ -219,7 +264,7 @@ impl Node {
     pub fn input<P: Debug + ZeroCopySend + 'static>(
         &mut self,
         topic: &Topic<P>,
-    ) -> Result<Input<P>, TransportError> {
+    ) -> Result<Input<P, (), S>, TransportError> {
         let sub = topic.subscriber(&self.iox, &self.namespace)?;
         self.declare(PortKind::Input, topic.name, topic.type_name());
         let index = self.new_input(topic.name);
@@ -237,7 +282,7 @@ impl Node {
     pub fn input_slice<T, H>(
         &mut self,
         topic: &Topic<[T], H>,
-    ) -> Result<Input<[T], H>, TransportError>
+    ) -> Result<Input<[T], H, S>, TransportError>
     where
         T: Debug + ZeroCopySend + 'static,
         H: Debug + ZeroCopySend + Default + 'static,
@@ -259,7 +304,7 @@ impl Node {
     pub fn output<P: Debug + ZeroCopySend + Default + 'static>(
         &mut self,
         topic: &Topic<P>,
-    ) -> Result<Output<P>, TransportError> {
+    ) -> Result<Output<P, (), S>, TransportError> {
         let publisher = topic.publisher(&self.iox, &self.namespace)?;
         self.declare(PortKind::Output, topic.name, topic.type_name());
         Ok(Output {
@@ -277,7 +322,7 @@ impl Node {
         &mut self,
         topic: &Topic<[T], H>,
         max_len: usize,
-    ) -> Result<Output<[T], H>, TransportError>
+    ) -> Result<Output<[T], H, S>, TransportError>
     where
         T: Debug + ZeroCopySend + 'static,
         H: Debug + ZeroCopySend + Default + 'static,
@@ -298,7 +343,7 @@ impl Node {
     pub fn server<Req, Resp>(
         &mut self,
         topic: &RequestTopic<Req, Resp>,
-    ) -> Result<Server<ipc::Service, Req, Resp>, TransportError>
+    ) -> Result<Server<S, Req, Resp>, TransportError>
     where
         Req: Debug + ZeroCopySend + 'static,
         Resp: Debug + ZeroCopySend + 'static,
@@ -315,7 +360,7 @@ impl Node {
     pub fn client<Req, Resp>(
         &mut self,
         topic: &RequestTopic<Req, Resp>,
-    ) -> Result<Client<ipc::Service, Req, Resp>, TransportError>
+    ) -> Result<Client<S, Req, Resp>, TransportError>
     where
         Req: Debug + ZeroCopySend + 'static,
         Resp: Debug + ZeroCopySend + 'static,
@@ -362,7 +407,11 @@ impl Node {
         if self.describe {
             return;
         }
-        announce_ready();
+        match &self.ready {
+            // A test that went away is told nothing.
+            Some(to) => drop(to.send(())),
+            None => announce_ready(),
+        }
         tracing::debug!(namespace = self.namespace.as_str(), "ready");
         self.beat();
     }
@@ -440,10 +489,10 @@ impl Node {
                 Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
             );
         }
-        if !self.terminated && self.last_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
+        if !self.stop_requested() && self.last_beat.is_none_or(|t| t.elapsed() >= HEARTBEAT) {
             self.beat();
         }
-        !self.terminated
+        !self.stop_requested()
     }
 
     fn beat(&mut self) {
@@ -469,22 +518,22 @@ impl Node {
     /// The handler's error, or the WaitSet's.
     pub fn run(
         &mut self,
-        wakers: &[&dyn Wakeable],
+        wakers: &[&dyn Wakeable<S>],
         timers: &[Duration],
-        mut handler: impl FnMut(Wake, &mut Ctx<'_>) -> anyhow::Result<()>,
+        mut handler: impl FnMut(Wake, &mut Ctx<'_, S>) -> anyhow::Result<()>,
     ) -> anyhow::Result<()> {
         if self.describe_now() {
             return Ok(());
         }
-        if self.terminated {
+        if self.stop_requested() {
             return Ok(());
         }
         let waitset = WaitSetBuilder::new()
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(|e| anyhow!("cannot create the WaitSet: {e:?}"))?;
         let inputs = wakers
             .iter()
-            .map(|w| waitset.attach_notification(w.listener()))
+            .map(|w| S::attach(&waitset, w.listener()))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| anyhow!("cannot attach an input to the WaitSet: {e:?}"))?;
         let ticks = timers
@@ -500,6 +549,10 @@ impl Node {
         loop {
             let result = waitset.wait_and_process_once(|id| {
                 self.wakeups += 1;
+                if self.stop.load(Ordering::Relaxed) {
+                    stop = true;
+                    return CallbackProgression::Stop;
+                }
                 if id.has_event_from(&heartbeat) {
                     self.beat();
                 }
@@ -568,7 +621,9 @@ pub trait State {
     fn topic(&self) -> &'static str;
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> State for Output<P, H> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> State
+    for Output<P, H, S>
+{
     fn update_connections(&self) -> Result<(), String> {
         use iceoryx2::port::update_connections::UpdateConnections as _;
         self.publisher
@@ -581,7 +636,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> State for Output<
     }
 }
 
-impl Node {
+impl<S: Transport> Node<S> {
     /// The loop of a request server that publishes a state on the side (bookkeeping's map, the
     /// planner's plan): `serve` once now (requests sent before the server existed woke nobody),
     /// the ready line, then `serve` at every request; every [`HISTORY_REFRESH`] the state
@@ -593,9 +648,9 @@ impl Node {
     /// `serve`'s error, or the WaitSet's.
     pub fn serve(
         &mut self,
-        server: &dyn Wakeable,
+        server: &dyn Wakeable<S>,
         state: &dyn State,
-        mut serve: impl FnMut(&mut Ctx<'_>) -> anyhow::Result<()>,
+        mut serve: impl FnMut(&mut Ctx<'_, S>) -> anyhow::Result<()>,
     ) -> anyhow::Result<()> {
         if !self.describe {
             serve(&mut Ctx {
@@ -631,6 +686,17 @@ fn request_type_name<Req: ZeroCopySend, Resp: ZeroCopySend>(_: &RequestTopic<Req
     format!("{q} -> {r}")
 }
 
+/// Stops a node from another thread: see [`Node::stop_handle`].
+#[derive(Debug, Clone)]
+pub struct StopHandle(Arc<AtomicBool>);
+
+impl StopHandle {
+    /// Asks the node to stop, as SIGTERM would.
+    pub fn stop(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 /// What woke the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {
@@ -641,12 +707,12 @@ pub enum Wake {
 }
 
 /// What a handler may do to its node while it runs.
-pub struct Ctx<'a> {
-    node: &'a mut Node,
+pub struct Ctx<'a, S: Transport = ipc::Service> {
+    node: &'a mut Node<S>,
     stop: bool,
 }
 
-impl Ctx<'_> {
+impl<S: Transport> Ctx<'_, S> {
     /// Ends the loop after this wake-up ([`Node::run`] returns `Ok`).
     pub fn stop(&mut self) {
         self.stop = true;
@@ -668,10 +734,38 @@ impl Ctx<'_> {
     }
 }
 
+/// The iceoryx2 service types a [`Node`] runs on: `ipc::Service` between processes (every
+/// binary) and `local::Service` inside one (a wiring test, [`crate::testing::InProcess`]).
+/// Wiring written over `S: Transport` runs on both.
+pub trait Transport: Service {
+    /// Attaches `listener` to `waitset` (what the two types' listeners share, spelled once).
+    ///
+    /// # Errors
+    /// iceoryx2's refusal.
+    fn attach<'w, 'a>(
+        waitset: &'w WaitSet<Self>,
+        listener: &'a Listener<Self>,
+    ) -> Result<WaitSetGuard<'w, 'a, Self>, WaitSetAttachmentError>;
+}
+
+macro_rules! transport {
+    ($($t:ty),*) => {$(
+        impl Transport for $t {
+            fn attach<'w, 'a>(
+                waitset: &'w WaitSet<Self>,
+                listener: &'a Listener<Self>,
+            ) -> Result<WaitSetGuard<'w, 'a, Self>, WaitSetAttachmentError> {
+                waitset.attach_notification(listener)
+            }
+        }
+    )*};
+}
+transport!(ipc::Service, local::Service);
+
 /// Something the loop can wait on: an input or a request server.
-pub trait Wakeable {
+pub trait Wakeable<S: Transport = ipc::Service> {
     /// The listener to attach.
-    fn listener(&self) -> &Listener<ipc::Service>;
+    fn listener(&self) -> &Listener<S>;
     /// Consumes its pending wake-ups.
     ///
     /// # Errors
@@ -681,10 +775,10 @@ pub trait Wakeable {
     fn topic(&self) -> &str;
 }
 
-impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Wakeable
-    for Server<ipc::Service, Req, Resp>
+impl<S: Transport, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Wakeable<S>
+    for Server<S, Req, Resp>
 {
-    fn listener(&self) -> &Listener<ipc::Service> {
+    fn listener(&self) -> &Listener<S> {
         Server::listener(self)
     }
     fn drain(&self) -> Result<usize, TransportError> {
@@ -696,14 +790,19 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Wakeable
 }
 
 /// A subscription, counting what it takes for the node's health.
-pub struct Input<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
-{
-    sub: Subscriber<ipc::Service, P, H>,
+pub struct Input<
+    P: ?Sized + Debug + IceoryxSend + 'static,
+    H: Debug + ZeroCopySend + 'static = (),
+    S: Transport = ipc::Service,
+> {
+    sub: Subscriber<S, P, H>,
     index: usize,
     counters: Shared,
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Input<P, H> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Debug
+    for Input<P, H, S>
+{
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Input")
             .field("topic", &self.sub.topic())
@@ -711,10 +810,10 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Input<P
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Input<P, H> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Input<P, H, S> {
     /// The subscriber underneath.
     #[must_use]
-    pub fn port(&self) -> &Subscriber<ipc::Service, P, H> {
+    pub fn port(&self) -> &Subscriber<S, P, H> {
         &self.sub
     }
 
@@ -735,8 +834,10 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Input<P, H> {
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Wakeable for Input<P, H> {
-    fn listener(&self) -> &Listener<ipc::Service> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Wakeable<S>
+    for Input<P, H, S>
+{
+    fn listener(&self) -> &Listener<S> {
         self.sub.listener()
     }
     fn drain(&self) -> Result<usize, TransportError> {
@@ -751,12 +852,12 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Wakeable for Inpu
 /// the two subscriber types iceoryx2 distinguishes.
 macro_rules! receiving {
     ($($g:ident),* ; $p:ty) => {
-        impl<$($g: Debug + ZeroCopySend,)* H: Debug + ZeroCopySend> Input<$p, H> {
+        impl<$($g: Debug + ZeroCopySend,)* H: Debug + ZeroCopySend, S: Transport> Input<$p, H, S> {
             /// The oldest buffered sample, if any.
             ///
             /// # Errors
             /// [`TransportError::Io`].
-            pub fn receive(&self) -> Result<Option<Sample<ipc::Service, $p, H>>, TransportError> {
+            pub fn receive(&self) -> Result<Option<Sample<S, $p, H>>, TransportError> {
                 let s = self.sub.receive()?;
                 if s.is_some() {
                     self.count(1, 0);
@@ -768,7 +869,7 @@ macro_rules! receiving {
             ///
             /// # Errors
             /// [`TransportError::Io`].
-            pub fn latest(&self) -> Result<Option<Sample<ipc::Service, $p, H>>, TransportError> {
+            pub fn latest(&self) -> Result<Option<Sample<S, $p, H>>, TransportError> {
                 let mut newest = None;
                 let mut n = 0;
                 while let Some(s) = self.sub.receive()? {
@@ -788,14 +889,19 @@ receiving!(P; P);
 receiving!(T; [T]);
 
 /// A publisher, counting what it sends for the node's health.
-pub struct Output<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static = ()>
-{
-    publisher: Publisher<ipc::Service, P, H>,
+pub struct Output<
+    P: ?Sized + Debug + IceoryxSend + 'static,
+    H: Debug + ZeroCopySend + 'static = (),
+    S: Transport = ipc::Service,
+> {
+    publisher: Publisher<S, P, H>,
     topic: &'static str,
     counters: Shared,
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Output<P, H> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Debug
+    for Output<P, H, S>
+{
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Output")
             .field("topic", &self.publisher.topic())
@@ -803,10 +909,10 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Debug for Output<
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Output<P, H, S> {
     /// The publisher underneath (to loan and write in place, then [`Output::send`]).
     #[must_use]
-    pub fn port(&self) -> &Publisher<ipc::Service, P, H> {
+    pub fn port(&self) -> &Publisher<S, P, H> {
         &self.publisher
     }
 
@@ -816,7 +922,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
     /// [`TransportError::Io`].
     pub fn send(
         &self,
-        sample: iceoryx2::sample_mut::SampleMut<ipc::Service, P, H>,
+        sample: iceoryx2::sample_mut::SampleMut<S, P, H>,
     ) -> Result<(), TransportError> {
         self.publisher.send(sample)?;
         self.counters.borrow_mut().published += 1;
@@ -824,7 +930,9 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Output<P, H> {
     }
 }
 
-impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default> Output<P, H> {
+impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default, S: Transport>
+    Output<P, H, S>
+{
     /// Publishes `value` and wakes the receivers.
     ///
     /// # Errors
@@ -836,7 +944,9 @@ impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default> Outpu
     }
 }
 
-impl<T: Debug + ZeroCopySend + Copy, H: Debug + ZeroCopySend + Default> Output<[T], H> {
+impl<T: Debug + ZeroCopySend + Copy, H: Debug + ZeroCopySend + Default, S: Transport>
+    Output<[T], H, S>
+{
     /// Copies `values` with `header` into a sample, sends it and wakes the receivers.
     ///
     /// # Errors

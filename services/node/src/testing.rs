@@ -1,5 +1,6 @@
 //! Test support for services on the runtime: hold a binary's `--describe` to the iceoryx2
-//! services the running process really opens.
+//! services the running process really opens ([`check_describe`]), and run a node's wiring on a
+//! thread of the test over `local::Service` ([`InProcess`]).
 
 use std::collections::BTreeSet;
 use std::io::{BufRead as _, BufReader};
@@ -10,7 +11,14 @@ use std::time::{Duration, Instant};
 use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
 use breadcrumb_interfaces::topics::HEALTH;
 use iceoryx2::config::Config;
-use iceoryx2::prelude::{CallbackProgression, ipc};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use anyhow::anyhow;
+use breadcrumb_interfaces::Namespace;
+use breadcrumb_interfaces::process::node_of;
+use iceoryx2::prelude::{CallbackProgression, ipc, local};
 use iceoryx2::service::Service as _;
 
 /// Runs `binary args --describe`, then `binary args` in a namespace of its own until it is
@@ -104,4 +112,133 @@ pub fn check_describe(
         ));
     }
     Ok(())
+}
+
+/// How long [`InProcess::start`] waits for the wiring to announce ready.
+const READY_WITHIN: Duration = Duration::from_secs(20);
+
+/// A node's wiring (what a service binary hands [`crate::main`]) running on a thread of the
+/// test, over `local::Service`, in a namespace of its own: the same code as the process, with
+/// no process, no shared memory and no supervisor. The test talks to it through a
+/// [`InProcess::peer`] node. Dropping it stops the node and waits for its thread.
+#[derive(Debug)]
+pub struct InProcess {
+    namespace: Namespace,
+    stop: crate::StopHandle,
+    thread: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl InProcess {
+    /// Starts `wiring(args, node)` on a new thread with a fresh `Node<local::Service>` named
+    /// `service`, and returns once it is ready (every port open).
+    ///
+    /// # Errors
+    /// The wiring's error if it returned before it was ready, or a timeout.
+    pub fn start<A: Send + 'static>(
+        service: &'static str,
+        args: A,
+        wiring: impl FnOnce(A, &mut crate::Node<local::Service>) -> anyhow::Result<()> + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let namespace = Namespace::new(&format!("inproc-{}-{n}-{service}", std::process::id()))?;
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let (stop_tx, stop_rx) = mpsc::channel();
+        let ns = namespace.clone();
+        let thread = std::thread::Builder::new()
+            .name(format!("node {service}"))
+            .spawn(move || {
+                let mut node = crate::Node::<local::Service>::open_in(service, ns, false)?;
+                node.announce_ready_to(ready_tx);
+                // The test is waiting for this before it waits for ready.
+                let _ = stop_tx.send(node.stop_handle());
+                wiring(args, &mut node)
+            })?;
+        let failed = |thread: JoinHandle<anyhow::Result<()>>| match thread.join() {
+            Ok(Ok(())) => anyhow!("{service} returned before it was ready"),
+            Ok(Err(e)) => e.context(format!("{service} before it was ready")),
+            Err(_) => anyhow!("{service} panicked before it was ready"),
+        };
+        let Ok(stop) = stop_rx.recv() else {
+            return Err(failed(thread));
+        };
+        match ready_rx.recv_timeout(READY_WITHIN) {
+            Ok(()) => Ok(Self {
+                namespace,
+                stop,
+                thread: Some(thread),
+            }),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(failed(thread)),
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                stop.stop();
+                Err(anyhow!("{service} not ready within {READY_WITHIN:?}"))
+            }
+        }
+    }
+
+    /// The namespace the node's ports are in.
+    #[must_use]
+    pub fn namespace(&self) -> &Namespace {
+        &self.namespace
+    }
+
+    /// A node of the test's own, to open the other ends of the ports on (in
+    /// [`InProcess::namespace`]).
+    ///
+    /// # Errors
+    /// iceoryx2 refusing the node.
+    pub fn peer(&self) -> anyhow::Result<iceoryx2::node::Node<local::Service>> {
+        Ok(node_of::<local::Service>("test-peer")?)
+    }
+
+    /// Whether the wiring is still running (it has not returned or panicked).
+    #[must_use]
+    pub fn is_running(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
+    /// Stops the node as SIGTERM would and returns what the wiring returned.
+    ///
+    /// # Errors
+    /// The wiring's error, or its panic as an error.
+    pub fn stop(mut self) -> anyhow::Result<()> {
+        self.stop.stop();
+        match self.thread.take().map(JoinHandle::join) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e),
+            Some(Err(_)) => Err(anyhow!("the node's thread panicked")),
+        }
+    }
+}
+
+impl Drop for InProcess {
+    fn drop(&mut self) {
+        self.stop.stop();
+        if let Some(t) = self.thread.take() {
+            // Its outcome is the test's business only through stop().
+            let _ = t.join();
+        }
+    }
+}
+
+/// Waits up to `within` for `poll` to give a value, polling every 10 ms (a test waiting for the
+/// node's answer on a peer port).
+///
+/// # Errors
+/// `poll`'s error, or a timeout naming `what`.
+pub fn wait_for<T>(
+    what: &str,
+    within: Duration,
+    mut poll: impl FnMut() -> anyhow::Result<Option<T>>,
+) -> anyhow::Result<T> {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(v) = poll()? {
+            return Ok(v);
+        }
+        if Instant::now() > deadline {
+            return Err(anyhow!("no {what} within {within:?}"));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }

@@ -9,6 +9,7 @@ use breadcrumb_interfaces::StageSpan;
 use breadcrumb_interfaces::monotonic_now_ns;
 use breadcrumb_interfaces::topics::{COVARIANCES, OBSERVATIONS};
 use breadcrumb_node::args::CameraArg;
+use breadcrumb_node::{Node, Transport};
 use breadcrumb_noise::{Calibration, NoiseModel, covariances_of};
 
 /// The noise service.
@@ -24,38 +25,45 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("noise", |args: Args, node| {
-        let calibration = match &args.calibration {
-            Some(path) => Calibration::from_file(path)
-                .with_context(|| format!("--calibration {}", path.display()))?,
-            None => Calibration::shipped(),
-        };
-        if let Some(file) = &args.camera.file
-            && let Err(why) = calibration.check_camera(&file.camera)
-        {
-            bail!(
-                "{why}: recalibrate with `breadcrumb calibrate --camera {}`",
-                file.path.display()
-            );
-        }
-        let alpha = calibration.alpha_m;
-        let model = NoiseModel::new(calibration.predictor());
-        let observations = node.input(&OBSERVATIONS)?;
-        let covariances = node.output(&COVARIANCES)?;
-        node.ready();
-        tracing::info!(
-            "calibration for {} (alpha {alpha} m)",
-            calibration.camera_name
+    breadcrumb_node::main("noise", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let calibration = match &args.calibration {
+        Some(path) => Calibration::from_file(path)
+            .with_context(|| format!("--calibration {}", path.display()))?,
+        None => Calibration::shipped(),
+    };
+    if let Some(file) = &args.camera.file
+        && let Err(why) = calibration.check_camera(&file.camera)
+    {
+        bail!(
+            "{why}: recalibrate with `breadcrumb calibrate --camera {}`",
+            file.path.display()
         );
-        node.run(&[&observations], &[], |_, _| {
-            while let Some(frame) = observations.receive()? {
-                let received_ns = monotonic_now_ns();
-                let mut out = covariances_of(&model, alpha, &frame);
-                drop(frame);
-                out.trace.noise = StageSpan::since(received_ns);
-                covariances.publish(out)?;
-            }
-            Ok(())
-        })
+    }
+    let alpha = calibration.alpha_m;
+    let model = NoiseModel::new(calibration.predictor());
+    let observations = node.input(&OBSERVATIONS)?;
+    let covariances = node.output(&COVARIANCES)?;
+    node.ready();
+    tracing::info!(
+        "calibration for {} (alpha {alpha} m)",
+        calibration.camera_name
+    );
+    node.run(&[&observations], &[], |_, _| {
+        while let Some(frame) = observations.receive()? {
+            let received_ns = monotonic_now_ns();
+            let mut out = covariances_of(&model, alpha, &frame);
+            drop(frame);
+            out.trace.noise = StageSpan::since(received_ns);
+            covariances.publish(out)?;
+        }
+        Ok(())
     })
 }
+
+#[cfg(test)]
+#[path = "wiring_tests.rs"]
+mod wiring_tests;

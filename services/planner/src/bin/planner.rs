@@ -19,6 +19,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use breadcrumb_interfaces::topics::{PLAN, PLAN_REQUESTS};
+use breadcrumb_node::{Node, Transport};
 use breadcrumb_planner::service::Planner;
 
 /// The assembly planner service of breadcrumb.
@@ -34,30 +35,36 @@ struct Args {
 const INITIAL_MAX_ACTIONS: usize = 1024;
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("planner", |args: Args, node| {
-        let plans = node.output_slice(&PLAN, INITIAL_MAX_ACTIONS)?;
-        let server = node.server(&PLAN_REQUESTS)?;
-        if node.describe_now() {
-            return Ok(()); // before --out-dir is made
-        }
-        if let Some(dir) = &args.out_dir {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("--out-dir {}: cannot create it", dir.display()))?;
-        }
-        let mut planner = Planner::new(args.out_dir);
-        tracing::info!("serving {} on {}", PLAN_REQUESTS.name, PLAN.name);
-        node.serve(&server, &plans, |_| {
-            while let Some(active) = server.receive()? {
-                let id = active.payload().request_id;
-                let reply = planner.answer(active.payload(), |header, actions| {
-                    plans.publish_slice(header, actions)
-                });
-                if let Err(e) = server.reply(&active, reply) {
-                    // Not fatal: the client is gone or will ask again.
-                    tracing::warn!("request {id}: the reply was not sent: {e}");
-                }
+    breadcrumb_node::main("planner", wiring)
+}
+
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let plans = node.output_slice(&PLAN, INITIAL_MAX_ACTIONS)?;
+    let server = node.server(&PLAN_REQUESTS)?;
+    if node.describe_now() {
+        return Ok(()); // before --out-dir is made
+    }
+    if let Some(dir) = &args.out_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--out-dir {}: cannot create it", dir.display()))?;
+    }
+    let mut planner = Planner::new(args.out_dir);
+    tracing::info!("serving {} on {}", PLAN_REQUESTS.name, PLAN.name);
+    node.serve(&server, &plans, |_| {
+        while let Some(active) = server.receive()? {
+            let id = active.payload().request_id;
+            let reply = planner.answer(active.payload(), |header, actions| {
+                plans.publish_slice(header, actions)
+            });
+            if let Err(e) = server.reply(&active, reply) {
+                // Not fatal: the client is gone or will ask again.
+                tracing::warn!("request {id}: the reply was not sent: {e}");
             }
-            Ok(())
-        })
+        }
+        Ok(())
     })
 }
+
+#[cfg(test)]
+#[path = "tests/wiring.rs"]
+mod wiring_tests;

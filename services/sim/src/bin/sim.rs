@@ -11,6 +11,7 @@ use breadcrumb_interfaces::topics::{ATTITUDE, MANIPULATOR, SETPOINT, SIM_WORLD};
 use breadcrumb_interfaces::{VehicleAttitude, monotonic_now_ns};
 use breadcrumb_node::Wake;
 use breadcrumb_node::args::{non_negative, positive};
+use breadcrumb_node::{Node, Transport};
 use breadcrumb_sim::manipulator::Manipulator;
 use breadcrumb_sim::service::{AhrsNoise, Motion, MotionSpec, export_map, world_from_spec};
 use breadcrumb_sim::world::pose_from_nalgebra;
@@ -38,76 +39,79 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    breadcrumb_node::main("sim", |args: Args, node| {
-        if args.rate_hz > 1000.0 {
-            breadcrumb_node::usage_error("--rate-hz", format!("{} is above 1000", args.rate_hz));
-        }
-        // The ports first: they depend on the arguments only, so `--describe` needs no world
-        // file (the supervisor asks before the run's files exist).
-        let truth = node.output(&SIM_WORLD)?;
-        let attitude = node.output(&ATTITUDE)?;
-        let follows = args.motion.follows_setpoints();
-        let setpoints = follows.then(|| node.input(&SETPOINT)).transpose()?;
-        let server = node.server(&MANIPULATOR)?;
-        if node.describe_now() {
-            return Ok(()); // before the world file is read or the map exported
-        }
-        let mut w = world_from_spec(&args.world)?;
-        let mut motion = Motion::from_spec(&args.motion, &w)?;
-        if let Some(file) = &args.export_map {
-            export_map(&w, file)?;
-        }
-        let mut manipulator = Manipulator::default();
-        let mut noise = AhrsNoise::new(args.motion.seed, args.ahrs_noise_deg.to_radians());
-        let (started, mut last_tick) = (Instant::now(), Instant::now());
-        let mut tick = |w: &mut breadcrumb_sim::World,
-                        ctx: Option<&mut breadcrumb_node::Ctx<'_>>|
-         -> anyhow::Result<()> {
-            let dt = last_tick.elapsed().as_secs_f64();
-            last_tick = Instant::now();
-            if let Some(setpoints) = &setpoints
-                && let Some(sp) = setpoints.latest()?
-                && let Err(e) = motion.set_target(&sp)
-            {
-                setpoints.refuse();
-                if let Some(ctx) = ctx {
-                    ctx.warn("setpoint", e);
-                }
+    breadcrumb_node::main("sim", wiring)
+}
+
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    if args.rate_hz > 1000.0 {
+        breadcrumb_node::usage_error("--rate-hz", format!("{} is above 1000", args.rate_hz));
+    }
+    // The ports first: they depend on the arguments only, so `--describe` needs no world
+    // file (the supervisor asks before the run's files exist).
+    let truth = node.output(&SIM_WORLD)?;
+    let attitude = node.output(&ATTITUDE)?;
+    let follows = args.motion.follows_setpoints();
+    let setpoints = follows.then(|| node.input(&SETPOINT)).transpose()?;
+    let server = node.server(&MANIPULATOR)?;
+    if node.describe_now() {
+        return Ok(()); // before the world file is read or the map exported
+    }
+    let mut w = world_from_spec(&args.world)?;
+    let mut motion = Motion::from_spec(&args.motion, &w)?;
+    if let Some(file) = &args.export_map {
+        export_map(&w, file)?;
+    }
+    let mut manipulator = Manipulator::default();
+    let mut noise = AhrsNoise::new(args.motion.seed, args.ahrs_noise_deg.to_radians());
+    let (started, mut last_tick) = (Instant::now(), Instant::now());
+    let mut tick = |w: &mut breadcrumb_sim::World,
+                    ctx: Option<&mut breadcrumb_node::Ctx<'_, S>>|
+     -> anyhow::Result<()> {
+        let dt = last_tick.elapsed().as_secs_f64();
+        last_tick = Instant::now();
+        if let Some(setpoints) = &setpoints
+            && let Some(sp) = setpoints.latest()?
+            && let Err(e) = motion.set_target(&sp)
+        {
+            setpoints.refuse();
+            if let Some(ctx) = ctx {
+                ctx.warn("setpoint", e);
             }
-            let (p, q) = motion.pose(started.elapsed().as_secs_f64(), dt);
-            w.vehicle = pose_from_nalgebra(&p, &q);
-            let now = monotonic_now_ns();
-            truth.publish(w.to_message(now)?)?;
-            let world_from_vehicle = noise.measure(&q);
-            attitude.publish(VehicleAttitude {
-                stamp_ns: now,
-                world_from_vehicle,
-            })?;
-            Ok(())
-        };
-        tick(&mut w, None)?;
-        node.ready();
-        let (markers, blocks) = (w.markers.len(), w.block_count());
-        tracing::info!(
-            "{markers} markers, {blocks} blocks, path {:?}, {} Hz",
-            args.motion.path,
-            args.rate_hz
-        );
-        let period = Duration::from_secs_f64(1.0 / args.rate_hz);
-        node.run(&[&server], &[period], |wake, ctx| {
-            if wake == Wake::Timer(0) {
-                return tick(&mut w, Some(ctx));
+        }
+        let (p, q) = motion.pose(started.elapsed().as_secs_f64(), dt);
+        w.vehicle = pose_from_nalgebra(&p, &q);
+        let now = monotonic_now_ns();
+        truth.publish(w.to_message(now)?)?;
+        let world_from_vehicle = noise.measure(&q);
+        attitude.publish(VehicleAttitude {
+            stamp_ns: now,
+            world_from_vehicle,
+        })?;
+        Ok(())
+    };
+    tick(&mut w, None)?;
+    node.ready();
+    let (markers, blocks) = (w.markers.len(), w.block_count());
+    tracing::info!(
+        "{markers} markers, {blocks} blocks, path {:?}, {} Hz",
+        args.motion.path,
+        args.rate_hz
+    );
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    node.run(&[&server], &[period], |wake, ctx| {
+        if wake == Wake::Timer(0) {
+            return tick(&mut w, Some(ctx));
+        }
+        while let Some(active) = server.receive()? {
+            let reply = manipulator.respond(&mut w, active.payload());
+            if let Err(e) = server.reply(&active, reply) {
+                ctx.warn(
+                    "reply",
+                    format!("the manipulator reply was not delivered: {e}"),
+                );
             }
-            while let Some(active) = server.receive()? {
-                let reply = manipulator.respond(&mut w, active.payload());
-                if let Err(e) = server.reply(&active, reply) {
-                    ctx.warn(
-                        "reply",
-                        format!("the manipulator reply was not delivered: {e}"),
-                    );
-                }
-            }
-            Ok(())
-        })
+        }
+        Ok(())
     })
 }

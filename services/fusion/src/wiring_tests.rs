@@ -1,0 +1,129 @@
+//! The wiring of `main.rs` on a thread of the test, over `local::Service`: observations and
+//! covariances joined by frame, the newest map, the constant attitude, and a covariance whose
+//! frame is unknown refused (counted on the health topic).
+
+use std::time::Duration;
+
+use breadcrumb_fusion::service::{Attitude, estimate};
+use breadcrumb_interfaces::topics::{COVARIANCES, HEALTH, MARKER_MAP, OBSERVATIONS, POSE};
+use breadcrumb_interfaces::{
+    FusionStatus, MarkerMap, MarkerMapEntry, MarkerObservation, MarkerObservations, MarkerPose,
+    ObservationCovariances, PredictedCovariance, Usability,
+};
+use breadcrumb_node::testing::{InProcess, wait_for};
+use iceoryx2_bb_container::vector::Vector as _;
+
+use super::{Args, wiring};
+
+const WITHIN: Duration = Duration::from_secs(10);
+const LEVEL: &str = "constant:1,0,0,0";
+
+fn map(version: u64, x_m: f64) -> MarkerMap {
+    let mut m = MarkerMap {
+        version,
+        ..MarkerMap::default()
+    };
+    let pose = MarkerPose {
+        x_m,
+        y_m: 0.2,
+        z_m: 0.0,
+        yaw_rad: 0.0,
+    };
+    let entry = MarkerMapEntry {
+        id: 0,
+        in_gripper: false,
+        pose,
+    };
+    m.markers.push(entry).expect("room for one");
+    m
+}
+
+fn frame(frame_seq: u64) -> (MarkerObservations, ObservationCovariances) {
+    let mut obs = MarkerObservations {
+        frame_seq,
+        source_stamp_ns: 1_000 + frame_seq,
+        ..MarkerObservations::default()
+    };
+    let seen = MarkerObservation {
+        id: 0,
+        position_camera_m: [0.05, -0.02, 1.1],
+        orientation_camera: [1.0, 0.0, 0.0, 0.0],
+        ..MarkerObservation::default()
+    };
+    obs.observations.push(seen).expect("room for one");
+    let mut cov = ObservationCovariances {
+        frame_seq,
+        source_stamp_ns: obs.source_stamp_ns,
+        ..ObservationCovariances::default()
+    };
+    let entry = PredictedCovariance {
+        id: 0,
+        usability: Usability::Usable,
+        lambda_max_m2: 4e-4,
+        covariance_camera_m2: [[1e-4, 0.0, 0.0], [0.0, 2e-4, 0.0], [0.0, 0.0, 4e-4]],
+        certainty: 0.9,
+    };
+    cov.entries.push(entry).expect("room for one");
+    (obs, cov)
+}
+
+#[test]
+fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> anyhow::Result<()> {
+    let args = Args {
+        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
+        alpha: 0.05,
+        max_attitude_gap_ms: 100,
+    };
+    let node = InProcess::start("fusion", args, wiring)?;
+    let peer = node.peer()?;
+    let ns = node.namespace();
+    let maps = MARKER_MAP.publisher(&peer, ns)?;
+    let observations = OBSERVATIONS.publisher(&peer, ns)?;
+    let covariances = COVARIANCES.publisher(&peer, ns)?;
+    let poses = POSE.subscriber(&peer, ns)?;
+    let health = HEALTH.subscriber(&peer, ns)?;
+
+    // Version 3 then an older version 2: the newer one stays.
+    maps.publish(map(3, 0.5))?;
+    maps.publish(map(2, 9.0))?;
+    let (obs, cov) = frame(7);
+    observations.publish(obs.clone())?;
+    // A covariance of a frame whose observations never came: refused, no pose.
+    covariances.publish(frame(99).1)?;
+    covariances.publish(cov.clone())?;
+    let got = wait_for("a pose", WITHIN, || {
+        Ok(poses.receive()?.map(|s| s.payload().clone()))
+    })?;
+
+    let level = Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?;
+    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &level, 100_000_000, 0.05);
+    assert_eq!(got.status, FusionStatus::Ok);
+    assert!(
+        got.trace.fusion.received_ns > 0,
+        "the fusion stage's span is stamped"
+    );
+    want.trace = got.trace;
+    assert_eq!(got, want);
+    assert!(poses.receive()?.is_none(), "one pose: none for frame 99");
+
+    let dropped = wait_for(
+        "a heartbeat counting the refused covariance",
+        WITHIN,
+        || {
+            while let Some(h) = health.receive()? {
+                let refused = h
+                    .inputs
+                    .iter()
+                    .find(|i| i.topic.as_bytes_const() == COVARIANCES.name.as_bytes());
+                if let Some(i) = refused
+                    && i.dropped > 0
+                {
+                    return Ok(Some((i.received, i.dropped)));
+                }
+            }
+            Ok(None)
+        },
+    )?;
+    assert_eq!(dropped, (2, 1));
+    node.stop()
+}
