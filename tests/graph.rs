@@ -276,7 +276,11 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
     let located_after = |after_ns: u64, limit: Duration| -> bool {
         let t0 = Instant::now();
         while t0.elapsed() < limit {
-            while let Some(p) = poses.receive().unwrap() {
+            while let Some(p) = poses
+                .receive()
+                .unwrap()
+                .map(|d| d.valid().expect("a valid sample"))
+            {
                 if p.status == FusionStatus::Ok && p.source_stamp_ns > after_ns {
                     return true;
                 }
@@ -388,7 +392,11 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
     let located_after = |after_ns: u64, limit: Duration| -> Option<Duration> {
         let t0 = Instant::now();
         while t0.elapsed() < limit {
-            while let Some(p) = poses.receive().unwrap() {
+            while let Some(p) = poses
+                .receive()
+                .unwrap()
+                .map(|d| d.valid().expect("a valid sample"))
+            {
                 if p.status == FusionStatus::Ok && p.source_stamp_ns > after_ns {
                     return Some(t0.elapsed());
                 }
@@ -406,7 +414,11 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
         let t0 = Instant::now();
         let mut last = None;
         while t0.elapsed() < Duration::from_secs(3) {
-            while let Some(m) = maps.receive().unwrap() {
+            while let Some(m) = maps
+                .receive()
+                .unwrap()
+                .map(|d| d.valid().expect("a valid sample"))
+            {
                 last = Some((m.version, m.markers.as_slice().to_vec()));
             }
             if last.is_some() {
@@ -428,7 +440,7 @@ fn a_killed_service_is_restarted_and_the_loop_recovers_within_two_seconds() {
         let pending = client
             .request(MarkerRequest {
                 request_id: id,
-                operation,
+                operation: operation.into(),
                 marker_id: 0,
                 pose: m0,
             })
@@ -800,7 +812,11 @@ fn a_starved_camera_makes_the_mission_hold_and_say_why() {
     let mut held = None;
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(4) {
-        while let Some(m) = status.receive().unwrap() {
+        while let Some(m) = status
+            .receive()
+            .unwrap()
+            .map(|d| d.valid().expect("a valid sample"))
+        {
             if m.state == breadcrumb_interfaces::MissionState::HoldingStalePose {
                 held = Some(m.reason.as_str().to_owned());
             }

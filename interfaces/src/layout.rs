@@ -26,12 +26,14 @@ pub struct TypeLayout {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Shape {
-    /// A number or a bool: `u8`, `u16`, `u32`, `u64`, `i32`, `i64`, `f32`, `f64`, `bool`.
+    /// A number: `u8`, `u16`, `u32`, `u64`, `i32`, `i64`, `f32`, `f64` (a bool travels as a
+    /// [`crate::wire::Code`]).
     Scalar {
         /// Rust's (and numpy's) name of it.
         name: &'static str,
     },
-    /// A `#[repr(C)]` field-less enum: a C `int` (4 bytes, signed) holding a variant's value.
+    /// A field-less enum (or a bool) as a [`crate::wire::Code`]: a `u32` holding a variant's
+    /// value; any other value is refused by the receiver.
     Enum {
         /// The enum's name.
         name: &'static str,
@@ -156,7 +158,7 @@ macro_rules! scalars {
         })*
     };
 }
-scalars!(u8, u16, u32, u64, i32, i64, f32, f64, bool);
+scalars!(u8, u16, u32, u64, i32, i64, f32, f64);
 
 impl<T: Layout, const N: usize> Layout for [T; N] {
     fn layout() -> TypeLayout {
@@ -213,15 +215,32 @@ pub fn struct_of<S: iceoryx2::prelude::ZeroCopySend>(
     })
 }
 
-#[doc(hidden)]
-pub fn enum_of<E>(name: &'static str, variants: Vec<Variant>) -> TypeLayout {
-    of::<E>(Shape::Enum { name, variants })
+impl<E: crate::wire::WireEnum> Layout for crate::wire::Code<E> {
+    fn layout() -> TypeLayout {
+        let variants = E::CODES
+            .iter()
+            .map(|&(_, value, name)| Variant {
+                name,
+                value: i64::from(value),
+            })
+            .collect();
+        of::<Self>(Shape::Enum {
+            name: E::NAME,
+            variants,
+        })
+    }
 }
 
-/// Declares the [`Layout`] of a `#[repr(C)]` struct from the list of its fields (all of them:
-/// a missing one does not compile).
+/// Declares the [`Layout`] and the [`crate::wire::Validate`] of a `#[repr(C)]` struct from the
+/// list of its fields (all of them: a missing one does not compile).
 macro_rules! struct_layout {
     ($t:ident { $($f:ident),* $(,)? }) => {
+        impl $crate::wire::Validate for $t {
+            fn validate(&self) -> Result<(), $crate::wire::Invalid> {
+                $(self.$f.validate().map_err(|e| e.within(stringify!($f)))?;)*
+                Ok(())
+            }
+        }
         impl $crate::layout::Layout for $t {
             fn layout() -> $crate::layout::TypeLayout {
                 // Every field listed: this destructuring has no `..`.
@@ -242,42 +261,11 @@ macro_rules! struct_layout {
     };
 }
 
-/// Declares the [`Layout`] of a `#[repr(C)]` field-less enum from the list of its variants (all
-/// of them: a missing one does not compile).
-macro_rules! enum_layout {
-    ($t:ident { $($v:ident),* $(,)? }) => {
-        impl $crate::layout::Layout for $t {
-            fn layout() -> $crate::layout::TypeLayout {
-                // Every variant listed: this match has no wildcard.
-                #[allow(dead_code)]
-                fn every_variant_is_listed(v: $t) {
-                    match v {
-                        $($t::$v => {}),*
-                    }
-                }
-                $crate::layout::enum_of::<$t>(
-                    stringify!($t),
-                    vec![$($crate::layout::Variant {
-                        name: stringify!($v),
-                        value: $t::$v as i64,
-                    }),*],
-                )
-            }
-        }
-    };
-}
-
 // ---------------------------------------------------------------------------------------------
 // The layouts of the messages (every `#[repr(C)]` type of `messages`).
 
 use crate::messages::*;
 
-enum_layout!(PixelFormat {
-    Mono8,
-    Mono16,
-    Rgb8,
-    Bgr8
-});
 struct_layout!(FrameHeader {
     seq,
     stamp_ns,
@@ -308,11 +296,6 @@ struct_layout!(MarkerObservations {
     trace,
     observations
 });
-enum_layout!(Usability {
-    Usable,
-    OutOfDomain,
-    InvalidReading
-});
 struct_layout!(PredictedCovariance {
     id,
     usability,
@@ -325,13 +308,6 @@ struct_layout!(ObservationCovariances {
     source_stamp_ns,
     trace,
     entries
-});
-enum_layout!(FusionStatus {
-    Ok,
-    NoUsableMarkers,
-    NotPositiveDefinite,
-    NonFinite,
-    NoAttitude
 });
 struct_layout!(PoseEstimate {
     frame_seq,
@@ -359,22 +335,11 @@ struct_layout!(MarkerMap {
     stamp_ns,
     markers
 });
-enum_layout!(MarkerOperation { PickUp, PutDown });
 struct_layout!(MarkerRequest {
     request_id,
     operation,
     marker_id,
     pose
-});
-enum_layout!(MarkerReplyStatus {
-    Accepted,
-    UnknownMarker,
-    AlreadyInGripper,
-    NotInGripper,
-    GripperBusy,
-    PlaceOccupied,
-    InvalidPose,
-    PersistFailed
 });
 struct_layout!(MarkerReply {
     request_id,
@@ -411,32 +376,13 @@ struct_layout!(VehicleSetpoint {
     yaw_rad,
     max_speed_m_s
 });
-enum_layout!(ManipulatorOperation {
-    PickUpMarker,
-    PutDownMarker,
-    PlaceBlock
-});
 struct_layout!(ManipulatorCommand {
     command_id,
     operation,
     marker_id,
     slot
 });
-enum_layout!(ManipulatorStatus {
-    Done,
-    AlreadyDone,
-    OutOfReach,
-    NothingThere,
-    Occupied,
-    Unsupported,
-    GripperBusy,
-    GripperEmpty
-});
 struct_layout!(ManipulatorReply { command_id, status });
-enum_layout!(PlanActionKind {
-    MoveMarker,
-    PlaceBlock
-});
 struct_layout!(PlanAction {
     index,
     kind,
@@ -450,15 +396,6 @@ struct_layout!(PlanHeader {
     cell_size_m,
     coverage_radius_m,
     action_count
-});
-enum_layout!(MissionState {
-    Idle,
-    Flying,
-    HoldingStalePose,
-    HoldingLowCertainty,
-    Acting,
-    Done,
-    Failed
 });
 struct_layout!(MissionStatus {
     stamp_ns,
@@ -481,11 +418,6 @@ struct_layout!(PlanRequest {
     blocks,
     markers
 });
-enum_layout!(PlanReplyStatus {
-    Planned,
-    Invalid,
-    Unplannable
-});
 struct_layout!(PlanReply {
     request_id,
     status,
@@ -497,6 +429,8 @@ struct_layout!(InputHealth {
     topic,
     received,
     dropped,
+    invalid,
+    last_invalid,
     last_ns
 });
 struct_layout!(NodeHealth {

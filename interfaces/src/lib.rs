@@ -23,6 +23,7 @@ pub mod messages;
 pub mod process;
 pub mod registry;
 pub mod topics;
+pub mod wire;
 
 pub use messages::*;
 pub use topics::{Namespace, TransportError};

@@ -1,6 +1,8 @@
 //! Message types of the graph. All are `#[repr(C)]`, fixed size and free of pointers.
 
 use iceoryx2::prelude::ZeroCopySend;
+
+pub use crate::wire::Code;
 use iceoryx2_bb_container::string::{StaticString, String as _};
 use iceoryx2_bb_container::vector::{StaticVec, Vector};
 
@@ -19,19 +21,20 @@ pub type Mat3 = [[f64; 3]; 3];
 // ---------------------------------------------------------------------------------------------
 // Camera frames
 
-/// Pixel layout of a camera frame.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum PixelFormat {
-    /// 8-bit grey, one byte a pixel: what the detector consumes.
-    #[default]
-    Mono8,
-    /// 16-bit grey, little endian.
-    Mono16,
-    /// 8-bit red, green, blue.
-    Rgb8,
-    /// 8-bit blue, green, red (OpenCV's order).
-    Bgr8,
+crate::wire_enum! {
+    /// Pixel layout of a camera frame.
+    #[derive(Default)]
+    pub enum PixelFormat {
+        /// 8-bit grey, one byte a pixel: what the detector consumes.
+        #[default]
+        Mono8 = 0,
+        /// 16-bit grey, little endian.
+        Mono16 = 1,
+        /// 8-bit red, green, blue.
+        Rgb8 = 2,
+        /// 8-bit blue, green, red (OpenCV's order).
+        Bgr8 = 3,
+    }
 }
 
 impl PixelFormat {
@@ -62,7 +65,7 @@ pub struct FrameHeader {
     /// Bytes from the start of one row to the start of the next (at least `width` x bytes a pixel).
     pub stride_bytes: u32,
     /// Layout of a pixel.
-    pub pixel_format: PixelFormat,
+    pub pixel_format: Code<PixelFormat>,
 }
 
 /// What is wrong with a frame whose header does not describe its payload.
@@ -77,6 +80,14 @@ pub enum FrameError {
         width: u32,
         /// Height in pixels.
         height: u32,
+    },
+    /// The pixel format's code names no format.
+    #[error("frame {seq}: pixel format code {code} names no format")]
+    UnknownPixelFormat {
+        /// Frame counter.
+        seq: u64,
+        /// The code found.
+        code: u32,
     },
     /// A row is shorter than its pixels.
     #[error("frame {seq}: stride of {stride} bytes is shorter than a row of {row} bytes")]
@@ -117,14 +128,14 @@ pub enum FrameError {
 impl FrameHeader {
     /// A tightly packed mono8 frame.
     #[must_use]
-    pub const fn mono8(seq: u64, stamp_ns: u64, width: u32, height: u32) -> Self {
+    pub fn mono8(seq: u64, stamp_ns: u64, width: u32, height: u32) -> Self {
         Self {
             seq,
             stamp_ns,
             width,
             height,
             stride_bytes: width,
-            pixel_format: PixelFormat::Mono8,
+            pixel_format: PixelFormat::Mono8.into(),
         }
     }
 
@@ -147,7 +158,14 @@ impl FrameHeader {
                 height: self.height,
             });
         }
-        let row = self.width as usize * self.pixel_format.bytes_per_pixel();
+        let format = self
+            .pixel_format
+            .get()
+            .map_err(|_| FrameError::UnknownPixelFormat {
+                seq,
+                code: self.pixel_format.raw(),
+            })?;
+        let row = self.width as usize * format.bytes_per_pixel();
         let stride = self.stride_bytes as usize;
         if stride < row {
             return Err(FrameError::StrideTooShort { seq, stride, row });
@@ -268,18 +286,19 @@ pub struct MarkerObservations {
 // ---------------------------------------------------------------------------------------------
 // Noise prediction
 
-/// Whether a predicted covariance may be fused.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum Usability {
-    /// Inside the noise model's domain: fuse it.
-    #[default]
-    Usable,
-    /// Outside the domain the noise model was fitted on: the prediction would be an
-    /// extrapolation, so the marker is unusable.
-    OutOfDomain,
-    /// The reading is not finite or lies behind the camera.
-    InvalidReading,
+crate::wire_enum! {
+    /// Whether a predicted covariance may be fused.
+    #[derive(Default)]
+    pub enum Usability {
+        /// Inside the noise model's domain: fuse it.
+        #[default]
+        Usable = 0,
+        /// Outside the domain the noise model was fitted on: the prediction would be an
+        /// extrapolation, so the marker is unusable.
+        OutOfDomain = 1,
+        /// The reading is not finite or lies behind the camera.
+        InvalidReading = 2,
+    }
 }
 
 /// The predicted covariance of one observation (Algorithm 3 of the paper).
@@ -290,7 +309,7 @@ pub struct PredictedCovariance {
     /// Marker id, equal to that of the observation at the same index.
     pub id: u32,
     /// Whether the prediction may be fused.
-    pub usability: Usability,
+    pub usability: Code<Usability>,
     /// Largest eigenvalue `λ*`, m².
     pub lambda_max_m2: f64,
     /// `Σ(p)` in the camera frame, m² (row-major).
@@ -317,21 +336,22 @@ pub struct ObservationCovariances {
 // ---------------------------------------------------------------------------------------------
 // Fusion
 
-/// Outcome of one fusion.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum FusionStatus {
-    /// The estimate is valid.
-    #[default]
-    Ok,
-    /// No usable marker known to the map was in view: the estimate is empty.
-    NoUsableMarkers,
-    /// An input covariance (or the fused one) was not symmetric positive definite.
-    NotPositiveDefinite,
-    /// An input was NaN or infinite.
-    NonFinite,
-    /// No vehicle attitude fresh enough to rotate the readings into the world frame.
-    NoAttitude,
+crate::wire_enum! {
+    /// Outcome of one fusion.
+    #[derive(Default)]
+    pub enum FusionStatus {
+        /// The estimate is valid.
+        #[default]
+        Ok = 0,
+        /// No usable marker known to the map was in view: the estimate is empty.
+        NoUsableMarkers = 1,
+        /// An input covariance (or the fused one) was not symmetric positive definite.
+        NotPositiveDefinite = 2,
+        /// An input was NaN or infinite.
+        NonFinite = 3,
+        /// No vehicle attitude fresh enough to rotate the readings into the world frame.
+        NoAttitude = 4,
+    }
 }
 
 /// The fused position of the camera in the world: the fusion service's output.
@@ -346,7 +366,7 @@ pub struct PoseEstimate {
     /// The covariances' trace with the fusion's span added.
     pub trace: LoopTrace,
     /// Whether the rest of the message is valid.
-    pub status: FusionStatus,
+    pub status: Code<FusionStatus>,
     /// Camera position in the world frame, metres.
     pub position_world_m: [f64; 3],
     /// Its covariance in the world frame, m² (row-major).
@@ -386,12 +406,12 @@ impl MarkerPose {
 /// One marker of the map.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.MarkerMapEntry.v1")]
+#[type_name("breadcrumb.MarkerMapEntry.v2")]
 pub struct MarkerMapEntry {
     /// Marker id.
     pub id: u32,
     /// True while the vehicle carries the marker: its pose is then not a landmark.
-    pub in_gripper: bool,
+    pub in_gripper: Code<bool>,
     /// Last resting pose (where it will be again only after a put-down).
     pub pose: MarkerPose,
 }
@@ -399,7 +419,7 @@ pub struct MarkerMapEntry {
 /// Where every marker is: the bookkeeping service's state, published on every change.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.MarkerMap.v1")]
+#[type_name("breadcrumb.MarkerMap.v2")]
 pub struct MarkerMap {
     /// Incremented on every accepted change; a consumer compares it to refuse an old map.
     pub version: u64,
@@ -419,19 +439,20 @@ impl MarkerMap {
     /// The entry of marker `id` usable as a landmark: known and not in the gripper.
     #[must_use]
     pub fn landmark(&self, id: u32) -> Option<&MarkerMapEntry> {
-        self.get(id).filter(|m| !m.in_gripper)
+        self.get(id).filter(|m| m.in_gripper == false)
     }
 }
 
-/// What a [`MarkerRequest`] asks for.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum MarkerOperation {
-    /// The vehicle has taken the marker into its gripper.
-    #[default]
-    PickUp,
-    /// The vehicle has put the marker down at `pose`.
-    PutDown,
+crate::wire_enum! {
+    /// What a [`MarkerRequest`] asks for.
+    #[derive(Default)]
+    pub enum MarkerOperation {
+        /// The vehicle has taken the marker into its gripper.
+        #[default]
+        PickUp = 0,
+        /// The vehicle has put the marker down at `pose`.
+        PutDown = 1,
+    }
 }
 
 /// A request to the bookkeeping service to change the marker map.
@@ -443,34 +464,38 @@ pub struct MarkerRequest {
     /// without changing the map twice.
     pub request_id: u64,
     /// Pick-up or put-down.
-    pub operation: MarkerOperation,
+    pub operation: Code<MarkerOperation>,
     /// The marker.
     pub marker_id: u32,
     /// Where it was put down (ignored for a pick-up).
     pub pose: MarkerPose,
 }
 
-/// How the bookkeeping service answered a [`MarkerRequest`].
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum MarkerReplyStatus {
-    /// Done and persisted: `map_version` is the map that holds the change.
-    #[default]
-    Accepted,
-    /// The map has no marker of that id.
-    UnknownMarker,
-    /// Pick-up of a marker already in the gripper.
-    AlreadyInGripper,
-    /// Put-down of a marker not in the gripper.
-    NotInGripper,
-    /// Pick-up while another marker is in the gripper.
-    GripperBusy,
-    /// Put-down onto a place another marker rests on.
-    PlaceOccupied,
-    /// Put-down pose not finite.
-    InvalidPose,
-    /// The change could not be persisted, so it was not made.
-    PersistFailed,
+crate::wire_enum! {
+    /// How the bookkeeping service answered a [`MarkerRequest`].
+    #[derive(Default)]
+    pub enum MarkerReplyStatus {
+        /// Done and persisted: `map_version` is the map that holds the change.
+        #[default]
+        Accepted = 0,
+        /// The map has no marker of that id.
+        UnknownMarker = 1,
+        /// Pick-up of a marker already in the gripper.
+        AlreadyInGripper = 2,
+        /// Put-down of a marker not in the gripper.
+        NotInGripper = 3,
+        /// Pick-up while another marker is in the gripper.
+        GripperBusy = 4,
+        /// Put-down onto a place another marker rests on.
+        PlaceOccupied = 5,
+        /// Put-down pose not finite.
+        InvalidPose = 6,
+        /// The change could not be persisted, so it was not made.
+        PersistFailed = 7,
+        /// The request's operation code names no operation (a request that bypassed the
+        /// boundary's check; the service refuses such requests before they reach the map).
+        InvalidRequest = 8,
+    }
 }
 
 /// The bookkeeping service's answer to a [`MarkerRequest`].
@@ -481,7 +506,7 @@ pub struct MarkerReply {
     /// The request's id.
     pub request_id: u64,
     /// Outcome.
-    pub status: MarkerReplyStatus,
+    pub status: Code<MarkerReplyStatus>,
     /// Version of the map after the request (unchanged unless accepted).
     pub map_version: u64,
 }
@@ -540,7 +565,7 @@ impl Default for WorldPose {
 /// from it, and tests and reports compare estimates against it.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.SimWorld.v1")]
+#[type_name("breadcrumb.SimWorld.v2")]
 pub struct SimWorld {
     /// When this state held, ns of `CLOCK_MONOTONIC`.
     pub stamp_ns: u64,
@@ -593,17 +618,18 @@ pub struct VehicleSetpoint {
     pub max_speed_m_s: f64,
 }
 
-/// What the manipulator is asked to do.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum ManipulatorOperation {
-    /// Pick up the marker resting at `slot`.
-    #[default]
-    PickUpMarker,
-    /// Put the carried marker down at `slot` (on the foundation or a block top).
-    PutDownMarker,
-    /// Place a block into `slot`.
-    PlaceBlock,
+crate::wire_enum! {
+    /// What the manipulator is asked to do.
+    #[derive(Default)]
+    pub enum ManipulatorOperation {
+        /// Pick up the marker resting at `slot`.
+        #[default]
+        PickUpMarker = 0,
+        /// Put the carried marker down at `slot` (on the foundation or a block top).
+        PutDownMarker = 1,
+        /// Place a block into `slot`.
+        PlaceBlock = 2,
+    }
 }
 
 /// A manipulator command. Commands are idempotent by `command_id`: the same id sent again
@@ -615,34 +641,35 @@ pub struct ManipulatorCommand {
     /// Unique per physical act (the mission derives it from the plan and the action).
     pub command_id: u64,
     /// What to do.
-    pub operation: ManipulatorOperation,
+    pub operation: Code<ManipulatorOperation>,
     /// The marker (marker operations).
     pub marker_id: u32,
     /// Where.
     pub slot: Slot,
 }
 
-/// Outcome of a [`ManipulatorCommand`].
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum ManipulatorStatus {
-    /// Done.
-    #[default]
-    Done,
-    /// This command id was done before; nothing was done now.
-    AlreadyDone,
-    /// The vehicle is not over the slot (farther than half a cell, or not above it).
-    OutOfReach,
-    /// No such marker at the slot.
-    NothingThere,
-    /// The slot is taken (a block, or a marker where a block goes).
-    Occupied,
-    /// The slot has nothing under it.
-    Unsupported,
-    /// Already carrying a marker.
-    GripperBusy,
-    /// Not carrying that marker.
-    GripperEmpty,
+crate::wire_enum! {
+    /// Outcome of a [`ManipulatorCommand`].
+    #[derive(Default)]
+    pub enum ManipulatorStatus {
+        /// Done.
+        #[default]
+        Done = 0,
+        /// This command id was done before; nothing was done now.
+        AlreadyDone = 1,
+        /// The vehicle is not over the slot (farther than half a cell, or not above it).
+        OutOfReach = 2,
+        /// No such marker at the slot.
+        NothingThere = 3,
+        /// The slot is taken (a block, or a marker where a block goes).
+        Occupied = 4,
+        /// The slot has nothing under it.
+        Unsupported = 5,
+        /// Already carrying a marker.
+        GripperBusy = 6,
+        /// Not carrying that marker.
+        GripperEmpty = 7,
+    }
 }
 
 /// Reply to a [`ManipulatorCommand`].
@@ -653,7 +680,7 @@ pub struct ManipulatorReply {
     /// The command answered.
     pub command_id: u64,
     /// Its outcome.
-    pub status: ManipulatorStatus,
+    pub status: Code<ManipulatorStatus>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -663,15 +690,16 @@ pub struct ManipulatorReply {
 /// cell size `c`; `k` is the layer, 0 on the foundation.
 pub type Slot = [i32; 3];
 
-/// Kind of a [`PlanAction`].
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum PlanActionKind {
-    /// Pick `marker` up at `from` and put it down at `to`.
-    #[default]
-    MoveMarker,
-    /// Place a block into `to`.
-    PlaceBlock,
+crate::wire_enum! {
+    /// Kind of a [`PlanAction`].
+    #[derive(Default)]
+    pub enum PlanActionKind {
+        /// Pick `marker` up at `from` and put it down at `to`.
+        #[default]
+        MoveMarker = 0,
+        /// Place a block into `to`.
+        PlaceBlock = 1,
+    }
 }
 
 /// One step of an assembly plan (the paper's `MoveMarker` and `PlaceBlock`).
@@ -682,7 +710,7 @@ pub struct PlanAction {
     /// Position in the plan, from 0.
     pub index: u32,
     /// What to do.
-    pub kind: PlanActionKind,
+    pub kind: Code<PlanActionKind>,
     /// The marker moved (`MoveMarker` only).
     pub marker_id: u32,
     /// Where the marker rests before the move (`MoveMarker` only).
@@ -708,25 +736,26 @@ pub struct PlanHeader {
     pub action_count: u32,
 }
 
-/// What the mission service is doing.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum MissionState {
-    /// No plan.
-    #[default]
-    Idle,
-    /// Flying to the site of the next action.
-    Flying,
-    /// Holding position: the pose is older than the age limit (or there is none).
-    HoldingStalePose,
-    /// Holding position: the pose's certainty is below the requirement.
-    HoldingLowCertainty,
-    /// Placing a block or moving a marker.
-    Acting,
-    /// Every action done.
-    Done,
-    /// Stopped on an error named in `reason`.
-    Failed,
+crate::wire_enum! {
+    /// What the mission service is doing.
+    #[derive(Default)]
+    pub enum MissionState {
+        /// No plan.
+        #[default]
+        Idle = 0,
+        /// Flying to the site of the next action.
+        Flying = 1,
+        /// Holding position: the pose is older than the age limit (or there is none).
+        HoldingStalePose = 2,
+        /// Holding position: the pose's certainty is below the requirement.
+        HoldingLowCertainty = 3,
+        /// Placing a block or moving a marker.
+        Acting = 4,
+        /// Every action done.
+        Done = 5,
+        /// Stopped on an error named in `reason`.
+        Failed = 6,
+    }
 }
 
 /// Progress of the mission, published on every change.
@@ -739,7 +768,7 @@ pub struct MissionStatus {
     /// The plan being executed.
     pub plan_id: u64,
     /// Current state.
-    pub state: MissionState,
+    pub state: Code<MissionState>,
     /// Index of the next action to execute.
     pub next_action: u32,
     /// Actions in the plan.
@@ -760,7 +789,7 @@ pub struct MissionStatus {
 /// the planning parameters.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.PlanRequest.v1")]
+#[type_name("breadcrumb.PlanRequest.v2")]
 pub struct PlanRequest {
     /// Echoed in the reply.
     pub request_id: u64,
@@ -771,24 +800,25 @@ pub struct PlanRequest {
     /// Seed of k-means.
     pub seed: u64,
     /// Refine the marker destinations by the cone program.
-    pub refine: bool,
+    pub refine: Code<bool>,
     /// The structure's slots, at most [`MAX_SIM_BLOCKS`].
     pub blocks: StaticVec<Slot, MAX_SIM_BLOCKS>,
     /// The markers' start slots (marker `i` starts at `markers[i]`).
     pub markers: StaticVec<Slot, MAX_MAP_MARKERS>,
 }
 
-/// Outcome of a [`PlanRequest`].
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-pub enum PlanReplyStatus {
-    /// Planned: the plan is on the plan topic with this `plan_id`.
-    #[default]
-    Planned,
-    /// The structure or parameters are invalid (see `reason`).
-    Invalid,
-    /// No plan exists (see `reason`: stranded markers, starts too far apart, ...).
-    Unplannable,
+crate::wire_enum! {
+    /// Outcome of a [`PlanRequest`].
+    #[derive(Default)]
+    pub enum PlanReplyStatus {
+        /// Planned: the plan is on the plan topic with this `plan_id`.
+        #[default]
+        Planned = 0,
+        /// The structure or parameters are invalid (see `reason`).
+        Invalid = 1,
+        /// No plan exists (see `reason`: stranded markers, starts too far apart, ...).
+        Unplannable = 2,
+    }
 }
 
 /// Reply to a [`PlanRequest`].
@@ -799,7 +829,7 @@ pub struct PlanReply {
     /// The request answered.
     pub request_id: u64,
     /// Outcome.
-    pub status: PlanReplyStatus,
+    pub status: Code<PlanReplyStatus>,
     /// The plan's id on the plan topic (when planned).
     pub plan_id: u64,
     /// Actions of the plan.
@@ -816,46 +846,23 @@ pub const MAX_HEALTH_INPUTS: usize = 8;
 /// Capacity of a service or topic name in a [`NodeHealth`], bytes.
 pub const NAME_CAPACITY: usize = 64;
 
-/// What a node is doing, on the wire as an integer code ([`NodeState::code`],
-/// [`NodeState::from_code`]): a receiver checks the code rather than trusting a Rust enum from
-/// shared memory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum NodeState {
-    /// Ports open, working.
-    #[default]
-    Running,
-    /// Working but holding back on purpose (the reason says why: a stale input, say).
-    Holding,
-    /// Stopping on an error (the reason names it); the last health sample before the exit.
-    Failed,
-    /// Stopping on SIGINT / SIGTERM.
-    Stopping,
+crate::wire_enum! {
+    /// What a node is doing ([`NodeHealth::state`]).
+    #[derive(Default)]
+    pub enum NodeState {
+        /// Ports open, working.
+        #[default]
+        Running = 0,
+        /// Working but holding back on purpose (the reason says why: a stale input, say).
+        Holding = 1,
+        /// Stopping on an error (the reason names it); the last health sample before the exit.
+        Failed = 2,
+        /// Stopping on SIGINT / SIGTERM.
+        Stopping = 3,
+    }
 }
 
 impl NodeState {
-    /// The wire code.
-    #[must_use]
-    pub const fn code(self) -> u32 {
-        match self {
-            Self::Running => 0,
-            Self::Holding => 1,
-            Self::Failed => 2,
-            Self::Stopping => 3,
-        }
-    }
-
-    /// The state of a wire code, `None` for a code no sender writes.
-    #[must_use]
-    pub const fn from_code(code: u32) -> Option<Self> {
-        match code {
-            0 => Some(Self::Running),
-            1 => Some(Self::Holding),
-            2 => Some(Self::Failed),
-            3 => Some(Self::Stopping),
-            _ => None,
-        }
-    }
-
     /// Lower-case name, as `breadcrumb status` prints it.
     #[must_use]
     pub const fn name(self) -> &'static str {
@@ -871,14 +878,19 @@ impl NodeState {
 /// One input's counters in a [`NodeHealth`].
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.InputHealth.v1")]
+#[type_name("breadcrumb.InputHealth.v2")]
 pub struct InputHealth {
     /// The topic, inside the namespace (`detector/observations`).
     pub topic: StaticString<NAME_CAPACITY>,
     /// Samples taken from it since the start.
     pub received: u64,
-    /// Samples the node did not use: skipped by a latest-only input, or refused as invalid.
+    /// Samples the node did not use: skipped by a latest-only input, refused by the service
+    /// (stale, out of order), or invalid.
     pub dropped: u64,
+    /// Of those, samples refused at the boundary as invalid ([`crate::wire::Validate`]).
+    pub invalid: u64,
+    /// Why the last invalid one was refused, with the peer that sent it; empty before the first.
+    pub last_invalid: StaticString<REASON_CAPACITY>,
     /// `CLOCK_MONOTONIC` ns of the last sample taken, 0 before the first.
     pub last_ns: u64,
 }
@@ -886,7 +898,7 @@ pub struct InputHealth {
 /// A node's heartbeat, published by the runtime once a second and on every change of state.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.NodeHealth.v1")]
+#[type_name("breadcrumb.NodeHealth.v2")]
 pub struct NodeHealth {
     /// ns of `CLOCK_MONOTONIC`.
     pub stamp_ns: u64,
@@ -894,8 +906,8 @@ pub struct NodeHealth {
     pub service: StaticString<NAME_CAPACITY>,
     /// Its process id.
     pub pid: u32,
-    /// [`NodeState::code`].
-    pub state: u32,
+    /// What it is doing.
+    pub state: Code<NodeState>,
     /// Heartbeats sent before this one.
     pub sequence: u64,
     /// Wake-ups handled since the start.

@@ -13,7 +13,8 @@ use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, local};
 
 use crate::Namespace;
 use crate::layout::{Layout, Shape, TypeLayout};
-use crate::topics::{PubSubQos, RequestTopic, Topic};
+use crate::topics::{Delivery, PubSubQos, RequestTopic, SliceHeader, Topic};
+use crate::wire::Validate;
 
 /// How a registered topic's services are used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,38 +97,44 @@ fn local_node() -> Result<iceoryx2::node::Node<local::Service>, String> {
 
 pub(crate) fn roundtrip_value<P>(topic: &Topic<P>, ns: &Namespace) -> Result<(), String>
 where
-    P: Debug + ZeroCopySend + Default + PartialEq + 'static,
+    P: Debug + ZeroCopySend + Default + PartialEq + Validate + 'static,
 {
     let node = local_node()?;
     let sub = topic.subscriber(&node, ns).map_err(|e| e.to_string())?;
     let publisher = topic.publisher(&node, ns).map_err(|e| e.to_string())?;
     publisher.publish(P::default()).map_err(|e| e.to_string())?;
     let got = sub.receive().map_err(|e| e.to_string())?;
-    match got {
-        Some(s) if *s.payload() == P::default() => Ok(()),
-        Some(s) => Err(format!(
-            "{}: sent the default, got {:?}",
-            topic.name,
-            s.payload()
-        )),
+    match got
+        .map(Delivery::valid)
+        .transpose()
+        .map_err(|e| e.to_string())?
+    {
+        Some(s) if s == P::default() => Ok(()),
+        Some(s) => Err(format!("{}: sent the default, got {s:?}", topic.name)),
         None => Err(format!("{}: nothing arrived", topic.name)),
     }
 }
 
 pub(crate) fn roundtrip_slice<T, H>(topic: &Topic<[T], H>, ns: &Namespace) -> Result<(), String>
 where
-    T: Debug + ZeroCopySend + Default + Copy + PartialEq + 'static,
-    H: Debug + ZeroCopySend + Default + PartialEq + 'static,
+    T: Debug + ZeroCopySend + Default + Copy + PartialEq + Validate + 'static,
+    H: Debug + ZeroCopySend + SliceHeader<T> + Default + Copy + PartialEq + 'static,
 {
     let node = local_node()?;
     let sub = topic.subscriber(&node, ns).map_err(|e| e.to_string())?;
     let publisher = topic.publisher(&node, ns, 3).map_err(|e| e.to_string())?;
     let values = [T::default(); 3];
+    let header = H::describing(&values);
     publisher
-        .publish_slice(H::default(), &values)
+        .publish_slice(header, &values)
         .map_err(|e| e.to_string())?;
-    match sub.receive().map_err(|e| e.to_string())? {
-        Some(s) if s.payload() == values && *s.user_header() == H::default() => Ok(()),
+    let got = sub.receive().map_err(|e| e.to_string())?;
+    match got
+        .map(Delivery::valid)
+        .transpose()
+        .map_err(|e| e.to_string())?
+    {
+        Some(s) if s.payload() == values && *s.user_header() == header => Ok(()),
         Some(s) => Err(format!("{}: got {:?}", topic.name, s.payload())),
         None => Err(format!("{}: nothing arrived", topic.name)),
     }
@@ -138,8 +145,8 @@ pub(crate) fn roundtrip_request<Req, Resp>(
     ns: &Namespace,
 ) -> Result<(), String>
 where
-    Req: Debug + ZeroCopySend + Default + PartialEq + 'static,
-    Resp: Debug + ZeroCopySend + Default + Clone + PartialEq + 'static,
+    Req: Debug + ZeroCopySend + Default + PartialEq + Validate + 'static,
+    Resp: Debug + ZeroCopySend + Default + Clone + PartialEq + Validate + 'static,
 {
     let node = local_node()?;
     let server = topic.server(&node, ns).map_err(|e| e.to_string())?;

@@ -22,6 +22,8 @@ use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 
+use crate::wire::{Invalid, Validate};
+
 use crate::messages::{
     FrameHeader, FrameTruth, ManipulatorCommand, ManipulatorReply, MarkerMap, MarkerObservations,
     MarkerReply, MarkerRequest, MissionStatus, NodeHealth, ObservationCovariances, PlanAction,
@@ -58,6 +60,9 @@ pub enum TransportError {
         /// iceoryx2's error.
         detail: String,
     },
+    /// A sample (or a reply) broke its type's invariants: refused.
+    #[error(transparent)]
+    Invalid(Refusal),
     /// Loaning, sending or notifying failed.
     #[error("{topic}: {operation} failed: {detail}")]
     Io {
@@ -657,56 +662,202 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>
+impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCopySend + 'static>
     Subscriber<S, P, H>
 {
-    /// The oldest buffered sample, if any.
+    /// The oldest buffered sample, if any: a copy of it, checked ([`Validate`]) after it was
+    /// copied, so the peer cannot change what was checked; or why it was refused.
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Sample<S, P, H>>, TransportError> {
-        self.port
+    pub fn receive(&self) -> Result<Option<Delivery<P>>, TransportError> {
+        let Some(sample) = self
+            .port
             .receive()
-            .map_err(|e| io_error(&self.topic, "receive", e))
+            .map_err(|e| io_error(&self.topic, "receive", e))?
+        else {
+            return Ok(None);
+        };
+        // SAFETY: `P: ZeroCopySend` is self-contained (no pointers, no drop that frees) and,
+        // with every enum and bool a `Code`, valid for any bit pattern; the copy is checked
+        // before it is handed out and forgotten, never dropped, if it is refused (a `StaticVec`'s
+        // drop trusts its count).
+        let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(sample.payload()) });
+        let peer = sample.header().publisher_id();
+        drop(sample);
+        Ok(Some(match copy.validate() {
+            Ok(()) => Delivery::Valid(core::mem::ManuallyDrop::into_inner(copy)),
+            Err(invalid) => Delivery::Refused(Refusal {
+                topic: self.topic.clone(),
+                peer: format!("{peer:?}"),
+                invalid,
+            }),
+        }))
     }
+}
 
-    /// The newest buffered sample, dropping the older ones.
+impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCopySend + 'static>
+    Subscriber<S, P, H>
+{
+    /// The newest buffered delivery, dropping the older ones (refused or not).
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn latest(&self) -> Result<Option<Sample<S, P, H>>, TransportError> {
+    pub fn latest(&self) -> Result<Option<Delivery<P>>, TransportError> {
         let mut newest = None;
-        while let Some(sample) = self.receive()? {
-            newest = Some(sample);
+        while let Some(d) = self.receive()? {
+            newest = Some(d);
         }
         Ok(newest)
     }
 }
 
-impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>
-    Subscriber<S, [T], H>
+impl<S: Service, T, H> Subscriber<S, [T], H>
+where
+    T: Debug + ZeroCopySend + Validate + 'static,
+    H: Debug + ZeroCopySend + SliceHeader<T> + Copy + 'static,
 {
-    /// The oldest buffered sample, if any.
+    /// The oldest buffered sample, if any, with a checked copy of its header and its elements
+    /// checked in place ([`SliceHeader::check_payload`]); or why it was refused. The elements
+    /// stay in shared memory (a frame is not copied): a peer that rewrites them after the check
+    /// can make them wrong, never unsound, as every field of an element is valid for any bits.
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Sample<S, [T], H>>, TransportError> {
-        self.port
+    pub fn receive(&self) -> Result<Option<Delivery<SliceSample<S, T, H>>>, TransportError> {
+        let Some(sample) = self
+            .port
             .receive()
-            .map_err(|e| io_error(&self.topic, "receive", e))
+            .map_err(|e| io_error(&self.topic, "receive", e))?
+        else {
+            return Ok(None);
+        };
+        let header = *sample.user_header();
+        let checked = header
+            .validate()
+            .map_err(|e| e.within("header"))
+            .and_then(|()| header.check_payload(sample.payload()))
+            .and_then(|()| crate::wire::validate_all(sample.payload()));
+        Ok(Some(match checked {
+            Ok(()) => Delivery::Valid(SliceSample { header, sample }),
+            Err(invalid) => Delivery::Refused(Refusal {
+                topic: self.topic.clone(),
+                peer: format!("{:?}", sample.header().publisher_id()),
+                invalid,
+            }),
+        }))
+    }
+}
+
+/// What a receive gives: a sample that passed the checks, or why one did not.
+#[derive(Debug)]
+pub enum Delivery<T> {
+    /// The sample, checked.
+    Valid(T),
+    /// A sample was taken and refused.
+    Refused(Refusal),
+}
+
+impl<T> Delivery<T> {
+    /// The sample, `None` for a refused one (a consumer that only skips them).
+    #[must_use]
+    pub fn ok(self) -> Option<T> {
+        match self {
+            Self::Valid(v) => Some(v),
+            Self::Refused(_) => None,
+        }
     }
 
-    /// The newest buffered sample, releasing the older ones (a consumer that fell behind
-    /// works on the newest frame).
+    /// The sample, or the refusal as an error (a test, or a consumer that stops on one).
     ///
     /// # Errors
-    /// [`TransportError::Io`].
-    pub fn latest(&self) -> Result<Option<Sample<S, [T], H>>, TransportError> {
-        let mut newest = None;
-        while let Some(sample) = self.receive()? {
-            newest = Some(sample);
+    /// [`TransportError::Invalid`].
+    pub fn valid(self) -> Result<T, TransportError> {
+        match self {
+            Self::Valid(v) => Ok(v),
+            Self::Refused(r) => Err(TransportError::Invalid(r)),
         }
-        Ok(newest)
+    }
+}
+
+/// A sample refused at the boundary: the topic, the peer that sent it and what is wrong.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{topic}: refused a sample from {peer}: {invalid}")]
+pub struct Refusal {
+    /// Full name of the topic.
+    pub topic: String,
+    /// The sending port (iceoryx2's publisher or client id).
+    pub peer: String,
+    /// What is wrong.
+    pub invalid: Invalid,
+}
+
+/// A slice sample (a camera frame, a plan) that passed the checks: its header as checked (a
+/// copy) and the elements in shared memory.
+#[derive(Debug)]
+pub struct SliceSample<
+    S: Service,
+    T: Debug + ZeroCopySend + 'static,
+    H: Debug + ZeroCopySend + 'static,
+> {
+    header: H,
+    sample: Sample<S, [T], H>,
+}
+
+impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>
+    SliceSample<S, T, H>
+{
+    /// The header, as checked.
+    #[must_use]
+    pub fn user_header(&self) -> &H {
+        &self.header
+    }
+
+    /// The elements.
+    #[must_use]
+    pub fn payload(&self) -> &[T] {
+        self.sample.payload()
+    }
+}
+
+/// The header of a slice topic, checked against its elements.
+pub trait SliceHeader<T>: Validate {
+    /// Whether the header describes `payload` (a frame's size, a plan's count).
+    ///
+    /// # Errors
+    /// What does not match.
+    fn check_payload(&self, payload: &[T]) -> Result<(), Invalid>;
+    /// A header that describes `payload` (a round-trip test's sample).
+    fn describing(payload: &[T]) -> Self;
+}
+
+impl SliceHeader<u8> for FrameHeader {
+    fn check_payload(&self, payload: &[u8]) -> Result<(), Invalid> {
+        self.validate(payload.len()).map_err(Invalid::new)
+    }
+    fn describing(payload: &[u8]) -> Self {
+        // One row: any length is a frame of that width.
+        Self::mono8(0, 0, u32::try_from(payload.len()).unwrap_or(u32::MAX), 1)
+    }
+}
+
+impl SliceHeader<PlanAction> for PlanHeader {
+    fn check_payload(&self, payload: &[PlanAction]) -> Result<(), Invalid> {
+        if self.action_count as usize == payload.len() {
+            Ok(())
+        } else {
+            Err(Invalid::new(format!(
+                "the header counts {} actions, the sample holds {}",
+                self.action_count,
+                payload.len()
+            )))
+        }
+    }
+    fn describing(payload: &[PlanAction]) -> Self {
+        Self {
+            action_count: u32::try_from(payload.len()).unwrap_or(u32::MAX),
+            ..Self::default()
+        }
     }
 }
 
@@ -747,12 +898,28 @@ pub struct Client<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopyS
 }
 
 /// The server side of a [`RequestTopic`].
-#[derive(Debug)]
 pub struct Server<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> {
     port: ServerPort<S, Req, Resp>,
     request_listener: Listener<S>,
     reply_notifier: Notifier<S>,
     topic: String,
+    refused: core::cell::Cell<u64>,
+    on_request: Option<RequestHook>,
+}
+
+/// Called with every request a [`Server`] takes: `None` for one that passed the checks, the
+/// refusal for one that did not (the node runtime counts and reports them).
+pub type RequestHook = Box<dyn Fn(Option<&Refusal>)>;
+
+impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Debug
+    for Server<S, Req, Resp>
+{
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Server")
+            .field("topic", &self.topic)
+            .field("refused", &self.refused.get())
+            .finish_non_exhaustive()
+    }
 }
 
 impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Resp> {
@@ -857,7 +1024,27 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
             request_listener: listener(node, &requests, &topic)?,
             reply_notifier: notifier(node, &replies, &topic)?,
             topic,
+            refused: core::cell::Cell::new(0),
+            on_request: None,
         })
+    }
+}
+
+/// A checked copy of `reply`, or its refusal as an error.
+fn checked_reply<S: Service, Resp: Debug + ZeroCopySend + Validate>(
+    topic: &str,
+    reply: &iceoryx2::response::Response<S, Resp, ()>,
+) -> Result<Resp, TransportError> {
+    // SAFETY: as in `Subscriber::receive`: a self-contained type valid for any bits, checked
+    // before use and forgotten if refused.
+    let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(reply.payload()) });
+    match copy.validate() {
+        Ok(()) => Ok(core::mem::ManuallyDrop::into_inner(copy)),
+        Err(invalid) => Err(TransportError::Invalid(Refusal {
+            topic: topic.to_owned(),
+            peer: format!("{:?}", reply.header().server_id()),
+            invalid,
+        })),
     }
 }
 
@@ -888,7 +1075,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
         timeout: Duration,
     ) -> Result<Resp, TransportError>
     where
-        Resp: Copy,
+        Resp: Copy + Validate,
     {
         let deadline = std::time::Instant::now() + timeout;
         loop {
@@ -896,7 +1083,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
                 .receive()
                 .map_err(|e| io_error(&self.topic, "receive reply", e))?
             {
-                return Ok(*reply.payload());
+                return checked_reply(&self.topic, &reply);
             }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
@@ -925,7 +1112,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
         timeout: Duration,
     ) -> Result<Resp, TransportError>
     where
-        Resp: Clone,
+        Resp: Clone + Validate,
     {
         let deadline = std::time::Instant::now() + timeout;
         loop {
@@ -933,7 +1120,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
                 .receive()
                 .map_err(|e| io_error(&self.topic, "receive reply", e))?
             {
-                return Ok(reply.payload().clone());
+                return checked_reply(&self.topic, &reply);
             }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
@@ -971,28 +1158,104 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
         drain(&self.request_listener, &self.topic)
     }
 
-    /// The next pending request, if any.
+    /// Calls `hook` with every request taken from now on.
+    pub fn on_request(&mut self, hook: RequestHook) {
+        self.on_request = Some(hook);
+    }
+
+    /// Requests refused so far.
+    #[must_use]
+    pub fn refused(&self) -> u64 {
+        self.refused.get()
+    }
+
+    /// The next pending request that passes the checks ([`Validate`], on a copy), if any. A
+    /// request that does not is refused: counted ([`Server::refused`]), handed to the hook,
+    /// and left unanswered (its fields cannot be trusted to answer it).
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Active<S, Req, Resp>>, TransportError> {
-        self.port
-            .receive()
-            .map_err(|e| io_error(&self.topic, "receive request", e))
+    pub fn receive(&self) -> Result<Option<Request<S, Req, Resp>>, TransportError>
+    where
+        Req: Validate,
+    {
+        loop {
+            let Some(active) = self
+                .port
+                .receive()
+                .map_err(|e| io_error(&self.topic, "receive request", e))?
+            else {
+                return Ok(None);
+            };
+            // SAFETY: as in `Subscriber::receive`: a self-contained type valid for any bits,
+            // checked before use and forgotten if refused.
+            let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(active.payload()) });
+            match copy.validate() {
+                Ok(()) => {
+                    if let Some(hook) = &self.on_request {
+                        hook(None);
+                    }
+                    return Ok(Some(Request {
+                        payload: core::mem::ManuallyDrop::into_inner(copy),
+                        active,
+                    }));
+                }
+                Err(invalid) => {
+                    let refusal = Refusal {
+                        topic: self.topic.clone(),
+                        peer: format!("{:?}", active.header().client_id()),
+                        invalid,
+                    };
+                    self.refused.set(self.refused.get() + 1);
+                    if let Some(hook) = &self.on_request {
+                        hook(Some(&refusal));
+                    }
+                }
+            }
+        }
     }
 
     /// Answers `request` with `reply` and wakes the clients.
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn reply(&self, request: &Active<S, Req, Resp>, reply: Resp) -> Result<(), TransportError> {
+    pub fn reply(
+        &self,
+        request: &Request<S, Req, Resp>,
+        reply: Resp,
+    ) -> Result<(), TransportError> {
         request
+            .active
             .send_copy(reply)
             .map_err(|e| io_error(&self.topic, "reply", e))?;
         self.reply_notifier
             .notify()
             .map_err(|e| io_error(&self.topic, "notify", e))?;
         Ok(())
+    }
+}
+
+/// A request that passed the checks: its payload (a checked copy) and the handle to answer it.
+pub struct Request<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> {
+    payload: Req,
+    active: Active<S, Req, Resp>,
+}
+
+impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Request<S, Req, Resp> {
+    /// The request, as checked.
+    #[must_use]
+    pub fn payload(&self) -> &Req {
+        &self.payload
+    }
+}
+
+impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Debug
+    for Request<S, Req, Resp>
+{
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Request")
+            .field("payload", &self.payload)
+            .finish_non_exhaustive()
     }
 }
 
@@ -1015,7 +1278,7 @@ mod tests {
 
     fn roundtrip<P>(topic: Topic<P>, value: &P, test: &str)
     where
-        P: Debug + ZeroCopySend + Clone + PartialEq + 'static,
+        P: Debug + ZeroCopySend + Clone + PartialEq + Validate + 'static,
     {
         let node = node();
         let ns = ns(test);
@@ -1027,8 +1290,13 @@ mod tests {
             subscriber.drain_notifications().unwrap() >= 1,
             "receiver woken"
         );
-        let sample = subscriber.receive().unwrap().expect("a sample");
-        assert_eq!(sample.payload(), value);
+        let sample = subscriber
+            .receive()
+            .unwrap()
+            .expect("a sample")
+            .valid()
+            .unwrap();
+        assert_eq!(&sample, value);
         assert!(subscriber.receive().unwrap().is_none());
     }
 
@@ -1074,7 +1342,12 @@ mod tests {
         assert!(woken, "the WaitSet fires on a published frame");
         subscriber.drain_notifications().unwrap();
 
-        let frame = subscriber.receive().unwrap().expect("a frame");
+        let frame = subscriber
+            .receive()
+            .unwrap()
+            .expect("a frame")
+            .valid()
+            .unwrap();
         assert_eq!(*frame.user_header(), header);
         frame.user_header().validate(frame.payload().len()).unwrap();
         assert!(
@@ -1116,7 +1389,7 @@ mod tests {
         entries
             .push(PredictedCovariance {
                 id: 3,
-                usability: Usability::OutOfDomain,
+                usability: Usability::OutOfDomain.into(),
                 lambda_max_m2: 1e-5,
                 covariance_camera_m2: [[1e-5, 0.0, 0.0], [0.0, 1e-7, 0.0], [0.0, 0.0, 1e-7]],
                 certainty: 0.99,
@@ -1160,7 +1433,7 @@ mod tests {
                 },
                 fusion: StageSpan::default(),
             },
-            status: FusionStatus::Ok,
+            status: FusionStatus::Ok.into(),
             position_world_m: [1.0, 2.0, 1.0],
             covariance_world_m2: [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 4e-6]],
             certainty: 0.97,
@@ -1176,7 +1449,7 @@ mod tests {
             markers
                 .push(MarkerMapEntry {
                     id,
-                    in_gripper,
+                    in_gripper: in_gripper.into(),
                     pose: MarkerPose {
                         x_m: 0.2 + f64::from(id),
                         y_m: 0.2,
@@ -1211,7 +1484,7 @@ mod tests {
         let value = MissionStatus {
             stamp_ns: 1,
             plan_id: 2,
-            state: MissionState::HoldingLowCertainty,
+            state: MissionState::HoldingLowCertainty.into(),
             next_action: 3,
             actions_total: 40,
             blocks_placed: 2,
@@ -1233,9 +1506,9 @@ mod tests {
             .map(|i| PlanAction {
                 index: i,
                 kind: if i % 3 == 0 {
-                    PlanActionKind::MoveMarker
+                    PlanActionKind::MoveMarker.into()
                 } else {
-                    PlanActionKind::PlaceBlock
+                    PlanActionKind::PlaceBlock.into()
                 },
                 marker_id: i % 2,
                 from: [0, 0, 0],
@@ -1251,7 +1524,12 @@ mod tests {
         };
         // 40 actions exceed the initial 16: the loan grows.
         publisher.publish_slice(header, &actions).unwrap();
-        let plan = subscriber.receive().unwrap().expect("a plan");
+        let plan = subscriber
+            .receive()
+            .unwrap()
+            .expect("a plan")
+            .valid()
+            .unwrap();
         assert_eq!(*plan.user_header(), header);
         assert_eq!(plan.payload(), actions.as_slice());
     }
@@ -1264,7 +1542,7 @@ mod tests {
         let client = MARKER_REQUESTS.client(&node, &ns).unwrap();
         let request = MarkerRequest {
             request_id: 5,
-            operation: MarkerOperation::PutDown,
+            operation: MarkerOperation::PutDown.into(),
             marker_id: 2,
             pose: MarkerPose {
                 x_m: 1.0,
@@ -1279,7 +1557,7 @@ mod tests {
         assert_eq!(*active.payload(), request);
         let reply = MarkerReply {
             request_id: 5,
-            status: MarkerReplyStatus::NotInGripper,
+            status: MarkerReplyStatus::NotInGripper.into(),
             map_version: 8,
         };
         server.reply(&active, reply).unwrap();

@@ -5,9 +5,10 @@ use core::fmt::Debug;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{
-    ATTITUDE, COVARIANCES, FRAME_TRUTH, FRAMES, MARKER_MAP, MISSION_STATUS, OBSERVATIONS, PLAN,
-    POSE, SETPOINT, SIM_WORLD, Topic,
+    ATTITUDE, COVARIANCES, Delivery, FRAME_TRUTH, FRAMES, MARKER_MAP, MISSION_STATUS, OBSERVATIONS,
+    PLAN, POSE, SETPOINT, SIM_WORLD, SliceHeader, Topic,
 };
+use breadcrumb_interfaces::wire::Validate;
 use breadcrumb_interfaces::{Namespace, TransportError, monotonic_now_ns};
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ZeroCopySend;
@@ -84,7 +85,7 @@ impl Debug for RateCounter {
     }
 }
 
-fn sized_probe<S: Service + 'static, P: Debug + ZeroCopySend + 'static>(
+fn sized_probe<S: Service + 'static, P: Debug + ZeroCopySend + Validate + 'static>(
     topic: Topic<P>,
     node: &Node<S>,
     ns: &Namespace,
@@ -99,10 +100,12 @@ fn sized_probe<S: Service + 'static, P: Debug + ZeroCopySend + 'static>(
                 Box::new(move || {
                     sub.drain_notifications()?;
                     let mut n = 0;
-                    while let Some(sample) = sub.receive()? {
+                    while let Some(d) = sub.receive()? {
+                        // A refused sample is no rate (the consumers' health counts it).
+                        let Delivery::Valid(sample) = d else { continue };
                         if maybe_history > 0 {
                             maybe_history -= 1;
-                            if stamp_ns(sample.payload()) < since_ns {
+                            if stamp_ns(&sample) < since_ns {
                                 continue;
                             }
                         }
@@ -118,8 +121,8 @@ fn sized_probe<S: Service + 'static, P: Debug + ZeroCopySend + 'static>(
 
 fn slice_probe<
     S: Service + 'static,
-    T: Debug + ZeroCopySend + 'static,
-    H: Debug + ZeroCopySend + Default + 'static,
+    T: Debug + ZeroCopySend + Validate + 'static,
+    H: Debug + ZeroCopySend + SliceHeader<T> + Default + Copy + 'static,
 >(
     topic: Topic<[T], H>,
     node: &Node<S>,
@@ -135,7 +138,8 @@ fn slice_probe<
                 Box::new(move || {
                     sub.drain_notifications()?;
                     let mut n = 0;
-                    while let Some(sample) = sub.receive()? {
+                    while let Some(d) = sub.receive()? {
+                        let Delivery::Valid(sample) = d else { continue };
                         if maybe_history > 0 {
                             maybe_history -= 1;
                             if stamp_ns(sample.user_header()) < since_ns {

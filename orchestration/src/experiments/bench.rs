@@ -331,7 +331,7 @@ fn loop_map() -> Result<(MarkerMap, f64), Failure> {
     for m in &world.markers {
         let entry = MarkerMapEntry {
             id: m.id,
-            in_gripper: false,
+            in_gripper: false.into(),
             pose: m.pose,
         };
         if map.markers.push(entry).is_err() {

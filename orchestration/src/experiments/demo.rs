@@ -15,7 +15,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::process::node;
-use breadcrumb_interfaces::topics::{MARKER_MAP, MISSION_STATUS, PLAN, PLAN_REQUESTS, SIM_WORLD};
+use breadcrumb_interfaces::topics::{
+    Delivery, MARKER_MAP, MISSION_STATUS, PLAN, PLAN_REQUESTS, SIM_WORLD,
+};
 use breadcrumb_interfaces::{
     MissionState, Namespace, PlanAction, PlanActionKind, PlanReplyStatus, PlanRequest, Slot,
 };
@@ -79,7 +81,7 @@ fn request(structure: &Structure, radius: f64, refine: bool) -> Result<PlanReque
         cell_size_m: structure.cell_size_m,
         coverage_radius_m: radius,
         seed: 0,
-        refine,
+        refine: refine.into(),
         ..PlanRequest::default()
     };
     for b in &structure.blocks {
@@ -118,13 +120,17 @@ fn flown_plan(request: &PlanRequest, actions: &[PlanAction]) -> Plan {
         slots: request.blocks.as_slice().to_vec(),
         actions: actions
             .iter()
-            .map(|a| match a.kind {
-                PlanActionKind::MoveMarker => Action::MoveMarker {
-                    marker: a.marker_id,
-                    from: a.from,
-                    to: a.to,
-                },
-                PlanActionKind::PlaceBlock => Action::PlaceBlock { slot: a.to },
+            .map(|a| {
+                // The plan's actions passed the boundary's check: a kind is one of the two.
+                if a.kind == PlanActionKind::PlaceBlock {
+                    Action::PlaceBlock { slot: a.to }
+                } else {
+                    Action::MoveMarker {
+                        marker: a.marker_id,
+                        from: a.from,
+                        to: a.to,
+                    }
+                }
             })
             .collect(),
         extra: serde_json::Map::new(),
@@ -340,6 +346,7 @@ fn build(
     let t0 = Instant::now();
     while actions.is_empty() && t0.elapsed() < Duration::from_secs(10) {
         while let Some(s) = plans.receive().map_err(|e| run(e.to_string()))? {
+            let Some(s) = s.ok() else { continue };
             if s.user_header().plan_id == reply.plan_id {
                 actions = s.payload().to_vec();
             }
@@ -375,7 +382,7 @@ fn build(
         }
         let mut newest = None;
         while let Some(s) = status.receive().map_err(|e| run(e.to_string()))? {
-            newest = Some((*s).clone());
+            newest = s.ok().or(newest);
         }
         if let Some(s) = newest.filter(|s| s.plan_id == reply.plan_id) {
             bar.set_position(u64::from(s.next_action));
@@ -409,7 +416,7 @@ fn build(
     let world = worlds
         .latest()
         .map_err(|e| run(e.to_string()))?
-        .map(|w| (*w).clone())
+        .and_then(Delivery::ok)
         .ok_or_else(|| run("no sim/world received".to_owned()))?;
     let mut built: Vec<Slot> = world.blocks.as_slice().to_vec();
     built.sort_unstable();
@@ -421,7 +428,7 @@ fn build(
         map = maps
             .latest()
             .map_err(|e| run(e.to_string()))?
-            .map(|m| (*m).clone());
+            .and_then(Delivery::ok);
         std::thread::sleep(Duration::from_millis(50));
     }
     let map_matches = map.is_some_and(|m| {

@@ -119,6 +119,7 @@ pub(crate) fn record(ns: &Namespace, stop: &AtomicBool) -> Result<Flight, String
         let _ = truths.drain_notifications();
         let _ = status.drain_notifications();
         while let Some(s) = status.receive().map_err(err)? {
+            let Some(s) = s.ok() else { continue };
             let r = StatusRecord {
                 stamp_ns: s.stamp_ns,
                 plan_id: s.plan_id,
@@ -133,6 +134,7 @@ pub(crate) fn record(ns: &Namespace, stop: &AtomicBool) -> Result<Flight, String
             }
         }
         while let Some(t) = truths.receive().map_err(err)? {
+            let Some(t) = t.ok() else { continue };
             truth_by_seq.insert(t.frame_seq, t.camera.position_m);
             truth_order.push_back(t.frame_seq);
             if truth_order.len() > TRUTHS_KEPT
@@ -142,6 +144,7 @@ pub(crate) fn record(ns: &Namespace, stop: &AtomicBool) -> Result<Flight, String
             }
         }
         while let Some(p) = poses.receive().map_err(err)? {
+            let Some(p) = p.ok() else { continue };
             if p.status != FusionStatus::Ok {
                 flight.without_position += 1;
                 continue;

@@ -107,6 +107,7 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
     drop(counter);
     let mut latest: std::collections::BTreeMap<(String, u32), NodeHealth> = Default::default();
     while let Some(h) = health.receive().map_err(|e| Failure::Run(e.to_string()))? {
+        let Some(h) = h.ok() else { continue };
         let key = (h.service.as_str().to_owned(), h.pid);
         if latest
             .get(&key)

@@ -77,7 +77,7 @@ impl AppliedRequest {
     pub fn reply(&self) -> MarkerReply {
         MarkerReply {
             request_id: self.request.request_id,
-            status: MarkerReplyStatus::Accepted,
+            status: MarkerReplyStatus::Accepted.into(),
             map_version: self.map_version,
         }
     }
@@ -153,7 +153,7 @@ impl MarkerBook {
                     problem,
                 });
             }
-            if entry.in_gripper {
+            if entry.in_gripper.is_true() {
                 if let Some(first) = holder {
                     return Err(BookError::TwoInGripper {
                         first,
@@ -209,7 +209,10 @@ impl MarkerBook {
     /// The id of the marker in the gripper, if one is.
     #[must_use]
     pub fn in_gripper(&self) -> Option<u32> {
-        self.markers.values().find(|m| m.in_gripper).map(|m| m.id)
+        self.markers
+            .values()
+            .find(|m| m.in_gripper.is_true())
+            .map(|m| m.id)
     }
 
     /// The remembered accepted requests, oldest first.
@@ -243,36 +246,39 @@ impl MarkerBook {
             })
         };
         let Some(entry) = self.markers.get(&request.marker_id) else {
-            return refuse(MarkerReplyStatus::UnknownMarker);
+            return refuse(MarkerReplyStatus::UnknownMarker.into());
         };
-        let changed = match request.operation {
+        let Ok(operation) = request.operation.get() else {
+            return refuse(MarkerReplyStatus::InvalidRequest.into());
+        };
+        let changed = match operation {
             MarkerOperation::PickUp => {
-                if entry.in_gripper {
-                    return refuse(MarkerReplyStatus::AlreadyInGripper);
+                if entry.in_gripper.is_true() {
+                    return refuse(MarkerReplyStatus::AlreadyInGripper.into());
                 }
                 if self.in_gripper().is_some() {
-                    return refuse(MarkerReplyStatus::GripperBusy);
+                    return refuse(MarkerReplyStatus::GripperBusy.into());
                 }
                 MarkerMapEntry {
-                    in_gripper: true,
+                    in_gripper: true.into(),
                     ..*entry
                 }
             }
             MarkerOperation::PutDown => {
-                if !entry.in_gripper {
-                    return refuse(MarkerReplyStatus::NotInGripper);
+                if !entry.in_gripper.is_true() {
+                    return refuse(MarkerReplyStatus::NotInGripper.into());
                 }
                 if pose_problem(&request.pose).is_some() {
-                    return refuse(MarkerReplyStatus::InvalidPose);
+                    return refuse(MarkerReplyStatus::InvalidPose.into());
                 }
                 if self
                     .occupant(request.marker_id, &request.pose, rules)
                     .is_some()
                 {
-                    return refuse(MarkerReplyStatus::PlaceOccupied);
+                    return refuse(MarkerReplyStatus::PlaceOccupied.into());
                 }
                 MarkerMapEntry {
-                    in_gripper: false,
+                    in_gripper: false.into(),
                     pose: request.pose,
                     ..*entry
                 }
@@ -293,7 +299,7 @@ impl MarkerBook {
     pub fn occupant(&self, moving: u32, pose: &MarkerPose, rules: &Rules) -> Option<u32> {
         self.markers
             .values()
-            .filter(|m| m.id != moving && !m.in_gripper)
+            .filter(|m| m.id != moving && !m.in_gripper.is_true())
             .find(|m| {
                 let horizontal = (m.pose.x_m - pose.x_m).hypot(m.pose.y_m - pose.y_m);
                 horizontal < rules.min_separation_m

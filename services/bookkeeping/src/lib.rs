@@ -224,7 +224,7 @@ impl Bookkeeper {
             Err(error) => Err(Unpersisted {
                 reply: MarkerReply {
                     request_id: request.request_id,
-                    status: MarkerReplyStatus::PersistFailed,
+                    status: MarkerReplyStatus::PersistFailed.into(),
                     map_version: self.book.version(),
                 },
                 error,

@@ -233,7 +233,7 @@ impl MarkerRecord {
     fn into_entry(self) -> MarkerMapEntry {
         MarkerMapEntry {
             id: self.id,
-            in_gripper: self.in_gripper,
+            in_gripper: self.in_gripper.into(),
             pose: self.pose.into_pose(),
         }
     }
@@ -241,7 +241,7 @@ impl MarkerRecord {
     fn from_entry(entry: &MarkerMapEntry) -> Self {
         Self {
             id: entry.id,
-            in_gripper: entry.in_gripper,
+            in_gripper: entry.in_gripper.is_true(),
             pose: PoseRecord::from_pose(&entry.pose),
         }
     }
@@ -304,7 +304,7 @@ impl AppliedRecord {
         AppliedRequest {
             request: MarkerRequest {
                 request_id: self.request_id,
-                operation,
+                operation: operation.into(),
                 marker_id: self.marker_id,
                 pose: self.pose.map(PoseRecord::into_pose).unwrap_or_default(),
             },
@@ -314,12 +314,14 @@ impl AppliedRecord {
 
     fn from_applied(applied: &AppliedRequest) -> Self {
         let request = &applied.request;
-        let (operation, pose) = match request.operation {
-            MarkerOperation::PickUp => (OperationRecord::PickUp, None),
-            MarkerOperation::PutDown => (
+        // An applied request's operation was read as one (the book refuses any other code).
+        let (operation, pose) = if request.operation == MarkerOperation::PutDown {
+            (
                 OperationRecord::PutDown,
                 Some(PoseRecord::from_pose(&request.pose)),
-            ),
+            )
+        } else {
+            (OperationRecord::PickUp, None)
         };
         Self {
             request_id: request.request_id,

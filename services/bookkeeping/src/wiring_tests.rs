@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use breadcrumb_interfaces::topics::{MARKER_MAP, MARKER_REQUESTS};
+use breadcrumb_interfaces::topics::{Delivery, MARKER_MAP, MARKER_REQUESTS};
 use breadcrumb_interfaces::{MarkerOperation, MarkerPose, MarkerReplyStatus, MarkerRequest};
 use breadcrumb_node::testing::{InProcess, wait_for};
 
@@ -19,7 +19,7 @@ const INITIAL: &str = r#"{"markers": [
 fn request(request_id: u64, operation: MarkerOperation, marker_id: u32) -> MarkerRequest {
     MarkerRequest {
         request_id,
-        operation,
+        operation: operation.into(),
         marker_id,
         pose: MarkerPose {
             x_m: 1.4,
@@ -46,7 +46,7 @@ fn requests_are_answered_after_the_new_map_is_published_and_stored() -> anyhow::
     let client = MARKER_REQUESTS.client(&peer, node.namespace())?;
     // The first map reaches a late subscriber through the topic's history.
     let first = wait_for("the first map", WITHIN, || {
-        Ok(maps.latest()?.map(|m| m.payload().clone()))
+        Ok(maps.latest()?.map(Delivery::valid).transpose()?)
     })?;
     assert_eq!((first.version, first.markers.len()), (1, 2));
 
@@ -55,9 +55,12 @@ fn requests_are_answered_after_the_new_map_is_published_and_stored() -> anyhow::
     assert_eq!(reply.status, MarkerReplyStatus::Accepted);
     assert_eq!((reply.request_id, reply.map_version), (7, 2));
     // Published before the reply: the map holding the change is already there.
-    let map = maps.latest()?.expect("map version 2 before the reply");
+    let map = maps
+        .latest()?
+        .expect("map version 2 before the reply")
+        .valid()?;
     assert_eq!(map.version, 2);
-    assert!(map.get(0).is_some_and(|m| m.in_gripper));
+    assert!(map.get(0).is_some_and(|m| m.in_gripper.is_true()));
 
     let pending = client.request(request(8, MarkerOperation::PickUp, 1))?;
     let reply = client.wait_reply(&pending, WITHIN)?;

@@ -41,7 +41,7 @@ fn map_version(subscriber: &Subscriber<ipc::Service, MarkerMap, ()>, version: u6
     let mut newest = None;
     loop {
         if let Some(sample) = subscriber.latest().expect("receive") {
-            let map = sample.payload().clone();
+            let map = sample.valid().expect("a valid map");
             if map.version == version {
                 return map;
             }
@@ -66,7 +66,7 @@ fn ask(
 fn pick_up(request_id: u64, marker_id: u32) -> MarkerRequest {
     MarkerRequest {
         request_id,
-        operation: MarkerOperation::PickUp,
+        operation: MarkerOperation::PickUp.into(),
         marker_id,
         pose: MarkerPose::default(),
     }
@@ -75,7 +75,7 @@ fn pick_up(request_id: u64, marker_id: u32) -> MarkerRequest {
 fn put_down(request_id: u64, marker_id: u32, pose: MarkerPose) -> MarkerRequest {
     MarkerRequest {
         request_id,
-        operation: MarkerOperation::PutDown,
+        operation: MarkerOperation::PutDown.into(),
         marker_id,
         pose,
     }
@@ -84,7 +84,7 @@ fn put_down(request_id: u64, marker_id: u32, pose: MarkerPose) -> MarkerRequest 
 fn reply(request_id: u64, status: MarkerReplyStatus, map_version: u64) -> MarkerReply {
     MarkerReply {
         request_id,
-        status,
+        status: status.into(),
         map_version,
     }
 }
@@ -150,7 +150,7 @@ fn requests_change_the_map_and_survive_a_crash() {
         reply(100, MarkerReplyStatus::Accepted, 2)
     );
     let map = map_version(&map_sub, 2);
-    assert!(map.get(0).unwrap().in_gripper && map.landmark(0).is_none());
+    assert!(map.get(0).unwrap().in_gripper.is_true() && map.landmark(0).is_none());
 
     let target = MarkerPose {
         x_m: 1.4,
@@ -203,7 +203,13 @@ fn requests_change_the_map_and_survive_a_crash() {
         ask(&client, pick_up(104, 1)),
         reply(104, MarkerReplyStatus::Accepted, 4)
     );
-    assert!(map_version(&map_sub, 4).get(1).unwrap().in_gripper);
+    assert!(
+        map_version(&map_sub, 4)
+            .get(1)
+            .unwrap()
+            .in_gripper
+            .is_true()
+    );
 
     let status = service.terminate(TIMEOUT);
     assert!(status.success(), "SIGTERM is a clean stop: {status:?}");

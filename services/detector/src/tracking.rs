@@ -66,7 +66,7 @@ pub fn hints_from_map(
         .markers
         .as_slice()
         .iter()
-        .filter(|m| !m.in_gripper)
+        .filter(|m| m.in_gripper == false)
         .map(|m| (m.id, m.pose));
     // Under 12 px the library does not find a 36h11 tag (10 cells with its border).
     predict_hints(camera, side_m, 12.0, anchor, &anchor_world, landmarks)

@@ -95,7 +95,7 @@ pub fn estimate(
         Attitude::Ahrs(h) => h.at(obs.source_stamp_ns, max_gap_ns),
     };
     let Some(world_from_vehicle) = world_from_vehicle else {
-        out.status = FusionStatus::NoAttitude;
+        out.status = FusionStatus::NoAttitude.into();
         return out;
     };
     let world_from_camera =
@@ -123,7 +123,7 @@ pub fn estimate(
     };
     match localize(&readings, landmark, &world_from_camera, alpha) {
         Ok(l) => {
-            out.status = FusionStatus::Ok;
+            out.status = FusionStatus::Ok.into();
             out.position_world_m = l.position_m.into();
             out.covariance_world_m2 = l.covariance_m2.transpose().into();
             out.certainty = l.certainty;
@@ -131,11 +131,11 @@ pub fn estimate(
                 let _ = out.marker_ids.push(id);
             }
         }
-        Err(LocalizeError::NoUsableMarkers) => out.status = FusionStatus::NoUsableMarkers,
+        Err(LocalizeError::NoUsableMarkers) => out.status = FusionStatus::NoUsableMarkers.into(),
         Err(LocalizeError::Fusion(FusionError::NonFinite { .. })) => {
-            out.status = FusionStatus::NonFinite;
+            out.status = FusionStatus::NonFinite.into();
         }
-        Err(_) => out.status = FusionStatus::NotPositiveDefinite,
+        Err(_) => out.status = FusionStatus::NotPositiveDefinite.into(),
     }
     out
 }

@@ -5,7 +5,9 @@
 use std::time::Duration;
 
 use breadcrumb_fusion::service::{Attitude, estimate};
-use breadcrumb_interfaces::topics::{COVARIANCES, HEALTH, MARKER_MAP, OBSERVATIONS, POSE};
+use breadcrumb_interfaces::topics::{
+    COVARIANCES, Delivery, HEALTH, MARKER_MAP, OBSERVATIONS, POSE,
+};
 use breadcrumb_interfaces::{
     FusionStatus, MarkerMap, MarkerMapEntry, MarkerObservation, MarkerObservations, MarkerPose,
     ObservationCovariances, PredictedCovariance, Usability,
@@ -92,7 +94,7 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
     covariances.publish(frame(99).1)?;
     covariances.publish(cov.clone())?;
     let got = wait_for("a pose", WITHIN, || {
-        Ok(poses.receive()?.map(|s| s.payload().clone()))
+        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
     })?;
 
     let level = Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?;
@@ -111,6 +113,7 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
         WITHIN,
         || {
             while let Some(h) = health.receive()? {
+                let h = h.valid()?;
                 let refused = h
                     .inputs
                     .iter()

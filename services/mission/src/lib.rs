@@ -101,7 +101,7 @@ pub enum MissionError {
         /// What was asked.
         what: String,
         /// The answer.
-        status: MarkerReplyStatus,
+        status: breadcrumb_interfaces::Code<MarkerReplyStatus>,
     },
     /// Localization failed.
     #[error("localization: {0}")]
@@ -221,9 +221,11 @@ impl StoredAction {
     #[must_use]
     pub fn from_plan(a: &PlanAction) -> Self {
         Self {
-            kind: match a.kind {
-                PlanActionKind::MoveMarker => "move_marker",
-                PlanActionKind::PlaceBlock => "place_block",
+            // A plan's actions passed the boundary's check: the kind is one of the two.
+            kind: if a.kind == PlanActionKind::PlaceBlock {
+                "place_block"
+            } else {
+                "move_marker"
             }
             .to_owned(),
             marker: a.marker_id,
@@ -592,7 +594,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
     ) -> Result<(), MissionError> {
         let command = ManipulatorCommand {
             command_id: step_id(plan_id, index, phase),
-            operation,
+            operation: operation.into(),
             marker_id: marker,
             slot,
         };
@@ -624,7 +626,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         };
         let reply = self.bookkeeping.request(MarkerRequest {
             request_id: step_id(plan_id, index, phase),
-            operation,
+            operation: operation.into(),
             marker_id: marker,
             pose,
         })?;

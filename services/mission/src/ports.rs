@@ -59,7 +59,7 @@ fn ask<S: Transport, Req, Resp>(
 ) -> Result<Resp, MissionError>
 where
     Req: Copy + std::fmt::Debug + ZeroCopySend,
-    Resp: Copy + std::fmt::Debug + ZeroCopySend,
+    Resp: Copy + std::fmt::Debug + ZeroCopySend + breadcrumb_interfaces::wire::Validate,
 {
     with_retries(stop, what, || {
         let pending = client.request(request)?;
@@ -102,7 +102,10 @@ impl<S: Transport> Vehicle for PortVehicle<'_, S> {
             self.stop,
             "the manipulator",
         )?;
-        Ok(reply.status)
+        reply
+            .status
+            .get()
+            .map_err(|e| MissionError::Vehicle(format!("the manipulator's reply: {e}")))
     }
 }
 
@@ -125,7 +128,7 @@ impl<S: Transport> Localization for PortPoses<S> {
                 .map_err(|e| err(format!("{e:?}")))?;
             newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
         }
-        Ok(newest.map(|s| (*s).clone()))
+        Ok(newest)
     }
 }
 
@@ -251,7 +254,7 @@ pub fn status_message(report: &Report, plan_id: u64, required: f64) -> MissionSt
     MissionStatus {
         stamp_ns: monotonic_now_ns(),
         plan_id,
-        state: report.state,
+        state: report.state.into(),
         next_action: report.next_action,
         actions_total: report.actions_total,
         blocks_placed: report.blocks_placed,

@@ -11,15 +11,16 @@ use std::time::{Duration, Instant};
 use anyhow::anyhow;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node_of};
 use breadcrumb_interfaces::topics::{
-    Client, HEALTH, Publisher, RequestTopic, Server, Subscriber, Topic, TransportError,
+    Client, Delivery, HEALTH, Publisher, Refusal, RequestTopic, Server, SliceHeader, SliceSample,
+    Subscriber, Topic, TransportError,
 };
+use breadcrumb_interfaces::wire::Validate;
 use breadcrumb_interfaces::{
     InputHealth, MAX_HEALTH_INPUTS, Namespace, NodeHealth, NodeState, monotonic_now_ns, wire_text,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::local;
 use iceoryx2::prelude::{CallbackProgression, IceoryxSend, WaitSetBuilder, ZeroCopySend, ipc};
-use iceoryx2::sample::Sample;
 use iceoryx2::service::Service;
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2::waitset::{WaitSet, WaitSetAttachmentError, WaitSetGuard};
@@ -89,14 +90,21 @@ pub struct Port {
 struct Counters {
     inputs: Vec<(&'static str, InputCounts)>,
     published: u64,
+    /// When a refused sample was last logged (any input).
+    refusal_logged: Option<Instant>,
 }
 
-#[derive(Debug, Default, Clone, Copy)]
+#[derive(Debug, Default, Clone)]
 struct InputCounts {
     received: u64,
     dropped: u64,
+    invalid: u64,
+    last_invalid: String,
     last_ns: u64,
 }
+
+/// How often a refused sample is logged per input (every one is counted).
+const REFUSAL_LOG_PERIOD: Duration = Duration::from_secs(5);
 
 type Shared = Rc<RefCell<Counters>>;
 
@@ -267,12 +275,11 @@ impl<S: Transport> Node<S> {
     ) -> Result<Input<P, (), S>, TransportError> {
         let sub = topic.subscriber(&self.iox, &self.namespace)?;
         self.declare(PortKind::Input, topic.name, topic.type_name());
-        let index = self.new_input(topic.name);
-        Ok(Input {
-            sub,
-            index,
+        let counter = InputCounter {
+            index: self.new_input(topic.name),
             counters: Rc::clone(&self.counters),
-        })
+        };
+        Ok(Input { sub, counter })
     }
 
     /// Subscribes to the slice topic `topic` (camera frames).
@@ -289,12 +296,11 @@ impl<S: Transport> Node<S> {
     {
         let sub = topic.subscriber(&self.iox, &self.namespace)?;
         self.declare(PortKind::Input, topic.name, topic.type_name());
-        let index = self.new_input(topic.name);
-        Ok(Input {
-            sub,
-            index,
+        let counter = InputCounter {
+            index: self.new_input(topic.name),
             counters: Rc::clone(&self.counters),
-        })
+        };
+        Ok(Input { sub, counter })
     }
 
     /// Publishes on `topic`.
@@ -348,8 +354,16 @@ impl<S: Transport> Node<S> {
         Req: Debug + ZeroCopySend + 'static,
         Resp: Debug + ZeroCopySend + 'static,
     {
-        let server = topic.server(&self.iox, &self.namespace)?;
+        let mut server = topic.server(&self.iox, &self.namespace)?;
         self.declare(PortKind::Server, topic.name, request_type_name(topic));
+        let counter = InputCounter {
+            index: self.new_input(topic.name),
+            counters: Rc::clone(&self.counters),
+        };
+        server.on_request(Box::new(move |refused| match refused {
+            None => counter.count(1, 0),
+            Some(r) => counter.refused(r),
+        }));
         Ok(server)
     }
 
@@ -458,7 +472,7 @@ impl<S: Transport> Node<S> {
             stamp_ns: monotonic_now_ns(),
             service: wire_text(self.service),
             pid: std::process::id(),
-            state: self.state.code(),
+            state: self.state.into(),
             sequence: self.sequence,
             wakeups: self.wakeups,
             published: c.published,
@@ -472,6 +486,8 @@ impl<S: Transport> Node<S> {
                 topic: wire_text(topic),
                 received: n.received,
                 dropped: n.dropped,
+                invalid: n.invalid,
+                last_invalid: wire_text(&n.last_invalid),
                 last_ns: n.last_ns,
             });
         }
@@ -796,8 +812,49 @@ pub struct Input<
     S: Transport = ipc::Service,
 > {
     sub: Subscriber<S, P, H>,
+    counter: InputCounter,
+}
+
+/// One input's entry in the node's counters.
+struct InputCounter {
     index: usize,
     counters: Shared,
+}
+
+impl InputCounter {
+    fn count(&self, received: u64, dropped: u64) {
+        let mut c = self.counters.borrow_mut();
+        if let Some((_, n)) = c.inputs.get_mut(self.index) {
+            n.received += received;
+            n.dropped += dropped;
+            if received > 0 {
+                n.last_ns = monotonic_now_ns();
+            }
+        }
+    }
+
+    /// A sample refused at the boundary: counted as received, dropped and invalid, its reason
+    /// kept for the health and logged at most once per [`REFUSAL_LOG_PERIOD`].
+    fn refused(&self, refusal: &Refusal) {
+        self.count(1, 1);
+        let text = refusal.to_string();
+        let mut c = self.counters.borrow_mut();
+        let due = c
+            .refusal_logged
+            .is_none_or(|t| t.elapsed() >= REFUSAL_LOG_PERIOD);
+        let Some((_, n)) = c.inputs.get_mut(self.index) else {
+            return;
+        };
+        n.invalid += 1;
+        let log = due || n.last_invalid.is_empty();
+        if log {
+            tracing::warn!("{text} ({} refused on this input so far)", n.invalid);
+        }
+        n.last_invalid = text;
+        if log {
+            c.refusal_logged = Some(Instant::now());
+        }
+    }
 }
 
 impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Debug
@@ -817,20 +874,9 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Inp
         &self.sub
     }
 
-    /// Counts a sample the node refused (invalid, stale, out of order) as dropped.
+    /// Counts a sample the node refused (stale, out of order) as dropped.
     pub fn refuse(&self) {
-        self.count(0, 1);
-    }
-
-    fn count(&self, received: u64, dropped: u64) {
-        let mut c = self.counters.borrow_mut();
-        if let Some((_, n)) = c.inputs.get_mut(self.index) {
-            n.received += received;
-            n.dropped += dropped;
-            if received > 0 {
-                n.last_ns = monotonic_now_ns();
-            }
-        }
+        self.counter.count(0, 1);
     }
 }
 
@@ -848,45 +894,85 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Wak
     }
 }
 
-/// `receive` and `latest` for a payload `$p` (a value, or a slice of `T`): the same code over
-/// the two subscriber types iceoryx2 distinguishes.
-macro_rules! receiving {
-    ($($g:ident),* ; $p:ty) => {
-        impl<$($g: Debug + ZeroCopySend,)* H: Debug + ZeroCopySend, S: Transport> Input<$p, H, S> {
-            /// The oldest buffered sample, if any.
-            ///
-            /// # Errors
-            /// [`TransportError::Io`].
-            pub fn receive(&self) -> Result<Option<Sample<S, $p, H>>, TransportError> {
-                let s = self.sub.receive()?;
-                if s.is_some() {
-                    self.count(1, 0);
+impl<P, H, S> Input<P, H, S>
+where
+    P: Debug + ZeroCopySend + Validate,
+    H: Debug + ZeroCopySend,
+    S: Transport,
+{
+    /// The oldest buffered sample that passes the checks, if any: a checked copy. Samples
+    /// refused at the boundary on the way are counted (invalid, in the health) and logged.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<P>, TransportError> {
+        while let Some(d) = self.sub.receive()? {
+            match d {
+                Delivery::Valid(v) => {
+                    self.counter.count(1, 0);
+                    return Ok(Some(v));
                 }
-                Ok(s)
-            }
-
-            /// The newest buffered sample; the older ones are counted as dropped.
-            ///
-            /// # Errors
-            /// [`TransportError::Io`].
-            pub fn latest(&self) -> Result<Option<Sample<S, $p, H>>, TransportError> {
-                let mut newest = None;
-                let mut n = 0;
-                while let Some(s) = self.sub.receive()? {
-                    n += 1;
-                    newest = Some(s);
-                }
-                if n > 0 {
-                    self.count(n, n - 1);
-                }
-                Ok(newest)
+                Delivery::Refused(r) => self.counter.refused(&r),
             }
         }
-    };
+        Ok(None)
+    }
+
+    /// The newest buffered sample that passes the checks; the older ones are counted as
+    /// dropped.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<P>, TransportError> {
+        let mut newest = None;
+        while let Some(v) = self.receive()? {
+            if newest.replace(v).is_some() {
+                self.counter.count(0, 1);
+            }
+        }
+        Ok(newest)
+    }
 }
 
-receiving!(P; P);
-receiving!(T; [T]);
+impl<T, H, S> Input<[T], H, S>
+where
+    T: Debug + ZeroCopySend + Validate,
+    H: Debug + ZeroCopySend + SliceHeader<T> + Copy,
+    S: Transport,
+{
+    /// The oldest buffered sample that passes the checks, if any (its header checked against
+    /// its elements). Refused samples are counted and logged as for a value input.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive(&self) -> Result<Option<SliceSample<S, T, H>>, TransportError> {
+        while let Some(d) = self.sub.receive()? {
+            match d {
+                Delivery::Valid(v) => {
+                    self.counter.count(1, 0);
+                    return Ok(Some(v));
+                }
+                Delivery::Refused(r) => self.counter.refused(&r),
+            }
+        }
+        Ok(None)
+    }
+
+    /// The newest buffered sample that passes the checks; the older ones are counted as
+    /// dropped (a consumer that fell behind works on the newest frame).
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn latest(&self) -> Result<Option<SliceSample<S, T, H>>, TransportError> {
+        let mut newest = None;
+        while let Some(v) = self.receive()? {
+            if newest.replace(v).is_some() {
+                self.counter.count(0, 1);
+            }
+        }
+        Ok(newest)
+    }
+}
 
 /// A publisher, counting what it sends for the node's health.
 pub struct Output<

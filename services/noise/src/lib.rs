@@ -564,15 +564,15 @@ pub fn covariances_of<P: NoisePredictor>(
         let entry = match model.covariance(&p) {
             Ok(pred) => PredictedCovariance {
                 id: o.id,
-                usability: Usability::Usable,
+                usability: Usability::Usable.into(),
                 lambda_max_m2: pred.lambda_max_m2,
                 covariance_camera_m2: pred.covariance_m2.transpose().into(),
                 certainty: certainty(pred.lambda_max_m2, alpha_m),
             },
             Err(NoiseError::NonFinite(_) | NoiseError::BehindCamera(_)) => {
-                unusable(o.id, Usability::InvalidReading)
+                unusable(o.id, Usability::InvalidReading.into())
             }
-            Err(_) => unusable(o.id, Usability::OutOfDomain),
+            Err(_) => unusable(o.id, Usability::OutOfDomain.into()),
         };
         // As many entries as observations: both are bounded by MAX_OBSERVATIONS.
         let _ = out.entries.push(entry);

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use breadcrumb_interfaces::topics::{COVARIANCES, OBSERVATIONS};
+use breadcrumb_interfaces::topics::{COVARIANCES, Delivery, OBSERVATIONS};
 use breadcrumb_interfaces::{MarkerObservation, MarkerObservations, Usability};
 use breadcrumb_node::args::CameraArg;
 use breadcrumb_node::testing::{InProcess, wait_for};
@@ -48,7 +48,7 @@ fn each_frame_gets_the_models_covariances_with_its_stamp_and_a_noise_span() -> a
     }
     frames.publish(frame.clone())?;
     let got = wait_for("covariances", WITHIN, || {
-        Ok(out.receive()?.map(|s| s.payload().clone()))
+        Ok(out.receive()?.map(Delivery::valid).transpose()?)
     })?;
 
     let calibration = Calibration::shipped();

@@ -64,7 +64,7 @@ impl Refusal {
     pub fn reply(&self, request_id: u64) -> PlanReply {
         PlanReply {
             request_id,
-            status: self.status,
+            status: self.status.into(),
             plan_id: 0,
             action_count: 0,
             reason: wire_text(&self.reason),
@@ -105,7 +105,7 @@ pub fn plan_request(request: &PlanRequest) -> Result<Plan, Refusal> {
     let options = PlanOptions {
         radius_m: radius,
         seed: request.seed,
-        refine: request.refine,
+        refine: request.refine == true,
         ..PlanOptions::new(radius)
     };
     match crate::plan(&structure, options) {
@@ -155,14 +155,14 @@ pub fn to_message(index: u32, action: &Action) -> PlanAction {
     match *action {
         Action::MoveMarker { marker, from, to } => PlanAction {
             index,
-            kind: PlanActionKind::MoveMarker,
+            kind: PlanActionKind::MoveMarker.into(),
             marker_id: marker,
             from,
             to,
         },
         Action::PlaceBlock { slot } => PlanAction {
             index,
-            kind: PlanActionKind::PlaceBlock,
+            kind: PlanActionKind::PlaceBlock.into(),
             marker_id: NO_MARKER,
             from: slot,
             to: slot,
@@ -255,7 +255,11 @@ impl Planner {
             request.cell_size_m,
             request.coverage_radius_m,
             request.seed,
-            if request.refine { ", refined" } else { "" }
+            if request.refine == true {
+                ", refined"
+            } else {
+                ""
+            }
         );
         let started = Instant::now();
         let plan = match plan_request(request) {
@@ -306,7 +310,7 @@ impl Planner {
         );
         PlanReply {
             request_id: id,
-            status: PlanReplyStatus::Planned,
+            status: PlanReplyStatus::Planned.into(),
             plan_id,
             action_count,
             reason: StaticString::new(),
@@ -325,7 +329,7 @@ mod tests {
             (a.index, a.kind, a.marker_id, a.from, a.to),
             (
                 3,
-                PlanActionKind::PlaceBlock,
+                PlanActionKind::PlaceBlock.into(),
                 NO_MARKER,
                 [1, 2, 0],
                 [1, 2, 0]
@@ -341,7 +345,7 @@ mod tests {
         );
         assert_eq!(
             (m.kind, m.marker_id, m.from, m.to),
-            (PlanActionKind::MoveMarker, 1, [0, -1, 0], [0, 0, 1])
+            (PlanActionKind::MoveMarker.into(), 1, [0, -1, 0], [0, 0, 1])
         );
     }
 

@@ -41,7 +41,8 @@ fn plan(subscriber: &PlanSubscriber, plan_id: u64) -> (PlanHeader, Vec<PlanActio
     let deadline = Instant::now() + TIMEOUT;
     let mut seen = Vec::new();
     loop {
-        while let Some(sample) = subscriber.receive().expect("receive") {
+        while let Some(d) = subscriber.receive().expect("receive") {
+            let sample = d.valid().expect("a valid plan");
             let header = *sample.user_header();
             if header.plan_id == plan_id {
                 return (header, sample.payload().to_vec());
@@ -72,7 +73,7 @@ fn request(request_id: u64, blocks: &[Slot], markers: &[Slot]) -> PlanRequest {
         cell_size_m: 0.4,
         coverage_radius_m: 1.5,
         seed: 7,
-        refine: false,
+        refine: false.into(),
         ..PlanRequest::default()
     };
     for &b in blocks {
@@ -132,7 +133,7 @@ fn plans_are_published_answered_and_written_and_bad_requests_refused() {
     let mut moves = 0;
     for (i, a) in actions.iter().enumerate() {
         assert_eq!(a.index as usize, i, "indices in order");
-        match a.kind {
+        match a.kind.get().expect("a kind") {
             PlanActionKind::PlaceBlock => {
                 assert_eq!((a.marker_id, a.from), (u32::MAX, a.to), "{a:?}");
                 *placed.entry(a.to).or_default() += 1;
@@ -162,7 +163,7 @@ fn plans_are_published_answered_and_written_and_bad_requests_refused() {
             }
             Action::PlaceBlock { slot } => (PlanActionKind::PlaceBlock, slot),
         };
-        assert_eq!((kind, to), (a.kind, a.to));
+        assert_eq!((kind, to), (a.kind.get().expect("a kind"), a.to));
     }
     let litter: Vec<_> = std::fs::read_dir(&out_dir)
         .expect("the out dir")

@@ -48,7 +48,7 @@ impl Manipulator {
         );
         ManipulatorReply {
             command_id: cmd.command_id,
-            status,
+            status: status.into(),
         }
     }
 
@@ -101,7 +101,12 @@ impl Manipulator {
             })
         };
         let supported = world.column_height(cmd.slot[0], cmd.slot[1]) == cmd.slot[2];
-        match cmd.operation {
+        // A command reaching here passed the boundary's check, so its code names an operation;
+        // one that did not would be answered as if the slot held nothing for it.
+        let Ok(operation) = cmd.operation.get() else {
+            return ManipulatorStatus::NothingThere;
+        };
+        match operation {
             ManipulatorOperation::PickUpMarker => {
                 if self.carried.is_some() {
                     return ManipulatorStatus::GripperBusy;

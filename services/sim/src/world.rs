@@ -244,7 +244,7 @@ impl World {
             msg.markers
                 .push(MarkerMapEntry {
                     id: m.id,
-                    in_gripper: m.in_gripper,
+                    in_gripper: m.in_gripper.into(),
                     pose: m.pose,
                 })
                 .map_err(|_| {
@@ -284,7 +284,7 @@ impl World {
             .map(|e| Marker {
                 id: e.id,
                 pose: e.pose,
-                in_gripper: e.in_gripper,
+                in_gripper: e.in_gripper == true,
             })
             .collect();
         let mut blocks: Vec<Slot> = msg.blocks.as_slice().to_vec();

@@ -20,7 +20,7 @@ fn request(request_id: u64, cell_size_m: f64) -> PlanRequest {
         cell_size_m,
         coverage_radius_m: 1.5,
         seed: 7,
-        refine: false,
+        refine: false.into(),
         ..PlanRequest::default()
     };
     let blocks: [Slot; 4] = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]];
@@ -49,7 +49,10 @@ fn a_plan_is_published_and_written_before_the_answer_and_a_bad_request_refused()
     let reply = client.wait_reply_cloned(&pending, WITHIN)?;
     assert_eq!(reply.status, PlanReplyStatus::Planned, "{}", reply.reason);
     // Published before the answer: the plan is on the topic already.
-    let sample = plans.receive()?.expect("the plan before its answer");
+    let sample = plans
+        .receive()?
+        .expect("the plan before its answer")
+        .valid()?;
     assert_eq!(sample.user_header().plan_id, reply.plan_id);
     assert_eq!(sample.payload().len(), reply.action_count as usize);
     let file = out.path().join(format!("plan-{}.json", reply.plan_id));
