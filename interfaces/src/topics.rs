@@ -683,13 +683,13 @@ impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCo
         // before it is handed out and forgotten, never dropped, if it is refused (a `StaticVec`'s
         // drop trusts its count).
         let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(sample.payload()) });
-        let peer = sample.header().publisher_id();
+        let peer = sample.header().publisher_id().value();
         drop(sample);
         Ok(Some(match copy.validate() {
             Ok(()) => Delivery::Valid(core::mem::ManuallyDrop::into_inner(copy)),
             Err(invalid) => Delivery::Refused(Refusal {
                 topic: self.topic.clone(),
-                peer: format!("{peer:?}"),
+                peer: format!("publisher {peer:032x}"),
                 invalid,
             }),
         }))
@@ -724,7 +724,7 @@ where
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn receive(&self) -> Result<Option<Delivery<SliceSample<S, T, H>>>, TransportError> {
+    pub fn receive(&self) -> Result<Option<SliceDelivery<S, T, H>>, TransportError> {
         let Some(sample) = self
             .port
             .receive()
@@ -742,12 +742,15 @@ where
             Ok(()) => Delivery::Valid(SliceSample { header, sample }),
             Err(invalid) => Delivery::Refused(Refusal {
                 topic: self.topic.clone(),
-                peer: format!("{:?}", sample.header().publisher_id()),
+                peer: format!("publisher {:032x}", sample.header().publisher_id().value()),
                 invalid,
             }),
         }))
     }
 }
+
+/// What a slice topic's receive gives.
+pub type SliceDelivery<S, T, H> = Delivery<SliceSample<S, T, H>>;
 
 /// What a receive gives: a sample that passed the checks, or why one did not.
 #[derive(Debug)]
@@ -1042,7 +1045,7 @@ fn checked_reply<S: Service, Resp: Debug + ZeroCopySend + Validate>(
         Ok(()) => Ok(core::mem::ManuallyDrop::into_inner(copy)),
         Err(invalid) => Err(TransportError::Invalid(Refusal {
             topic: topic.to_owned(),
-            peer: format!("{:?}", reply.header().server_id()),
+            peer: format!("server {:032x}", reply.header().server_id().value()),
             invalid,
         })),
     }
@@ -1203,7 +1206,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
                 Err(invalid) => {
                     let refusal = Refusal {
                         topic: self.topic.clone(),
-                        peer: format!("{:?}", active.header().client_id()),
+                        peer: format!("client {:032x}", active.header().client_id().value()),
                         invalid,
                     };
                     self.refused.set(self.refused.get() + 1);

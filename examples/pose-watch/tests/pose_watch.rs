@@ -6,7 +6,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE, node};
-use breadcrumb_interfaces::topics::{HEALTH, POSE};
+use breadcrumb_interfaces::topics::{Delivery, HEALTH, POSE};
 use breadcrumb_interfaces::{FusionStatus, Namespace, NodeState, PoseEstimate};
 use breadcrumb_test_support::Process;
 
@@ -16,7 +16,7 @@ const TIMEOUT: Duration = Duration::from_secs(20);
 fn pose(frame_seq: u64, certainty: f64) -> PoseEstimate {
     PoseEstimate {
         frame_seq,
-        status: FusionStatus::Ok,
+        status: FusionStatus::Ok.into(),
         position_world_m: [1.0, 2.0, 0.5],
         certainty,
         ..PoseEstimate::default()
@@ -48,9 +48,9 @@ fn the_example_prints_poses_and_holds_while_the_certainty_is_low() {
             Instant::now() < deadline,
             "no Holding heartbeat within {TIMEOUT:?}"
         );
-        if let Some(h) = health.receive().unwrap()
+        if let Some(h) = health.receive().unwrap().and_then(Delivery::ok)
             && h.service == "pose-watch"
-            && NodeState::from_code(h.state) == Some(NodeState::Holding)
+            && h.state == NodeState::Holding
         {
             break h.reason.to_string();
         }

@@ -120,11 +120,13 @@ pub(crate) fn record(ns: &Namespace, stop: &AtomicBool) -> Result<Flight, String
         let _ = status.drain_notifications();
         while let Some(s) = status.receive().map_err(err)? {
             let Some(s) = s.ok() else { continue };
+            // A checked sample's state code names a state.
+            let Ok(state) = s.state.get() else { continue };
             let r = StatusRecord {
                 stamp_ns: s.stamp_ns,
                 plan_id: s.plan_id,
                 next_action: s.next_action,
-                state: s.state,
+                state,
             };
             let changed = flight.statuses.last().is_none_or(|l| {
                 (l.plan_id, l.next_action, l.state) != (r.plan_id, r.next_action, r.state)

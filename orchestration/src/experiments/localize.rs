@@ -16,7 +16,7 @@ use breadcrumb_runtime::graph::{BinarySearch, Graph};
 use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 use breadcrumb_interfaces::process::node;
-use breadcrumb_interfaces::topics::{FRAME_TRUTH, POSE};
+use breadcrumb_interfaces::topics::{Delivery, FRAME_TRUTH, POSE};
 use breadcrumb_interfaces::{
     FrameTruth, FusionStatus, LoopTrace, Namespace, StageSpan, monotonic_now_ns,
 };
@@ -216,8 +216,9 @@ pub(crate) fn watch(
         let _ = truths.drain_notifications();
         loop {
             match truths.receive() {
-                Ok(Some(s)) => {
-                    truth_by_seq.insert(s.frame_seq, *s);
+                Ok(Some(Delivery::Refused(_))) => {}
+                Ok(Some(Delivery::Valid(s))) => {
+                    truth_by_seq.insert(s.frame_seq, s);
                     truth_order.push_back(s.frame_seq);
                     if truth_order.len() > 256
                         && let Some(old) = truth_order.pop_front()
@@ -234,7 +235,8 @@ pub(crate) fn watch(
         }
         loop {
             match poses.receive() {
-                Ok(Some(p)) => {
+                Ok(Some(Delivery::Refused(_))) => {}
+                Ok(Some(Delivery::Valid(p))) => {
                     let now = monotonic_now_ns();
                     first_pose.get_or_insert_with(Instant::now);
                     t.frames += 1;

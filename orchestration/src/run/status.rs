@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use breadcrumb_interfaces::topics::HEALTH;
-use breadcrumb_interfaces::{Namespace, NodeHealth, NodeState, monotonic_now_ns};
+use breadcrumb_interfaces::{Namespace, NodeHealth, monotonic_now_ns};
 use breadcrumb_runtime::rates::RateCounter;
 use breadcrumb_runtime::status::{
     StatusError, process_alive, read_status_file, run_dir, status_file_in,
@@ -113,7 +113,7 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
             .get(&key)
             .is_none_or(|old| h.sequence >= old.sequence)
         {
-            latest.insert(key, (*h).clone());
+            latest.insert(key, h);
         }
     }
     let now = monotonic_now_ns();
@@ -137,8 +137,8 @@ fn health_json(h: &NodeHealth, now_ns: u64) -> Value {
             Value::from(now_ns.saturating_sub(t) as f64 / 1e6)
         }
     };
-    let state = NodeState::from_code(h.state).map_or_else(
-        || format!("unknown code {}", h.state),
+    let state = h.state.get().map_or_else(
+        |_| format!("unknown code {}", h.state.raw()),
         |s| s.name().to_owned(),
     );
     let inputs: Vec<Value> = h
@@ -150,6 +150,8 @@ fn health_json(h: &NodeHealth, now_ns: u64) -> Value {
                 "topic": i.topic.as_str(),
                 "received": i.received,
                 "dropped": i.dropped,
+                "invalid": i.invalid,
+                "last_invalid": i.last_invalid.as_str(),
                 "last_age_ms": age_ms(i.last_ns),
             })
         })
@@ -178,7 +180,7 @@ mod tests {
             stamp_ns: 1_000_000,
             service: breadcrumb_interfaces::wire_text("fusion"),
             pid: 7,
-            state: NodeState::Holding.code(),
+            state: breadcrumb_interfaces::NodeState::Holding.into(),
             reason: breadcrumb_interfaces::wire_text("no attitude"),
             sequence: 4,
             ..NodeHealth::default()
@@ -187,6 +189,10 @@ mod tests {
             topic: breadcrumb_interfaces::wire_text("noise/covariances"),
             received: 10,
             dropped: 2,
+            invalid: 1,
+            last_invalid: breadcrumb_interfaces::wire_text(
+                "observations: 33 elements in a vector of capacity 32",
+            ),
             last_ns: 0,
         });
         let v = health_json(&h, 3_000_000);
@@ -196,7 +202,8 @@ mod tests {
         assert_eq!(v["heartbeats"], 5);
         assert_eq!(v["inputs"][0]["dropped"], 2);
         assert!(v["inputs"][0]["last_age_ms"].is_null());
-        h.state = 99;
+        assert_eq!(v["inputs"][0]["invalid"], 1);
+        h.state = breadcrumb_interfaces::Code::from_raw(99);
         assert_eq!(health_json(&h, 0)["state"], "unknown code 99");
     }
 }

@@ -387,6 +387,7 @@ fn pose_problem(pose: &MarkerPose) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use breadcrumb_interfaces::Code;
 
     fn pose(x_m: f64, y_m: f64, z_m: f64) -> MarkerPose {
         MarkerPose {
@@ -400,7 +401,7 @@ mod tests {
     fn resting(id: u32, x_m: f64, y_m: f64) -> MarkerMapEntry {
         MarkerMapEntry {
             id,
-            in_gripper: false,
+            in_gripper: false.into(),
             pose: pose(x_m, y_m, 0.0),
         }
     }
@@ -422,7 +423,7 @@ mod tests {
     fn pick_up(request_id: u64, marker_id: u32) -> MarkerRequest {
         MarkerRequest {
             request_id,
-            operation: MarkerOperation::PickUp,
+            operation: MarkerOperation::PickUp.into(),
             marker_id,
             pose: MarkerPose::default(),
         }
@@ -431,13 +432,13 @@ mod tests {
     fn put_down(request_id: u64, marker_id: u32, pose: MarkerPose) -> MarkerRequest {
         MarkerRequest {
             request_id,
-            operation: MarkerOperation::PutDown,
+            operation: MarkerOperation::PutDown.into(),
             marker_id,
             pose,
         }
     }
 
-    fn status(outcome: Outcome) -> MarkerReplyStatus {
+    fn status(outcome: Outcome) -> Code<MarkerReplyStatus> {
         outcome.reply().status
     }
 
@@ -449,7 +450,7 @@ mod tests {
             outcome,
             Outcome::Refused(MarkerReply {
                 request_id: request.request_id,
-                status: expected,
+                status: expected.into(),
                 map_version: before.version(),
             })
         );
@@ -464,14 +465,14 @@ mod tests {
             outcome,
             Outcome::Applied(MarkerReply {
                 request_id: 1,
-                status: MarkerReplyStatus::Accepted,
+                status: MarkerReplyStatus::Accepted.into(),
                 map_version: 2,
             })
         );
         assert_eq!(book.version(), 2);
         assert_eq!(book.in_gripper(), Some(1));
         let entry = book.get(1).unwrap();
-        assert!(entry.in_gripper);
+        assert!(entry.in_gripper.is_true());
         assert_eq!(entry.pose, pose(0.4, 0.0, 0.0));
     }
 
@@ -491,7 +492,7 @@ mod tests {
             *book.get(1).unwrap(),
             MarkerMapEntry {
                 id: 1,
-                in_gripper: false,
+                in_gripper: false.into(),
                 pose: target
             }
         );
@@ -743,7 +744,7 @@ mod tests {
         assert!(err.contains("marker 4") && err.contains("x_m"), "{err}");
 
         let held = |id| MarkerMapEntry {
-            in_gripper: true,
+            in_gripper: true.into(),
             ..resting(id, f64::from(id), 0.0)
         };
         let err = MarkerBook::new([held(1), held(2)], 1, [])

@@ -325,7 +325,7 @@ mod tests {
     fn pick_up(request_id: u64, marker_id: u32) -> MarkerRequest {
         MarkerRequest {
             request_id,
-            operation: MarkerOperation::PickUp,
+            operation: MarkerOperation::PickUp.into(),
             marker_id,
             pose: MarkerPose::default(),
         }
@@ -334,7 +334,7 @@ mod tests {
     fn put_down(request_id: u64, marker_id: u32, x_m: f64) -> MarkerRequest {
         MarkerRequest {
             request_id,
-            operation: MarkerOperation::PutDown,
+            operation: MarkerOperation::PutDown.into(),
             marker_id,
             pose: MarkerPose {
                 x_m,
@@ -442,7 +442,7 @@ mod tests {
             failed.reply,
             MarkerReply {
                 request_id: 2,
-                status: MarkerReplyStatus::PersistFailed,
+                status: MarkerReplyStatus::PersistFailed.into(),
                 map_version: 2,
             }
         );

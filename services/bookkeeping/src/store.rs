@@ -358,7 +358,7 @@ mod tests {
         let ids: Vec<u32> = book.markers().map(|m| m.id).collect();
         assert_eq!(ids, [0, 1, 2]);
         assert_eq!(book.in_gripper(), Some(1));
-        assert!(!book.get(2).unwrap().in_gripper);
+        assert!(!book.get(2).unwrap().in_gripper.is_true());
         assert_eq!(
             book.get(0).unwrap().pose.yaw_rad,
             core::f64::consts::FRAC_PI_2
@@ -387,13 +387,13 @@ mod tests {
         let requests = [
             MarkerRequest {
                 request_id: 11,
-                operation: MarkerOperation::PutDown,
+                operation: MarkerOperation::PutDown.into(),
                 marker_id: 1,
                 pose: odd,
             },
             MarkerRequest {
                 request_id: 12,
-                operation: MarkerOperation::PickUp,
+                operation: MarkerOperation::PickUp.into(),
                 marker_id: 2,
                 pose: MarkerPose::default(),
             },
@@ -428,7 +428,7 @@ mod tests {
         next.apply(
             &MarkerRequest {
                 request_id: 13,
-                operation: MarkerOperation::PutDown,
+                operation: MarkerOperation::PutDown.into(),
                 marker_id: 2,
                 pose: MarkerPose { x_m: 5.0, ..odd },
             },

@@ -89,3 +89,67 @@ fn without_a_store_or_an_initial_map_it_stops_before_ready_naming_the_store() {
         "{text}"
     );
 }
+
+#[test]
+fn a_request_with_an_unknown_operation_code_is_refused_unanswered_and_counted() -> anyhow::Result<()>
+{
+    use breadcrumb_interfaces::Code;
+    use breadcrumb_interfaces::topics::HEALTH;
+    let dir = tempfile::tempdir()?;
+    let initial = dir.path().join("initial.json");
+    std::fs::write(&initial, INITIAL)?;
+    let args = Args {
+        store: dir.path().join("map.json"),
+        initial: Some(initial),
+        min_separation: 0.3,
+    };
+    let node = InProcess::start("bookkeeping", args, wiring)?;
+    let peer = node.peer()?;
+    let client = MARKER_REQUESTS.client(&peer, node.namespace())?;
+    let health = HEALTH.subscriber(&peer, node.namespace())?;
+
+    // Code 7 names no operation (before, it took the put-down path).
+    let hostile = MarkerRequest {
+        operation: Code::from_raw(7),
+        ..request(9, MarkerOperation::PickUp, 0)
+    };
+    let pending = client.request(hostile)?;
+    assert!(
+        client
+            .wait_reply(&pending, Duration::from_millis(500))
+            .is_err(),
+        "no answer to a request whose fields cannot be trusted"
+    );
+    let pending = client.request(request(10, MarkerOperation::PickUp, 0))?;
+    let reply = client.wait_reply(&pending, WITHIN)?;
+    assert_eq!(
+        (reply.request_id, reply.status),
+        (10, MarkerReplyStatus::Accepted.into())
+    );
+
+    let counted = wait_for("a heartbeat counting the refused request", WITHIN, || {
+        while let Some(h) = health.receive()? {
+            let h = h.valid()?;
+            let requests = h
+                .inputs
+                .iter()
+                .find(|i| i.topic.as_bytes_const() == MARKER_REQUESTS.name.as_bytes());
+            if let Some(i) = requests
+                && i.invalid > 0
+                && i.received >= 2
+            {
+                return Ok(Some((i.received, i.invalid, i.last_invalid.to_string())));
+            }
+        }
+        Ok(None)
+    })?;
+    assert_eq!((counted.0, counted.1), (2, 1));
+    assert!(
+        counted
+            .2
+            .contains("operation: 7 is no MarkerOperation code"),
+        "{}",
+        counted.2
+    );
+    node.stop()
+}

@@ -94,7 +94,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             .loan_slice(source.frame_bytes())
             .map_err(|e| anyhow::anyhow!("{}: loan failed: {e:?}", FRAMES.name))?;
         let (stamp_ns, frame_truth) =
-            match source.fill(newest.as_deref(), seq, taken_ns, sample.payload_mut()) {
+            match source.fill(newest.as_ref(), seq, taken_ns, sample.payload_mut()) {
                 Ok(f) => f,
                 Err(e) => {
                     ctx.warn("frame", format!("frame skipped: {e}"));

@@ -52,7 +52,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     node.run(&[&frames], &[], |_, ctx| {
         while let Some(m) = maps.receive()? {
             if map.as_ref().is_none_or(|old| m.version >= old.version) {
-                map = Some((*m).clone());
+                map = Some(m);
             }
         }
         let Some(frame) = frames.latest()? else {

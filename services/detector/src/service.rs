@@ -128,7 +128,7 @@ mod tests {
             width: w,
             height: h,
             stride_bytes: w,
-            pixel_format: PixelFormat::Mono8,
+            pixel_format: PixelFormat::Mono8.into(),
             ..FrameHeader::default()
         };
         let bytes = (w * h) as usize;
@@ -144,7 +144,7 @@ mod tests {
         let e = check_frame(&small, 640 * 480, &camera).unwrap_err();
         assert!(e.contains("640"), "{e}");
         let rgb = FrameHeader {
-            pixel_format: PixelFormat::Rgb8,
+            pixel_format: PixelFormat::Rgb8.into(),
             stride_bytes: 3 * w,
             ..header
         };

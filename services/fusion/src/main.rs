@@ -54,14 +54,14 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         // The map: the newest version wins (history gives it to a late start).
         while let Some(m) = maps.receive()? {
             if map.as_ref().is_none_or(|old| m.version >= old.version) {
-                map = Some((*m).clone());
+                map = Some(m);
             }
         }
         while let Some(a) = attitudes.receive()? {
             attitude.push(a.stamp_ns, a.world_from_vehicle);
         }
         while let Some(o) = observations.receive()? {
-            pending.push(o.frame_seq, (*o).clone());
+            pending.push(o.frame_seq, o);
         }
         while let Some(c) = covariances.receive()? {
             // The span starts as fusion takes the covariances (not at the wake-up: they may

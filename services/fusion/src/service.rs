@@ -182,7 +182,7 @@ mod tests {
             });
             let _ = cov.entries.push(PredictedCovariance {
                 id,
-                usability: Usability::Usable,
+                usability: Usability::Usable.into(),
                 covariance_camera_m2: [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 4e-6]],
                 ..PredictedCovariance::default()
             });

@@ -33,7 +33,7 @@ fn map(version: u64, x_m: f64) -> MarkerMap {
     };
     let entry = MarkerMapEntry {
         id: 0,
-        in_gripper: false,
+        in_gripper: false.into(),
         pose,
     };
     m.markers.push(entry).expect("room for one");
@@ -60,7 +60,7 @@ fn frame(frame_seq: u64) -> (MarkerObservations, ObservationCovariances) {
     };
     let entry = PredictedCovariance {
         id: 0,
-        usability: Usability::Usable,
+        usability: Usability::Usable.into(),
         lambda_max_m2: 4e-4,
         covariance_camera_m2: [[1e-4, 0.0, 0.0], [0.0, 2e-4, 0.0], [0.0, 0.0, 4e-4]],
         certainty: 0.9,
@@ -128,5 +128,77 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
         },
     )?;
     assert_eq!(dropped, (2, 1));
+    node.stop()
+}
+
+/// `frame` with its observation count overwritten by `len` (a hostile peer's sample: the count
+/// is the last 8 bytes of the `StaticVec`, `#[repr(C)]`).
+fn with_count(mut frame: MarkerObservations, len: u64) -> MarkerObservations {
+    use breadcrumb_interfaces::MAX_OBSERVATIONS;
+    use iceoryx2_bb_container::vector::StaticVec;
+    let at = core::mem::offset_of!(MarkerObservations, observations)
+        + size_of::<StaticVec<MarkerObservation, MAX_OBSERVATIONS>>()
+        - size_of::<u64>();
+    // SAFETY: `at` is the count's offset inside `frame` (the layout test of the interfaces
+    // holds it to real bytes); a u64 is written where a u64 lies.
+    unsafe {
+        core::ptr::from_mut(&mut frame)
+            .cast::<u8>()
+            .add(at)
+            .cast::<u64>()
+            .write_unaligned(len);
+    }
+    frame
+}
+
+#[test]
+fn a_hostile_frame_is_refused_counted_and_the_next_one_fused() -> anyhow::Result<()> {
+    let args = Args {
+        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
+        alpha: 0.05,
+        max_attitude_gap_ms: 100,
+    };
+    let node = InProcess::start("fusion", args, wiring)?;
+    let peer = node.peer()?;
+    let ns = node.namespace();
+    let maps = MARKER_MAP.publisher(&peer, ns)?;
+    let observations = OBSERVATIONS.publisher(&peer, ns)?;
+    let covariances = COVARIANCES.publisher(&peer, ns)?;
+    let poses = POSE.subscriber(&peer, ns)?;
+    let health = HEALTH.subscriber(&peer, ns)?;
+    maps.publish(map(3, 0.5))?;
+
+    // 33 observations claimed in a vector of 32: the runtime refuses it before fusion sees it.
+    let (hostile, _) = frame(5);
+    observations.publish(with_count(hostile, 33))?;
+    let (obs, cov) = frame(6);
+    observations.publish(obs)?;
+    covariances.publish(cov)?;
+    let got = wait_for("a pose", WITHIN, || {
+        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
+    })?;
+    assert_eq!((got.frame_seq, got.status), (6, FusionStatus::Ok.into()));
+    assert!(node.is_running(), "fusion is still up");
+
+    let (invalid, why) = wait_for("a heartbeat counting the refusal", WITHIN, || {
+        while let Some(h) = health.receive()? {
+            let h = h.valid()?;
+            let input = h
+                .inputs
+                .iter()
+                .find(|i| i.topic.as_bytes_const() == OBSERVATIONS.name.as_bytes());
+            if let Some(i) = input
+                && i.invalid > 0
+            {
+                return Ok(Some((i.invalid, i.last_invalid.to_string())));
+            }
+        }
+        Ok(None)
+    })?;
+    assert_eq!(invalid, 1);
+    assert!(
+        why.contains("observations: 33 elements in a vector of capacity 32"),
+        "{why}"
+    );
     node.stop()
 }

@@ -678,7 +678,8 @@ mod tests {
             if !w.done.insert(c.command_id) {
                 return Ok(ManipulatorStatus::AlreadyDone);
             }
-            w.acts.push((c.operation, c.slot));
+            w.acts
+                .push((c.operation.get().expect("a valid operation"), c.slot));
             w.order.push(format!("{:?}", c.operation));
             Ok(ManipulatorStatus::Done)
         }
@@ -695,21 +696,24 @@ mod tests {
                 certainty: 0.99,
                 ..PoseEstimate::default()
             };
-            p.status = FusionStatus::Ok;
+            p.status = FusionStatus::Ok.into();
             Ok(Some(p))
         }
     }
 
     impl Bookkeeping for FakeBook {
         fn request(&mut self, r: MarkerRequest) -> Result<MarkerReply, MissionError> {
-            self.0.borrow_mut().book.push((r.request_id, r.operation));
+            self.0
+                .borrow_mut()
+                .book
+                .push((r.request_id, r.operation.get().expect("a valid operation")));
             self.0
                 .borrow_mut()
                 .order
                 .push(format!("book {:?}", r.operation));
             Ok(MarkerReply {
                 request_id: r.request_id,
-                status: MarkerReplyStatus::Accepted,
+                status: MarkerReplyStatus::Accepted.into(),
                 map_version: 1,
             })
         }
@@ -719,14 +723,14 @@ mod tests {
         vec![
             PlanAction {
                 index: 0,
-                kind: PlanActionKind::MoveMarker,
+                kind: PlanActionKind::MoveMarker.into(),
                 marker_id: 0,
                 from: [0, 0, 0],
                 to: [2, 0, 0],
             },
             PlanAction {
                 index: 1,
-                kind: PlanActionKind::PlaceBlock,
+                kind: PlanActionKind::PlaceBlock.into(),
                 marker_id: 0,
                 from: [0, 0, 0],
                 to: [0, 0, 0],

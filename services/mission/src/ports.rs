@@ -282,7 +282,10 @@ mod tests {
             reason: format!("C* 0.80 ≤ 0.92 {}", "x".repeat(2 * REASON_CAPACITY)),
         };
         let m = status_message(&report, 77, 0.92);
-        assert_eq!((m.plan_id, m.state, m.next_action), (77, report.state, 4));
+        assert_eq!(
+            (m.plan_id, m.state, m.next_action),
+            (77, report.state.into(), 4)
+        );
         assert_eq!(
             (m.actions_total, m.blocks_placed, m.markers_moved),
             (9, 2, 1)

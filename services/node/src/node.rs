@@ -837,7 +837,6 @@ impl InputCounter {
     /// kept for the health and logged at most once per [`REFUSAL_LOG_PERIOD`].
     fn refused(&self, refusal: &Refusal) {
         self.count(1, 1);
-        let text = refusal.to_string();
         let mut c = self.counters.borrow_mut();
         let due = c
             .refusal_logged
@@ -848,9 +847,10 @@ impl InputCounter {
         n.invalid += 1;
         let log = due || n.last_invalid.is_empty();
         if log {
-            tracing::warn!("{text} ({} refused on this input so far)", n.invalid);
+            tracing::warn!("{refusal} ({} refused on this input so far)", n.invalid);
         }
-        n.last_invalid = text;
+        // The topic is the input's own: the health keeps what and who.
+        n.last_invalid = format!("{}, from {}", refusal.invalid, refusal.peer);
         if log {
             c.refusal_logged = Some(Instant::now());
         }

@@ -188,7 +188,7 @@ mod tests {
     fn cmd(id: u64, operation: ManipulatorOperation, slot: Slot) -> ManipulatorCommand {
         ManipulatorCommand {
             command_id: id,
-            operation,
+            operation: operation.into(),
             marker_id: 3,
             slot,
         }

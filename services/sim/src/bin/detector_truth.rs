@@ -62,7 +62,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             }
         }
         while let Some(t) = truths.receive()? {
-            truth_by_seq.insert(t.frame_seq, *t);
+            truth_by_seq.insert(t.frame_seq, t);
             order.push_back(t.frame_seq);
             if order.len() > TRUTHS
                 && let Some(old) = order.pop_front()
