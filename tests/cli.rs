@@ -291,6 +291,32 @@ fn bad_calibration_files_are_refused_in_one_line() {
     wide["domain"]["depth_m"] = serde_json::json!([0.25, 50.0]);
     let wide = write("wide.json", &wide.to_string());
     fails(&[&base[..], &[wide.as_str()]].concat(), 2, "extrapolated");
+    // Segments whose coefficient count wraps to 0, with no coefficients: refused by name, by
+    // `calibration show` and by the noise service before it is ready.
+    let mut wrap: Value =
+        serde_json::from_str(breadcrumb_noise::calibration::SHIPPED_JSON).unwrap();
+    wrap["lambda_max"]["spline"]["segments"] = serde_json::json!([4_194_301, 4_194_301, 1_048_573]);
+    wrap["lambda_max"]["spline"]["coefficients"] = serde_json::json!([]);
+    let wrap = write("wrap.json", &wrap.to_string());
+    fails(
+        &["calibration", "show", wrap.as_str()],
+        2,
+        "lambda_max.spline.segments",
+    );
+    let noise = std::process::Command::new(
+        std::path::Path::new(env!("CARGO_BIN_EXE_breadcrumb")).with_file_name("breadcrumb-noise"),
+    )
+    .args(["--calibration", wrap.as_str()])
+    .env(
+        breadcrumb_interfaces::process::NAMESPACE_ENV,
+        format!("test-cli-{}-wrap", std::process::id()),
+    )
+    .output()
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&noise.stderr);
+    assert_eq!(noise.status.code(), Some(1), "{stderr}");
+    assert!(noise.stdout.is_empty(), "never ready");
+    assert!(stderr.contains("lambda_max.spline.segments"), "{stderr}");
     // calibrate refuses unwritable destinations before it starts.
     let file = write("file.txt", "x");
     let dir_s = dir.to_str().unwrap();

@@ -134,10 +134,18 @@ impl Grid {
         out
     }
 
-    /// Number of positions.
+    /// Number of positions, `None` when it does not fit in a `usize`.
+    #[must_use]
+    pub fn checked_len(&self) -> Option<usize> {
+        self.counts
+            .iter()
+            .try_fold(1_usize, |n, &c| n.checked_mul(c))
+    }
+
+    /// Number of positions (saturating; see [`Grid::checked_len`]).
     #[must_use]
     pub fn len(&self) -> usize {
-        self.counts.iter().product()
+        self.checked_len().unwrap_or(usize::MAX)
     }
 
     /// True for a grid without positions.
@@ -232,16 +240,26 @@ fn axis_weights(t: f64, lower: f64, upper: f64, segments: usize) -> (usize, [f64
 }
 
 impl TensorSpline {
-    /// Basis functions along each axis.
+    /// Basis functions along each axis (saturating: a count that does not fit is refused by
+    /// the calibration's check, [`TensorSpline::checked_len`]).
     #[must_use]
     pub fn basis_counts(&self) -> [usize; 3] {
-        self.segments.map(|s| s + 3)
+        self.segments.map(|s| s.saturating_add(3))
     }
 
-    /// Number of coefficients.
+    /// Number of coefficients, `None` when it does not fit in a `usize` (a crafted file's
+    /// segments, which would otherwise wrap to a small count).
+    #[must_use]
+    pub fn checked_len(&self) -> Option<usize> {
+        self.segments
+            .iter()
+            .try_fold(1_usize, |n, &s| n.checked_mul(s.checked_add(3)?))
+    }
+
+    /// Number of coefficients (saturating; see [`TensorSpline::checked_len`]).
     #[must_use]
     pub fn len(&self) -> usize {
-        self.basis_counts().iter().product()
+        self.checked_len().unwrap_or(usize::MAX)
     }
 
     /// True for a spline without coefficients.
@@ -502,6 +520,10 @@ pub struct Calibration {
     pub command_line: String,
 }
 
+/// Most positions a calibration's training grid may have (the shipped one has 6 250; the
+/// check refuses a file whose grid could not be enumerated).
+pub const MAX_TRAINING_POSITIONS: usize = 10_000_000;
+
 impl Calibration {
     /// Whether this calibration was made for `camera`; if not, why (both cameras named by size
     /// and focal length).
@@ -607,6 +629,15 @@ impl Calibration {
             ));
         }
         let g = &self.training_grid;
+        if g.checked_len().is_none_or(|n| n > MAX_TRAINING_POSITIONS) {
+            return Err(field(
+                "training_grid.counts",
+                format!(
+                    "{:?} are more than {MAX_TRAINING_POSITIONS} positions",
+                    g.counts
+                ),
+            ));
+        }
         if g.counts.iter().any(|&n| n < 2)
             || d.x_m != [g.lower[0], g.upper[0]]
             || d.y_m != [g.lower[1], g.upper[1]]
@@ -628,7 +659,16 @@ impl Calibration {
             if s.segments.contains(&0) {
                 return Err(field(name, "has a spline axis without segments".to_owned()));
             }
-            if s.coefficients.len() != s.len() {
+            let Some(need) = s.checked_len() else {
+                return Err(field(
+                    &format!("{name}.spline.segments"),
+                    format!(
+                        "{:?} need more coefficients than a usize counts",
+                        s.segments
+                    ),
+                ));
+            };
+            if s.coefficients.len() != need {
                 return Err(field(
                     name,
                     format!(
@@ -879,6 +919,24 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`camera`") && e.contains("empty image"), "{e}");
+
+        // Segments whose coefficient count wraps to 0 in a usize, with no coefficients: refused
+        // by name (before, the empty list matched the wrapped count and `coverage` panicked).
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["lambda_max"]["spline"]["segments"] =
+            serde_json::json!([4_194_301, 4_194_301, 1_048_573]);
+        v["lambda_max"]["spline"]["coefficients"] = serde_json::json!([]);
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("lambda_max.spline.segments"), "{e}");
+        // A training grid too large to enumerate.
+        let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
+        v["training_grid"]["counts"] = serde_json::json!([4_294_967_296_u64, 4_294_967_296_u64, 2]);
+        let e = Calibration::from_json_str(&v.to_string(), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("training_grid.counts"), "{e}");
 
         let mut v: serde_json::Value = serde_json::from_str(SHIPPED_JSON).unwrap();
         v["pixel_noise_px"] = serde_json::json!(-0.15);
