@@ -603,6 +603,11 @@ fn bad_walk_input_names_the_argument() {
         "--model",
     );
     fails(&["walk", "--target", "1", "--radius", "1"], 2, "--marker");
+    // Durations are checked before anything starts (`inf` panicked after the graph started).
+    for bad in ["inf", "NaN", "0", "-5", "1e9"] {
+        fails(&["demo", "--timeout", bad], 2, "--timeout");
+        fails(&["localize", "--seconds", bad], 2, "--seconds");
+    }
     fails(
         &["walk", "--marker=x", "--target", "1", "--radius", "1"],
         2,
@@ -611,6 +616,19 @@ fn bad_walk_input_names_the_argument() {
     fails(&["walk", "--marker=0", "--radius", "1"], 2, "--target");
     fails(
         &with(&["--target", "1", "--radius", "1", "--max-hops", "-3"]),
+        2,
+        "--max-hops",
+    );
+    // Near u64::MAX it allocated until the allocator aborted: bounded.
+    fails(
+        &with(&[
+            "--target",
+            "1",
+            "--radius",
+            "1",
+            "--max-hops",
+            "18446744073709551615",
+        ]),
         2,
         "--max-hops",
     );

@@ -111,6 +111,27 @@ fn positive_at_most(s: &str, max: f64, unit: &str) -> Result<f64, String> {
     }
 }
 
+/// Longest duration an argument takes, seconds: a week.
+pub(crate) const MAX_DURATION_S: f64 = 604_800.0;
+
+/// A duration in seconds, in `(0, MAX_DURATION_S]` (`inf`, NaN and 0 are refused before anything
+/// starts).
+pub(crate) fn duration_s(s: &str) -> Result<f64, String> {
+    positive_at_most(s, MAX_DURATION_S, "s")
+}
+
+/// Most hops a walk may be allowed.
+pub(crate) const MAX_HOPS: usize = 1_000_000;
+
+/// A hop limit in `1..=MAX_HOPS`.
+pub(crate) fn hops(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if (1..=MAX_HOPS).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("must be between 1 and {MAX_HOPS}, got {n}")),
+        Err(_) => Err(format!("expected a whole number of hops, got {s:?}")),
+    }
+}
+
 /// A length in metres, in `(0, 1e6]`.
 pub(crate) fn length_m(s: &str) -> Result<f64, String> {
     positive_at_most(s, MAX_COORDINATE_M, "m")

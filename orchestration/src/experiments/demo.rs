@@ -57,8 +57,8 @@ pub(crate) struct DemoArgs {
     /// Namespace of the run [default: demo-PID, this process's id].
     #[arg(long, value_name = "NS")]
     namespace: Option<String>,
-    /// Give up after this long, seconds.
-    #[arg(long, default_value_t = 600.0)]
+    /// Give up after this long, seconds (at most a week).
+    #[arg(long, default_value_t = 600.0, allow_hyphen_values = true, value_parser = crate::args::duration_s)]
     timeout: f64,
     /// No progress bar.
     #[arg(long)]

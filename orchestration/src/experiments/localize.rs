@@ -347,7 +347,7 @@ pub(crate) struct LocalizeArgs {
     #[arg(long, value_name = "FILE")]
     graph: Option<PathBuf>,
     /// How long to watch the loop, seconds (after every service is ready).
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = crate::args::duration_s)]
     seconds: f64,
     /// Stop early once this many poses have arrived (`--seconds` stays the limit): a run that
     /// measures a fixed number of frames whatever the machine's speed.

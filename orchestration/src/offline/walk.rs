@@ -53,7 +53,8 @@ pub(crate) struct WalkArgs {
         long,
         value_name = "N",
         default_value_t = 10_000,
-        allow_hyphen_values = true
+        allow_hyphen_values = true,
+        value_parser = crate::args::hops
     )]
     max_hops: usize,
 }
