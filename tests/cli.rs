@@ -1321,3 +1321,42 @@ fn topics_gives_each_payloads_field_layout_from_the_compiler() {
     assert_eq!(status["type"]["kind"], "enum");
     assert_eq!(status["type"]["variants"][0]["name"], "Ok");
 }
+
+#[test]
+fn check_of_a_plan_with_an_infeasible_step_gives_p_zero_and_exit_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("plan.json");
+    let plan_s = plan.to_str().unwrap();
+    let planned = breadcrumb(&[
+        "plan",
+        "--structure",
+        "pyramid:3,1",
+        "--markers",
+        "3",
+        "--radius",
+        "1.5",
+        "--out",
+        plan_s,
+    ]);
+    assert!(planned.status.success(), "{planned:?}");
+    let (report, _) = ok_json(&["check", plan_s]);
+    assert_eq!(report["infeasible_steps"].as_array().unwrap().len(), 0);
+    // The same plan judged with a coverage radius its markers do not meet: every step is
+    // infeasible. Before, P(success) was the markers' 0.9999 and the exit 0.
+    let mut tight: Value = serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    tight["coverage_radius"] = serde_json::json!(0.3);
+    let tight_path = dir.path().join("tight.json");
+    std::fs::write(&tight_path, tight.to_string()).unwrap();
+    let out = breadcrumb(&["check", tight_path.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("infeasible") && stderr.contains("step 0"),
+        "{stderr}"
+    );
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["p_success"], 0.0);
+    assert_eq!(report["min_certainty"], 0.0);
+    assert!(!report["infeasible_steps"].as_array().unwrap().is_empty());
+}

@@ -9,6 +9,14 @@ pub(crate) enum Failure {
     Run(String),
     /// A graph's problems (`graph check`): exit status 1, one line each on stdout.
     Problems(Vec<String>),
+    /// A report printed as a success would be, then a one-line error: exit status 1 (`check`
+    /// of a plan with an infeasible step).
+    Report {
+        /// What is printed on stdout.
+        value: serde_json::Value,
+        /// The error line.
+        why: String,
+    },
 }
 
 impl Failure {

@@ -126,6 +126,21 @@ fn pretty(value: &serde_json::Value, depth: usize, out: &mut String) {
     }
 }
 
+/// Prints a command's result on stdout; false when stdout is gone.
+fn print(value: &serde_json::Value, pretty_json: bool) -> bool {
+    let text = if let serde_json::Value::String(text) = value {
+        // A text report (`sweep`'s markdown table), printed as is.
+        text.trim_end().to_owned()
+    } else if pretty_json {
+        let mut text = String::new();
+        pretty(value, 0, &mut text);
+        text
+    } else {
+        value.to_string()
+    };
+    writeln!(std::io::stdout().lock(), "{text}").is_ok()
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -170,21 +185,16 @@ fn main() -> ExitCode {
         // Nothing to print (`graph check` of a sound graph).
         Ok(serde_json::Value::Null) => ExitCode::SUCCESS,
         Ok(value) => {
-            let text = if let serde_json::Value::String(text) = &value {
-                // A text report (`sweep`'s markdown table), printed as is.
-                text.trim_end().to_owned()
-            } else if cli.pretty {
-                let mut text = String::new();
-                pretty(&value, 0, &mut text);
-                text
+            if print(&value, cli.pretty) {
+                ExitCode::SUCCESS
             } else {
-                value.to_string()
-            };
-            let mut out = std::io::stdout().lock();
-            if writeln!(out, "{text}").is_err() {
-                return ExitCode::FAILURE;
+                ExitCode::FAILURE
             }
-            ExitCode::SUCCESS
+        }
+        Err(Failure::Report { value, why }) => {
+            print(&value, cli.pretty);
+            eprintln!("error: {why}");
+            ExitCode::FAILURE
         }
         Err(Failure::Usage(msg)) => {
             eprintln!("error: {msg}");

@@ -435,7 +435,19 @@ pub(crate) fn run_check(a: &CheckArgs) -> Result<Value, Failure> {
     if a.per_step {
         out["per_step"] = json!(report.per_step);
     }
-    Ok(out)
+    match report.infeasible_steps.first() {
+        None => Ok(out),
+        Some(first) => Err(Failure::Report {
+            value: out,
+            why: format!(
+                "{} infeasible steps, so P(success) is 0; the first: step {} ({}): {}",
+                report.infeasible_steps.len(),
+                first.step,
+                first.action,
+                first.why
+            ),
+        }),
+    }
 }
 
 /// Runs `breadcrumb sweep`: a markdown table (as a JSON string, printed raw) or JSON rows.

@@ -262,7 +262,10 @@ pub fn check<P: NoisePredictor>(
             }
         };
         occluded_sightlines += step.occluded;
+        let mut step = step;
         if !whys.is_empty() {
+            // An infeasible step cannot succeed, whatever the markers it does see say.
+            step.certainty = 0.0;
             infeasible.push(Infeasible {
                 step: index,
                 action: describe(action),
