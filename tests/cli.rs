@@ -1360,3 +1360,15 @@ fn check_of_a_plan_with_an_infeasible_step_gives_p_zero_and_exit_1() {
     assert_eq!(report["min_certainty"], 0.0);
     assert!(!report["infeasible_steps"].as_array().unwrap().is_empty());
 }
+
+#[test]
+fn a_namespace_too_long_for_the_system_is_a_usage_error() {
+    let long = "n".repeat(300);
+    for cmd in [
+        &["status", "--namespace", long.as_str()][..],
+        &["demo", "--namespace", long.as_str()][..],
+        &["localize", "--namespace", long.as_str()][..],
+    ] {
+        fails(cmd, 2, "at most 100 characters");
+    }
+}

@@ -85,8 +85,13 @@ impl Default for Namespace {
     }
 }
 
+/// Longest namespace, characters: its topics' iceoryx2 service names and its run directory must
+/// stay within the system's limits (a 300-character one failed with "File name too long").
+pub const MAX_NAMESPACE_LEN: usize = 100;
+
 impl Namespace {
-    /// A namespace: letters, digits, `_`, `-`, `.` and `/`, not empty, no leading or trailing `/`.
+    /// A namespace: letters, digits, `_`, `-`, `.` and `/`, not empty, no leading or trailing `/`,
+    /// at most [`MAX_NAMESPACE_LEN`] characters.
     ///
     /// # Errors
     /// [`TransportError::InvalidName`].
@@ -98,6 +103,15 @@ impl Namespace {
             return Err(TransportError::InvalidName {
                 name: name.to_owned(),
                 detail: "use letters, digits, '_', '-', '.' and inner '/'".to_owned(),
+            });
+        }
+        if name.len() > MAX_NAMESPACE_LEN {
+            return Err(TransportError::InvalidName {
+                name: format!("{}...", &name[..16]),
+                detail: format!(
+                    "a namespace has at most {MAX_NAMESPACE_LEN} characters, this one {}",
+                    name.len()
+                ),
             });
         }
         Ok(Self(name.to_owned()))
