@@ -365,6 +365,37 @@ fn a_stopped_and_continued_service_goes_on_without_exit_or_restart() {
             up.log()
         );
     }
+    // Stopped for longer than three heartbeats, a service is `stalled` in `status`, not
+    // `ready`; resumed, it is ready again and nothing was restarted. (A watch of 3.2 s: a
+    // stopped process hands no heartbeat to a new subscriber, so only a watch longer than three
+    // periods can tell.)
+    let state_of = |service: &str| -> String {
+        let st = s.json(&["status", "--namespace", &s.ns, "--seconds", "3.2"]);
+        let entry = st["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["name"] == service)
+            .cloned()
+            .unwrap_or_else(|| panic!("{service} in {st}"));
+        entry["state"].as_str().unwrap_or_default().to_owned()
+    };
+    for (service, &pid) in services.iter().zip(&pids) {
+        signal(pid, rustix::process::Signal::STOP);
+        // The watch itself outlasts three heartbeats.
+        let stopped = state_of(service);
+        signal(pid, rustix::process::Signal::CONT);
+        assert_eq!(stopped, "stalled", "{service} while stopped:\n{}", up.log());
+        let t0 = Instant::now();
+        while state_of(service) != "ready" {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "{service} not ready again after SIGCONT:\n{}",
+                up.log()
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
     // The same processes, none restarted.
     for (service, &pid) in services.iter().zip(&pids) {
         assert_eq!(up.pid(service), Some(pid), "{service}:\n{}", up.log());

@@ -118,13 +118,67 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
     }
     let now = monotonic_now_ns();
     let nodes: Vec<Value> = latest.values().map(|h| health_json(h, now)).collect();
+    let mut services =
+        serde_json::to_value(&status.services).map_err(|e| Failure::Run(format!("status: {e}")))?;
+    mark_stalled(&mut services, latest.values(), now, elapsed);
     Ok(json!({
         "namespace": status.namespace,
-        "services": serde_json::to_value(&status.services)
-            .map_err(|e| Failure::Run(format!("status: {e}")))?,
+        "services": services,
         "topics": topics,
         "nodes": nodes,
     }))
+}
+
+/// A node whose last heartbeat is older than this is stalled (three of the runtime's periods).
+const STALLED_AFTER_NS: u64 = 3_000_000_000;
+
+/// Whether a heartbeat stamped `stamp_ns` is stale at `now_ns`.
+fn stalled(stamp_ns: u64, now_ns: u64) -> bool {
+    now_ns.saturating_sub(stamp_ns) > STALLED_AFTER_NS
+}
+
+/// A running service whose process's heartbeat is stale is shown `stalled`, not `ready` (a
+/// stopped process, a debugger, a loop that no longer returns). A process that sends nothing
+/// cannot hand a new subscriber its last heartbeat either (iceoryx2 delivers history when the
+/// publisher next sends), so one with no heartbeat at all in a watch of `window` is stalled too
+/// when the watch was longer than three periods; in a shorter watch that tells nothing, and the
+/// supervisor's view stands (`"heartbeat": null`). Every node on the contract beats once a second.
+fn mark_stalled<'a>(
+    services: &mut Value,
+    health: impl Iterator<Item = &'a NodeHealth> + Clone,
+    now_ns: u64,
+    window: Duration,
+) {
+    let Some(list) = services.as_array_mut() else {
+        return;
+    };
+    for s in list {
+        let Some(pid) = s["pid"].as_u64() else {
+            continue;
+        };
+        let newest = health
+            .clone()
+            .filter(|h| u64::from(h.pid) == pid)
+            .map(|h| h.stamp_ns)
+            .max();
+        if s["state"] != "ready" {
+            continue;
+        }
+        match newest {
+            Some(stamp) => {
+                s["heartbeat_age_ms"] = Value::from(now_ns.saturating_sub(stamp) as f64 / 1e6);
+                if stalled(stamp, now_ns) {
+                    s["state"] = Value::from("stalled");
+                }
+            }
+            None => {
+                s["heartbeat_age_ms"] = Value::Null;
+                if window.as_nanos() > u128::from(STALLED_AFTER_NS) {
+                    s["state"] = Value::from("stalled");
+                }
+            }
+        }
+    }
 }
 
 /// One node's heartbeat as `status` prints it, ages from `now_ns`. Every field from shared
@@ -162,6 +216,7 @@ fn health_json(h: &NodeHealth, now_ns: u64) -> Value {
         "state": state,
         "reason": h.reason.as_str(),
         "heartbeat_age_ms": age_ms(h.stamp_ns),
+        "stalled": stalled(h.stamp_ns, now_ns),
         "heartbeats": h.sequence + 1,
         "wakeups": h.wakeups,
         "published": h.published,
