@@ -120,7 +120,8 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
     let nodes: Vec<Value> = latest.values().map(|h| health_json(h, now)).collect();
     let mut services =
         serde_json::to_value(&status.services).map_err(|e| Failure::Run(format!("status: {e}")))?;
-    mark_stalled(&mut services, latest.values(), now, elapsed);
+    let beats: Vec<&NodeHealth> = latest.values().collect();
+    mark_stalled(&mut services, &beats, now, elapsed);
     Ok(json!({
         "namespace": status.namespace,
         "services": services,
@@ -143,9 +144,9 @@ fn stalled(stamp_ns: u64, now_ns: u64) -> bool {
 /// publisher next sends), so one with no heartbeat at all in a watch of `window` is stalled too
 /// when the watch was longer than three periods; in a shorter watch that tells nothing, and the
 /// supervisor's view stands (`"heartbeat": null`). Every node on the contract beats once a second.
-fn mark_stalled<'a>(
+fn mark_stalled(
     services: &mut Value,
-    health: impl Iterator<Item = &'a NodeHealth> + Clone,
+    health: &[&NodeHealth],
     now_ns: u64,
     window: Duration,
 ) {
@@ -157,7 +158,7 @@ fn mark_stalled<'a>(
             continue;
         };
         let newest = health
-            .clone()
+            .iter()
             .filter(|h| u64::from(h.pid) == pid)
             .map(|h| h.stamp_ns)
             .max();
