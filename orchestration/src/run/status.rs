@@ -144,12 +144,7 @@ fn stalled(stamp_ns: u64, now_ns: u64) -> bool {
 /// publisher next sends), so one with no heartbeat at all in a watch of `window` is stalled too
 /// when the watch was longer than three periods; in a shorter watch that tells nothing, and the
 /// supervisor's view stands (`"heartbeat": null`). Every node on the contract beats once a second.
-fn mark_stalled(
-    services: &mut Value,
-    health: &[&NodeHealth],
-    now_ns: u64,
-    window: Duration,
-) {
+fn mark_stalled(services: &mut Value, health: &[&NodeHealth], now_ns: u64, window: Duration) {
     let Some(list) = services.as_array_mut() else {
         return;
     };
