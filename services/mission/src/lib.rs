@@ -199,15 +199,105 @@ pub struct Progress {
     pub min_certainty: Option<f64>,
 }
 
+impl Progress {
+    /// The invariants a resumed flight relies on, re-checked on load (the file may have been
+    /// edited, or written by something else): the cell size, every slot within
+    /// [`MAX_STORED_SLOT`], the next action within the plan, a half-done pick-up only before a
+    /// move, the counters within what the done actions allow.
+    ///
+    /// # Errors
+    /// The first broken one, naming the field.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.cell_size_m.is_finite() && self.cell_size_m > 0.0) {
+            return Err(format!(
+                "cell_size_m {} is not a positive length",
+                self.cell_size_m
+            ));
+        }
+        for (i, a) in self.actions.iter().enumerate() {
+            let slots: &[Slot] = match a.kind {
+                StoredKind::MoveMarker => &[a.from, a.to],
+                StoredKind::PlaceBlock => &[a.to],
+            };
+            if let Some(s) = slots
+                .iter()
+                .find(|s| s.iter().any(|c| c.abs() > MAX_STORED_SLOT))
+            {
+                return Err(format!(
+                    "actions[{i}]: slot {s:?} is beyond ±{MAX_STORED_SLOT}"
+                ));
+            }
+            if a.kind == StoredKind::MoveMarker && a.from == a.to {
+                return Err(format!("actions[{i}]: a move from {:?} to itself", a.from));
+            }
+        }
+        let next = self.next_action as usize;
+        if next > self.actions.len() {
+            return Err(format!(
+                "next_action {next} is past the plan's {} actions",
+                self.actions.len()
+            ));
+        }
+        if self.picked_up
+            && self
+                .actions
+                .get(next)
+                .is_none_or(|a| a.kind != StoredKind::MoveMarker)
+        {
+            return Err(format!(
+                "picked_up is true but action {next} is no marker move"
+            ));
+        }
+        let done = &self.actions[..next];
+        let placed = done
+            .iter()
+            .filter(|a| a.kind == StoredKind::PlaceBlock)
+            .count();
+        let moved = done.len() - placed;
+        if self.blocks_placed as usize != placed || self.markers_moved as usize != moved {
+            return Err(format!(
+                "blocks_placed {} and markers_moved {} disagree with the {next} actions done ({placed} placements, {moved} moves)",
+                self.blocks_placed, self.markers_moved
+            ));
+        }
+        if !(self.held_for_certainty_s.is_finite() && self.held_for_certainty_s >= 0.0) {
+            return Err(format!(
+                "held_for_certainty_s {} is not a duration",
+                self.held_for_certainty_s
+            ));
+        }
+        if let Some(c) = self.min_certainty
+            && !(0.0..=1.0).contains(&c)
+        {
+            return Err(format!("min_certainty {c} is not a certainty"));
+        }
+        Ok(())
+    }
+}
+
 /// The schema of the progress file.
 pub const PROGRESS_SCHEMA: &str = "breadcrumb.mission_progress.v1";
+
+/// What a stored action does (`move_marker`, `place_block`; any other word is refused on load).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StoredKind {
+    /// Pick the marker up at `from`, put it down at `to`.
+    MoveMarker,
+    /// Place a block into `to`.
+    PlaceBlock,
+}
+
+/// Largest grid coordinate a stored slot may have (a crafted file's slot would send the vehicle
+/// there).
+pub const MAX_STORED_SLOT: i32 = 10_000;
 
 /// One plan action, as stored.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StoredAction {
     /// `move_marker` or `place_block`.
-    pub kind: String,
+    pub kind: StoredKind,
     /// The marker moved.
     pub marker: u32,
     /// From (a move).
@@ -223,11 +313,10 @@ impl StoredAction {
         Self {
             // A plan's actions passed the boundary's check: the kind is one of the two.
             kind: if a.kind == PlanActionKind::PlaceBlock {
-                "place_block"
+                StoredKind::PlaceBlock
             } else {
-                "move_marker"
-            }
-            .to_owned(),
+                StoredKind::MoveMarker
+            },
             marker: a.marker_id,
             from: a.from,
             to: a.to,
@@ -312,13 +401,7 @@ impl ProgressStore {
         if p.schema != PROGRESS_SCHEMA {
             return Err(self.err(format!("schema {:?}, expected {PROGRESS_SCHEMA}", p.schema)));
         }
-        if p.next_action as usize > p.actions.len() {
-            return Err(self.err(format!(
-                "next_action {} is past the plan's {} actions",
-                p.next_action,
-                p.actions.len()
-            )));
-        }
+        p.check().map_err(|why| self.err(why))?;
         Ok(Some(p))
     }
 
@@ -408,7 +491,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             let index = progress.next_action;
             let a = progress.actions[index as usize].clone();
             let plan_id = progress.plan_id;
-            if a.kind == "place_block" {
+            if a.kind == StoredKind::PlaceBlock {
                 let c = self.wait_at(a.to, progress, &mut last_pose, "place the block")?;
                 self.act(index, ManipulatorOperation::PlaceBlock, 0, a.to, plan_id, 2)?;
                 progress.blocks_placed += 1;
@@ -827,5 +910,57 @@ mod tests {
         .expect("write");
         let err = ProgressStore::new(&path).load().expect_err("malformed");
         assert!(err.to_string().contains("plan_id"), "{err}");
+    }
+
+    #[test]
+    fn resumed_progress_is_checked_again() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = ProgressStore::new(dir.path().join("progress.json"));
+        let good = || {
+            let mut p = Progress::start(1, 0.4, &[]);
+            p.actions = vec![
+                StoredAction {
+                    kind: StoredKind::PlaceBlock,
+                    marker: 0,
+                    from: [1, 1, 0],
+                    to: [1, 1, 0],
+                },
+                StoredAction {
+                    kind: StoredKind::MoveMarker,
+                    marker: 1,
+                    from: [0, -1, 0],
+                    to: [1, 1, 1],
+                },
+            ];
+            p.next_action = 1;
+            p.blocks_placed = 1;
+            p
+        };
+        store.save(&good()).expect("save");
+        assert_eq!(store.load().expect("a sound file"), Some(good()));
+        let load_edited = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut v = serde_json::to_value(good()).expect("json");
+            edit(&mut v);
+            std::fs::write(dir.path().join("progress.json"), v.to_string()).expect("write");
+            store.load().expect_err("refused").to_string()
+        };
+        // An action kind the mission does not know (before, it was flown as a marker move).
+        let e = load_edited(&|v| v["actions"][1]["kind"] = "teleport".into());
+        assert!(
+            e.contains("actions[1].kind") && e.contains("teleport"),
+            "{e}"
+        );
+        let e = load_edited(&|v| v["actions"][1]["to"] = serde_json::json!([1, 99_999, 0]));
+        assert!(e.contains("actions[1]") && e.contains("beyond"), "{e}");
+        let e = load_edited(&|v| v["cell_size_m"] = serde_json::json!(-0.4));
+        assert!(e.contains("cell_size_m"), "{e}");
+        let e = load_edited(&|v| v["blocks_placed"] = serde_json::json!(0));
+        assert!(e.contains("blocks_placed"), "{e}");
+        let e = load_edited(&|v| {
+            v["next_action"] = serde_json::json!(0);
+            v["blocks_placed"] = serde_json::json!(0);
+            v["picked_up"] = serde_json::json!(true);
+        });
+        assert!(e.contains("picked_up"), "{e}");
     }
 }
