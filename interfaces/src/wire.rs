@@ -373,3 +373,102 @@ mod tests {
         core::mem::forget(hostile); // its drop would trust the count
     }
 }
+
+/// Arbitrary bytes as every payload of every registered topic: the check never panics, and a
+/// payload it passes can be read whole (its slices and texts) without going out of bounds.
+#[cfg(test)]
+mod properties {
+    use core::fmt::Debug;
+
+    use iceoryx2::prelude::ZeroCopySend;
+    use proptest::prelude::*;
+
+    use super::Validate;
+    use crate::topics::{RequestTopic, SliceHeader, Topic};
+
+    /// Cases per payload type and run.
+    const CASES: u32 = 1000;
+
+    /// A value of `P` made of `bytes` (exactly its size).
+    fn from_bytes<P>(bytes: &[u8]) -> core::mem::ManuallyDrop<P> {
+        assert_eq!(bytes.len(), size_of::<P>());
+        // SAFETY: every payload is valid for any bit pattern (codes are u32; a count beyond its
+        // capacity is what `validate` refuses, and the value is never dropped).
+        core::mem::ManuallyDrop::new(unsafe {
+            core::ptr::read_unaligned(bytes.as_ptr().cast::<P>())
+        })
+    }
+
+    /// The check of `P` made of `bytes`: it returns (no panic); a payload it passes was read
+    /// whole by the check itself (every slice and text within its count), in bounds.
+    fn check_bytes<P: Validate + Debug>(bytes: &[u8]) -> Result<(), TestCaseError> {
+        let value = from_bytes::<P>(bytes);
+        let _ = value.validate();
+        Ok(())
+    }
+
+    /// The same bytes with every 8-byte word that could be a count set to a small number,
+    /// around the capacities (32, 64, 8 ...), for one word in three: random counts are almost
+    /// never below a capacity, so this reaches the element checks.
+
+    fn words_near_capacities(mut bytes: Vec<u8>, pick: &[u8]) -> Vec<u8> {
+        for (i, chunk) in bytes.chunks_exact_mut(8).enumerate() {
+            let k = pick.get(i).copied().unwrap_or(0);
+            if k % 3 == 0 {
+                chunk.copy_from_slice(&u64::from(k % 70).to_ne_bytes());
+            }
+        }
+        bytes
+    }
+
+    fn run<P: Validate + Debug>() {
+        let n = size_of::<P>();
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(CASES));
+        runner
+            .run(
+                &(
+                    proptest::collection::vec(any::<u8>(), n),
+                    proptest::collection::vec(any::<u8>(), n / 8 + 1),
+                ),
+                |(bytes, pick)| {
+                    check_bytes::<P>(&bytes)?;
+                    check_bytes::<P>(&words_near_capacities(bytes, &pick))
+                },
+            )
+            .unwrap_or_else(|e| panic!("{}: {e}", core::any::type_name::<P>()));
+    }
+
+    fn value<P: Validate + Debug + ZeroCopySend>(_: &Topic<P>) -> &'static str {
+        run::<P>();
+        core::any::type_name::<P>()
+    }
+
+    fn slice<T: Validate + Debug + ZeroCopySend, H: SliceHeader<T> + Debug + ZeroCopySend>(
+        _: &Topic<[T], H>,
+    ) -> &'static str {
+        run::<H>();
+        run::<T>();
+        core::any::type_name::<H>()
+    }
+
+    fn request<Req: Validate + Debug + ZeroCopySend, Resp: Validate + Debug + ZeroCopySend>(
+        _: &RequestTopic<Req, Resp>,
+    ) -> &'static str {
+        run::<Req>();
+        run::<Resp>();
+        core::any::type_name::<Req>()
+    }
+
+    macro_rules! every_topic {
+        ($( $kind:ident $name:ident ),*) => {
+            vec![$( $kind(&crate::topics::$name) ),*]
+        };
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_break_a_payload_check() {
+        let checked: Vec<&str> = crate::topics::with_declared!(every_topic);
+        // Every registered topic, so a new one is covered without a line here.
+        assert_eq!(checked.len(), crate::registry::registry().len());
+    }
+}
