@@ -410,7 +410,6 @@ mod properties {
     /// The same bytes with every 8-byte word that could be a count set to a small number,
     /// around the capacities (32, 64, 8 ...), for one word in three: random counts are almost
     /// never below a capacity, so this reaches the element checks.
-
     fn words_near_capacities(mut bytes: Vec<u8>, pick: &[u8]) -> Vec<u8> {
         for (i, chunk) in bytes.chunks_exact_mut(8).enumerate() {
             let k = pick.get(i).copied().unwrap_or(0);
