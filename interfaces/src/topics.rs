@@ -22,7 +22,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 
-use crate::wire::{Invalid, Validate};
+use crate::wire::{Invalid, Validate, checked_copy};
 
 use crate::messages::{
     FrameHeader, FrameTruth, ManipulatorCommand, ManipulatorReply, MarkerMap, MarkerObservations,
@@ -692,15 +692,11 @@ impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCo
         else {
             return Ok(None);
         };
-        // SAFETY: `P: ZeroCopySend` is self-contained (no pointers, no drop that frees) and,
-        // with every enum and bool a `Code`, valid for any bit pattern; the copy is checked
-        // before it is handed out and forgotten, never dropped, if it is refused (a `StaticVec`'s
-        // drop trusts its count).
-        let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(sample.payload()) });
+        let checked = checked_copy(sample.payload());
         let peer = sample.header().publisher_id().value();
         drop(sample);
-        Ok(Some(match copy.validate() {
-            Ok(()) => Delivery::Valid(core::mem::ManuallyDrop::into_inner(copy)),
+        Ok(Some(match checked {
+            Ok(copy) => Delivery::Valid(copy),
             Err(invalid) => Delivery::Refused(Refusal {
                 topic: self.topic.clone(),
                 peer: format!("publisher {peer:032x}"),
@@ -1052,17 +1048,13 @@ fn checked_reply<S: Service, Resp: Debug + ZeroCopySend + Validate>(
     topic: &str,
     reply: &iceoryx2::response::Response<S, Resp, ()>,
 ) -> Result<Resp, TransportError> {
-    // SAFETY: as in `Subscriber::receive`: a self-contained type valid for any bits, checked
-    // before use and forgotten if refused.
-    let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(reply.payload()) });
-    match copy.validate() {
-        Ok(()) => Ok(core::mem::ManuallyDrop::into_inner(copy)),
-        Err(invalid) => Err(TransportError::Invalid(Refusal {
+    checked_copy(reply.payload()).map_err(|invalid| {
+        TransportError::Invalid(Refusal {
             topic: topic.to_owned(),
             peer: format!("server {:032x}", reply.header().server_id().value()),
             invalid,
-        })),
-    }
+        })
+    })
 }
 
 impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S, Req, Resp> {
@@ -1204,18 +1196,12 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
             else {
                 return Ok(None);
             };
-            // SAFETY: as in `Subscriber::receive`: a self-contained type valid for any bits,
-            // checked before use and forgotten if refused.
-            let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(active.payload()) });
-            match copy.validate() {
-                Ok(()) => {
+            match checked_copy(active.payload()) {
+                Ok(payload) => {
                     if let Some(hook) = &self.on_request {
                         hook(None);
                     }
-                    return Ok(Some(Request {
-                        payload: core::mem::ManuallyDrop::into_inner(copy),
-                        active,
-                    }));
+                    return Ok(Some(Request { payload, active }));
                 }
                 Err(invalid) => {
                     let refusal = Refusal {

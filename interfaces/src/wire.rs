@@ -206,6 +206,9 @@ impl Invalid {
 
 /// A value read from shared memory that may break its type's invariants.
 pub trait Validate {
+    /// True for a type every value of which passes (a number): a slice of it is not walked.
+    const ALWAYS_VALID: bool = false;
+
     /// Checks every field: codes, counts against capacities, text.
     ///
     /// # Errors
@@ -216,6 +219,8 @@ pub trait Validate {
 macro_rules! always_valid {
     ($($t:ty),*) => {
         $(impl Validate for $t {
+            const ALWAYS_VALID: bool = true;
+
             fn validate(&self) -> Result<(), Invalid> {
                 Ok(())
             }
@@ -265,11 +270,30 @@ impl<const N: usize> Validate for StaticString<N> {
     }
 }
 
+/// A checked copy of `payload` (a sample, request or reply in another process's shared memory):
+/// the copy is made first and then checked, so the sender cannot change what was checked. The
+/// one place the boundary copies.
+///
+/// # Errors
+/// The first wrong field; the refused copy is forgotten, never dropped (a `StaticVec`'s drop
+/// trusts its count).
+pub fn checked_copy<P: ZeroCopySend + Validate>(payload: &P) -> Result<P, Invalid> {
+    // SAFETY: `P: ZeroCopySend` is self-contained (no pointers, no drop that frees) and, with
+    // every enum and bool a `Code`, valid for any bit pattern; the copy is handed out only once
+    // it passed the check.
+    let copy = core::mem::ManuallyDrop::new(unsafe { core::ptr::read(payload) });
+    copy.validate()?;
+    Ok(core::mem::ManuallyDrop::into_inner(copy))
+}
+
 /// Every element of `items`, naming the first wrong one by its index.
 ///
 /// # Errors
 /// The first element that is wrong.
 pub fn validate_all<T: Validate>(items: &[T]) -> Result<(), Invalid> {
+    if T::ALWAYS_VALID {
+        return Ok(()); // a frame's pixels: nothing to walk
+    }
     for (i, item) in items.iter().enumerate() {
         item.validate().map_err(|e| e.within(&format!("[{i}]")))?;
     }

@@ -894,6 +894,40 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Wak
     }
 }
 
+impl InputCounter {
+    /// The next delivery of `receive` that passed the checks; the refused ones on the way are
+    /// counted (invalid) and logged.
+    fn next_valid<T>(
+        &self,
+        mut receive: impl FnMut() -> Result<Option<Delivery<T>>, TransportError>,
+    ) -> Result<Option<T>, TransportError> {
+        while let Some(d) = receive()? {
+            match d {
+                Delivery::Valid(v) => {
+                    self.count(1, 0);
+                    return Ok(Some(v));
+                }
+                Delivery::Refused(r) => self.refused(&r),
+            }
+        }
+        Ok(None)
+    }
+
+    /// The newest of `next`'s values; the older ones are counted as dropped.
+    fn newest<T>(
+        &self,
+        mut next: impl FnMut() -> Result<Option<T>, TransportError>,
+    ) -> Result<Option<T>, TransportError> {
+        let mut newest = None;
+        while let Some(v) = next()? {
+            if newest.replace(v).is_some() {
+                self.count(0, 1);
+            }
+        }
+        Ok(newest)
+    }
+}
+
 impl<P, H, S> Input<P, H, S>
 where
     P: Debug + ZeroCopySend + Validate,
@@ -906,16 +940,7 @@ where
     /// # Errors
     /// [`TransportError::Io`].
     pub fn receive(&self) -> Result<Option<P>, TransportError> {
-        while let Some(d) = self.sub.receive()? {
-            match d {
-                Delivery::Valid(v) => {
-                    self.counter.count(1, 0);
-                    return Ok(Some(v));
-                }
-                Delivery::Refused(r) => self.counter.refused(&r),
-            }
-        }
-        Ok(None)
+        self.counter.next_valid(|| self.sub.receive())
     }
 
     /// The newest buffered sample that passes the checks; the older ones are counted as
@@ -924,13 +949,7 @@ where
     /// # Errors
     /// [`TransportError::Io`].
     pub fn latest(&self) -> Result<Option<P>, TransportError> {
-        let mut newest = None;
-        while let Some(v) = self.receive()? {
-            if newest.replace(v).is_some() {
-                self.counter.count(0, 1);
-            }
-        }
-        Ok(newest)
+        self.counter.newest(|| self.receive())
     }
 }
 
@@ -946,16 +965,7 @@ where
     /// # Errors
     /// [`TransportError::Io`].
     pub fn receive(&self) -> Result<Option<SliceSample<S, T, H>>, TransportError> {
-        while let Some(d) = self.sub.receive()? {
-            match d {
-                Delivery::Valid(v) => {
-                    self.counter.count(1, 0);
-                    return Ok(Some(v));
-                }
-                Delivery::Refused(r) => self.counter.refused(&r),
-            }
-        }
-        Ok(None)
+        self.counter.next_valid(|| self.sub.receive())
     }
 
     /// The newest buffered sample that passes the checks; the older ones are counted as
@@ -964,13 +974,7 @@ where
     /// # Errors
     /// [`TransportError::Io`].
     pub fn latest(&self) -> Result<Option<SliceSample<S, T, H>>, TransportError> {
-        let mut newest = None;
-        while let Some(v) = self.receive()? {
-            if newest.replace(v).is_some() {
-                self.counter.count(0, 1);
-            }
-        }
-        Ok(newest)
+        self.counter.newest(|| self.receive())
     }
 }
 
