@@ -609,6 +609,7 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
 struct Demo {
     process: Process,
     run_dir: PathBuf,
+    state_dir: PathBuf,
     report: PathBuf,
 }
 
@@ -630,13 +631,14 @@ impl Demo {
         Self {
             process,
             run_dir: s.run_dir(),
+            state_dir: s.state_dir(),
             report,
         }
     }
 
     /// The mission's saved progress: (next action, actions).
     fn progress(&self) -> Option<(u64, u64)> {
-        let text = std::fs::read_to_string(self.run_dir.join("mission.json")).ok()?;
+        let text = std::fs::read_to_string(self.state_dir.join("mission.json")).ok()?;
         let v: Value = serde_json::from_str(&text).ok()?;
         Some((
             v["next_action"].as_u64()?,
@@ -965,4 +967,171 @@ fn the_shipped_graphs_pass_the_check_and_build_toml_draws_the_real_flow() {
         .unwrap();
     let dot = String::from_utf8(out.stdout).unwrap();
     assert!(!dot.contains("vehicle/setpoint"), "{dot}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// A hostile peer on every topic (issue 17).
+
+/// The inputs of `service` in `status`, by topic: (invalid, dropped).
+fn input_counts(status: &Value, service: &str) -> Vec<(String, u64, u64)> {
+    let nodes = status["nodes"].as_array().unwrap();
+    let node = nodes
+        .iter()
+        .filter(|n| n["service"] == service)
+        .max_by_key(|n| n["heartbeats"].as_u64())
+        .unwrap_or_else(|| panic!("no health of {service} in {status}"));
+    node["inputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| {
+            (
+                i["topic"].as_str().unwrap().to_owned(),
+                i["invalid"].as_u64().unwrap(),
+                i["dropped"].as_u64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
+    use breadcrumb_runtime::graph::{BinarySearch, Graph, Placeholders};
+    let _one = one_graph();
+    let s = Setup::new("hostile");
+    // A service the test stops stays stopped (SIGTERM: exit 0), so the peer can take its topics.
+    let path = s.write(
+        "localize.toml",
+        &graph(&[("restart = \"always\"", "restart = \"on-failure\"")]),
+    );
+    let up = s.up(&path, &[]);
+    let search = BinarySearch {
+        dirs: vec![bin_dir()],
+    };
+    let parsed = Graph::parse(&std::fs::read_to_string(&path).unwrap(), &path, &search).unwrap();
+    let node =
+        breadcrumb_interfaces::process::node(&format!("hostile-{}", std::process::id())).unwrap();
+    let ns = Namespace::new(&s.ns).unwrap();
+    let registry = breadcrumb_interfaces::registry::registry();
+    let hostile = |topic: &str| -> usize {
+        let info = registry
+            .iter()
+            .find(|t| t.name == topic)
+            .unwrap_or_else(|| panic!("{topic} is not registered"));
+        (info.hostile)(&node, &ns).unwrap_or_else(|e| panic!("{topic}: {e}"))
+    };
+    // Each producer in turn, its consumers' counters kept: a service is attacked on its inputs
+    // only after it was restarted itself.
+    let producers: [(&str, &[&str]); 6] = [
+        ("fusion", &["fusion/pose"]),
+        ("noise", &["noise/covariances"]),
+        ("detector", &["detector/observations"]),
+        ("bookkeeping", &["bookkeeping/marker_map"]),
+        ("camera", &["camera/frames", "camera/frame_truth"]),
+        ("sim", &["sim/world", "vehicle/attitude"]),
+    ];
+    let mut covered: Vec<&str> = Vec::new();
+    let mut replacements = Vec::new();
+    for (service, topics) in producers {
+        let pid = up.pid(service).unwrap();
+        signal(pid, rustix::process::Signal::TERM);
+        let t0 = Instant::now();
+        while up
+            .services()
+            .iter()
+            .any(|x| x["name"] == service && x["state"] != "stopped")
+        {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "{service} did not stop"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for topic in topics {
+            assert!(hostile(topic) > 0, "{topic}: nothing to break");
+            covered.push(topic);
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        // The real producer again, as the graph starts it.
+        let spec = parsed.services.iter().find(|x| x.name == service).unwrap();
+        let dirs = Placeholders {
+            graph_dir: &parsed.dir,
+            run_dir: &s.run_dir(),
+            state_dir: &s.state_dir(),
+        };
+        let mut cmd = s.0.command(&spec.binary);
+        cmd.args(spec.expanded_args(&dirs));
+        let again = Process::spawn(&mut cmd);
+        again.expect_ready(Duration::from_secs(60));
+        replacements.push(again);
+    }
+    // Request services get hostile clients beside the real ones; the health topic, which every
+    // node publishes, a hostile publisher beside them; the topics of the build graph's services
+    // a hostile publisher with nobody to take its place from.
+    for info in &registry {
+        if !covered.contains(&info.name) {
+            assert!(hostile(info.name) > 0, "{}: nothing to break", info.name);
+            covered.push(info.name);
+        }
+    }
+    assert_eq!(covered.len(), registry.len(), "every registered topic");
+
+    // Nothing crashed: every service of the graph is up (the supervisor's or the test's).
+    for x in up.services() {
+        let name = x["name"].as_str().unwrap();
+        let by_test = producers.iter().any(|(p, _)| *p == name);
+        assert!(
+            by_test || x["state"] == "ready",
+            "{name} is {}:\n{}",
+            x["state"],
+            up.log()
+        );
+    }
+    for p in &mut replacements {
+        assert!(
+            p.try_wait().is_none(),
+            "a restarted producer exited: {}",
+            p.stderr()
+        );
+    }
+    // Each consumer names what it refused, and the loop localizes at the camera's rate.
+    let status = s.json(&["status", "--namespace", &s.ns, "--seconds", "3"]);
+    let refused = |service: &str, topic: &str| -> u64 {
+        input_counts(&status, service)
+            .iter()
+            .find(|(t, _, _)| t == topic)
+            .map(|(_, invalid, _)| *invalid)
+            .unwrap_or_else(|| panic!("{service} has no input {topic}: {status}"))
+    };
+    // What the peer sent that breaks the boundary's checks (codes, counts) is refused there;
+    // NaN passes the boundary (a number is a number) and is the stages' to refuse.
+    for (service, topic) in [
+        ("camera", "sim/world"),
+        ("detector", "camera/frames"),
+        ("detector", "bookkeeping/marker_map"),
+        ("noise", "detector/observations"),
+        ("fusion", "detector/observations"),
+        ("fusion", "noise/covariances"),
+        ("fusion", "bookkeeping/marker_map"),
+        ("bookkeeping", "bookkeeping/marker_requests"),
+        ("sim", "vehicle/manipulator"),
+    ] {
+        assert!(
+            refused(service, topic) >= 1,
+            "{service} on {topic}: {status}"
+        );
+    }
+    let rate = status["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "fusion/pose")
+        .map(|t| f(t, "rate_hz"))
+        .unwrap();
+    assert!(
+        rate >= 14.0,
+        "fusion/pose at {rate} Hz after the attack: {status}"
+    );
+    drop(replacements);
+    drop(up);
 }

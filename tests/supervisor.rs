@@ -394,6 +394,28 @@ fn a_killed_supervisor_takes_its_services_with_it() {
 }
 
 #[test]
+fn a_killed_supervisor_takes_the_helpers_of_its_services_with_it() {
+    let setup = Setup::new("supkill-helpers");
+    // A service that starts a helper (its child: the supervisor's grandchild) and stays up.
+    let script =
+        "sleep 1000 & echo $! > \"{run_dir}/helper.pid\"; echo BREADCRUMB_READY; exec sleep 1000";
+    let mut up = setup.up(&service("parent", &[], script, ""));
+    let helper: u64 = std::fs::read_to_string(setup.run_dir().join("helper.pid"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(alive(helper));
+    up.signal(rustix::process::Signal::KILL);
+    up.wait_exit(Duration::from_secs(5));
+    // Reparented to init, out of the kernel's parent-death signal's reach: the reaper kills it.
+    assert!(
+        wait_until(Duration::from_secs(10), || !alive(helper)),
+        "the helper (pid {helper}) outlived the supervisor"
+    );
+}
+
+#[test]
 fn status_without_a_running_graph_fails_with_one_line() {
     let setup = Setup::new("nostatus");
     let out = setup
@@ -405,7 +427,10 @@ fn status_without_a_running_graph_fails_with_one_line() {
     let mut gone = Command::new("true").spawn().unwrap();
     let gone_pid = gone.id();
     gone.wait().unwrap();
-    std::fs::create_dir_all(setup.run_dir()).unwrap();
+    // Private, as breadcrumb makes it (a wider one is refused).
+    std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700)
+        .create(setup.run_dir())
+        .unwrap();
     std::fs::write(
         setup.status_file(),
         format!(

@@ -331,6 +331,7 @@ struct_layout!(MarkerMapEntry {
     pose
 });
 struct_layout!(MarkerMap {
+    epoch,
     version,
     stamp_ns,
     markers

@@ -18,8 +18,10 @@
 //! - The world frame has z up; the camera frame is OpenCV's (x right, y down, z along the optical
 //!   axis, so a marker's depth is its z).
 
+pub mod hostile;
 pub mod layout;
 pub mod messages;
+pub mod private;
 pub mod process;
 pub mod registry;
 pub mod topics;

@@ -419,9 +419,13 @@ pub struct MarkerMapEntry {
 /// Where every marker is: the bookkeeping service's state, published on every change.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.MarkerMap.v2")]
+#[type_name("breadcrumb.MarkerMap.v3")]
 pub struct MarkerMap {
-    /// Incremented on every accepted change; a consumer compares it to refuse an old map.
+    /// The store's identity, drawn when the store was made: a map of another epoch comes from
+    /// a new store (reset, or recreated from the initial layout), whatever its version.
+    pub epoch: u64,
+    /// Incremented on every accepted change of the store; within one epoch a consumer compares
+    /// it to refuse an old map.
     pub version: u64,
     /// When this version was made, ns of `CLOCK_MONOTONIC`.
     pub stamp_ns: u64,
@@ -430,6 +434,15 @@ pub struct MarkerMap {
 }
 
 impl MarkerMap {
+    /// Whether a consumer holding `held` takes this map instead: when it holds none, when this
+    /// one comes from another store (another epoch: a reset store starts again at version 1,
+    /// so a version seen before never pins the consumer), or when it is as new or newer within
+    /// the same store.
+    #[must_use]
+    pub fn supersedes(&self, held: Option<&Self>) -> bool {
+        held.is_none_or(|old| self.epoch != old.epoch || self.version >= old.version)
+    }
+
     /// The entry of marker `id`, if the map knows it.
     #[must_use]
     pub fn get(&self, id: u32) -> Option<&MarkerMapEntry> {

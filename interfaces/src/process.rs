@@ -8,7 +8,8 @@
 //! - A service stops cleanly on SIGINT and SIGTERM (iceoryx2's WaitSet returns on them) and
 //!   exits with status 0; a non-zero exit or a signal is a crash, restarted by policy.
 //! - Each process opens one iceoryx2 node named after the service ([`node`]), so stale
-//!   resources of a crashed one can be found and removed by the supervisor.
+//!   resources of a crashed one can be found and removed by the supervisor, in the user's
+//!   private iceoryx2 domain ([`crate::private::ipc_config`]).
 
 use std::io::Write;
 
@@ -50,20 +51,27 @@ pub fn node(service: &str) -> Result<Node<ipc::Service>, TransportError> {
 /// # Errors
 /// [`TransportError::Open`] naming the node.
 pub fn node_of<S: Service>(service: &str) -> Result<Node<S>, TransportError> {
-    // iceoryx2 warns on every start that it runs on its default configuration, which is how
-    // breadcrumb runs it; its errors still reach stderr (`IOX2_LOG_LEVEL` overrides).
+    // iceoryx2's warnings are its own chatter; its errors still reach stderr
+    // (`IOX2_LOG_LEVEL` overrides).
     set_log_level_from_env_or(LogLevel::Error);
     let name = NodeName::new(service).map_err(|e| TransportError::InvalidName {
         name: service.to_owned(),
         detail: format!("{e:?}"),
     })?;
-    NodeBuilder::new()
+    let config = crate::private::ipc_config().map_err(|detail| TransportError::Open {
+        topic: format!("node {service}"),
+        detail,
+    })?;
+    let node = NodeBuilder::new()
         .name(&name)
+        .config(config)
         .create::<S>()
         .map_err(|e| TransportError::Open {
             topic: format!("node {service}"),
             detail: format!("{e:?}"),
-        })
+        })?;
+    crate::private::narrow_global_segment(config);
+    Ok(node)
 }
 
 /// Tells the supervisor this service is ready: [`READY_LINE`] on standard output, flushed.

@@ -9,7 +9,7 @@
 use core::fmt::Debug;
 use core::time::Duration;
 
-use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, local};
+use iceoryx2::prelude::{NodeBuilder, ZeroCopySend, ipc, local};
 
 use crate::Namespace;
 use crate::layout::{Layout, Shape, TypeLayout};
@@ -57,6 +57,11 @@ pub struct TopicInfo {
     /// The layouts of the payload's types: the value; a slice's element and header; a
     /// request's request and reply ([`crate::layout`]).
     pub layouts: fn() -> Vec<TypeLayout>,
+    /// A hostile peer on the topic in namespace `ns` ([`crate::hostile`]): publishes samples
+    /// (or, on a request topic, sends requests beside the real clients) that break the type's
+    /// invariants, one per [`crate::hostile::Breakage`] the type can suffer; how many it sent.
+    /// A topic of one publisher needs its producer stopped first.
+    pub hostile: fn(&iceoryx2::node::Node<ipc::Service>, &Namespace) -> Result<usize, String>,
 }
 
 pub(crate) fn value_layouts<P: Layout>(_: &Topic<P>) -> Vec<TypeLayout> {
@@ -185,6 +190,7 @@ macro_rules! value {
             qos: Some($t.qos),
             roundtrip: |ns| $crate::registry::roundtrip_value(&$t, ns),
             layouts: || $crate::registry::value_layouts(&$t),
+            hostile: |node, ns| $crate::hostile::send_value(&$t, node, ns),
         }
     };
 }
@@ -198,6 +204,7 @@ macro_rules! slice {
             qos: Some($t.qos),
             roundtrip: |ns| $crate::registry::roundtrip_slice(&$t, ns),
             layouts: || $crate::registry::slice_layouts(&$t),
+            hostile: |node, ns| $crate::hostile::send_slice(&$t, node, ns),
         }
     };
 }
@@ -211,6 +218,7 @@ macro_rules! request {
             qos: None,
             roundtrip: |ns| $crate::registry::roundtrip_request(&$t, ns),
             layouts: || $crate::registry::request_layouts(&$t),
+            hostile: |node, ns| $crate::hostile::send_request(&$t, node, ns),
         }
     };
 }

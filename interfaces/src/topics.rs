@@ -896,9 +896,11 @@ impl<Req, Resp> Copy for RequestTopic<Req, Resp> {}
 
 type RequestFactory<S, Req, Resp> =
     iceoryx2::service::port_factory::request_response::PortFactory<S, Req, (), Resp, ()>;
-type ClientPort<S, Req, Resp> = iceoryx2::port::client::Client<S, Req, (), Resp, ()>;
+/// The iceoryx2 client of a [`RequestTopic`].
+pub type ClientPort<S, Req, Resp> = iceoryx2::port::client::Client<S, Req, (), Resp, ()>;
 type ServerPort<S, Req, Resp> = iceoryx2::port::server::Server<S, Req, (), Resp, ()>;
-type Pending<S, Req, Resp> = iceoryx2::pending_response::PendingResponse<S, Req, (), Resp, ()>;
+/// A request sent, awaiting its reply.
+pub type Pending<S, Req, Resp> = iceoryx2::pending_response::PendingResponse<S, Req, (), Resp, ()>;
 type Active<S, Req, Resp> = iceoryx2::active_request::ActiveRequest<S, Req, (), Resp, ()>;
 
 /// The client side of a [`RequestTopic`].
@@ -1066,6 +1068,30 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Client<S
         let pending = self
             .port
             .send_copy(request)
+            .map_err(|e| io_error(&self.topic, "request", e))?;
+        self.request_notifier
+            .notify()
+            .map_err(|e| io_error(&self.topic, "notify", e))?;
+        Ok(pending)
+    }
+
+    /// The iceoryx2 client, to loan a request and write it in place ([`Client::send`]).
+    #[must_use]
+    pub fn port(&self) -> &ClientPort<S, Req, Resp> {
+        &self.port
+    }
+
+    /// Sends a request written in place and wakes the server; the returned handle receives
+    /// the reply.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn send(
+        &self,
+        request: iceoryx2::request_mut::RequestMut<S, Req, (), Resp, ()>,
+    ) -> Result<Pending<S, Req, Resp>, TransportError> {
+        let pending = request
+            .send()
             .map_err(|e| io_error(&self.topic, "request", e))?;
         self.request_notifier
             .notify()
@@ -1463,6 +1489,7 @@ mod tests {
                 .unwrap();
         }
         let value = MarkerMap {
+            epoch: 0x1234_5678_9abc_def0,
             version: 4,
             stamp_ns: 5,
             markers,

@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use breadcrumb_node::files::Access;
+
 /// Whether a file (a calibration, a plan, a report) can be written at `path`: not a directory, and its directory exists and
 /// takes a new file.
 pub(crate) fn check_writable(path: &Path) -> Result<(), String> {
@@ -16,29 +18,14 @@ pub(crate) fn check_writable(path: &Path) -> Result<(), String> {
     if !dir.is_dir() {
         return Err(format!("{}: no such directory", dir.display()));
     }
-    let probe = dir.join(format!(".breadcrumb-write-probe-{}", std::process::id()));
-    std::fs::File::create(&probe)
-        .and_then(|_| std::fs::remove_file(&probe))
+    // An exclusive probe (removed as it drops): nothing planted in `dir` is followed.
+    tempfile::NamedTempFile::new_in(dir)
+        .map(drop)
         .map_err(|e| format!("cannot write in {}: {e}", dir.display()))
 }
 
-/// Writes `text` to `path` atomically: a temporary file beside it, synced, then renamed.
+/// Writes `text` to `path` atomically, as a new file of the user's would be
+/// ([`breadcrumb_node::files::write_atomic`]).
 pub(crate) fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path.file_name().map_or_else(
-        || "calibration".into(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
+    breadcrumb_node::files::write_atomic(path, text.as_bytes(), Access::Shared)
 }

@@ -60,7 +60,7 @@ use breadcrumb_interfaces::registry::{TopicInfo, TopicKind, registry};
 use breadcrumb_interfaces::topics::{REQUEST_MAX_CLIENTS, REQUEST_MAX_SERVERS};
 use serde_json::Value;
 
-use crate::graph::{DeclaredPorts, Graph, ServiceSpec};
+use crate::graph::{DeclaredPorts, Graph, Placeholders, ServiceSpec};
 
 /// The argument that asks a service on the node runtime for its ports.
 pub const DESCRIBE_FLAG: &str = "--describe";
@@ -834,11 +834,17 @@ type Started = (
     std::thread::JoinHandle<String>,
 );
 
-fn start_describe(graph: &Graph, spec: &ServiceSpec, run_dir: &Path) -> Result<Started, String> {
+fn start_describe(graph: &Graph, spec: &ServiceSpec, temp: &Path) -> Result<Started, String> {
+    // A service asked to describe itself opens nothing; its directories are a fresh one.
+    let dirs = Placeholders {
+        graph_dir: &graph.dir,
+        run_dir: temp,
+        state_dir: temp,
+    };
     let mut child = Command::new(&spec.binary)
-        .args(spec.expanded_args(&graph.dir, run_dir))
+        .args(spec.expanded_args(&dirs))
         .arg(DESCRIBE_FLAG)
-        .envs(spec.expanded_env(&graph.dir, run_dir))
+        .envs(spec.expanded_env(&dirs))
         .env_remove(NAMESPACE_ENV)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -24,6 +24,16 @@
 //! ports = { outputs = ["vehicle/attitude"], inputs = ["vehicle/setpoint"] }
 //! ```
 //!
+//! **Placeholders** in `args` and `env` ([`Placeholders`]): `{graph_dir}` the graph file's
+//! directory, `{run_dir}` the namespace's run directory (what lives as long as the graph runs:
+//! logs, files one service hands another), `{state_dir}` its state directory (what must survive
+//! a reboot: the marker map's store, the mission's progress). Both are private to the user
+//! ([`breadcrumb_interfaces::private`]).
+//!
+//! **A graph file is code**: it names programs that `breadcrumb up` runs as its user (and that
+//! `breadcrumb graph check` runs once with `--describe`). Run only graph files you would run as
+//! scripts (`docs/security.md`).
+//!
 //! **Ports.** A service on the node runtime describes its own ports: the supervisor runs
 //! `BINARY ARGS --describe` ([`crate::flow`]). A service that cannot (a shell stand-in, a driver
 //! from elsewhere, a node in another language) declares them instead, as topic names of the
@@ -59,8 +69,36 @@ use serde::Deserialize;
 
 /// Placeholder in `args` and `env` values for the directory of the graph file.
 pub const GRAPH_DIR_PLACEHOLDER: &str = "{graph_dir}";
-/// Placeholder in `args` and `env` values for the namespace's run directory (stores, logs).
+/// Placeholder in `args` and `env` values for the namespace's run directory (what lives as long
+/// as the graph runs: logs, files one service hands another).
 pub const RUN_DIR_PLACEHOLDER: &str = "{run_dir}";
+/// Placeholder in `args` and `env` values for the namespace's state directory (what must survive
+/// a reboot: the marker map's store, the mission's progress).
+pub const STATE_DIR_PLACEHOLDER: &str = "{state_dir}";
+
+/// The directories the placeholders of a service's `args` and `env` stand for.
+#[derive(Debug, Clone, Copy)]
+pub struct Placeholders<'a> {
+    /// `{graph_dir}`: the graph file's directory.
+    pub graph_dir: &'a Path,
+    /// `{run_dir}`: the namespace's run directory.
+    pub run_dir: &'a Path,
+    /// `{state_dir}`: the namespace's state directory.
+    pub state_dir: &'a Path,
+}
+
+impl Placeholders<'_> {
+    /// `text` with every placeholder replaced.
+    #[must_use]
+    pub fn expand(&self, text: &str) -> String {
+        text.replace(GRAPH_DIR_PLACEHOLDER, &self.graph_dir.to_string_lossy())
+            .replace(RUN_DIR_PLACEHOLDER, &self.run_dir.to_string_lossy())
+            .replace(STATE_DIR_PLACEHOLDER, &self.state_dir.to_string_lossy())
+    }
+}
+
+/// The largest graph file read (the shipped ones are under 3 KB).
+pub const MAX_GRAPH_FILE_BYTES: u64 = 1024 * 1024;
 
 /// Longest service name, bytes: well inside iceoryx2's node name limit, with room for a suffix.
 const MAX_NAME_LEN: usize = 64;
@@ -98,7 +136,7 @@ pub struct ServiceSpec {
     pub binary: PathBuf,
     /// The binary as written in the graph file, for messages.
     pub binary_as_written: String,
-    /// Arguments, with [`GRAPH_DIR_PLACEHOLDER`] and [`RUN_DIR_PLACEHOLDER`] not yet expanded
+    /// Arguments, with the placeholders ([`Placeholders`]) not yet expanded
     /// (the run directory depends on the namespace, known only at start).
     pub args: Vec<String>,
     /// Services that must be ready before this one starts: as written, or, when the file leaves
@@ -128,19 +166,16 @@ pub struct ServiceSpec {
 impl ServiceSpec {
     /// The arguments with the placeholders expanded.
     #[must_use]
-    pub fn expanded_args(&self, graph_dir: &Path, run_dir: &Path) -> Vec<String> {
-        self.args
-            .iter()
-            .map(|a| expand(a, graph_dir, run_dir))
-            .collect()
+    pub fn expanded_args(&self, dirs: &Placeholders<'_>) -> Vec<String> {
+        self.args.iter().map(|a| dirs.expand(a)).collect()
     }
 
     /// The extra environment with the placeholders expanded.
     #[must_use]
-    pub fn expanded_env(&self, graph_dir: &Path, run_dir: &Path) -> Vec<(String, String)> {
+    pub fn expanded_env(&self, dirs: &Placeholders<'_>) -> Vec<(String, String)> {
         self.env
             .iter()
-            .map(|(k, v)| (k.clone(), expand(v, graph_dir, run_dir)))
+            .map(|(k, v)| (k.clone(), dirs.expand(v)))
             .collect()
     }
 }
@@ -167,12 +202,6 @@ pub struct DeclaredPorts {
 /// The variable carrying a service's log filter (the node runtime reads it): set by a service's
 /// `log = "..."` in the graph file and by `breadcrumb up --log SERVICE=FILTER`.
 pub const LOG_ENV: &str = "BREADCRUMB_LOG";
-
-/// `text` with [`GRAPH_DIR_PLACEHOLDER`] and [`RUN_DIR_PLACEHOLDER`] replaced.
-fn expand(text: &str, graph_dir: &Path, run_dir: &Path) -> String {
-    text.replace(GRAPH_DIR_PLACEHOLDER, &graph_dir.to_string_lossy())
-        .replace(RUN_DIR_PLACEHOLDER, &run_dir.to_string_lossy())
-}
 
 /// A validated graph: its services in start order (every service after the ones it names in
 /// `after`; otherwise in file order).
@@ -583,8 +612,9 @@ impl Files<'_> {
 
     fn read(self, path: &Path) -> Result<String, String> {
         match self {
-            Files::Disk => std::fs::read_to_string(path)
-                .map_err(|e| format!("cannot read {}: {e}", path.display())),
+            // A graph file is a few kilobytes; a path such as /dev/zero is not a file.
+            Files::Disk => breadcrumb_node::files::read_limited(path, MAX_GRAPH_FILE_BYTES)
+                .map_err(|e| e.to_string()),
             Files::Embedded(files) => {
                 let name = path
                     .to_str()
@@ -744,10 +774,13 @@ impl Graph {
     /// # Errors
     /// [`GraphError`] naming the file and what is wrong.
     pub fn load(path: &Path) -> Result<Self, GraphError> {
-        let text = std::fs::read_to_string(path).map_err(|e| GraphError::Read {
-            path: path.display().to_string(),
-            detail: e.to_string(),
-        })?;
+        let text =
+            breadcrumb_node::files::read_limited(path, MAX_GRAPH_FILE_BYTES).map_err(|e| {
+                GraphError::Read {
+                    path: path.display().to_string(),
+                    detail: e.to_string(),
+                }
+            })?;
         Self::parse(&text, path, &BinarySearch::from_env())
     }
 
@@ -978,9 +1011,9 @@ backoff_initial_ms = 50
 [[service]]
 name = "b"
 binary = "sh"
-args = ["-c", "echo {graph_dir} {run_dir}"]
+args = ["-c", "echo {graph_dir} {run_dir} {state_dir}"]
 after = ["a"]
-env = { X = "{run_dir}/x" }
+env = { X = "{run_dir}/x", Y = "{state_dir}/y" }
 ready_timeout_s = 2
 [[service]]
 name = "a"
@@ -1020,13 +1053,18 @@ restart = "never"
         assert!((b.ready_timeout_s - 2.0).abs() < 1e-12);
         assert!((a.ready_timeout_s - 30.0).abs() < 1e-12);
         assert!(b.binary.is_absolute() && b.binary.ends_with("sh"));
+        let dirs = Placeholders {
+            graph_dir: Path::new("/g"),
+            run_dir: Path::new("/r"),
+            state_dir: Path::new("/s"),
+        };
+        assert_eq!(b.expanded_args(&dirs), ["-c", "echo /g /r /s"]);
         assert_eq!(
-            b.expanded_args(Path::new("/g"), Path::new("/r")),
-            ["-c", "echo /g /r"]
-        );
-        assert_eq!(
-            b.expanded_env(Path::new("/g"), Path::new("/r")),
-            [("X".to_owned(), "/r/x".to_owned())]
+            b.expanded_env(&dirs),
+            [
+                ("X".to_owned(), "/r/x".to_owned()),
+                ("Y".to_owned(), "/s/y".to_owned())
+            ]
         );
     }
 

@@ -36,5 +36,6 @@
 pub mod flow;
 pub mod graph;
 pub mod rates;
+pub mod reaper;
 pub mod status;
 pub mod supervisor;

@@ -2,8 +2,10 @@
 //! directory (`breadcrumb status` reads it), and the run directory itself.
 //!
 //! The run directory of namespace `NS` is `$XDG_RUNTIME_DIR/breadcrumb-run/NS/` (or
-//! `/tmp/breadcrumb-run/NS/` without `XDG_RUNTIME_DIR`); the status file is `status.json` in it,
-//! replaced atomically (written beside it, then renamed) on every change and once a second:
+//! `/tmp/breadcrumb-run-<uid>/NS/` without `XDG_RUNTIME_DIR`), private to the user
+//! ([`breadcrumb_interfaces::private`]); its state directory, for what must survive a reboot,
+//! is `$XDG_STATE_HOME/breadcrumb/NS/` ([`state_dir`]). The status file is `status.json` in the
+//! run directory, replaced atomically on every change and once a second:
 //!
 //! ```json
 //! {"namespace":"breadcrumb","supervisor_pid":4242,"started_unix_s":1767225600.0,
@@ -38,11 +40,15 @@
 
 use std::path::{Path, PathBuf};
 
-use breadcrumb_interfaces::Namespace;
+use breadcrumb_interfaces::{Namespace, private};
+use breadcrumb_node::files::Access;
 use serde::{Deserialize, Serialize};
 
 /// Name of the status file inside the run directory.
 pub const STATUS_FILE_NAME: &str = "status.json";
+
+/// The largest status file read (a graph of a hundred services writes about 20 KB).
+const MAX_STATUS_BYTES: u64 = 4 * 1024 * 1024;
 
 /// A failure around the status file or the run directory.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -55,6 +61,9 @@ pub enum StatusError {
         /// The namespace.
         namespace: String,
     },
+    /// A run or state directory is not private to this user.
+    #[error(transparent)]
+    Private(#[from] private::PrivateDirError),
     /// The status file cannot be written.
     #[error("cannot write the status file {path}: {detail}")]
     Write {
@@ -125,26 +134,43 @@ pub struct StatusFile {
     pub services: Vec<ServiceStatus>,
 }
 
-/// The run directory of `namespace`: `$XDG_RUNTIME_DIR/breadcrumb-run/<namespace>/`, or under
-/// `/tmp` when `XDG_RUNTIME_DIR` is unset or not absolute. A `/` in the namespace nests.
+/// The run directory of `namespace`: `<namespace>` (a `/` in it nests) in the user's run base
+/// ([`breadcrumb_interfaces::private::run_base`]: `$XDG_RUNTIME_DIR/breadcrumb-run`, or
+/// `breadcrumb-run-<uid>` in the shared temporary directory), made private if missing.
 ///
 /// # Errors
-/// [`StatusError::RunDir`] for a namespace with `.`, `..` or empty parts.
+/// [`StatusError::RunDir`] for a namespace with `.`, `..` or empty parts;
+/// [`StatusError::Private`] naming a directory that is not private.
 pub fn run_dir(namespace: &Namespace) -> Result<PathBuf, StatusError> {
-    let base = std::env::var_os("XDG_RUNTIME_DIR")
-        .map(PathBuf::from)
-        .filter(|p| p.is_absolute())
-        .unwrap_or_else(std::env::temp_dir);
-    let mut dir = base.join("breadcrumb-run");
+    let below = below_base(namespace)?;
+    let base = private::run_base()?;
+    Ok(private::ensure_private_dir(&base, &below)?)
+}
+
+/// The state directory of `namespace`: `<namespace>` in the user's state base
+/// ([`breadcrumb_interfaces::private::state_base`]: `$XDG_STATE_HOME/breadcrumb`, or
+/// `~/.local/state/breadcrumb`), made private if missing.
+///
+/// # Errors
+/// As [`run_dir`].
+pub fn state_dir(namespace: &Namespace) -> Result<PathBuf, StatusError> {
+    let below = below_base(namespace)?;
+    let base = private::state_base()?;
+    Ok(private::ensure_private_dir(&base, &below)?)
+}
+
+/// The namespace as a relative path, one directory per part.
+fn below_base(namespace: &Namespace) -> Result<PathBuf, StatusError> {
+    let mut below = PathBuf::new();
     for part in namespace.as_str().split('/') {
         if part.is_empty() || part == "." || part == ".." {
             return Err(StatusError::RunDir {
                 namespace: namespace.as_str().to_owned(),
             });
         }
-        dir.push(part);
+        below.push(part);
     }
-    Ok(dir)
+    Ok(below)
 }
 
 /// The status file of a run directory.
@@ -165,12 +191,8 @@ pub fn write_status_file(path: &Path, status: &StatusFile) -> Result<(), StatusE
     };
     let mut text = serde_json::to_string(status).map_err(|e| err(&e))?;
     text.push('\n');
-    let tmp = path.with_file_name(format!(".{STATUS_FILE_NAME}.{}.tmp", std::process::id()));
-    std::fs::write(&tmp, text).map_err(|e| err(&e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        err(&e)
-    })
+    breadcrumb_node::files::write_atomic(path, text.as_bytes(), Access::Private)
+        .map_err(|e| err(&e))
 }
 
 /// Reads a status file.
@@ -179,7 +201,7 @@ pub fn write_status_file(path: &Path, status: &StatusFile) -> Result<(), StatusE
 /// [`StatusError::Missing`] or [`StatusError::Read`].
 pub fn read_status_file(path: &Path) -> Result<StatusFile, StatusError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let text = breadcrumb_node::files::read_limited(path, MAX_STATUS_BYTES).map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
             StatusError::Missing {
                 path: shown.clone(),

@@ -28,10 +28,11 @@
 //! ports = {}
 //! "#;
 //! let graph = Graph::parse(text, "graph.toml".as_ref(), &BinarySearch::default())?;
-//! let run_dir = tempfile::tempdir()?;
+//! let dir = tempfile::tempdir()?; // private (0700), as the run and state directories must be
 //! let options = SupervisorOptions {
 //!     namespace: Namespace::new(&format!("doc-supervisor-{}", std::process::id()))?,
-//!     run_dir: run_dir.path().to_path_buf(),
+//!     run_dir: dir.path().join("run"),
+//!     state_dir: dir.path().join("state"),
 //!     status_file: None,
 //!     cancel: None,
 //!     log_filters: Default::default(),
@@ -60,11 +61,12 @@ use std::time::{Duration, Instant, SystemTime};
 use breadcrumb_interfaces::Namespace;
 use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
 use breadcrumb_node::cpu::CpuLatencyRequest;
-use iceoryx2::prelude::{CallbackProgression, Config, Node, NodeState, ipc};
+use iceoryx2::prelude::{CallbackProgression, Node, NodeState, ipc};
 use rustix::process::{Pid, PidfdFlags, Signal};
 
 use crate::flow::{self, CheckError};
-use crate::graph::{Graph, LOG_ENV, ServiceSpec};
+use crate::graph::{Graph, LOG_ENV, Placeholders, ServiceSpec};
+use crate::reaper::Reaper;
 use crate::status::{self, StatusFile};
 pub use crate::status::{ServiceState, ServiceStatus};
 
@@ -97,8 +99,11 @@ const KILL_GRACE: Duration = Duration::from_secs(5);
 pub struct SupervisorOptions {
     /// The namespace of every service (given to them in [`NAMESPACE_ENV`]).
     pub namespace: Namespace,
-    /// The namespace's run directory (`{run_dir}` in the graph), created if missing.
+    /// The namespace's run directory (`{run_dir}` in the graph): made private if missing,
+    /// refused if it is not ([`breadcrumb_interfaces::private`]).
     pub run_dir: PathBuf,
+    /// The namespace's state directory (`{state_dir}` in the graph), held to the same rule.
+    pub state_dir: PathBuf,
     /// Where the status file is kept up to date, if anywhere (`breadcrumb status` reads it).
     pub status_file: Option<PathBuf>,
     /// When set (by a signal handler), a [`start`] in progress stops what it started and
@@ -109,15 +114,34 @@ pub struct SupervisorOptions {
 }
 
 impl SupervisorOptions {
-    /// The namespace's run directory ([`status::run_dir`]) with the status file in it, no
-    /// cancel flag.
+    /// The namespace's run and state directories ([`status::run_dir`], [`status::state_dir`])
+    /// with the status file in the run directory, no cancel flag.
     ///
     /// # Errors
-    /// [`SupervisorError::RunDir`] if the namespace makes no run directory.
+    /// [`SupervisorError::RunDir`] if the namespace makes no directory, or one is not private.
     pub fn for_namespace(namespace: Namespace) -> Result<Self, SupervisorError> {
-        let run_dir =
-            status::run_dir(&namespace).map_err(|e| SupervisorError::RunDir(e.to_string()))?;
+        let run_dir = status::run_dir(&namespace).map_err(SupervisorError::from_status)?;
+        let state_dir = status::state_dir(&namespace).map_err(SupervisorError::from_status)?;
         Ok(Self {
+            state_dir,
+            status_file: Some(status::status_file_in(&run_dir)),
+            run_dir,
+            namespace,
+            cancel: None,
+            log_filters: BTreeMap::new(),
+        })
+    }
+
+    /// As [`SupervisorOptions::for_namespace`], with the state directory inside the run
+    /// directory: for an experiment in a namespace of its own (`breadcrumb demo`, `localize`,
+    /// `bench`), whose state need not survive a reboot and should not pile up in the state base.
+    ///
+    /// # Errors
+    /// As [`SupervisorOptions::for_namespace`].
+    pub fn ephemeral(namespace: Namespace) -> Result<Self, SupervisorError> {
+        let run_dir = status::run_dir(&namespace).map_err(SupervisorError::from_status)?;
+        Ok(Self {
+            state_dir: run_dir.join("state"),
             status_file: Some(status::status_file_in(&run_dir)),
             run_dir,
             namespace,
@@ -127,15 +151,28 @@ impl SupervisorOptions {
     }
 }
 
+impl SupervisorError {
+    fn from_status(e: status::StatusError) -> Self {
+        match e {
+            status::StatusError::Private(p) => Self::NotPrivate(p.to_string()),
+            other => Self::RunDir(other.to_string()),
+        }
+    }
+}
+
 /// A graph that could not be started; nothing it started is left running.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SupervisorError {
     /// The graph's flow is wrong, or a service could not describe its ports: nothing started.
     #[error("{0}")]
     Check(CheckError),
-    /// The run directory cannot be made.
+    /// The namespace makes no run directory.
     #[error("run directory: {0}")]
     RunDir(String),
+    /// A run or state directory is not private to this user (or cannot be made): one line
+    /// naming it.
+    #[error("{0}")]
+    NotPrivate(String),
     /// Another live supervisor runs a graph in this namespace.
     #[error(
         "namespace {namespace} already has a running graph (supervisor pid {pid}, status file {status_file})"
@@ -189,7 +226,8 @@ pub struct StaleCleanup {
 /// [`SupervisorError::NodeList`].
 pub fn remove_stale_nodes() -> Result<StaleCleanup, SupervisorError> {
     let mut cleanup = StaleCleanup::default();
-    Node::<ipc::Service>::list(Config::global_config(), |node| {
+    let config = breadcrumb_interfaces::private::ipc_config().map_err(SupervisorError::NodeList)?;
+    Node::<ipc::Service>::list(config, |node| {
         if let NodeState::Dead(view) = node {
             match view.try_remove_stale_resources() {
                 Ok(()) => cleanup.removed += 1,
@@ -200,6 +238,18 @@ pub fn remove_stale_nodes() -> Result<StaleCleanup, SupervisorError> {
     })
     .map_err(|e| SupervisorError::NodeList(format!("{e:?}")))?;
     Ok(cleanup)
+}
+
+/// `dir` made (mode 0700, with its missing parents) and checked private: a directory of this
+/// user's that group and others cannot enter.
+fn make_private(dir: &Path) -> Result<(), breadcrumb_interfaces::private::PrivateDirError> {
+    use std::os::unix::fs::DirBuilderExt;
+    // An error here (say, a parent that is a file) is named by the check below.
+    let _ = std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir);
+    breadcrumb_interfaces::private::check_private_dir(dir)
 }
 
 /// One line on the supervisor's standard error; a closed stderr is not worth a panic.
@@ -395,6 +445,8 @@ struct Job {
     supervisor_pid: Pid,
     /// `<run dir>/logs/<service>.log`: every line of its standard error, across restarts.
     log_file: Option<Arc<Mutex<std::fs::File>>>,
+    /// Told each process group as it starts and once it is gone.
+    reaper: Option<Arc<Reaper>>,
 }
 
 /// A graph whose services were all ready once; a monitor restarts the ones that exit. Stops
@@ -412,6 +464,8 @@ pub struct RunningGraph {
     stopped: bool,
     /// The graph's CPU latency request, held until the graph is stopped.
     cpu_latency: Option<CpuLatencyRequest>,
+    /// Kills the services' process groups if the supervisor dies without stopping them.
+    reaper: Option<Arc<Reaper>>,
 }
 
 /// Starts `graph`: checks its flow ([`flow::check`]: every service's ports, described or
@@ -435,9 +489,9 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
     }
     let checked = flow::check(graph).map_err(SupervisorError::Check)?;
     let graph = &checked.graph;
-    std::fs::create_dir_all(&options.run_dir).map_err(|e| {
-        SupervisorError::RunDir(format!("cannot create {}: {e}", options.run_dir.display()))
-    })?;
+    for dir in [&options.run_dir, &options.state_dir] {
+        make_private(dir).map_err(|e| SupervisorError::NotPrivate(e.to_string()))?;
+    }
     match remove_stale_nodes() {
         Ok(c) if c.failed == 0 => log(&format!(
             "[supervisor] removed the stale iceoryx2 resources of {} dead node(s)",
@@ -513,6 +567,15 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
             .collect(),
         stopped: false,
         cpu_latency,
+        reaper: match Reaper::start() {
+            Ok(r) => Some(Arc::new(r)),
+            Err(e) => {
+                log(&format!(
+                    "[supervisor] cannot start the reaper (/bin/sh: {e}): helpers of the services would outlive a killed supervisor"
+                ));
+                None
+            }
+        },
     };
     if let Some(file) = &options.status_file {
         let writer = StatusWriter {
@@ -550,18 +613,24 @@ pub fn start(graph: &Graph, options: &SupervisorOptions) -> Result<RunningGraph,
                         .all(|&d| g.slots[d].state == ServiceState::Ready)
                 {
                     let spec = &graph.services[i];
-                    let mut env = spec.expanded_env(&graph.dir, &options.run_dir);
+                    let dirs = Placeholders {
+                        graph_dir: &graph.dir,
+                        run_dir: &options.run_dir,
+                        state_dir: &options.state_dir,
+                    };
+                    let mut env = spec.expanded_env(&dirs);
                     if let Some(filter) = options.log_filters.get(&spec.name) {
                         env.retain(|(k, _)| k != LOG_ENV);
                         env.push((LOG_ENV.to_owned(), filter.clone()));
                     }
                     let job = Job {
                         spec: spec.clone(),
-                        args: spec.expanded_args(&graph.dir, &options.run_dir),
+                        args: spec.expanded_args(&dirs),
                         env,
                         namespace: options.namespace.as_str().to_owned(),
                         supervisor_pid,
                         log_file: open_log(&options.run_dir, &spec.name),
+                        reaper: running.reaper.clone(),
                     };
                     let worker_shared = Arc::clone(&shared);
                     match std::thread::Builder::new()
@@ -707,8 +776,11 @@ impl RunningGraph {
         if let Some(file) = &self.status_file {
             let _ = std::fs::remove_file(file);
         }
-        // The services are gone: their wake-ups no longer need it.
+        // The services are gone: their wake-ups no longer need it, nor they the reaper.
         self.cpu_latency = None;
+        if let Some(reaper) = self.reaper.take() {
+            reaper.release();
+        }
     }
 }
 
@@ -822,6 +894,9 @@ impl Worker {
                 log(&format!(
                     "[supervisor] killed the processes {name} (pid {pid}) left behind"
                 ));
+            }
+            if let (Some(reaper), Some(pid)) = (&self.job.reaper, pid) {
+                reaper.forget(pid);
             }
             let (description, clean) = match &ended {
                 Ended::Exited {
@@ -952,6 +1027,9 @@ impl Worker {
             Err(e) => return Ended::NotStarted(e.to_string()),
         };
         let pid = child.id();
+        if let Some(reaper) = &self.job.reaper {
+            reaper.watch(pid); // its process group's id
+        }
         let pidfd = rustix::process::pidfd_open(Pid::from_child(&child), PidfdFlags::empty()).ok();
         let generation = {
             let mut g = self.shared.lock();

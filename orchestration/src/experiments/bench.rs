@@ -391,7 +391,7 @@ fn record_flight(dir: &Path, seconds: f64) -> Result<(), Failure> {
     let ns = Namespace::new(&format!("bench-rec-{}", std::process::id()))
         .map_err(|e| Failure::Run(e.to_string()))?;
     let options =
-        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
+        SupervisorOptions::ephemeral(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
     let summary = crate::experiments::localize::watch(
         &ns,
@@ -479,7 +479,7 @@ fn run_loop(
     let ns = Namespace::new(&format!("bench-{}", std::process::id()))
         .map_err(|e| Failure::Run(e.to_string()))?;
     let options =
-        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
+        SupervisorOptions::ephemeral(ns.clone()).map_err(|e| Failure::Run(e.to_string()))?;
     let shm_before = shm_bytes();
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
     let summary = crate::experiments::localize::watch(

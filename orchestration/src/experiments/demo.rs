@@ -198,17 +198,26 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         .clone()
         .unwrap_or_else(|| format!("demo-{}", std::process::id()));
     let ns = Namespace::new(&ns_text).map_err(|e| Failure::bad("--namespace", e))?;
-    let mut options =
-        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::bad("--namespace", e))?;
-    let run_dir = options.run_dir.clone();
-    std::fs::create_dir_all(&run_dir)
-        .map_err(|e| Failure::Run(format!("cannot create {}: {e}", run_dir.display())))?;
-    // A fresh build: the world at its start, no marker map, no progress.
-    for stale in ["mission.json", "marker_map.json", "initial_markers.json"] {
-        let _ = std::fs::remove_file(run_dir.join(stale));
+    // A namespace of its own keeps its state in its run directory; a given one is the user's.
+    let options = if a.namespace.is_some() {
+        SupervisorOptions::for_namespace(ns.clone())
+    } else {
+        SupervisorOptions::ephemeral(ns.clone())
+    };
+    let mut options = options.map_err(|e| Failure::bad("--namespace", e))?;
+    let (run_dir, state_dir) = (options.run_dir.clone(), options.state_dir.clone());
+    // A fresh build: the world at its start, no marker map, no progress. The namespace is the
+    // demo's own, so is its state: removed once the report is written.
+    let _ = std::fs::remove_file(run_dir.join("initial_markers.json"));
+    for stale in ["mission.json", "marker_map.json"] {
+        let _ = std::fs::remove_file(state_dir.join(stale));
     }
-    crate::files::write_atomic(&run_dir.join("world.json"), &world_file(&structure))
-        .map_err(|e| Failure::Run(format!("cannot write the world file: {e}")))?;
+    breadcrumb_node::files::write_atomic(
+        &run_dir.join("world.json"),
+        world_file(&structure).as_bytes(),
+        breadcrumb_node::files::Access::Private,
+    )
+    .map_err(|e| Failure::Run(format!("cannot write the world file: {e}")))?;
     let request = request(&structure, a.radius, a.refine)?;
 
     let cancel = Arc::new(AtomicBool::new(false));
@@ -250,7 +259,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     if let Some(why) = refused {
         prediction["summary"]["check_error"] = Value::String(why);
     }
-    let progress: Value = std::fs::read_to_string(run_dir.join("mission.json"))
+    let progress: Value = std::fs::read_to_string(state_dir.join("mission.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or(Value::Null);

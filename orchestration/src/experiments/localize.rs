@@ -387,8 +387,13 @@ pub(crate) fn run(a: &LocalizeArgs) -> Result<Value, Failure> {
         .clone()
         .unwrap_or_else(|| format!("localize-{}", std::process::id()));
     let ns = Namespace::new(&ns_text).map_err(|e| Failure::bad("--namespace", e))?;
-    let mut options =
-        SupervisorOptions::for_namespace(ns.clone()).map_err(|e| Failure::bad("--namespace", e))?;
+    // A namespace of its own keeps its state in its run directory; a given one is the user's.
+    let options = if a.namespace.is_some() {
+        SupervisorOptions::for_namespace(ns.clone())
+    } else {
+        SupervisorOptions::ephemeral(ns.clone())
+    };
+    let mut options = options.map_err(|e| Failure::bad("--namespace", e))?;
     let cancel = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&cancel))

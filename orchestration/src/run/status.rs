@@ -10,7 +10,6 @@ use breadcrumb_runtime::rates::RateCounter;
 use breadcrumb_runtime::status::{
     StatusError, process_alive, read_status_file, run_dir, status_file_in,
 };
-use iceoryx2::prelude::{NodeBuilder, NodeName, ipc};
 use iceoryx2_bb_container::string::String as _;
 use iceoryx2_bb_container::vector::Vector as _;
 use serde_json::{Value, json};
@@ -48,7 +47,10 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
     // iceoryx2's warnings (no config file: defaults used) are noise here; IOX2_LOG_LEVEL wins.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let ns = &args.namespace;
-    let dir = run_dir(ns).map_err(|e| Failure::bad("--namespace", e))?;
+    let dir = run_dir(ns).map_err(|e| match e {
+        StatusError::Private(why) => Failure::Run(why.to_string()),
+        other => Failure::bad("--namespace", other),
+    })?;
     let path = status_file_in(&dir);
     let status = match read_status_file(&path) {
         Ok(s) => s,
@@ -70,19 +72,8 @@ pub(crate) fn run(args: &StatusArgs) -> Result<Value, Failure> {
     }
 
     let node_name = format!("status-{}", std::process::id());
-    let node = NodeName::new(&node_name)
-        .map_err(|e| format!("{e:?}"))
-        .and_then(|name| {
-            NodeBuilder::new()
-                .name(&name)
-                .create::<ipc::Service>()
-                .map_err(|e| format!("{e:?}"))
-        })
-        .map_err(|detail| {
-            Failure::Run(format!(
-                "cannot create the iceoryx2 node {node_name}: {detail}"
-            ))
-        })?;
+    let node = breadcrumb_interfaces::process::node(&node_name)
+        .map_err(|e| Failure::Run(format!("cannot create the iceoryx2 node {node_name}: {e}")))?;
     // Every node's heartbeat (history gives each node's last one at once).
     let health = HEALTH
         .subscriber(&node, ns)

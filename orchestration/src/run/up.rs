@@ -19,7 +19,7 @@ use signal_hook::iterator::Signals;
 
 use crate::failure::Failure;
 use breadcrumb_runtime::graph::Graph;
-use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
+use breadcrumb_runtime::supervisor::{self, SupervisorError, SupervisorOptions};
 
 fn namespace_arg(s: &str) -> Result<Namespace, String> {
     Namespace::new(s).map_err(|e| e.to_string())
@@ -60,7 +60,9 @@ pub(crate) fn run(args: &UpArgs) -> Result<Value, Failure> {
         .or_else(|| graph.namespace.clone())
         .unwrap_or_default();
     let mut options = SupervisorOptions::for_namespace(namespace).map_err(|e| {
-        if args.namespace.is_some() {
+        if let SupervisorError::NotPrivate(why) = e {
+            Failure::Run(why) // the directory, not the argument, is at fault
+        } else if args.namespace.is_some() {
             Failure::bad("--namespace", e)
         } else {
             Failure::Usage(format!("{}: {e}", args.graph.display()))

@@ -111,6 +111,15 @@ impl Outcome {
     }
 }
 
+/// Which store a book lives in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Identity {
+    /// Drawn at random when the store is made ([`MarkerMap::epoch`]).
+    pub epoch: u64,
+    /// [`MarkerBook::layout_digest`] of the initial layout the store was made from.
+    pub layout: u64,
+}
+
 /// The marker map: where every marker is, which one the gripper holds, and the version that
 /// counts the accepted changes; plus the memory of recently accepted requests.
 ///
@@ -120,6 +129,7 @@ impl Outcome {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MarkerBook {
     markers: BTreeMap<u32, MarkerMapEntry>,
+    identity: Identity,
     version: u64,
     applied: VecDeque<AppliedRequest>,
 }
@@ -171,6 +181,7 @@ impl MarkerBook {
         }
         let mut book = Self {
             markers: by_id,
+            identity: Identity::default(),
             version,
             applied: VecDeque::with_capacity(APPLIED_MEMORY),
         };
@@ -193,6 +204,40 @@ impl MarkerBook {
     #[must_use]
     pub const fn version(&self) -> u64 {
         self.version
+    }
+
+    /// The identity of the store this book lives in; zeros until a store gives it one
+    /// ([`MarkerBook::with_identity`]).
+    #[must_use]
+    pub const fn identity(&self) -> Identity {
+        self.identity
+    }
+
+    /// The book in the store of `identity`.
+    #[must_use]
+    pub const fn with_identity(mut self, identity: Identity) -> Self {
+        self.identity = identity;
+        self
+    }
+
+    /// A digest of the markers (ids, in-gripper flags and poses, bit for bit): the `layout` of
+    /// a store made from this book (FNV-1a, 64 bits, stable across builds and machines).
+    #[must_use]
+    pub fn layout_digest(&self) -> u64 {
+        let mut digest: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                digest = (digest ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for m in self.markers.values() {
+            eat(&m.id.to_le_bytes());
+            eat(&[u8::from(m.in_gripper.is_true())]);
+            for v in [m.pose.x_m, m.pose.y_m, m.pose.z_m, m.pose.yaw_rad] {
+                eat(&v.to_bits().to_le_bytes());
+            }
+        }
+        digest
     }
 
     /// The markers, by increasing id.
@@ -284,8 +329,17 @@ impl MarkerBook {
                 }
             }
         };
+        let Some(next) = self.version.checked_add(1) else {
+            // Never in practice (a change a microsecond for half a million years); a store at
+            // the end of its count takes no change rather than wrapping to an old version.
+            return Outcome::Refused(MarkerReply {
+                request_id: request.request_id,
+                status: MarkerReplyStatus::InvalidRequest.into(),
+                map_version: self.version,
+            });
+        };
         self.markers.insert(changed.id, changed);
-        self.version += 1;
+        self.version = next;
         let applied = AppliedRequest {
             request: *request,
             map_version: self.version,
@@ -314,6 +368,7 @@ impl MarkerBook {
     pub fn to_message(&self, stamp_ns: u64) -> MarkerMap {
         let markers: Vec<MarkerMapEntry> = self.markers.values().copied().collect();
         MarkerMap {
+            epoch: self.identity.epoch,
             version: self.version,
             stamp_ns,
             markers: markers

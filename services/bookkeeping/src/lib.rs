@@ -21,9 +21,9 @@ mod store;
 
 pub use book::{
     APPLIED_MEMORY, AppliedRequest, DEFAULT_MIN_SEPARATION_M, DEFAULT_VERTICAL_SEPARATION_M,
-    INITIAL_VERSION, MAX_COORDINATE_M, MarkerBook, Outcome, Rules,
+    INITIAL_VERSION, Identity, MAX_COORDINATE_M, MarkerBook, Outcome, Rules,
 };
-pub use store::{STORE_SCHEMA, Store, load_initial};
+pub use store::{MAX_STORE_BYTES, STORE_SCHEMA, Store, load_initial};
 
 /// Everything that can go wrong in bookkeeping; every variant names its file, marker or request.
 #[derive(Debug, thiserror::Error)]
@@ -115,6 +115,18 @@ pub enum BookError {
         /// What is wrong in it.
         problem: Box<BookError>,
     },
+    /// The store exists but was made from another initial layout (another world or structure).
+    #[error(
+        "store {} was made from another initial layout than {}: it belongs to another world or structure; restore the right store, or start bookkeeping with --reset to begin a new one (the old is kept beside it)",
+        store.display(),
+        initial.display()
+    )]
+    OtherLayout {
+        /// The store.
+        store: PathBuf,
+        /// The initial map it does not match.
+        initial: PathBuf,
+    },
     /// A step of replacing the store failed.
     #[error("cannot {step} {}: {error}", path.display())]
     Write {
@@ -156,20 +168,32 @@ pub struct Bookkeeper {
 
 impl Bookkeeper {
     /// Loads the book from `store`; if the store does not exist, makes it from the `initial` map
-    /// file and writes the store at once (so the initial file is not needed again, and a later
-    /// edit of it cannot change a map already in use). `initial` is ignored when the store
-    /// exists.
+    /// file (a new epoch) and writes the store at once, so a later edit of the initial file
+    /// cannot change a map already in use. When the store exists and `initial` is given, the
+    /// store must have been made from that layout: a store of another world or structure is
+    /// refused ([`BookError::OtherLayout`]) rather than flown; [`Bookkeeper::reset`] replaces it.
     ///
     /// # Errors
-    /// [`BookError::NoInitialMap`] if neither exists; any error of [`Store::load`],
-    /// [`load_initial`] or [`Store::save`].
+    /// [`BookError::NoInitialMap`] if neither exists; [`BookError::OtherLayout`]; any error of
+    /// [`Store::load`], [`load_initial`] or [`Store::save`].
     pub fn open(
         store: Store,
         initial: Option<&Path>,
         rules: Rules,
     ) -> Result<(Self, Start), BookError> {
         let (book, start) = match store.load()? {
-            Some(book) => (book, Start::Loaded),
+            Some(book) => {
+                if let Some(initial) = initial {
+                    let layout = load_initial(initial)?.identity().layout;
+                    if book.identity().layout != layout {
+                        return Err(BookError::OtherLayout {
+                            store: store.path().to_path_buf(),
+                            initial: initial.to_path_buf(),
+                        });
+                    }
+                }
+                (book, Start::Loaded)
+            }
             None => {
                 let Some(initial) = initial else {
                     return Err(BookError::NoInitialMap {
@@ -182,6 +206,30 @@ impl Bookkeeper {
             }
         };
         Ok((Self { book, store, rules }, start))
+    }
+
+    /// The operator's reset: a new store (a new epoch) from the `initial` map; the old store, if
+    /// any, is kept beside it ([`Store::set_aside`]), whatever state it is in.
+    ///
+    /// # Errors
+    /// Those of [`load_initial`], [`Store::set_aside`] and [`Store::save`].
+    pub fn reset(store: Store, initial: &Path, rules: Rules) -> Result<(Self, Start), BookError> {
+        let book = load_initial(initial)?;
+        // The old store is named by its epoch when it can be read, else by the time.
+        let name = match store.load() {
+            Ok(Some(old)) => format!("{:016x}", old.identity().epoch),
+            _ => format!(
+                "unreadable-{}",
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs())
+            ),
+        };
+        if let Some(aside) = store.set_aside(&name)? {
+            tracing::warn!("reset: the old store is kept as {}", aside.display());
+        }
+        store.save(&book)?;
+        Ok((Self { book, store, rules }, Start::Created))
     }
 
     /// The current book.
@@ -246,7 +294,8 @@ pub struct Response {
 
 impl Bookkeeper {
     /// The service's start: the bookkeeper on the store at `store`, made from `initial` if the
-    /// store does not exist yet, under the rule `min_separation_m`; logged.
+    /// store does not exist yet (or, with `reset`, made anew from it), under the rule
+    /// `min_separation_m`; logged.
     ///
     /// # Errors
     /// A bad rule, store or initial map, each named (no store and no initial map: the fix).
@@ -254,20 +303,29 @@ impl Bookkeeper {
         store: &Path,
         initial: Option<&Path>,
         min_separation_m: f64,
+        reset: bool,
     ) -> Result<Self, BookError> {
         let rules = Rules::with_min_separation(min_separation_m)?;
-        let (keeper, start) = Self::open(Store::new(store)?, initial, rules)?;
+        let store = Store::new(store)?;
+        let (keeper, start) = match (reset, initial) {
+            (true, Some(initial)) => Self::reset(store, initial, rules)?,
+            (true, None) => {
+                return Err(BookError::NoInitialMap {
+                    path: store.path().to_path_buf(),
+                });
+            }
+            (false, _) => Self::open(store, initial, rules)?,
+        };
         let (book, path) = (keeper.book(), keeper.store().path().display());
         let (version, markers) = (book.version(), book.markers().len());
         match start {
-            Start::Loaded => {
-                tracing::info!("loaded {path} (version {version}, {markers} markers)");
-                if let Some(initial) = initial {
-                    tracing::info!("the store exists, so {} is not read", initial.display());
-                }
-            }
+            Start::Loaded => tracing::info!(
+                "loaded {path} (epoch {:016x}, version {version}, {markers} markers)",
+                book.identity().epoch
+            ),
             Start::Created => tracing::info!(
-                "created {path} from the initial map (version {version}, {markers} markers)"
+                "no store at {path}: a new one (epoch {:016x}) from the initial map (version {version}, {markers} markers)",
+                book.identity().epoch
             ),
         }
         Ok(keeper)

@@ -23,9 +23,13 @@ struct Args {
     /// The store: a JSON file the map is persisted in (created from --initial if absent).
     #[arg(long, value_name = "PATH")]
     store: PathBuf,
-    /// The initial map, `{"markers": [...]}`; read only when the store does not exist yet.
+    /// The initial map, `{"markers": [...]}`: a missing store is made from it, an existing one
+    /// must have been made from it.
     #[arg(long, value_name = "FILE")]
     initial: Option<PathBuf>,
+    /// Begin a new store from --initial (a new epoch), keeping the old one beside it.
+    #[arg(long, requires = "initial")]
+    reset: bool,
     /// A put-down closer than this (metres, horizontally) to a resting marker is refused.
     #[arg(long, value_name = "M", default_value_t = DEFAULT_MIN_SEPARATION_M,
           value_parser = breadcrumb_node::args::non_negative, allow_negative_numbers = true)]
@@ -43,7 +47,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     if node.describe_now() {
         return Ok(()); // before the store is read or made
     }
-    let start = Bookkeeper::start(&args.store, args.initial.as_deref(), args.min_separation);
+    let initial = args.initial.as_deref();
+    let start = Bookkeeper::start(&args.store, initial, args.min_separation, args.reset);
     let mut keeper = match start {
         Err(BookError::NoInitialMap { path }) => bail!(
             "store {} does not exist: give --initial FILE to create it",

@@ -1,13 +1,22 @@
 //! The files: the store the book is persisted in, and the initial map it starts from.
 //!
 //! The store (schema [`STORE_SCHEMA`]) is one JSON document, replaced atomically on every
-//! change: written to `<store>.tmp` in the same directory, fsynced, renamed over the store, and
-//! the directory fsynced, so after a crash the store holds either the old map or the new one,
-//! never a mix, and a change that was acknowledged is on disk.
+//! change ([`breadcrumb_node::files::write_atomic`]: an exclusive temporary file in the same
+//! directory, fsynced, renamed over the store, the directory fsynced), so after a crash the
+//! store holds either the old map or the new one, never a mix, and a change that was
+//! acknowledged is on disk. It is read without following a symlink, and refused above
+//! [`MAX_STORE_BYTES`] before it is parsed.
+//!
+//! Its identity: `epoch`, drawn at random when the store is made (the map's
+//! [`MarkerMap::epoch`](breadcrumb_interfaces::MarkerMap::epoch), so a consumer tells a new
+//! store from an old one whatever their versions), and `layout`, a digest of the initial layout
+//! it was made from, so a store of another world or structure is refused rather than flown.
 //!
 //! ```json
 //! {
-//!   "schema": "breadcrumb.marker_map.v1",
+//!   "schema": "breadcrumb.marker_map.v2",
+//!   "epoch": 12345678901234567,
+//!   "layout": "9f2c4e1a77b0d3e5",
 //!   "version": 3,
 //!   "markers": [
 //!     { "id": 0, "in_gripper": false, "pose": { "x_m": 0.2, "y_m": 0.2, "z_m": 0.0, "yaw_rad": 0.0 } }
@@ -21,27 +30,31 @@
 //! ```
 //!
 //! The initial map is `{"markers": [...]}` with the same marker records (`in_gripper` optional,
-//! default false); it is read only when the store does not exist yet.
+//! default false); a new store starts from it, and an existing store is held against it.
 
-use std::fs::{self, File};
-use std::io::{self, Write};
+use std::io;
 use std::path::{Path, PathBuf};
+
+use breadcrumb_node::files::{self, Access};
 
 use breadcrumb_interfaces::{MarkerMapEntry, MarkerOperation, MarkerPose, MarkerRequest};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::BookError;
-use crate::book::{AppliedRequest, INITIAL_VERSION, MarkerBook};
+use crate::book::{AppliedRequest, INITIAL_VERSION, Identity, MarkerBook};
 
 /// The `schema` string of a store file.
-pub const STORE_SCHEMA: &str = "breadcrumb.marker_map.v1";
+pub const STORE_SCHEMA: &str = "breadcrumb.marker_map.v2";
+
+/// The largest store or initial map read (a full map of 64 markers and 64 remembered requests
+/// is about 20 KB).
+pub const MAX_STORE_BYTES: u64 = 1024 * 1024;
 
 /// The file the book is persisted in.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Store {
     path: PathBuf,
-    temp: PathBuf,
 }
 
 impl Store {
@@ -51,13 +64,10 @@ impl Store {
     /// [`BookError::StorePath`] if `path` does not name a file (`/`, `..`).
     pub fn new(path: impl Into<PathBuf>) -> Result<Self, BookError> {
         let path = path.into();
-        let Some(name) = path.file_name() else {
+        if path.file_name().is_none() {
             return Err(BookError::StorePath { path });
-        };
-        let mut temp_name = name.to_owned();
-        temp_name.push(".tmp");
-        let temp = path.with_file_name(temp_name);
-        Ok(Self { path, temp })
+        }
+        Ok(Self { path })
     }
 
     /// The store file.
@@ -72,7 +82,7 @@ impl Store {
     /// [`BookError::Read`], [`BookError::Parse`] naming the field, [`BookError::Schema`], or
     /// [`BookError::InFile`] naming the invalid marker or request.
     pub fn load(&self) -> Result<Option<MarkerBook>, BookError> {
-        let text = match fs::read_to_string(&self.path) {
+        let text = match files::read_limited(&self.path, MAX_STORE_BYTES) {
             Ok(text) => text,
             Err(error) if error.kind() == io::ErrorKind::NotFound => return Ok(None),
             Err(error) => {
@@ -105,9 +115,39 @@ impl Store {
             .into_iter()
             .map(AppliedRecord::into_applied);
         let markers = file.markers.into_iter().map(MarkerRecord::into_entry);
+        let layout = u64::from_str_radix(&file.layout, 16).map_err(|e| BookError::Parse {
+            path: self.path.clone(),
+            field: "layout".to_owned(),
+            detail: format!("{:?} is not a 64-bit hexadecimal digest: {e}", file.layout),
+        })?;
         MarkerBook::new(markers, file.version, applied)
-            .map(Some)
+            .map(|book| {
+                Some(book.with_identity(Identity {
+                    epoch: file.epoch,
+                    layout,
+                }))
+            })
             .map_err(|e| in_file(&self.path, e))
+    }
+
+    /// Moves the store aside (to `<store>.<tag>.replaced`, beside it) so a new one can be made
+    /// without losing the old: the operator's reset. Its new path, or `None` if there was none.
+    ///
+    /// # Errors
+    /// [`BookError::Write`] if it cannot be moved.
+    pub fn set_aside(&self, tag: &str) -> Result<Option<PathBuf>, BookError> {
+        let mut name = self.path.file_name().unwrap_or_default().to_owned();
+        name.push(format!(".{tag}.replaced"));
+        let aside = self.path.with_file_name(name);
+        match std::fs::rename(&self.path, &aside) {
+            Ok(()) => Ok(Some(aside)),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
+            Err(error) => Err(BookError::Write {
+                path: self.path.clone(),
+                step: "move aside",
+                error,
+            }),
+        }
     }
 
     /// Replaces the store with `book`, atomically and durably: when this returns `Ok` the book is
@@ -117,8 +157,11 @@ impl Store {
     /// [`BookError::Write`] naming the step that failed; the store is then unchanged or (if only
     /// the final directory fsync failed) already replaced but not known to be durable.
     pub fn save(&self, book: &MarkerBook) -> Result<(), BookError> {
+        let identity = book.identity();
         let file = StoreFile {
             schema: STORE_SCHEMA.to_owned(),
+            epoch: identity.epoch,
+            layout: format!("{:016x}", identity.layout),
             version: book.version(),
             markers: book.markers().map(MarkerRecord::from_entry).collect(),
             applied_requests: book.applied().map(AppliedRecord::from_applied).collect(),
@@ -129,33 +172,11 @@ impl Store {
             error: io::Error::other(e),
         })?;
         json.push(b'\n');
-        let result = self.replace_with(&json);
-        if result.is_err() {
-            // Whatever is left of the temporary file is garbage; it may not exist at all.
-            let _ = fs::remove_file(&self.temp);
-        }
-        result
-    }
-
-    fn replace_with(&self, bytes: &[u8]) -> Result<(), BookError> {
-        let fail = |step: &'static str, path: &Path| {
-            let path = path.to_path_buf();
-            move |error| BookError::Write { path, step, error }
-        };
-        let mut temp = File::create(&self.temp).map_err(fail("create", &self.temp))?;
-        temp.write_all(bytes).map_err(fail("write", &self.temp))?;
-        temp.sync_all().map_err(fail("fsync", &self.temp))?;
-        drop(temp);
-        fs::rename(&self.temp, &self.path)
-            .map_err(fail("rename the temporary file over", &self.path))?;
-        // The rename is durable only once the directory entry is.
-        let dir = match self.path.parent() {
-            Some(dir) if !dir.as_os_str().is_empty() => dir,
-            _ => Path::new("."),
-        };
-        File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(fail("fsync the directory", dir))
+        files::write_atomic(&self.path, &json, Access::Private).map_err(|error| BookError::Write {
+            path: self.path.clone(),
+            step: "replace",
+            error,
+        })
     }
 }
 
@@ -165,13 +186,29 @@ impl Store {
 /// [`BookError::Read`], [`BookError::Parse`] naming the field, or [`BookError::InFile`] naming
 /// the invalid marker or the count of markers.
 pub fn load_initial(path: &Path) -> Result<MarkerBook, BookError> {
-    let text = fs::read_to_string(path).map_err(|error| BookError::Read {
+    let text = files::read_limited(path, MAX_STORE_BYTES).map_err(|error| BookError::Read {
         path: path.to_path_buf(),
         error,
     })?;
     let file: InitialFile = parse(path, &text)?;
     let markers = file.markers.into_iter().map(MarkerRecord::into_entry);
-    MarkerBook::new(markers, INITIAL_VERSION, []).map_err(|e| in_file(path, e))
+    let book = MarkerBook::new(markers, INITIAL_VERSION, []).map_err(|e| in_file(path, e))?;
+    let layout = book.layout_digest();
+    Ok(book.with_identity(Identity {
+        epoch: fresh_epoch().map_err(|error| BookError::Read {
+            path: PathBuf::from("/dev/urandom"),
+            error,
+        })?,
+        layout,
+    }))
+}
+
+/// A new store's identity: 64 random bits, never 0 (the epoch of a book no store holds yet).
+fn fresh_epoch() -> io::Result<u64> {
+    use std::io::Read as _;
+    let mut bytes = [0_u8; 8];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    Ok(u64::from_le_bytes(bytes).max(1))
 }
 
 fn in_file(path: &Path, problem: BookError) -> BookError {
@@ -209,6 +246,8 @@ struct SchemaProbe {
 #[serde(deny_unknown_fields)]
 struct StoreFile {
     schema: String,
+    epoch: u64,
+    layout: String,
     version: u64,
     markers: Vec<MarkerRecord>,
     applied_requests: Vec<AppliedRecord>,
@@ -340,7 +379,7 @@ mod tests {
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let path = dir.join(name);
-        fs::write(&path, text).unwrap();
+        std::fs::write(&path, text).unwrap();
         path
     }
 
@@ -415,7 +454,7 @@ mod tests {
             "no temporary left"
         );
 
-        let text = fs::read_to_string(store.path()).unwrap();
+        let text = std::fs::read_to_string(store.path()).unwrap();
         assert!(text.contains(STORE_SCHEMA), "{text}");
         // A retry after the reload is still recognised, with the put-down pose compared.
         let mut loaded = loaded;
@@ -442,9 +481,8 @@ mod tests {
     }
 
     #[test]
-    fn a_store_in_the_working_directory_has_a_directory_to_sync() {
-        let store = Store::new("map.json").unwrap();
-        assert_eq!(store.temp, PathBuf::from("map.json.tmp"));
+    fn a_store_path_names_a_file() {
+        assert!(Store::new("map.json").is_ok());
         assert!(Store::new("/").is_err());
     }
 
@@ -455,7 +493,7 @@ mod tests {
         let store = Store::new(dir.path().join("gone").join("map.json")).unwrap();
         let err = store.save(&book).unwrap_err().to_string();
         assert!(
-            err.contains("map.json.tmp") && err.contains("create"),
+            err.contains("gone/map.json") && err.contains("replace"),
             "{err}"
         );
     }
@@ -476,7 +514,7 @@ mod tests {
 
     fn store_text(markers: &str, applied: &str) -> String {
         format!(
-            r#"{{"schema": "breadcrumb.marker_map.v1", "version": 4, "markers": [{markers}], "applied_requests": [{applied}]}}"#
+            r#"{{"schema": "breadcrumb.marker_map.v2", "epoch": 9, "layout": "00000000000000ff", "version": 4, "markers": [{markers}], "applied_requests": [{applied}]}}"#
         )
     }
 
@@ -485,11 +523,15 @@ mod tests {
     #[test]
     fn malformed_stores_name_the_field() {
         assert_store_error("", &["EOF"]);
-        assert_store_error("{\"schema\": \"breadcrumb.marker_map.v1\", ", &["EOF"]);
+        assert_store_error("{\"schema\": \"breadcrumb.marker_map.v2\", ", &["EOF"]);
         assert_store_error(r#"{"version": 1}"#, &["schema", "missing"]);
         assert_store_error(
-            r#"{"schema": "breadcrumb.marker_map.v2", "whatever": 1}"#,
-            &["breadcrumb.marker_map.v2", STORE_SCHEMA],
+            r#"{"schema": "breadcrumb.marker_map.v1", "whatever": 1}"#,
+            &["breadcrumb.marker_map.v1", STORE_SCHEMA],
+        );
+        assert_store_error(
+            &store_text("", "").replace("00000000000000ff", "zz"),
+            &["layout", "hexadecimal"],
         );
         assert_store_error(
             &store_text(

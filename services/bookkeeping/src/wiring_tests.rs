@@ -39,6 +39,7 @@ fn requests_are_answered_after_the_new_map_is_published_and_stored() -> anyhow::
         store: store.clone(),
         initial: Some(initial),
         min_separation: 0.3,
+        reset: false,
     };
     let node = InProcess::start("bookkeeping", args, wiring)?;
     let peer = node.peer()?;
@@ -69,7 +70,7 @@ fn requests_are_answered_after_the_new_map_is_published_and_stored() -> anyhow::
 
     node.stop()?;
     // Persisted: a restart on the store alone finds marker 0 in the gripper.
-    let restarted = breadcrumb_bookkeeping::Bookkeeper::start(&store, None, 0.3)?;
+    let restarted = breadcrumb_bookkeeping::Bookkeeper::start(&store, None, 0.3, false)?;
     assert_eq!(restarted.book().in_gripper(), Some(0));
     Ok(())
 }
@@ -81,6 +82,7 @@ fn without_a_store_or_an_initial_map_it_stops_before_ready_naming_the_store() {
         store: dir.path().join("map.json"),
         initial: None,
         min_separation: 0.3,
+        reset: false,
     };
     let err = InProcess::start("bookkeeping", args, wiring).expect_err("no map to start from");
     let text = format!("{err:#}");
@@ -102,6 +104,7 @@ fn a_request_with_an_unknown_operation_code_is_refused_unanswered_and_counted() 
         store: dir.path().join("map.json"),
         initial: Some(initial),
         min_separation: 0.3,
+        reset: false,
     };
     let node = InProcess::start("bookkeeping", args, wiring)?;
     let peer = node.peer()?;

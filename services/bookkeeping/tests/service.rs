@@ -12,7 +12,7 @@ use breadcrumb_interfaces::{
 };
 use breadcrumb_test_support::Process;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{NodeBuilder, ipc};
+use iceoryx2::prelude::ipc;
 
 const BINARY: &str = env!("CARGO_BIN_EXE_breadcrumb-bookkeeping");
 const TIMEOUT: Duration = Duration::from_secs(20);
@@ -90,8 +90,8 @@ fn reply(request_id: u64, status: MarkerReplyStatus, map_version: u64) -> Marker
 }
 
 fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .create::<ipc::Service>()
+    // The user's iceoryx2 domain, as the service's.
+    breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id()))
         .expect("a test node")
 }
 

@@ -46,6 +46,48 @@ pub enum CameraError {
     },
 }
 
+/// The largest camera file read (the authors' is 600 bytes, a ROS `camera_info` about 1 KB).
+pub const MAX_CAMERA_FILE_BYTES: u64 = 256 * 1024;
+
+/// The deepest nesting a camera file may have (the files nest three levels).
+pub const MAX_CAMERA_NESTING: usize = 16;
+
+/// The first nesting depth beyond `max` in YAML `text`, if any: flow collections (`[`, `{`
+/// outside quotes) and block indentation (a deeper indent than the line before), counted
+/// together, a line at a time. An estimate that errs towards depth, enough to refuse a
+/// pathological document before the parser sees it.
+fn yaml_nesting_beyond(text: &str, max: usize) -> Option<usize> {
+    let mut indents: Vec<usize> = Vec::new();
+    let mut flow = 0_usize;
+    for line in text.lines() {
+        let body = line.trim_start_matches([' ', '-']);
+        if body.is_empty() || body.starts_with('#') {
+            continue;
+        }
+        let indent = line.len() - body.len();
+        while indents.last().is_some_and(|&i| i >= indent) {
+            indents.pop();
+        }
+        indents.push(indent);
+        let mut quote: Option<char> = None;
+        for c in body.chars() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), _) => {}
+                (None, '"' | '\'') => quote = Some(c),
+                (None, '#') => break,
+                (None, '[' | '{') => flow += 1,
+                (None, ']' | '}') => flow = flow.saturating_sub(1),
+                _ => {}
+            }
+            if indents.len() + flow > max {
+                return Some(indents.len() + flow);
+            }
+        }
+    }
+    None
+}
+
 /// Kannala-Brandt intrinsics: `θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`,
 /// `u = fx x' + skew y' + cx`, `v = fy y' + cy` with `(x', y') = θd / r (x, y) / z`-direction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,10 +147,25 @@ impl FisheyeCamera {
     /// # Errors
     /// [`CameraError`] naming the file and, where one is at fault, the field.
     pub fn from_file(path: &Path) -> Result<Self, CameraError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io {
+        use std::io::Read as _;
+        let io = |source| CameraError::Io {
             path: path.display().to_string(),
             source,
-        })?;
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        if len > MAX_CAMERA_FILE_BYTES {
+            return Err(CameraError::Parse {
+                origin: path.display().to_string(),
+                detail: format!(
+                    "{len} bytes, more than the {MAX_CAMERA_FILE_BYTES} a camera file may have"
+                ),
+            });
+        }
+        let mut text = String::new();
+        file.take(MAX_CAMERA_FILE_BYTES)
+            .read_to_string(&mut text)
+            .map_err(io)?;
         Self::from_yaml_str(&text, &path.display().to_string())
     }
 
@@ -137,6 +194,25 @@ impl FisheyeCamera {
         } else {
             text
         };
+        // A camera file is a few hundred bytes, three levels deep; the YAML parser's time grows
+        // fast with nesting (a 200 KB document of nested lists took 38 s to refuse).
+        if text.len() as u64 > MAX_CAMERA_FILE_BYTES {
+            return Err(CameraError::Parse {
+                origin: origin.to_owned(),
+                detail: format!(
+                    "{} bytes, more than the {MAX_CAMERA_FILE_BYTES} a camera file may have",
+                    text.len()
+                ),
+            });
+        }
+        if let Some(depth) = yaml_nesting_beyond(text, MAX_CAMERA_NESTING) {
+            return Err(CameraError::Parse {
+                origin: origin.to_owned(),
+                detail: format!(
+                    "nested {depth} levels deep, more than the {MAX_CAMERA_NESTING} a camera file may be"
+                ),
+            });
+        }
         let file: CameraFile = serde_norway::from_str(text).map_err(|e| CameraError::Parse {
             origin: origin.to_owned(),
             detail: e.to_string(),

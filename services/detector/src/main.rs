@@ -51,7 +51,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut map: Option<MarkerMap> = None;
     node.run(&[&frames], &[], |_, ctx| {
         while let Some(m) = maps.receive()? {
-            if map.as_ref().is_none_or(|old| m.version >= old.version) {
+            if m.supersedes(map.as_ref()) {
                 map = Some(m);
             }
         }

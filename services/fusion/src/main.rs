@@ -51,14 +51,17 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let wakers: [&dyn breadcrumb_node::Wakeable<S>; 4] =
         [&maps, &attitudes, &observations, &covariances];
     node.run(&wakers, &[], |_, _| {
-        // The map: the newest version wins (history gives it to a late start).
+        // The map: the newest version of the newest store wins (history gives it to a late
+        // start).
         while let Some(m) = maps.receive()? {
-            if map.as_ref().is_none_or(|old| m.version >= old.version) {
+            if m.supersedes(map.as_ref()) {
                 map = Some(m);
             }
         }
         while let Some(a) = attitudes.receive()? {
-            attitude.push(a.stamp_ns, a.world_from_vehicle);
+            if !attitude.push(a.stamp_ns, a.world_from_vehicle) {
+                attitudes.refuse(); // counted as dropped
+            }
         }
         while let Some(o) = observations.receive()? {
             pending.push(o.frame_seq, o);

@@ -60,14 +60,24 @@ impl Attitude {
     }
 
     /// Records an AHRS sample (ignored by a constant attitude).
-    pub fn push(&mut self, stamp_ns: u64, world_from_vehicle: [f64; 4]) {
-        if let Self::Ahrs(h) = self {
-            let [w, x, y, z] = world_from_vehicle;
-            h.push(
-                stamp_ns,
-                UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-            );
+    ///
+    /// A sample no AHRS sends is refused (`false`): a quaternion that is not finite or far from
+    /// unit length (normalizing it would invent an attitude), or a stamp more than a second
+    /// ahead of now (it would hold back every real sample after it).
+    #[must_use = "a refused sample is counted by the caller"]
+    pub fn push(&mut self, stamp_ns: u64, world_from_vehicle: [f64; 4]) -> bool {
+        let [w, x, y, z] = world_from_vehicle;
+        let q = Quaternion::new(w, x, y, z);
+        let norm = q.norm();
+        let ahead =
+            stamp_ns > breadcrumb_interfaces::monotonic_now_ns().saturating_add(1_000_000_000);
+        if !(norm.is_finite() && (0.9..=1.1).contains(&norm)) || ahead {
+            return false;
         }
+        if let Self::Ahrs(h) = self {
+            h.push(stamp_ns, UnitQuaternion::from_quaternion(q));
+        }
+        true
     }
 }
 

@@ -21,7 +21,12 @@ const WITHIN: Duration = Duration::from_secs(10);
 const LEVEL: &str = "constant:1,0,0,0";
 
 fn map(version: u64, x_m: f64) -> MarkerMap {
+    map_of(1, version, x_m)
+}
+
+fn map_of(epoch: u64, version: u64, x_m: f64) -> MarkerMap {
     let mut m = MarkerMap {
+        epoch,
         version,
         ..MarkerMap::default()
     };
@@ -128,6 +133,48 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
         },
     )?;
     assert_eq!(dropped, (2, 1));
+    node.stop()
+}
+
+#[test]
+fn a_reset_store_is_followed_at_its_new_epoch_whatever_its_version() -> anyhow::Result<()> {
+    let args = Args {
+        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
+        alpha: 0.05,
+        max_attitude_gap_ms: 100,
+    };
+    let node = InProcess::start("fusion", args, wiring)?;
+    let peer = node.peer()?;
+    let ns = node.namespace();
+    let maps = MARKER_MAP.publisher(&peer, ns)?;
+    let observations = OBSERVATIONS.publisher(&peer, ns)?;
+    let covariances = COVARIANCES.publisher(&peer, ns)?;
+    let poses = POSE.subscriber(&peer, ns)?;
+    let level = Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?;
+    let fused_against = |frame_seq: u64, held: &MarkerMap| -> anyhow::Result<()> {
+        let (obs, cov) = frame(frame_seq);
+        observations.publish(obs.clone())?;
+        covariances.publish(cov.clone())?;
+        let got = wait_for("a pose", WITHIN, || {
+            Ok(poses.receive()?.map(Delivery::valid).transpose()?)
+        })?;
+        let mut want = estimate(&obs, &cov, Some(held), &level, 100_000_000, 0.05);
+        want.trace = got.trace;
+        assert_eq!(got, want, "frame {frame_seq}");
+        Ok(())
+    };
+
+    // A long-lived store far along, even at the last version there is ...
+    let old = map_of(11, u64::MAX, 0.5);
+    maps.publish(old.clone())?;
+    fused_against(1, &old)?;
+    // ... then the store is reset: a new epoch from version 1. Fusion takes it.
+    let reset = map_of(12, 1, 1.5);
+    maps.publish(reset.clone())?;
+    fused_against(2, &reset)?;
+    // Within the new store, an older version is still refused.
+    maps.publish(map_of(12, 0, 9.0))?;
+    fused_against(3, &reset)?;
     node.stop()
 }
 

@@ -117,6 +117,19 @@ pub enum MissionError {
         /// What is wrong.
         detail: String,
     },
+    /// The marker store is not the one the build ran against, and markers have moved since:
+    /// the new store does not know where they are.
+    #[error(
+        "the marker store was replaced (its epoch is {found:016x}, the progress was made against {recorded:016x}) after {moved} marker move(s): the new store does not know where the moved markers are. Restore the store, or, once the markers are where the new store says, start the mission with --accept-store-reset"
+    )]
+    StoreReplaced {
+        /// The epoch the progress records.
+        recorded: u64,
+        /// The epoch of the map now published.
+        found: u64,
+        /// Marker moves done (a half-done one counts).
+        moved: u32,
+    },
     /// Asked to stop (SIGINT / SIGTERM).
     #[error("stopped on request")]
     Stopped,
@@ -197,6 +210,12 @@ pub struct Progress {
     pub held_for_certainty_s: f64,
     /// Smallest certainty a step was carried out at.
     pub min_certainty: Option<f64>,
+    /// The epoch of the marker store the build runs against ([`MarkerMap::epoch`]), recorded
+    /// from the first map the mission sees (absent in a file of an older build).
+    ///
+    /// [`MarkerMap::epoch`]: breadcrumb_interfaces::MarkerMap::epoch
+    #[serde(default)]
+    pub store_epoch: Option<u64>,
 }
 
 impl Progress {
@@ -355,6 +374,31 @@ impl Progress {
             markers_moved: 0,
             held_for_certainty_s: 0.0,
             min_certainty: None,
+            store_epoch: None,
+        }
+    }
+
+    /// Holds the build to the marker store of `epoch` (the map bookkeeping publishes): the
+    /// first store seen is recorded; the same store again is fine; another store is taken only
+    /// while no marker has moved (the markers are still where any store made from the initial
+    /// layout says), or when the operator accepts the reset. Whether the progress changed (and
+    /// is to be saved).
+    ///
+    /// # Errors
+    /// [`MissionError::StoreReplaced`].
+    pub fn follow_store(&mut self, epoch: u64, accept_reset: bool) -> Result<bool, MissionError> {
+        let moved = self.markers_moved + u32::from(self.picked_up);
+        match self.store_epoch {
+            Some(recorded) if recorded == epoch => Ok(false),
+            Some(recorded) if moved > 0 && !accept_reset => Err(MissionError::StoreReplaced {
+                recorded,
+                found: epoch,
+                moved,
+            }),
+            _ => {
+                self.store_epoch = Some(epoch);
+                Ok(true)
+            }
         }
     }
 
@@ -370,6 +414,9 @@ impl Progress {
 pub struct ProgressStore {
     path: PathBuf,
 }
+
+/// The largest progress file read: a plan of 100 000 actions is about 20 MB.
+pub const MAX_PROGRESS_BYTES: u64 = breadcrumb_node::files::MAX_DOCUMENT_BYTES;
 
 impl ProgressStore {
     /// A store at `path`.
@@ -390,7 +437,7 @@ impl ProgressStore {
     /// # Errors
     /// [`MissionError::Progress`] for an unreadable or malformed file (naming the field).
     pub fn load(&self) -> Result<Option<Progress>, MissionError> {
-        let text = match std::fs::read_to_string(&self.path) {
+        let text = match breadcrumb_node::files::read_limited(&self.path, MAX_PROGRESS_BYTES) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => return Err(self.err(e)),
@@ -410,19 +457,13 @@ impl ProgressStore {
     /// # Errors
     /// [`MissionError::Progress`] if it cannot be written durably.
     pub fn save(&self, progress: &Progress) -> Result<(), MissionError> {
-        use std::io::Write;
         let text = serde_json::to_string_pretty(progress).map_err(|e| self.err(e))?;
-        let tmp = self.path.with_extension("tmp");
-        let mut f = std::fs::File::create(&tmp).map_err(|e| self.err(e))?;
-        f.write_all(text.as_bytes()).map_err(|e| self.err(e))?;
-        f.sync_all().map_err(|e| self.err(e))?;
-        std::fs::rename(&tmp, &self.path).map_err(|e| self.err(e))?;
-        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::File::open(dir)
-                .and_then(|d| d.sync_all())
-                .map_err(|e| self.err(e))?;
-        }
-        Ok(())
+        breadcrumb_node::files::write_atomic(
+            &self.path,
+            text.as_bytes(),
+            breadcrumb_node::files::Access::Private,
+        )
+        .map_err(|e| self.err(e))
     }
 }
 
@@ -962,5 +1003,35 @@ mod tests {
             v["picked_up"] = serde_json::json!(true);
         });
         assert!(e.contains("picked_up"), "{e}");
+    }
+
+    #[test]
+    fn a_build_keeps_to_its_marker_store_once_a_marker_has_moved() {
+        let mut p = Progress::start(42, 0.4, &plan());
+        // The first store seen is recorded; the same one again changes nothing.
+        assert!(p.follow_store(7, false).expect("first"));
+        assert!(!p.follow_store(7, false).expect("same"));
+        // No marker has moved yet: a new store (made from the initial layout) is taken.
+        assert!(p.follow_store(8, false).expect("nothing moved"));
+        assert_eq!(p.store_epoch, Some(8));
+        // A pick-up done: the marker is in the gripper, which a new store does not know.
+        p.picked_up = true;
+        let e = p.follow_store(9, false).expect_err("refused");
+        assert!(
+            matches!(
+                e,
+                MissionError::StoreReplaced {
+                    recorded: 8,
+                    found: 9,
+                    moved: 1
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("--accept-store-reset"), "{e}");
+        assert_eq!(p.store_epoch, Some(8), "unchanged by a refusal");
+        // The operator's reset is taken.
+        assert!(p.follow_store(9, true).expect("accepted"));
+        assert_eq!(p.store_epoch, Some(9));
     }
 }

@@ -9,10 +9,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use breadcrumb_interfaces::topics::{
-    MANIPULATOR, MARKER_REQUESTS, MISSION_STATUS, PLAN, POSE, SETPOINT,
+    MANIPULATOR, MARKER_MAP, MARKER_REQUESTS, MISSION_STATUS, PLAN, POSE, SETPOINT,
 };
 use breadcrumb_mission::ports::{
-    FlightPorts, fly, on_change_or_every, status_message, wait_for_plan,
+    FlightPorts, fly, on_change_or_every, status_message, wait_for_map, wait_for_plan,
 };
 use breadcrumb_mission::{MissionConfig, MissionError, Progress, ProgressStore, Report};
 use breadcrumb_node::args;
@@ -43,6 +43,9 @@ struct Args {
     /// How long a peer may take to answer before the request is sent again, milliseconds.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(10..))]
     reply_timeout_ms: u64,
+    /// Go on with a marker store other than the one the progress was made against.
+    #[arg(long)]
+    accept_store_reset: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -53,7 +56,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let status = node.output(&MISSION_STATUS)?;
     let (setpoints, manipulator) = (node.output(&SETPOINT)?, node.client(&MANIPULATOR)?);
     let (poses, book) = (node.input(&POSE)?, node.client(&MARKER_REQUESTS)?);
-    let plans = node.input_slice(&PLAN)?;
+    let (plans, maps) = (node.input_slice(&PLAN)?, node.input(&MARKER_MAP)?);
     if node.describe_now() {
         return Ok(()); // before the progress file is read
     }
@@ -78,6 +81,13 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         store.save(&p)?;
         p
     };
+    // The build runs against one marker store (its epoch); a store lost mid-build is refused.
+    let Some(map) = wait_for_map(node, &maps, |r| say(r, progress.plan_id))? else {
+        return Ok(()); // stopped
+    };
+    if progress.follow_store(map.epoch, args.accept_store_reset)? {
+        store.save(&progress)?;
+    }
     let config = MissionConfig {
         cell_size_m: progress.cell_size_m,
         standoff_m: args.standoff,

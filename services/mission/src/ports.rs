@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{Client, TransportError};
 use breadcrumb_interfaces::{
-    ManipulatorCommand, ManipulatorReply, ManipulatorStatus, MarkerReply, MarkerRequest,
+    ManipulatorCommand, ManipulatorReply, ManipulatorStatus, MarkerMap, MarkerReply, MarkerRequest,
     MissionState, MissionStatus, PlanAction, PlanHeader, PoseEstimate, VehicleSetpoint,
     monotonic_now_ns, wire_text,
 };
@@ -182,6 +182,37 @@ pub fn wait_for_plan<S: Transport>(
         Ok(())
     })?;
     Ok(plan)
+}
+
+/// Waits for bookkeeping's marker map (its history gives it at once when bookkeeping is up),
+/// saying so once a second; `None` if the node was stopped first.
+///
+/// # Errors
+/// A failed receive.
+pub fn wait_for_map<S: Transport>(
+    node: &mut Node<S>,
+    maps: &Input<MarkerMap, (), S>,
+    say: impl Fn(&Report),
+) -> anyhow::Result<Option<MarkerMap>> {
+    let mut map: Option<MarkerMap> = None;
+    let mut said: Option<Instant> = None;
+    node.run(&[maps], &[Duration::from_millis(200)], |_wake, ctx| {
+        while let Some(m) = maps.receive()? {
+            if m.supersedes(map.as_ref()) {
+                map = Some(m);
+            }
+        }
+        if map.is_some() {
+            ctx.stop();
+        } else if said.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            say(&Report::idle(
+                "waiting for the marker map on bookkeeping/marker_map".to_owned(),
+            ));
+            said = Some(Instant::now());
+        }
+        Ok(())
+    })?;
+    Ok(map)
 }
 
 /// The ports a flight uses.

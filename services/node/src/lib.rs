@@ -44,6 +44,7 @@
 
 pub mod args;
 pub mod cpu;
+pub mod files;
 pub mod join;
 pub mod log;
 mod node;

@@ -10,7 +10,6 @@ use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::process::{NAMESPACE_ENV, READY_LINE};
 use breadcrumb_interfaces::topics::HEALTH;
-use iceoryx2::config::Config;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
@@ -74,7 +73,8 @@ pub fn check_describe(
     let mut opened = BTreeSet::new();
     let prefix = format!("{namespace}/");
     if ready {
-        let listed = ipc::Service::list(Config::global_config(), |s| {
+        let config = breadcrumb_interfaces::private::ipc_config()?;
+        let listed = ipc::Service::list(config, |s| {
             let name = s.static_details.name().to_string();
             if let Some(topic) = name.strip_prefix(&prefix) {
                 // A request-response service's replies wake the clients on `<topic>/replies`.

@@ -558,11 +558,16 @@ impl Calibration {
     /// # Errors
     /// [`CalibrationError`] naming the file.
     pub fn from_file(path: &Path) -> Result<Self, CalibrationError> {
+        // The shipped calibration is 40 KB; a grid at the size limit of its segments far less
+        // than this.
+        const MAX_CALIBRATION_BYTES: u64 = 16 * 1024 * 1024;
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
-            origin: origin.clone(),
-            source,
-        })?;
+        let text = breadcrumb_node::files::read_limited(path, MAX_CALIBRATION_BYTES).map_err(
+            |source| CalibrationError::Io {
+                origin: origin.clone(),
+                source,
+            },
+        )?;
         Self::from_json_str(&text, &origin)
     }
 

@@ -238,10 +238,12 @@ impl Plan {
     /// [`PlanError`].
     pub fn from_file(path: &Path) -> Result<Self, PlanError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| PlanError::Io {
-            origin: origin.clone(),
-            detail: format!("cannot read: {e}"),
-        })?;
+        let text =
+            breadcrumb_node::files::read_limited(path, breadcrumb_node::files::MAX_DOCUMENT_BYTES)
+                .map_err(|e| PlanError::Io {
+                    origin: origin.clone(),
+                    detail: format!("cannot read: {e}"),
+                })?;
         Self::from_json_str(&text, &origin)
     }
 

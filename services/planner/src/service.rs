@@ -185,22 +185,14 @@ pub struct PlanFileError {
 /// # Errors
 /// The file and the I/O error.
 pub fn write_plan(dir: &Path, plan_id: u64, plan: &Plan) -> Result<PathBuf, PlanFileError> {
-    use std::io::Write as _;
+    use breadcrumb_node::files::{Access, write_atomic};
     let path = dir.join(format!("plan-{plan_id}.json"));
-    let temp = dir.join(format!(".plan-{plan_id}.json.tmp"));
-    let write = || -> std::io::Result<()> {
-        let mut file = std::fs::File::create(&temp)?;
-        file.write_all(plan.to_json().as_bytes())?;
-        file.write_all(b"\n")?;
-        file.sync_all()?;
-        std::fs::rename(&temp, &path)
-    };
-    if let Err(source) = write() {
-        // Best effort: the temporary file is only litter.
-        let _ = std::fs::remove_file(&temp);
-        return Err(PlanFileError { path, source });
+    let mut text = plan.to_json();
+    text.push('\n');
+    match write_atomic(&path, text.as_bytes(), Access::Private) {
+        Ok(()) => Ok(path),
+        Err(source) => Err(PlanFileError { path, source }),
     }
-    Ok(path)
 }
 
 /// Makes plan ids: the wall clock in ns, strictly increasing within the process.

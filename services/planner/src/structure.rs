@@ -168,10 +168,12 @@ impl Structure {
     /// [`StructureError`].
     pub fn from_file(path: &Path) -> Result<Self, StructureError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| StructureError::Io {
-            origin: origin.clone(),
-            detail: e.to_string(),
-        })?;
+        let text =
+            breadcrumb_node::files::read_limited(path, breadcrumb_node::files::MAX_DOCUMENT_BYTES)
+                .map_err(|e| StructureError::Io {
+                    origin: origin.clone(),
+                    detail: e.to_string(),
+                })?;
         Self::from_json_str(&text, &origin)
     }
 

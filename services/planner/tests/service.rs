@@ -15,7 +15,7 @@ use breadcrumb_interfaces::{
 use breadcrumb_planner::{Action, Plan};
 use breadcrumb_test_support::Process;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{LogLevel, NodeBuilder, ipc, set_log_level_from_env_or};
+use iceoryx2::prelude::ipc;
 use iceoryx2_bb_container::vector::Vector;
 
 const BINARY: &str = env!("CARGO_BIN_EXE_breadcrumb-planner");
@@ -111,9 +111,10 @@ fn plans_are_published_answered_and_written_and_bad_requests_refused() {
     let out_dir = out.path().join("plans");
     let running = start(&ns_name, &[&"--out-dir", &out_dir]);
 
-    // iceoryx2 warns that it runs on its default configuration, which is how breadcrumb runs it.
-    set_log_level_from_env_or(LogLevel::Error);
-    let node: Node<ipc::Service> = NodeBuilder::new().create().expect("a node");
+    // The user's iceoryx2 domain, as the service's.
+    let node: Node<ipc::Service> =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id()))
+            .expect("a node");
     let ns = Namespace::new(&ns_name).expect("a namespace");
     let subscriber = PLAN.subscriber(&node, &ns).expect("plan subscriber");
     let client = PLAN_REQUESTS.client(&node, &ns).expect("plan client");

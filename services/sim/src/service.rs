@@ -37,8 +37,11 @@ fn parse_list(text: &str, what: &str) -> Result<Vec<f64>, SpecError> {
 /// [`SpecError`] naming `--world` and what is wrong.
 pub fn world_from_spec(spec: &str) -> Result<World, SpecError> {
     let Some(rest) = spec.strip_prefix("field:") else {
-        let text =
-            std::fs::read_to_string(spec).map_err(|e| bad(format!("--world {spec}: {e}")))?;
+        let text = breadcrumb_node::files::read_limited(
+            spec.as_ref(),
+            breadcrumb_node::files::MAX_DOCUMENT_BYTES,
+        )
+        .map_err(|e| bad(format!("--world: {e}")))?;
         return World::from_json(&text, spec).map_err(|e| bad(format!("--world {spec}: {e}")));
     };
     let v = parse_list(rest, "--world")?;
@@ -74,11 +77,12 @@ pub fn export_map(w: &World, path: &std::path::Path) -> Result<(), SpecError> {
         .collect();
     let text = serde_json::to_string_pretty(&serde_json::json!({ "markers": markers }))
         .map_err(|e| bad(format!("--export-map: {e}")))?;
-    let tmp = path.with_extension("tmp");
-    let failed =
-        |p: &std::path::Path, e: std::io::Error| bad(format!("--export-map {}: {e}", p.display()));
-    std::fs::write(&tmp, text).map_err(|e| failed(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| failed(path, e))
+    breadcrumb_node::files::write_atomic(
+        path,
+        text.as_bytes(),
+        breadcrumb_node::files::Access::Private,
+    )
+    .map_err(|e| bad(format!("--export-map: {e}")))
 }
 
 /// What moves the vehicle: `--path` and the numbers it uses (the service's arguments).

@@ -3,8 +3,10 @@
 //! its own and leaves nothing behind, even when it fails.
 //!
 //! - [`Sandbox`]: a temporary directory, a namespace named after the test and this process, and
-//!   `XDG_RUNTIME_DIR` inside the directory, so the namespace's run directory (status file, logs,
-//!   stores) is private too; removed when dropped.
+//!   `XDG_RUNTIME_DIR` and `XDG_STATE_HOME` inside the directory, so the namespace's run
+//!   directory (status file, logs) and its state (stores, progress) are the test's own too;
+//!   removed when dropped. Its processes join the test process's iceoryx2 domain
+//!   (`BREADCRUMB_IPC_CONFIG`), so the test's own ports reach them.
 //! - [`Process`]: a child whose standard output is read line by line and whose standard error
 //!   is kept; when dropped it gets SIGTERM, then SIGKILL if it has not exited within
 //!   [`STOP_GRACE`], and is always reaped. A test that panics prints the child's standard error.
@@ -43,13 +45,43 @@ use tempfile::TempDir;
 /// How long a dropped [`Process`] has to exit after SIGTERM before it is killed.
 pub const STOP_GRACE: Duration = Duration::from_secs(10);
 
-/// A test's private world: a directory, a namespace, a run directory.
+/// A test's private world: a directory, a namespace, a run directory, an iceoryx2 domain.
+///
+/// Dropped, it removes the directory and the shared-memory segments of its iceoryx2 domain
+/// (iceoryx2 keeps one, a node counter, after its last process), so a test run leaves nothing
+/// in `/dev/shm`.
 #[derive(Debug)]
 pub struct Sandbox {
     /// The temporary directory (removed when the sandbox is dropped).
     pub dir: TempDir,
     /// The namespace: `<prefix>-<test>-<pid>`.
     pub ns: String,
+}
+
+impl Drop for Sandbox {
+    fn drop(&mut self) {
+        let config = self
+            .runtime_dir()
+            .join("breadcrumb-run")
+            .join(breadcrumb_interfaces::private::IPC_CONFIG_NAME);
+        let Ok(text) = std::fs::read_to_string(config) else {
+            return;
+        };
+        let Some(prefix) = text
+            .lines()
+            .find_map(|l| l.strip_prefix("prefix = \""))
+            .and_then(|l| l.strip_suffix('"'))
+        else {
+            return;
+        };
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
 }
 
 impl Sandbox {
@@ -72,6 +104,19 @@ impl Sandbox {
     #[must_use]
     pub fn runtime_dir(&self) -> PathBuf {
         self.path().join("runtime")
+    }
+
+    /// `XDG_STATE_HOME` of the processes started here.
+    #[must_use]
+    pub fn state_home(&self) -> PathBuf {
+        self.path().join("state-home")
+    }
+
+    /// The state directory of the sandbox's namespace (as `breadcrumb_runtime::status::state_dir`
+    /// makes it under [`Sandbox::state_home`]).
+    #[must_use]
+    pub fn state_dir(&self) -> PathBuf {
+        self.state_home().join("breadcrumb").join(&self.ns)
     }
 
     /// The run directory of the sandbox's namespace (as `breadcrumb_runtime::status::run_dir`
@@ -100,14 +145,20 @@ impl Sandbox {
         path
     }
 
-    /// `program` to run in the sandbox: `XDG_RUNTIME_DIR` the sandbox's (created), the
-    /// namespace the sandbox's ([`NAMESPACE_ENV`], for a service binary).
+    /// `program` to run in the sandbox: `XDG_RUNTIME_DIR` and `XDG_STATE_HOME` the sandbox's
+    /// (created), the namespace the sandbox's ([`NAMESPACE_ENV`], for a service binary).
     #[must_use]
     pub fn command(&self, program: impl AsRef<OsStr>) -> Command {
         std::fs::create_dir_all(self.runtime_dir()).unwrap();
+        std::fs::create_dir_all(self.state_home()).unwrap();
         let mut cmd = Command::new(program);
         cmd.env("XDG_RUNTIME_DIR", self.runtime_dir())
+            .env("XDG_STATE_HOME", self.state_home())
             .env(NAMESPACE_ENV, &self.ns);
+        // The test's own iceoryx2 domain, so the test's ports reach the sandbox's processes.
+        if let Ok(config) = breadcrumb_interfaces::private::ipc_config_file() {
+            cmd.env(breadcrumb_interfaces::private::IPC_CONFIG_ENV, config);
+        }
         cmd
     }
 
