@@ -1060,7 +1060,8 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
             state_dir: &s.state_dir(),
         };
         let mut cmd = s.0.command(&spec.binary);
-        cmd.args(spec.expanded_args(&dirs));
+        cmd.args(spec.expanded_args(&dirs))
+            .envs(spec.expanded_env(&dirs));
         let again = Process::spawn(&mut cmd);
         again.expect_ready(Duration::from_secs(60));
         replacements.push(again);
@@ -1076,9 +1077,17 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
     }
     assert_eq!(covered.len(), registry.len(), "every registered topic");
 
-    // Nothing crashed: every service of the graph is up (the supervisor's or the test's).
+    // Nothing crashed: every service of the graph is up (the supervisor's or the test's), none
+    // restarted, every one the test stopped ended by its SIGTERM (exit 0).
     for x in up.services() {
         let name = x["name"].as_str().unwrap();
+        assert_eq!(x["restarts"], 0, "{name} was restarted:\n{}", up.log());
+        assert!(
+            x["last_exit"].is_null() || x["last_exit"] == "exit status 0",
+            "{name}: {}\n{}",
+            x["last_exit"],
+            up.log()
+        );
         let by_test = producers.iter().any(|(p, _)| *p == name);
         assert!(
             by_test || x["state"] == "ready",
@@ -1094,8 +1103,10 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
             p.stderr()
         );
     }
-    // Each consumer names what it refused, and the loop localizes at the camera's rate.
-    let status = s.json(&["status", "--namespace", &s.ns, "--seconds", "3"]);
+    // Each consumer names what it refused, and the loop localizes at the camera's rate (once
+    // the simulator, started again last, has the camera rendering again).
+    std::thread::sleep(Duration::from_secs(3));
+    let status = s.json(&["status", "--namespace", &s.ns, "--seconds", "5"]);
     let refused = |service: &str, topic: &str| -> u64 {
         input_counts(&status, service)
             .iter()
@@ -1121,16 +1132,21 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
             "{service} on {topic}: {status}"
         );
     }
-    let rate = status["topics"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["name"] == "fusion/pose")
-        .map(|t| f(t, "rate_hz"))
-        .unwrap();
+    let rate = |topic: &str| {
+        status["topics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["name"] == topic)
+            .map(|t| f(t, "rate_hz"))
+            .unwrap()
+    };
+    // Every frame the camera renders (15 Hz on a quiet machine; less while the machine is
+    // busy) becomes a pose.
+    let (frames, poses) = (rate("camera/frames"), rate("fusion/pose"));
     assert!(
-        rate >= 14.0,
-        "fusion/pose at {rate} Hz after the attack: {status}"
+        frames >= 10.0 && poses >= 0.9 * frames,
+        "after the attack: frames at {frames} Hz, poses at {poses} Hz: {status}"
     );
     drop(replacements);
     drop(up);

@@ -157,8 +157,10 @@ fn fuzz(
     seed: &str,
     parse_seed: fn(&str) -> Value,
     write: fn(&Value) -> Option<String>,
-    check: &dyn Fn(&str),
+    check: &dyn Fn(&str) -> bool,
 ) {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    let parsed = AtomicU32::new(0);
     let doc = parse_seed(seed);
     let mut runner = TestRunner::new(Config {
         cases: CASES,
@@ -175,10 +177,18 @@ fn fuzz(
             let text = edits
                 .and_then(|edits| write(&apply(doc.clone(), &edits)))
                 .unwrap_or_else(|| splice(seed, splice_at));
-            check(&text);
+            if check(&text) {
+                parsed.fetch_add(1, Ordering::Relaxed);
+            }
             Ok(())
         })
         .unwrap();
+    // The mutations reach both sides of the parser, or the test means little.
+    let parsed = parsed.load(Ordering::Relaxed);
+    assert!(
+        parsed > 0 && parsed < CASES,
+        "{parsed} of {CASES} documents parsed"
+    );
 }
 
 fn json_value(text: &str) -> Value {
@@ -189,11 +199,12 @@ fn json_text(v: &Value) -> Option<String> {
     serde_json::to_string(v).ok()
 }
 
-/// An error is one line that says something.
-fn one_line(e: &dyn std::fmt::Display) {
+/// An error is one line that says something. (False: the document did not parse.)
+fn one_line(e: &dyn std::fmt::Display) -> bool {
     let text = e.to_string();
     assert!(!text.trim().is_empty(), "an empty error");
     assert!(!text.contains('\n'), "more than one line: {text}");
+    false
 }
 
 #[test]
@@ -203,7 +214,10 @@ fn structure_files() {
         json_value,
         json_text,
         &|t| match Structure::from_json_str(t, "s.json") {
-            Ok(s) => assert!(!s.origin.is_empty()),
+            Ok(s) => {
+                assert!(s.cell_size_m.is_finite() && s.cell_size_m > 0.0);
+                true
+            }
             Err(e) => one_line(&e),
         },
     );
@@ -231,6 +245,7 @@ fn plan_files() {
                 if let Err(e) = p.validate() {
                     one_line(&e);
                 }
+                true
             }
             Err(e) => one_line(&e),
         },
@@ -248,6 +263,7 @@ fn calibration_files() {
                 let text = serde_json::to_string(&c).unwrap();
                 let again = Calibration::from_json_str(&text, "again").unwrap();
                 assert_eq!(again, c);
+                true
             }
             Err(e) => one_line(&e),
         },
@@ -271,17 +287,27 @@ fn camera_files() {
             yaml_value,
             yaml_text,
             &|t| match CameraModel::from_yaml_str(t, "cam.yaml") {
-                Ok(c) => assert!(c.width > 0 && c.height > 0),
+                Ok(c) => {
+                    assert!(c.width > 0 && c.height > 0);
+                    true
+                }
                 Err(e) => one_line(&e),
             },
         );
     }
     // Nesting far beyond a camera file's is refused before the parser sees it, at once.
-    let deep = format!("a: {}1{}", "[".repeat(50_000), "]".repeat(50_000));
-    let t0 = std::time::Instant::now();
-    let e = CameraModel::from_yaml_str(&deep, "deep.yaml").unwrap_err();
-    assert!(e.to_string().contains("nested"), "{e}");
-    assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+    // (Quotes and comment signs do not hide brackets; compact sequences count each level.)
+    for deep in [
+        format!("a: {}1{}", "[".repeat(50_000), "]".repeat(50_000)),
+        format!("a: [a#b, {}1{}]", "[".repeat(50_000), "]".repeat(50_000)),
+        format!("a: [a'b, {}1{}]", "[".repeat(50_000), "]".repeat(50_000)),
+        format!("a:\n  {}x\n", "- ".repeat(50_000)),
+    ] {
+        let t0 = std::time::Instant::now();
+        let e = CameraModel::from_yaml_str(&deep, "deep.yaml").unwrap_err();
+        assert!(e.to_string().contains("nested"), "{e}");
+        assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+    }
 }
 
 fn toml_value(text: &str) -> Value {
@@ -314,7 +340,10 @@ fn graph_files() {
             toml_value,
             toml_text,
             &|t| match Graph::parse(t, &at, &search) {
-                Ok(g) => assert!(!g.services.is_empty() || t.contains("service")),
+                Ok(g) => {
+                    assert!(!g.services.is_empty(), "a graph of no service parsed");
+                    true
+                }
                 Err(e) => one_line(&e),
             },
         );
@@ -347,6 +376,7 @@ fn marker_stores() {
                 // What loaded saves and loads again the same.
                 store.save(&book).unwrap();
                 assert_eq!(store.load().unwrap().unwrap(), book);
+                true
             }
             Ok(None) => panic!("the file exists"),
             Err(e) => one_line(&e),
@@ -383,6 +413,7 @@ fn mission_progress() {
                 assert!(p.check().is_ok());
                 store.save(&p).unwrap();
                 assert_eq!(store.load().unwrap().unwrap(), p);
+                true
             }
             Ok(None) => panic!("the file exists"),
             Err(e) => one_line(&e),

@@ -95,7 +95,9 @@ fn a_marker_store_lost_mid_build_is_refused_until_the_operator_resets() {
     // Its own store: the mission goes on (waiting for a pose that never comes in this test).
     std::thread::sleep(Duration::from_secs(2));
     assert!(flying.try_wait().is_none(), "{}", flying.stderr());
-    drop(flying);
+    // SIGTERM while it waits for a pose is a stop: exit 0.
+    let stopped = flying.terminate(TIMEOUT);
+    assert!(stopped.success(), "{stopped}");
     drop(keeper);
 
     // The store is lost; bookkeeping makes a new one from the initial map (a new epoch) ...

@@ -86,11 +86,14 @@ unsafe fn patch(layout: &TypeLayout, at: *mut u8, breakage: Breakage) -> usize {
             (
                 Shape::Vec {
                     element,
+                    capacity,
                     len_offset,
-                    ..
                 },
                 _,
-            ) => {
+            ) if *capacity > 0 => {
+                // The element's bytes are not initialised by the vector's default: zeros (a
+                // number 0, a code 0) first, so the sample is the same every run.
+                at.write_bytes(0, element.size);
                 let broke = patch(element, at, breakage);
                 if broke > 0 {
                     at.add(*len_offset).cast::<u64>().write_unaligned(1);

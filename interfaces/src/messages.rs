@@ -434,13 +434,19 @@ pub struct MarkerMap {
 }
 
 impl MarkerMap {
-    /// Whether a consumer holding `held` takes this map instead: when it holds none, when this
-    /// one comes from another store (another epoch: a reset store starts again at version 1,
-    /// so a version seen before never pins the consumer), or when it is as new or newer within
-    /// the same store.
+    /// Whether a consumer holding `held` takes this map instead: when it holds none; within one
+    /// store (epoch) when it is as new or newer; from another store when it was made as late or
+    /// later (a reset store starts again at version 1, so a version seen before never pins the
+    /// consumer, and an old store's map arriving late does not take the new one's place).
     #[must_use]
     pub fn supersedes(&self, held: Option<&Self>) -> bool {
-        held.is_none_or(|old| self.epoch != old.epoch || self.version >= old.version)
+        held.is_none_or(|old| {
+            if self.epoch == old.epoch {
+                self.version >= old.version
+            } else {
+                self.stamp_ns >= old.stamp_ns
+            }
+        })
     }
 
     /// The entry of marker `id`, if the map knows it.

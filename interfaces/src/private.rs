@@ -19,10 +19,11 @@
 //! The iceoryx2 domain ([`ipc_config`]): iceoryx2's root path is `<run base>/iceoryx2` (its
 //! default, `/tmp/iceoryx2`, is a path any user can create first) and its file prefix, which
 //! names every shared-memory segment in `/dev/shm`, is drawn at random once and kept in
-//! `<run base>/iceoryx2.toml` (mode 0600, an iceoryx2 configuration file), so another user can
-//! neither predict the segments' names nor create them first. iceoryx2 makes its data segments
-//! 0600; its one world-writable segment (a node counter) is narrowed to 0600 by
-//! [`narrow_global_segment`].
+//! `<run base>/iceoryx2.toml` (mode 0600, an iceoryx2 configuration file), so another user
+//! cannot know it before the domain's first segment exists. The names are visible in
+//! `/dev/shm` from then on, so every node refuses the domain if a segment under its prefix
+//! belongs to another user ([`hold_segments`]). iceoryx2 makes its data segments 0600; its one
+//! world-writable segment (a node counter) is narrowed to 0600 by the same call.
 
 use std::io::{Read, Write};
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
@@ -119,12 +120,15 @@ pub fn state_base() -> Result<PathBuf, PrivateDirError> {
 
 /// `base/below`, every directory of `below` made with mode 0700 where missing and checked
 /// where present: a directory (not a symlink), owned by this user, no access for group or
-/// others. `base` itself is trusted as found (a login's runtime directory, `/tmp`).
+/// others. `base` itself (a login's runtime directory, `/tmp`) must be absolute, owned by this
+/// user or root, and writable by others only if sticky (as `/tmp` is): otherwise whoever may
+/// write in it could swap the directories below for links after they were checked.
 ///
 /// # Errors
 /// [`PrivateDirError`] naming the first directory that fails, or `below` with a `..`, a root
 /// or an absolute part.
 pub fn ensure_private_dir(base: &Path, below: &Path) -> Result<PathBuf, PrivateDirError> {
+    check_base(base)?;
     let mut dir = base.to_path_buf();
     for part in below.components() {
         let std::path::Component::Normal(part) = part else {
@@ -144,6 +148,33 @@ pub fn ensure_private_dir(base: &Path, below: &Path) -> Result<PathBuf, PrivateD
         check_private_dir(&dir)?;
     }
     Ok(dir)
+}
+
+/// Whether `base` may hold private directories (see [`ensure_private_dir`]).
+fn check_base(base: &Path) -> Result<(), PrivateDirError> {
+    if !base.is_absolute() {
+        return Err(PrivateDirError::new(base, "it is not an absolute path"));
+    }
+    let meta = std::fs::metadata(base)
+        .map_err(|e| PrivateDirError::new(base, format!("cannot read it: {e}")))?;
+    let (me, owner, mode) = (uid(), meta.uid(), meta.mode());
+    if owner != me && owner != 0 {
+        return Err(PrivateDirError::new(
+            base,
+            format!("it is owned by uid {owner}, neither this user (uid {me}) nor root"),
+        ));
+    }
+    let sticky = mode & 0o1000 != 0;
+    if mode & 0o022 != 0 && !(sticky && owner == 0) {
+        return Err(PrivateDirError::new(
+            base,
+            format!(
+                "its mode is {:04o}: others may write in it and it is not a sticky directory of root's",
+                mode & 0o7777
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Whether `dir` is a private directory of this user (see [`ensure_private_dir`]).
@@ -239,6 +270,9 @@ fn load_or_make_ipc_config() -> Result<Config, String> {
 /// directory.
 fn load_given_ipc_config(file: &Path) -> Result<Config, String> {
     let named = |why: &dyn std::fmt::Display| format!("{IPC_CONFIG_ENV}={}: {why}", file.display());
+    if !file.is_absolute() {
+        return Err(named(&"not an absolute path"));
+    }
     let text = read_private_file(file).map_err(|e| named(&e))?;
     let config: Config = toml::from_str(&text)
         .map_err(|e| named(&format!("not an iceoryx2 configuration ({e})")))?;
@@ -279,7 +313,7 @@ fn make_ipc_config(file: &Path, root: &Path) -> Result<String, String> {
 fn read_private_file(path: &Path) -> std::io::Result<String> {
     let file = std::fs::OpenOptions::new()
         .read(true)
-        .custom_flags(rustix::fs::OFlags::NOFOLLOW.bits() as i32)
+        .custom_flags((rustix::fs::OFlags::NOFOLLOW | rustix::fs::OFlags::NONBLOCK).bits() as i32)
         .open(path)?;
     let meta = file.metadata()?;
     let refuse = |why: String| Err(std::io::Error::other(why));
@@ -301,30 +335,44 @@ fn read_private_file(path: &Path) -> std::io::Result<String> {
     Ok(text)
 }
 
-/// iceoryx2 makes the one segment every node of a domain shares (a node counter) writable by
-/// everyone; with the domain's prefix private that is harmless, and this narrows it to the
-/// owner anyway. Called after a node is made; a segment of another user is left alone.
-pub fn narrow_global_segment(config: &Config) {
+/// Holds the domain's shared-memory segments to this user: any entry of `/dev/shm` under the
+/// domain's prefix owned by another user is refused (the names are visible to everyone in
+/// `/dev/shm`, so another user could make a segment of a service before it exists, or, after
+/// a reboot that kept the run base, the domain's node counter), and the one segment iceoryx2
+/// makes writable by everyone (the node counter) is narrowed to the owner. Called before and
+/// after a node is made.
+///
+/// # Errors
+/// A line naming the foreign segment and its owner.
+pub fn hold_segments(config: &Config) -> Result<(), String> {
     let prefix = config.global.prefix.to_string();
     let Ok(entries) = std::fs::read_dir("/dev/shm") else {
-        return;
+        return Ok(()); // no POSIX shared memory directory: nothing to check
     };
     let me = uid();
     for entry in entries.flatten() {
         let name = entry.file_name();
         let Some(name) = name.to_str() else { continue };
-        if !name.starts_with(&prefix) || !name.contains("node") {
+        if !name.starts_with(&prefix) {
             continue;
         }
         let path = entry.path();
-        if let Ok(meta) = std::fs::symlink_metadata(&path)
-            && meta.is_file()
-            && meta.uid() == me
-            && meta.mode() & 0o077 != 0
-        {
-            let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue; // gone meanwhile
+        };
+        if meta.uid() != me || !meta.is_file() {
+            return Err(format!(
+                "{}: a shared-memory segment of this user's iceoryx2 domain owned by uid {} (not by this user, uid {me}), or not a file: refusing the domain (remove it, or the domain's configuration {IPC_CONFIG_NAME} to draw a new prefix)",
+                path.display(),
+                meta.uid()
+            ));
+        }
+        if meta.mode() & 0o077 != 0 {
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+                .map_err(|e| format!("{}: cannot make it private: {e}", path.display()))?;
         }
     }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -62,6 +62,11 @@ pub fn node_of<S: Service>(service: &str) -> Result<Node<S>, TransportError> {
         topic: format!("node {service}"),
         detail,
     })?;
+    let refuse = |detail| TransportError::Open {
+        topic: format!("node {service}"),
+        detail,
+    };
+    crate::private::hold_segments(config).map_err(refuse)?;
     let node = NodeBuilder::new()
         .name(&name)
         .config(config)
@@ -70,7 +75,7 @@ pub fn node_of<S: Service>(service: &str) -> Result<Node<S>, TransportError> {
             topic: format!("node {service}"),
             detail: format!("{e:?}"),
         })?;
-    crate::private::narrow_global_segment(config);
+    crate::private::hold_segments(config).map_err(refuse)?;
     Ok(node)
 }
 

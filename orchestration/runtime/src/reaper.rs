@@ -27,9 +27,9 @@ while read -r line; do
   esac
 done
 [ -z "$groups" ] && exit 0
-for g in $groups; do kill -TERM -- "-$g" 2>/dev/null; done
+for g in $groups; do kill -TERM "-$g" 2>/dev/null; done
 sleep 3
-for g in $groups; do kill -KILL -- "-$g" 2>/dev/null; done
+for g in $groups; do kill -KILL "-$g" 2>/dev/null; done
 "#;
 
 /// The supervisor's end of the reaper.
@@ -81,9 +81,13 @@ impl Reaper {
         self.tell(&format!("-{pgid}"));
     }
 
-    /// Ends the reaper without killing anything: the supervisor stopped its services itself.
-    pub fn release(&self) {
-        self.tell("done");
+    /// Ends the reaper: without killing anything when the supervisor stopped every service
+    /// itself (`all_stopped`); otherwise the reaper kills the groups it still watches, as if the
+    /// supervisor had died (a service it gave up on).
+    pub fn release(&self, all_stopped: bool) {
+        if all_stopped {
+            self.tell("done");
+        }
         let stdin = self
             .stdin
             .lock()

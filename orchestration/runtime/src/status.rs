@@ -287,7 +287,16 @@ mod tests {
     #[test]
     fn run_dirs_nest_by_namespace_and_refuse_dot_parts() {
         let d = run_dir(&Namespace::new("a/b").unwrap()).unwrap();
-        assert!(d.ends_with("breadcrumb-run/a/b"), "{}", d.display());
+        assert!(d.ends_with("a/b"), "{}", d.display());
+        let base = d.parent().and_then(Path::parent).unwrap();
+        assert!(
+            base.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("breadcrumb-run"),
+            "{}",
+            d.display()
+        );
         assert!(run_dir(&Namespace::new("a/../b").unwrap()).is_err());
         assert!(run_dir(&Namespace::new("a//b").unwrap()).is_err());
     }

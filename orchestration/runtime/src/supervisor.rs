@@ -738,6 +738,7 @@ impl RunningGraph {
             return;
         }
         self.stopped = true;
+        let mut all_stopped = true;
         for i in (0..self.workers.len()).rev() {
             let mut g = self.shared.lock();
             g.slots[i].stop = true;
@@ -752,9 +753,10 @@ impl RunningGraph {
                 let now = Instant::now();
                 if now >= deadline {
                     log(&format!(
-                        "[supervisor] {} did not stop; giving up on it",
+                        "[supervisor] {} did not stop; giving up on it (the reaper kills its process group)",
                         g.slots[i].name
                     ));
+                    all_stopped = false;
                     break;
                 }
                 g = self.shared.wait_for(g, deadline - now);
@@ -779,7 +781,7 @@ impl RunningGraph {
         // The services are gone: their wake-ups no longer need it, nor they the reaper.
         self.cpu_latency = None;
         if let Some(reaper) = self.reaper.take() {
-            reaper.release();
+            reaper.release(all_stopped);
         }
     }
 }

@@ -33,9 +33,14 @@ pub(crate) struct PlanInput {
     #[arg(long, value_name = "N", default_value_t = 4,
           value_parser = clap::value_parser!(u32).range(1..=64))]
     seeds: u32,
-    /// No further seed is started after this many seconds (the first always completes).
+    /// No further seed is started after this many seconds (the first runs on, up to
+    /// `--timeout`).
     #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = crate::args::positive)]
-    timeout: f64,
+    seed_budget: f64,
+    /// Planning stops after this many seconds, whatever it has done: the best plan of the seeds
+    /// finished by then, or exit 1 if none finished [default: no limit].
+    #[arg(long, value_name = "S", value_parser = crate::args::duration_s)]
+    timeout: Option<f64>,
     /// Step the markers up after every block of a cluster, as Algorithm 2 is written (default:
     /// as soon as there are blocks to step onto, which keeps them in sight).
     #[arg(long)]
@@ -83,7 +88,11 @@ impl PlanInput {
             refine: self.refine,
             seed: self.seed,
             seeds: self.seeds,
-            timeout_s: self.timeout,
+            timeout_s: self.seed_budget,
+            deadline: self
+                .timeout
+                .map(|s| std::time::Instant::now() + std::time::Duration::from_secs_f64(s)),
+            progress: Some(report_progress),
             standoff_m: judge.options.standoff_m,
             required_certainty: judge.options.required_certainty,
             step_up: if self.paper_order {
@@ -100,6 +109,33 @@ impl PlanInput {
             structure.cell_size_m,
         );
         breadcrumb_planner::plan_with(structure, options, &cert)
+    }
+}
+
+/// A line on stderr a second, from the first second on, while a plan takes long: which seed,
+/// layer and cluster it is in.
+fn report_progress(p: &breadcrumb_planner::PlanProgress) {
+    use std::sync::Mutex;
+    use std::time::Instant;
+    // (when planning started, when the last line was printed)
+    static CLOCK: Mutex<Option<(Instant, Instant)>> = Mutex::new(None);
+    let mut clock = CLOCK
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let now = Instant::now();
+    let (started, last) = *clock.get_or_insert((now, now));
+    if now.duration_since(last).as_secs_f64() >= 1.0 {
+        *clock = Some((started, now));
+        eprintln!(
+            "plan: {:.0} s: seed {} ({} finished), layer {} of {}, cluster {} of {}",
+            now.duration_since(started).as_secs_f64(),
+            p.seed,
+            p.seeds_done,
+            p.layer,
+            p.layers,
+            p.cluster,
+            p.clusters
+        );
     }
 }
 

@@ -449,7 +449,7 @@ mod tests {
         let keeper = open(dir.path());
         let path = keeper.store().path().to_path_buf();
         drop(keeper);
-        fs::write(&path, "{\"schema\": \"breadcrumb.marker_map.v1\", \"vers").unwrap();
+        fs::write(&path, "{\"schema\": \"breadcrumb.marker_map.v2\", \"vers").unwrap();
         let initial = dir.path().join("initial.json");
         let err = Bookkeeper::open(Store::new(&path).unwrap(), Some(&initial), Rules::default())
             .unwrap_err()
@@ -505,7 +505,8 @@ mod tests {
             }
         );
         assert!(
-            failed.error.to_string().contains("map.json.tmp"),
+            failed.error.to_string().contains("cannot replace")
+                && failed.error.to_string().contains("map.json"),
             "{}",
             failed.error
         );

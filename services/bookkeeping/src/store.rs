@@ -136,18 +136,46 @@ impl Store {
     /// # Errors
     /// [`BookError::Write`] if it cannot be moved.
     pub fn set_aside(&self, tag: &str) -> Result<Option<PathBuf>, BookError> {
-        let mut name = self.path.file_name().unwrap_or_default().to_owned();
-        name.push(format!(".{tag}.replaced"));
-        let aside = self.path.with_file_name(name);
-        match std::fs::rename(&self.path, &aside) {
-            Ok(()) => Ok(Some(aside)),
-            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
-            Err(error) => Err(BookError::Write {
-                path: self.path.clone(),
-                step: "move aside",
-                error,
-            }),
+        if !self.path.exists() {
+            return Ok(None);
         }
+        // Never over an earlier one: `.replaced`, then `.replaced.1`, `.2`, ...
+        let base = self
+            .path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
+        for n in 0_u32.. {
+            let suffix = if n == 0 {
+                String::new()
+            } else {
+                format!(".{n}")
+            };
+            let aside = self
+                .path
+                .with_file_name(format!("{base}.{tag}.replaced{suffix}"));
+            // A hard link fails if the name is taken; the store is then unlinked from its name.
+            match std::fs::hard_link(&self.path, &aside) {
+                Ok(()) => {
+                    std::fs::remove_file(&self.path).map_err(|error| BookError::Write {
+                        path: self.path.clone(),
+                        step: "move aside",
+                        error,
+                    })?;
+                    return Ok(Some(aside));
+                }
+                Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+                Err(error) => {
+                    return Err(BookError::Write {
+                        path: self.path.clone(),
+                        step: "move aside",
+                        error,
+                    });
+                }
+            }
+        }
+        unreachable!("some name of the form <store>.<tag>.replaced.<n> is free")
     }
 
     /// Replaces the store with `book`, atomically and durably: when this returns `Ok` the book is
@@ -563,7 +591,7 @@ mod tests {
             &["applied_requests[0].operation", "throw"],
         );
         assert_store_error(
-            r#"{"schema": "breadcrumb.marker_map.v1", "version": 4, "markers": []}"#,
+            r#"{"schema": "breadcrumb.marker_map.v2", "epoch": 1, "layout": "01", "version": 4, "markers": []}"#,
             &["applied_requests"],
         );
         assert_store_error(

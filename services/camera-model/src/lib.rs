@@ -52,16 +52,17 @@ pub const MAX_CAMERA_FILE_BYTES: u64 = 256 * 1024;
 /// The deepest nesting a camera file may have (the files nest three levels).
 pub const MAX_CAMERA_NESTING: usize = 16;
 
-/// The first nesting depth beyond `max` in YAML `text`, if any: flow collections (`[`, `{`
-/// outside quotes) and block indentation (a deeper indent than the line before), counted
-/// together, a line at a time. An estimate that errs towards depth, enough to refuse a
-/// pathological document before the parser sees it.
+/// The first nesting depth beyond `max` in YAML `text`, if any: flow collections (every `[`
+/// and `{`, quoted or not, a comment or not) and block nesting (a deeper indent than the line
+/// before, and each `- ` opening a line: `- - - x` nests three sequences), counted together, a
+/// line at a time. An estimate that errs towards depth, enough to refuse a pathological
+/// document before the parser sees it.
 fn yaml_nesting_beyond(text: &str, max: usize) -> Option<usize> {
     let mut indents: Vec<usize> = Vec::new();
     let mut flow = 0_usize;
     for line in text.lines() {
-        let body = line.trim_start_matches([' ', '-']);
-        if body.is_empty() || body.starts_with('#') {
+        let body = line.trim_start();
+        if body.is_empty() {
             continue;
         }
         let indent = line.len() - body.len();
@@ -69,20 +70,27 @@ fn yaml_nesting_beyond(text: &str, max: usize) -> Option<usize> {
             indents.pop();
         }
         indents.push(indent);
-        let mut quote: Option<char> = None;
-        for c in body.chars() {
-            match (quote, c) {
-                (Some(q), c) if c == q => quote = None,
-                (Some(_), _) => {}
-                (None, '"' | '\'') => quote = Some(c),
-                (None, '#') => break,
-                (None, '[' | '{') => flow += 1,
-                (None, ']' | '}') => flow = flow.saturating_sub(1),
+        let mut rest = body;
+        let mut dashes = 0_usize;
+        while let Some(r) = rest
+            .strip_prefix("- ")
+            .or_else(|| rest.strip_prefix('-').filter(|r| r.is_empty()))
+        {
+            dashes += 1;
+            rest = r.trim_start();
+        }
+        for c in rest.chars() {
+            match c {
+                '[' | '{' => flow += 1,
+                ']' | '}' => flow = flow.saturating_sub(1),
                 _ => {}
             }
-            if indents.len() + flow > max {
-                return Some(indents.len() + flow);
+            if indents.len() + dashes + flow > max {
+                return Some(indents.len() + dashes + flow);
             }
+        }
+        if indents.len() + dashes + flow > max {
+            return Some(indents.len() + dashes + flow);
         }
     }
     None

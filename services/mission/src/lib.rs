@@ -120,7 +120,7 @@ pub enum MissionError {
     /// The marker store is not the one the build ran against, and markers have moved since:
     /// the new store does not know where they are.
     #[error(
-        "the marker store was replaced (its epoch is {found:016x}, the progress was made against {recorded:016x}) after {moved} marker move(s): the new store does not know where the moved markers are. Restore the store, or, once the markers are where the new store says, start the mission with --accept-store-reset"
+        "the marker store was replaced (its epoch is {found:016x}, the progress was made against {recorded:016x}, 0: no store recorded) after {moved} marker move(s): the new store does not know where the moved markers are. Restore the store, or, once the markers are where the new store says, start the mission with --accept-store-reset"
     )]
     StoreReplaced {
         /// The epoch the progress records.
@@ -390,8 +390,10 @@ impl Progress {
         let moved = self.markers_moved + u32::from(self.picked_up);
         match self.store_epoch {
             Some(recorded) if recorded == epoch => Ok(false),
-            Some(recorded) if moved > 0 && !accept_reset => Err(MissionError::StoreReplaced {
-                recorded,
+            // A progress file of an older build records no store: once markers have moved, the
+            // store cannot be known to be the one the build ran against either.
+            recorded if moved > 0 && !accept_reset => Err(MissionError::StoreReplaced {
+                recorded: recorded.unwrap_or(0),
                 found: epoch,
                 moved,
             }),

@@ -120,12 +120,12 @@ impl<S: Transport> Localization for PortPoses<S> {
         let err = |e: String| MissionError::Localization(e);
         let mut newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
         if newest.is_none() {
-            // Block on the pose topic's event, not in a busy loop.
-            self.poses
-                .port()
-                .listener()
-                .timed_wait(|_| {}, timeout)
-                .map_err(|e| err(format!("{e:?}")))?;
+            // Block on the pose topic's event, not in a busy loop. A signal interrupts the wait:
+            // no pose, and the caller's stop check decides (SIGTERM: a stop, exit 0).
+            match self.poses.port().listener().timed_wait(|_| {}, timeout) {
+                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(err(format!("{e:?}"))),
+            }
             newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
         }
         Ok(newest)

@@ -74,7 +74,8 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> std::io::Result<String> {
     };
     let file = std::fs::OpenOptions::new()
         .read(true)
-        .custom_flags(rustix::fs::OFlags::NOFOLLOW.bits() as i32)
+        // Not a FIFO's writer waited for: a FIFO is refused below as not a regular file.
+        .custom_flags((rustix::fs::OFlags::NOFOLLOW | rustix::fs::OFlags::NONBLOCK).bits() as i32)
         .open(path)
         .map_err(|e| {
             // ELOOP: the last component is a symbolic link.

@@ -38,7 +38,7 @@ use crate::walk::{Point, Rest, WalkError, WalkOptions, walk_to_coverage};
 pub const MAX_RADIUS_M: f64 = 20.0;
 
 /// Parameters of a plan.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub struct PlanOptions {
     /// Coverage radius `r`, metres.
     pub radius_m: f64,
@@ -67,8 +67,32 @@ pub struct PlanOptions {
     /// A further seed is tried only while the best plan so far has a step below the
     /// requirement or P(success) below this.
     pub target_p: f64,
-    /// No further seed is started after this many seconds (the first always runs to the end).
+    /// No further seed is started after this many seconds (the first always runs to the end,
+    /// unless `deadline` cuts it).
     pub timeout_s: f64,
+    /// When planning is abandoned, whatever it has done: a seed in progress at the deadline is
+    /// cut (checked between clusters), the best plan of the seeds finished before it kept, and
+    /// [`AssembleError::Timeout`] if none had finished. `None`: no bound.
+    pub deadline: Option<std::time::Instant>,
+    /// Called after every cluster planned (the CLI prints a line a second from it).
+    pub progress: Option<fn(&PlanProgress)>,
+}
+
+/// How far planning has got: the seed being tried, and its layer and cluster.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlanProgress {
+    /// The k-means seed being tried.
+    pub seed: u64,
+    /// Seeds finished so far.
+    pub seeds_done: u32,
+    /// The layer (1-based) and the layers in all.
+    pub layer: usize,
+    /// Layers in all.
+    pub layers: usize,
+    /// The cluster of the layer just planned (1-based), and the layer's clusters.
+    pub cluster: usize,
+    /// Clusters of the layer.
+    pub clusters: usize,
 }
 
 impl PlanOptions {
@@ -84,6 +108,8 @@ impl PlanOptions {
             seeds: 4,
             target_p: 0.99,
             timeout_s: 10.0,
+            deadline: None,
+            progress: None,
             sight_domain: Domain::default(),
             refine: false,
         }
@@ -200,6 +226,18 @@ pub enum AssembleError {
     /// The plan broke an invariant: a bug in the planner, reported rather than emitted.
     #[error("internal error, the plan would be invalid: {0}")]
     Invalid(PlanError),
+    /// The deadline ([`PlanOptions::deadline`]) passed before any seed finished.
+    #[error(
+        "planning stopped at its time limit after {after_s:.1} s, in layer {layer} of {layers} of the first seed: no plan (give a longer --timeout, or plan a smaller structure)"
+    )]
+    Timeout {
+        /// Seconds spent.
+        after_s: f64,
+        /// The layer it was in (1-based).
+        layer: usize,
+        /// Layers in all.
+        layers: usize,
+    },
 }
 
 fn parts_note(parts: &[(Slot, usize)]) -> String {
@@ -413,6 +451,7 @@ pub fn plan_with(
     let mut best: Option<Planned> = None;
     let mut first_error = None;
     let mut tried = 0u64;
+    let mut seeds_done = 0_u32;
     for n in 0..options.seeds.max(1) {
         if n > 0 {
             let good = best.as_ref().is_some_and(|b| {
@@ -427,8 +466,16 @@ pub fn plan_with(
             seed: options.seed.wrapping_add(u64::from(n)),
             ..options
         };
-        match plan_one(structure, seeded, cert) {
+        match plan_one(structure, seeded, cert, seeds_done) {
+            // Cut at the deadline: the best of the seeds finished before it, if any.
+            Err(e @ AssembleError::Timeout { .. }) => {
+                if best.is_none() {
+                    return Err(e);
+                }
+                break;
+            }
             Ok(planned) => {
+                seeds_done += 1;
                 let better = best.as_ref().is_none_or(|b| {
                     let (x, y) = (&planned.prediction, &b.prediction);
                     (
@@ -512,7 +559,9 @@ fn plan_one(
     structure: &Structure,
     options: PlanOptions,
     cert: &StepCertainty,
+    seeds_done: u32,
 ) -> Result<Planned, AssembleError> {
+    let started = std::time::Instant::now();
     let m = structure.marker_starts.len();
     let cell = structure.cell_size_m;
     let radius = options.radius_m;
@@ -593,17 +642,38 @@ fn plan_one(
         })
         .collect();
     let mut layers = Vec::new();
-    for (k, slots, clusters) in clustered {
+    let layer_count = clustered.len();
+    for (li, (k, slots, clusters)) in clustered.into_iter().enumerate() {
         let clusters = clusters.map_err(|source| AssembleError::Cluster { layer: k, source })?;
         let parts = components(&slots);
         let from = centroid_m(b.replay.markers(), cell);
         let order = find_tour(&clusters.centres_m, from);
         let mut planned = Vec::with_capacity(order.len());
         for (n, &c) in order.iter().enumerate() {
+            if options
+                .deadline
+                .is_some_and(|d| std::time::Instant::now() >= d)
+            {
+                return Err(AssembleError::Timeout {
+                    after_s: started.elapsed().as_secs_f64(),
+                    layer: li + 1,
+                    layers: layer_count,
+                });
+            }
             let next = order.get(n + 1).copied();
             planned.push(build_cluster(
                 &mut b, &clusters, c, next, k, &parts, options,
             )?);
+            if let Some(report) = options.progress {
+                report(&PlanProgress {
+                    seed: options.seed,
+                    seeds_done,
+                    layer: li + 1,
+                    layers: layer_count,
+                    cluster: n + 1,
+                    clusters: order.len(),
+                });
+            }
         }
         layers.push(LayerPlan {
             k,

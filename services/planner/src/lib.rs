@@ -25,7 +25,9 @@ pub mod structure;
 pub mod tour;
 pub mod walk;
 
-pub use assemble::{AssembleError, PlanOptions, Planned, Prediction, plan, plan_with, predict};
+pub use assemble::{
+    AssembleError, PlanOptions, PlanProgress, Planned, Prediction, plan, plan_with, predict,
+};
 pub use check::{CheckOptions, CheckReport, check};
 pub use plan::{Action, Plan, PlanError};
 pub use structure::{Slot, Structure, StructureError};
