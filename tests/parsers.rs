@@ -223,15 +223,17 @@ fn structure_files() {
     );
 }
 
-#[test]
-fn plan_files() {
+/// The plan of a small pyramid (10 blocks, 3 markers).
+fn small_plan() -> Plan {
     let structure = Structure::from_arg("pyramid:3,1")
         .and_then(|s| s.with_markers(3))
         .unwrap();
-    let seed = plan(&structure, PlanOptions::new(1.5))
-        .unwrap()
-        .plan
-        .to_json();
+    plan(&structure, PlanOptions::new(1.5)).unwrap().plan
+}
+
+#[test]
+fn plan_files() {
+    let seed = small_plan().to_json();
     fuzz(
         &seed,
         json_value,
@@ -387,10 +389,7 @@ fn marker_stores() {
 #[test]
 fn mission_progress() {
     use breadcrumb_mission::{Progress, ProgressStore};
-    let structure = Structure::from_arg("pyramid:3,1")
-        .and_then(|s| s.with_markers(3))
-        .unwrap();
-    let planned = plan(&structure, PlanOptions::new(1.5)).unwrap().plan;
+    let planned = small_plan();
     let actions: Vec<_> = planned
         .actions
         .iter()

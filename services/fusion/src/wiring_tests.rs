@@ -45,6 +45,21 @@ fn map_of(epoch: u64, version: u64, x_m: f64) -> MarkerMap {
     m
 }
 
+/// Fusion started in process on a level attitude, and a peer node to talk to it.
+fn start() -> anyhow::Result<(
+    InProcess,
+    iceoryx2::node::Node<iceoryx2::prelude::local::Service>,
+)> {
+    let args = Args {
+        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
+        alpha: 0.05,
+        max_attitude_gap_ms: 100,
+    };
+    let node = InProcess::start("fusion", args, wiring)?;
+    let peer = node.peer()?;
+    Ok((node, peer))
+}
+
 fn frame(frame_seq: u64) -> (MarkerObservations, ObservationCovariances) {
     let mut obs = MarkerObservations {
         frame_seq,
@@ -76,13 +91,7 @@ fn frame(frame_seq: u64) -> (MarkerObservations, ObservationCovariances) {
 
 #[test]
 fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> anyhow::Result<()> {
-    let args = Args {
-        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
-        alpha: 0.05,
-        max_attitude_gap_ms: 100,
-    };
-    let node = InProcess::start("fusion", args, wiring)?;
-    let peer = node.peer()?;
+    let (node, peer) = start()?;
     let ns = node.namespace();
     let maps = MARKER_MAP.publisher(&peer, ns)?;
     let observations = OBSERVATIONS.publisher(&peer, ns)?;
@@ -138,13 +147,7 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
 
 #[test]
 fn a_reset_store_is_followed_at_its_new_epoch_whatever_its_version() -> anyhow::Result<()> {
-    let args = Args {
-        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
-        alpha: 0.05,
-        max_attitude_gap_ms: 100,
-    };
-    let node = InProcess::start("fusion", args, wiring)?;
-    let peer = node.peer()?;
+    let (node, peer) = start()?;
     let ns = node.namespace();
     let maps = MARKER_MAP.publisher(&peer, ns)?;
     let observations = OBSERVATIONS.publisher(&peer, ns)?;
@@ -200,13 +203,7 @@ fn with_count(mut frame: MarkerObservations, len: u64) -> MarkerObservations {
 
 #[test]
 fn a_hostile_frame_is_refused_counted_and_the_next_one_fused() -> anyhow::Result<()> {
-    let args = Args {
-        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
-        alpha: 0.05,
-        max_attitude_gap_ms: 100,
-    };
-    let node = InProcess::start("fusion", args, wiring)?;
-    let peer = node.peer()?;
+    let (node, peer) = start()?;
     let ns = node.namespace();
     let maps = MARKER_MAP.publisher(&peer, ns)?;
     let observations = OBSERVATIONS.publisher(&peer, ns)?;
