@@ -155,8 +155,10 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     let _one = one_graph();
     let s = Setup::new("loop");
     let g = s.write("localize.toml", &graph(&[]));
-    let summary = s.localize(&g, 60, &s.ns);
-    assert!(f(&summary, "frames") >= 60.0, "{summary}");
+    // 120 poses: the 99 % below is a fraction, and of 60 it allowed no frame outside at all (one
+    // in 59 failed a loaded CI runner at 10 Hz).
+    let summary = s.localize(&g, 120, &s.ns);
+    assert!(f(&summary, "frames") >= 120.0, "{summary}");
     assert!(f(&summary, "frames_with_two_markers") >= 0.9, "{summary}");
     assert!(f(&summary, "pose_rmse_two_markers_m") < 0.01, "{summary}");
     // Honest: the truth inside the 3-sigma ellipsoid in at least 99 % of frames.
