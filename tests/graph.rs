@@ -1143,11 +1143,12 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
             .map(|t| f(t, "rate_hz"))
             .unwrap()
     };
-    // Every frame the camera renders (15 Hz on a quiet machine; less while the machine is
-    // busy) becomes a pose.
+    // Every frame the camera renders becomes a pose: 15 Hz on a quiet machine (15.65 measured),
+    // less where the debug binaries share two busy cores, so the rate asked of the camera here
+    // only says the loop runs at all; that it keeps up with the camera is the test.
     let (frames, poses) = (rate("camera/frames"), rate("fusion/pose"));
     assert!(
-        frames >= 10.0 && poses >= 0.9 * frames,
+        frames >= 5.0 && poses >= 0.9 * frames,
         "after the attack: frames at {frames} Hz, poses at {poses} Hz: {status}"
     );
     drop(replacements);
