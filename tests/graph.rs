@@ -974,10 +974,12 @@ fn the_shipped_graphs_pass_the_check_and_build_toml_draws_the_real_flow() {
 // ---------------------------------------------------------------------------------------------
 // A hostile peer on every topic (issue 17).
 
-/// The inputs of `service` in `status`, by topic: (invalid, dropped).
-fn input_counts(status: &Value, service: &str) -> Vec<(String, u64, u64)> {
-    let nodes = status["nodes"].as_array().unwrap();
-    let node = nodes
+/// How many samples `service` refused as invalid on its input `topic`, from `status` (its
+/// newest process's health).
+fn refused_in(status: &Value, service: &str, topic: &str) -> u64 {
+    let node = status["nodes"]
+        .as_array()
+        .unwrap()
         .iter()
         .filter(|n| n["service"] == service)
         .max_by_key(|n| n["heartbeats"].as_u64())
@@ -986,14 +988,9 @@ fn input_counts(status: &Value, service: &str) -> Vec<(String, u64, u64)> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|i| {
-            (
-                i["topic"].as_str().unwrap().to_owned(),
-                i["invalid"].as_u64().unwrap(),
-                i["dropped"].as_u64().unwrap(),
-            )
-        })
-        .collect()
+        .find(|i| i["topic"] == topic)
+        .and_then(|i| i["invalid"].as_u64())
+        .unwrap_or_else(|| panic!("{service} has no input {topic}: {status}"))
 }
 
 #[test]
@@ -1109,13 +1106,6 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
     // the simulator, started again last, has the camera rendering again).
     std::thread::sleep(Duration::from_secs(3));
     let status = s.json(&["status", "--namespace", &s.ns, "--seconds", "5"]);
-    let refused = |service: &str, topic: &str| -> u64 {
-        input_counts(&status, service)
-            .iter()
-            .find(|(t, _, _)| t == topic)
-            .map(|(_, invalid, _)| *invalid)
-            .unwrap_or_else(|| panic!("{service} has no input {topic}: {status}"))
-    };
     // What the peer sent that breaks the boundary's checks (codes, counts) is refused there;
     // NaN passes the boundary (a number is a number) and is the stages' to refuse.
     for (service, topic) in [
@@ -1130,7 +1120,7 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
         ("sim", "vehicle/manipulator"),
     ] {
         assert!(
-            refused(service, topic) >= 1,
+            refused_in(&status, service, topic) >= 1,
             "{service} on {topic}: {status}"
         );
     }

@@ -128,19 +128,31 @@ where
     P: Debug + ZeroCopySend + Default + Layout + 'static,
 {
     let publisher = topic.publisher(node, ns).map_err(|e| e.to_string())?;
-    let mut sent = 0;
-    for breakage in Breakage::ALL {
+    each_breakage(|breakage| {
         let mut sample = publisher
             .port()
             .loan_uninit()
             .map_err(|e| format!("{}: loan: {e:?}", topic.name))?;
         if write_broken(sample.payload_mut(), breakage) == 0 {
-            continue; // nothing of this kind in the type; the default is not sent
+            return Ok(false); // nothing of this kind in the type; the default is not sent
         }
         // SAFETY: the payload was written (a default, then bytes patched in place).
         let sample = unsafe { sample.assume_init() };
         publisher.send(sample).map_err(|e| e.to_string())?;
-        sent += 1;
+        Ok(true)
+    })
+}
+
+/// Calls `send_one` with every [`Breakage`] (true: it sent something), then keeps the caller's
+/// port open [`LINGER`]; how many it sent.
+fn each_breakage(
+    mut send_one: impl FnMut(Breakage) -> Result<bool, String>,
+) -> Result<usize, String> {
+    let mut sent = 0;
+    for breakage in Breakage::ALL {
+        if send_one(breakage)? {
+            sent += 1;
+        }
     }
     std::thread::sleep(LINGER);
     Ok(sent)
@@ -156,8 +168,7 @@ where
     H: Debug + ZeroCopySend + SliceHeader<T> + Default + Copy + Layout + 'static,
 {
     let publisher = topic.publisher(node, ns, 4).map_err(|e| e.to_string())?;
-    let mut sent = 0;
-    for breakage in Breakage::ALL {
+    each_breakage(|breakage| {
         let values = [T::default(); 3];
         let mut header = MaybeUninit::new(H::describing(&values));
         // SAFETY: `header` holds an `H`, whose layout this is.
@@ -165,7 +176,7 @@ where
         // Counts: a header that describes three values, sent with one.
         let len = if breakage == Breakage::Counts { 1 } else { 3 };
         if broke == 0 && breakage != Breakage::Counts {
-            continue;
+            return Ok(false);
         }
         let mut sample = publisher
             .port()
@@ -176,10 +187,8 @@ where
         *sample.user_header_mut() = unsafe { header.assume_init() };
         let sample = sample.write_from_slice(&values[..len]);
         publisher.send(sample).map_err(|e| e.to_string())?;
-        sent += 1;
-    }
-    std::thread::sleep(LINGER);
-    Ok(sent)
+        Ok(true)
+    })
 }
 
 pub(crate) fn send_request<Req, Resp>(
@@ -192,21 +201,18 @@ where
     Resp: Debug + ZeroCopySend + 'static,
 {
     let client = topic.client(node, ns).map_err(|e| e.to_string())?;
-    let mut sent = 0;
-    for breakage in Breakage::ALL {
+    each_breakage(|breakage| {
         let mut request = client
             .port()
             .loan_uninit()
             .map_err(|e| format!("{}: loan: {e:?}", topic.name))?;
         if write_broken(request.payload_mut(), breakage) == 0 {
-            continue;
+            return Ok(false);
         }
         // SAFETY: the payload was written (a default, then bytes patched in place).
         let request = unsafe { request.assume_init() };
         // The reply (a refusal) is not awaited: a hostile client need not read it.
         let _pending = client.send(request).map_err(|e| e.to_string())?;
-        sent += 1;
-    }
-    std::thread::sleep(LINGER);
-    Ok(sent)
+        Ok(true)
+    })
 }

@@ -18,6 +18,7 @@
 //! - The world frame has z up; the camera frame is OpenCV's (x right, y down, z along the optical
 //!   axis, so a marker's depth is its z).
 
+pub mod files;
 pub mod hostile;
 pub mod layout;
 pub mod messages;

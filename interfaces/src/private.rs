@@ -26,7 +26,7 @@
 //! world-writable segment (a node counter) is narrowed to 0600 by the same call.
 
 use std::io::{Read, Write};
-use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -217,8 +217,13 @@ pub fn check_private_dir(dir: &Path) -> Result<(), PrivateDirError> {
 /// # Errors
 /// A line naming the directory or the configuration file at fault.
 pub fn ipc_config() -> Result<&'static Config, String> {
-    static CONFIG: OnceLock<Result<Config, String>> = OnceLock::new();
-    CONFIG
+    domain().map(|(config, _)| config)
+}
+
+/// The domain's configuration and the file it was read from, made once a process.
+fn domain() -> Result<&'static (Config, PathBuf), String> {
+    static DOMAIN: OnceLock<Result<(Config, PathBuf), String>> = OnceLock::new();
+    DOMAIN
         .get_or_init(load_or_make_ipc_config)
         .as_ref()
         .map_err(Clone::clone)
@@ -230,16 +235,13 @@ pub fn ipc_config() -> Result<&'static Config, String> {
 /// # Errors
 /// As [`ipc_config`].
 pub fn ipc_config_file() -> Result<PathBuf, String> {
-    ipc_config()?;
-    if let Some(file) = std::env::var_os(IPC_CONFIG_ENV).filter(|f| !f.is_empty()) {
-        return Ok(PathBuf::from(file));
-    }
-    Ok(run_base().map_err(|e| e.to_string())?.join(IPC_CONFIG_NAME))
+    domain().map(|(_, file)| file.clone())
 }
 
-fn load_or_make_ipc_config() -> Result<Config, String> {
+fn load_or_make_ipc_config() -> Result<(Config, PathBuf), String> {
     if let Some(file) = std::env::var_os(IPC_CONFIG_ENV).filter(|f| !f.is_empty()) {
-        return load_given_ipc_config(Path::new(&file));
+        let file = PathBuf::from(file);
+        return load_given_ipc_config(&file).map(|config| (config, file));
     }
     let base = run_base().map_err(|e| e.to_string())?;
     let root = ensure_private_dir(&base, Path::new("iceoryx2")).map_err(|e| e.to_string())?;
@@ -263,7 +265,7 @@ fn load_or_make_ipc_config() -> Result<Config, String> {
             config.global.root_path()
         ));
     }
-    Ok(config)
+    Ok((config, file))
 }
 
 /// The configuration of [`IPC_CONFIG_ENV`]: a private file whose root path is a private
@@ -308,31 +310,19 @@ fn make_ipc_config(file: &Path, root: &Path) -> Result<String, String> {
     }
 }
 
-/// Reads a small file of this user without following a symlink: a regular file owned by this
-/// user that group and others cannot write.
+/// Reads a small file of this user ([`crate::files::read_limited_if`]): a regular file owned by
+/// this user that group and others cannot write.
 fn read_private_file(path: &Path) -> std::io::Result<String> {
-    let file = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags((rustix::fs::OFlags::NOFOLLOW | rustix::fs::OFlags::NONBLOCK).bits() as i32)
-        .open(path)?;
-    let meta = file.metadata()?;
-    let refuse = |why: String| Err(std::io::Error::other(why));
-    if !meta.is_file() {
-        return refuse("not a regular file".to_owned());
-    }
-    if meta.uid() != uid() || meta.permissions().mode() & 0o022 != 0 {
-        return refuse(format!(
-            "owned by uid {} with mode {:04o}: not a private file of this user",
-            meta.uid(),
-            meta.permissions().mode() & 0o7777
-        ));
-    }
-    if meta.len() > IPC_CONFIG_MAX_BYTES {
-        return refuse(format!("{} bytes: too large", meta.len()));
-    }
-    let mut text = String::new();
-    file.take(IPC_CONFIG_MAX_BYTES).read_to_string(&mut text)?;
-    Ok(text)
+    crate::files::read_limited_if(path, IPC_CONFIG_MAX_BYTES, |meta| {
+        let mode = meta.permissions().mode() & 0o7777;
+        if meta.uid() != uid() || mode & 0o022 != 0 {
+            return Err(format!(
+                "owned by uid {} with mode {mode:04o}: not a private file of this user",
+                meta.uid()
+            ));
+        }
+        Ok(())
+    })
 }
 
 /// Holds the domain's shared-memory segments to this user: any entry of `/dev/shm` under the

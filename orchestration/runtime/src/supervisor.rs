@@ -122,14 +122,7 @@ impl SupervisorOptions {
     pub fn for_namespace(namespace: Namespace) -> Result<Self, SupervisorError> {
         let run_dir = status::run_dir(&namespace).map_err(SupervisorError::from_status)?;
         let state_dir = status::state_dir(&namespace).map_err(SupervisorError::from_status)?;
-        Ok(Self {
-            state_dir,
-            status_file: Some(status::status_file_in(&run_dir)),
-            run_dir,
-            namespace,
-            cancel: None,
-            log_filters: BTreeMap::new(),
-        })
+        Ok(Self::in_dirs(namespace, run_dir, state_dir))
     }
 
     /// As [`SupervisorOptions::for_namespace`], with the state directory inside the run
@@ -140,14 +133,20 @@ impl SupervisorOptions {
     /// As [`SupervisorOptions::for_namespace`].
     pub fn ephemeral(namespace: Namespace) -> Result<Self, SupervisorError> {
         let run_dir = status::run_dir(&namespace).map_err(SupervisorError::from_status)?;
-        Ok(Self {
-            state_dir: run_dir.join("state"),
+        let state_dir = run_dir.join("state");
+        Ok(Self::in_dirs(namespace, run_dir, state_dir))
+    }
+
+    /// The status file in `run_dir`, no cancel flag, no log filters.
+    fn in_dirs(namespace: Namespace, run_dir: PathBuf, state_dir: PathBuf) -> Self {
+        Self {
             status_file: Some(status::status_file_in(&run_dir)),
             run_dir,
+            state_dir,
             namespace,
             cancel: None,
             log_filters: BTreeMap::new(),
-        })
+        }
     }
 }
 

@@ -23,7 +23,7 @@ pub use book::{
     APPLIED_MEMORY, AppliedRequest, DEFAULT_MIN_SEPARATION_M, DEFAULT_VERTICAL_SEPARATION_M,
     INITIAL_VERSION, Identity, MAX_COORDINATE_M, MarkerBook, Outcome, Rules,
 };
-pub use store::{MAX_STORE_BYTES, STORE_SCHEMA, Store, load_initial};
+pub use store::{MAX_STORE_BYTES, STORE_SCHEMA, Store, load_initial, read_initial};
 
 /// Everything that can go wrong in bookkeeping; every variant names its file, marker or request.
 #[derive(Debug, thiserror::Error)]
@@ -184,7 +184,7 @@ impl Bookkeeper {
         let (book, start) = match store.load()? {
             Some(book) => {
                 if let Some(initial) = initial {
-                    let layout = load_initial(initial)?.identity().layout;
+                    let layout = read_initial(initial)?.layout_digest();
                     if book.identity().layout != layout {
                         return Err(BookError::OtherLayout {
                             store: store.path().to_path_buf(),

@@ -214,13 +214,7 @@ impl Store {
 /// [`BookError::Read`], [`BookError::Parse`] naming the field, or [`BookError::InFile`] naming
 /// the invalid marker or the count of markers.
 pub fn load_initial(path: &Path) -> Result<MarkerBook, BookError> {
-    let text = files::read_limited(path, MAX_STORE_BYTES).map_err(|error| BookError::Read {
-        path: path.to_path_buf(),
-        error,
-    })?;
-    let file: InitialFile = parse(path, &text)?;
-    let markers = file.markers.into_iter().map(MarkerRecord::into_entry);
-    let book = MarkerBook::new(markers, INITIAL_VERSION, []).map_err(|e| in_file(path, e))?;
+    let book = read_initial(path)?;
     let layout = book.layout_digest();
     Ok(book.with_identity(Identity {
         epoch: fresh_epoch().map_err(|error| BookError::Read {
@@ -229,6 +223,21 @@ pub fn load_initial(path: &Path) -> Result<MarkerBook, BookError> {
         })?,
         layout,
     }))
+}
+
+/// The initial map file's markers at version [`INITIAL_VERSION`], in no store yet (no
+/// identity): what an existing store's `layout` is held against.
+///
+/// # Errors
+/// As [`load_initial`].
+pub fn read_initial(path: &Path) -> Result<MarkerBook, BookError> {
+    let text = files::read_limited(path, MAX_STORE_BYTES).map_err(|error| BookError::Read {
+        path: path.to_path_buf(),
+        error,
+    })?;
+    let file: InitialFile = parse(path, &text)?;
+    let markers = file.markers.into_iter().map(MarkerRecord::into_entry);
+    MarkerBook::new(markers, INITIAL_VERSION, []).map_err(|e| in_file(path, e))
 }
 
 /// A new store's identity: 64 random bits, never 0 (the epoch of a book no store holds yet).

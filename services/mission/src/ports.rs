@@ -164,24 +164,18 @@ pub fn wait_for_plan<S: Transport>(
     plans: &Input<[PlanAction], PlanHeader, S>,
     say: impl Fn(&Report),
 ) -> anyhow::Result<Option<(PlanHeader, Vec<PlanAction>)>> {
-    let mut plan = None;
-    let mut said: Option<Instant> = None;
-    // Polled as well as woken: a plan from the topic's history arrives without an event.
-    node.run(&[plans], &[Duration::from_millis(200)], |_wake, ctx| {
-        while let Some(s) = plans.receive()? {
-            plan = Some((*s.user_header(), s.payload().to_vec()));
-        }
-        if plan.is_some() {
-            ctx.stop();
-        } else if said.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
-            say(&Report::idle(
-                "waiting for a plan on planner/plan".to_owned(),
-            ));
-            said = Some(Instant::now());
-        }
-        Ok(())
-    })?;
-    Ok(plan)
+    wait_until_taken(
+        node,
+        plans,
+        "waiting for a plan on planner/plan",
+        say,
+        |plan| {
+            while let Some(s) = plans.receive()? {
+                *plan = Some((*s.user_header(), s.payload().to_vec()));
+            }
+            Ok(())
+        },
+    )
 }
 
 /// Waits for bookkeeping's marker map (its history gives it at once when bookkeeping is up),
@@ -194,25 +188,40 @@ pub fn wait_for_map<S: Transport>(
     maps: &Input<MarkerMap, (), S>,
     say: impl Fn(&Report),
 ) -> anyhow::Result<Option<MarkerMap>> {
-    let mut map: Option<MarkerMap> = None;
-    let mut said: Option<Instant> = None;
-    node.run(&[maps], &[Duration::from_millis(200)], |_wake, ctx| {
+    let what = "waiting for the marker map on bookkeeping/marker_map";
+    wait_until_taken(node, maps, what, say, |map| {
         while let Some(m) = maps.receive()? {
             if m.supersedes(map.as_ref()) {
-                map = Some(m);
+                *map = Some(m);
             }
         }
-        if map.is_some() {
+        Ok(())
+    })
+}
+
+/// Runs `node`'s loop on `input` until `take` has filled its slot, polled as well as woken (a
+/// sample from the topic's history arrives without an event), saying `idle` once a second
+/// meanwhile; the slot, `None` if the node was stopped first.
+fn wait_until_taken<S: Transport, T>(
+    node: &mut Node<S>,
+    input: &dyn breadcrumb_node::Wakeable<S>,
+    idle: &str,
+    say: impl Fn(&Report),
+    mut take: impl FnMut(&mut Option<T>) -> anyhow::Result<()>,
+) -> anyhow::Result<Option<T>> {
+    let mut taken = None;
+    let mut said: Option<Instant> = None;
+    node.run(&[input], &[Duration::from_millis(200)], |_wake, ctx| {
+        take(&mut taken)?;
+        if taken.is_some() {
             ctx.stop();
         } else if said.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
-            say(&Report::idle(
-                "waiting for the marker map on bookkeeping/marker_map".to_owned(),
-            ));
+            say(&Report::idle(idle.to_owned()));
             said = Some(Instant::now());
         }
         Ok(())
     })?;
-    Ok(map)
+    Ok(taken)
 }
 
 /// The ports a flight uses.

@@ -44,7 +44,8 @@
 
 pub mod args;
 pub mod cpu;
-pub mod files;
+/// The file discipline of the run and state directories ([`breadcrumb_interfaces::files`]).
+pub use breadcrumb_interfaces::files;
 pub mod join;
 pub mod log;
 mod node;

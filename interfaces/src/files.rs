@@ -1,5 +1,7 @@
 //! Reading and writing the files a node keeps: the marker map's store, the mission's progress,
-//! the files one service hands another in the run directory, the CLI's outputs.
+//! the files one service hands another in the run directory, the CLI's outputs. (Here, beside
+//! [`crate::private`], rather than in the node runtime: the run directory's files are read by
+//! other processes than the one writing them, and the domain's configuration is such a file.)
 //!
 //! - **Writes are atomic, durable and exclusive**: a new temporary file beside the target,
 //!   created with `O_EXCL` (the `tempfile` crate: a name nobody can have planted), written,
@@ -69,6 +71,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8], access: Access) -> std::io::Resul
 /// yet"); otherwise an error whose message names `path` and what is wrong with it (a symlink,
 /// not a regular file, too large, not UTF-8).
 pub fn read_limited(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    read_limited_if(path, max_bytes, |_| Ok(()))
+}
+
+/// As [`read_limited`], the file also held to `check` on its metadata (its owner, its mode)
+/// before it is read.
+///
+/// # Errors
+/// As [`read_limited`], and `check`'s refusal, in a message naming `path`.
+pub fn read_limited_if(
+    path: &Path,
+    max_bytes: u64,
+    check: impl FnOnce(&std::fs::Metadata) -> Result<(), String>,
+) -> std::io::Result<String> {
     let named = |kind: std::io::ErrorKind, why: &dyn std::fmt::Display| {
         std::io::Error::new(kind, format!("cannot read {}: {why}", path.display()))
     };
@@ -93,6 +108,9 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> std::io::Result<String> {
             std::io::ErrorKind::InvalidInput,
             &"not a regular file",
         ));
+    }
+    if let Err(why) = check(&meta) {
+        return Err(named(std::io::ErrorKind::PermissionDenied, &why));
     }
     if meta.len() > max_bytes {
         return Err(named(
