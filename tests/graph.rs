@@ -617,8 +617,13 @@ struct Demo {
 
 impl Demo {
     fn start(s: &Setup, structure: &str) -> Self {
+        Self::start_graph(s, structure, None)
+    }
+
+    /// The demo on `graph` (the built-in build graph if `None`).
+    fn start_graph(s: &Setup, structure: &str, graph: Option<&Path>) -> Self {
         let report = s.path().join("report.json");
-        let process = Process::spawn(&mut s.command(&[
+        let mut args = vec![
             "demo",
             "--structure",
             structure,
@@ -629,7 +634,11 @@ impl Demo {
             "240",
             "--report",
             report.to_str().unwrap(),
-        ]));
+        ];
+        if let Some(g) = graph {
+            args.extend(["--graph", g.to_str().unwrap()]);
+        }
+        let process = Process::spawn(&mut s.command(&args));
         Self {
             process,
             run_dir: s.run_dir(),
@@ -660,16 +669,19 @@ impl Demo {
         }
     }
 
-    fn pid(&self, service: &str) -> u32 {
+    /// The supervisor's services, from its status file.
+    fn services(&self) -> Vec<Value> {
         let text = std::fs::read_to_string(self.run_dir.join("status.json")).unwrap();
         let v: Value = serde_json::from_str(&text).unwrap();
-        let s = v["services"]
-            .as_array()
-            .unwrap()
-            .iter()
+        v["services"].as_array().unwrap().clone()
+    }
+
+    fn pid(&self, service: &str) -> u32 {
+        let s = self
+            .services()
+            .into_iter()
             .find(|s| s["name"] == service)
-            .unwrap()
-            .clone();
+            .unwrap();
         u32::try_from(s["pid"].as_u64().unwrap()).unwrap()
     }
 
@@ -974,9 +986,8 @@ fn the_shipped_graphs_pass_the_check_and_build_toml_draws_the_real_flow() {
 // ---------------------------------------------------------------------------------------------
 // A hostile peer on every topic (issue 17).
 
-/// How many samples `service` refused as invalid on its input `topic`, from `status` (its
-/// newest process's health).
-fn refused_in(status: &Value, service: &str, topic: &str) -> u64 {
+/// The input `topic` of `service` in `status` (its newest process's health).
+fn input_of<'a>(status: &'a Value, service: &str, topic: &str) -> &'a Value {
     let node = status["nodes"]
         .as_array()
         .unwrap()
@@ -989,36 +1000,116 @@ fn refused_in(status: &Value, service: &str, topic: &str) -> u64 {
         .unwrap()
         .iter()
         .find(|i| i["topic"] == topic)
-        .and_then(|i| i["invalid"].as_u64())
         .unwrap_or_else(|| panic!("{service} has no input {topic}: {status}"))
+}
+
+/// How many samples `service` refused as invalid on its input `topic`, from `status`.
+fn refused_in(status: &Value, service: &str, topic: &str) -> u64 {
+    input_of(status, service, topic)["invalid"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{service} on {topic}: no count in {status}"))
+}
+
+/// A foreign same-user peer in a test's namespace: it sends what breaks each registered
+/// topic's types ([`breadcrumb_interfaces::registry::TopicInfo::hostile`]).
+struct Peer {
+    node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    ns: Namespace,
+    registry: Vec<breadcrumb_interfaces::registry::TopicInfo>,
+}
+
+impl Peer {
+    fn new(s: &Setup) -> Self {
+        Self {
+            node: breadcrumb_interfaces::process::node(&format!("hostile-{}", std::process::id()))
+                .unwrap(),
+            ns: Namespace::new(&s.ns).unwrap(),
+            registry: breadcrumb_interfaces::registry::registry(),
+        }
+    }
+
+    /// Sends `topic`'s hostile samples (or requests); asserts there was something to break.
+    fn attack(&self, topic: &str) {
+        let info = self
+            .registry
+            .iter()
+            .find(|t| t.name == topic)
+            .unwrap_or_else(|| panic!("{topic} is not registered"));
+        let sent = (info.hostile)(&self.node, &self.ns).unwrap_or_else(|e| panic!("{topic}: {e}"));
+        assert!(sent > 0, "{topic}: nothing to break");
+    }
+}
+
+/// Waits until `service` is stopped in the supervisor's `services` (after its SIGTERM).
+fn wait_stopped(service: &str, services: impl Fn() -> Vec<Value>) {
+    let t0 = Instant::now();
+    while services()
+        .iter()
+        .any(|x| x["name"] == service && x["state"] != "stopped")
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "{service} did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The graph at `path` as the supervisor reads it.
+fn parsed(path: &Path) -> breadcrumb_runtime::graph::Graph {
+    let search = breadcrumb_runtime::graph::BinarySearch {
+        dirs: vec![bin_dir()],
+    };
+    breadcrumb_runtime::graph::Graph::parse(&std::fs::read_to_string(path).unwrap(), path, &search)
+        .unwrap()
+}
+
+/// `service` of `graph` started by the test as the supervisor starts it (its arguments with
+/// `edit` applied to them), once it is ready.
+fn respawn(
+    s: &Setup,
+    graph: &breadcrumb_runtime::graph::Graph,
+    service: &str,
+    edit: impl FnOnce(&mut Vec<String>),
+) -> Process {
+    let spec = graph.services.iter().find(|x| x.name == service).unwrap();
+    let dirs = breadcrumb_runtime::graph::Placeholders {
+        graph_dir: &graph.dir,
+        run_dir: &s.run_dir(),
+        state_dir: &s.state_dir(),
+    };
+    let mut args = spec.expanded_args(&dirs);
+    edit(&mut args);
+    let mut cmd = s.0.command(&spec.binary);
+    cmd.args(args).envs(spec.expanded_env(&dirs));
+    let again = Process::spawn(&mut cmd);
+    again.expect_ready(Duration::from_secs(60));
+    again
+}
+
+/// The built-in graph `name` with every service's restart `on-failure`, written into the test's
+/// directory (with `localize.toml`, which the others extend): a service the test stops (SIGTERM:
+/// exit 0) stays stopped, so the peer can take its topics.
+fn stopped_stays_stopped(s: &Setup, name: &str) -> PathBuf {
+    let on_failure = [("restart = \"always\"", "restart = \"on-failure\"")];
+    let path = s.write("localize.toml", &graph(&on_failure));
+    if name == "localize.toml" {
+        return path;
+    }
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("graphs")
+        .join(name);
+    s.write(name, &std::fs::read_to_string(shipped).unwrap())
 }
 
 #[test]
 fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
-    use breadcrumb_runtime::graph::{BinarySearch, Graph, Placeholders};
     let _one = one_graph();
     let s = Setup::new("hostile");
-    // A service the test stops stays stopped (SIGTERM: exit 0), so the peer can take its topics.
-    let path = s.write(
-        "localize.toml",
-        &graph(&[("restart = \"always\"", "restart = \"on-failure\"")]),
-    );
+    let path = stopped_stays_stopped(&s, "localize.toml");
     let up = s.up(&path, &[]);
-    let search = BinarySearch {
-        dirs: vec![bin_dir()],
-    };
-    let parsed = Graph::parse(&std::fs::read_to_string(&path).unwrap(), &path, &search).unwrap();
-    let node =
-        breadcrumb_interfaces::process::node(&format!("hostile-{}", std::process::id())).unwrap();
-    let ns = Namespace::new(&s.ns).unwrap();
-    let registry = breadcrumb_interfaces::registry::registry();
-    let hostile = |topic: &str| -> usize {
-        let info = registry
-            .iter()
-            .find(|t| t.name == topic)
-            .unwrap_or_else(|| panic!("{topic} is not registered"));
-        (info.hostile)(&node, &ns).unwrap_or_else(|e| panic!("{topic}: {e}"))
-    };
+    let graph = parsed(&path);
+    let peer = Peer::new(&s);
     // Each producer in turn, its consumers' counters kept: a service is attacked on its inputs
     // only after it was restarted itself.
     let producers: [(&str, &[&str]); 6] = [
@@ -1032,49 +1123,27 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
     let mut covered: Vec<&str> = Vec::new();
     let mut replacements = Vec::new();
     for (service, topics) in producers {
-        let pid = up.pid(service).unwrap();
-        signal(pid, rustix::process::Signal::TERM);
-        let t0 = Instant::now();
-        while up
-            .services()
-            .iter()
-            .any(|x| x["name"] == service && x["state"] != "stopped")
-        {
-            assert!(
-                t0.elapsed() < Duration::from_secs(10),
-                "{service} did not stop"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        signal(up.pid(service).unwrap(), rustix::process::Signal::TERM);
+        wait_stopped(service, || up.services());
         for topic in topics {
-            assert!(hostile(topic) > 0, "{topic}: nothing to break");
+            peer.attack(topic);
             covered.push(topic);
         }
         std::thread::sleep(Duration::from_millis(300));
         // The real producer again, as the graph starts it.
-        let spec = parsed.services.iter().find(|x| x.name == service).unwrap();
-        let dirs = Placeholders {
-            graph_dir: &parsed.dir,
-            run_dir: &s.run_dir(),
-            state_dir: &s.state_dir(),
-        };
-        let mut cmd = s.0.command(&spec.binary);
-        cmd.args(spec.expanded_args(&dirs))
-            .envs(spec.expanded_env(&dirs));
-        let again = Process::spawn(&mut cmd);
-        again.expect_ready(Duration::from_secs(60));
-        replacements.push(again);
+        replacements.push(respawn(&s, &graph, service, |_| {}));
     }
     // Request services get hostile clients beside the real ones; the health topic, which every
     // node publishes, a hostile publisher beside them; the topics of the build graph's services
-    // a hostile publisher with nobody to take its place from.
-    for info in &registry {
+    // a hostile publisher with nobody to take its place from (their consumers are attacked in
+    // the build graph, the next test).
+    for info in &peer.registry {
         if !covered.contains(&info.name) {
-            assert!(hostile(info.name) > 0, "{}: nothing to break", info.name);
+            peer.attack(info.name);
             covered.push(info.name);
         }
     }
-    assert_eq!(covered.len(), registry.len(), "every registered topic");
+    assert_eq!(covered.len(), peer.registry.len(), "every registered topic");
 
     // Nothing crashed: every service of the graph is up (the supervisor's or the test's), none
     // restarted, every one the test stopped ended by its SIGTERM (exit 0).
@@ -1116,6 +1185,7 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
         ("fusion", "detector/observations"),
         ("fusion", "noise/covariances"),
         ("fusion", "bookkeeping/marker_map"),
+        ("fusion", "vehicle/attitude"),
         ("bookkeeping", "bookkeeping/marker_requests"),
         ("sim", "vehicle/manipulator"),
     ] {
@@ -1143,4 +1213,111 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
     );
     drop(replacements);
     drop(up);
+}
+
+/// The consumers only the build graph runs, attacked while a structure is built: the mission on
+/// the pose (while it flies) and on the plan (while it waits for one), the simulator on the
+/// setpoints, the planner on its requests. Each refuses and counts, and the build still ends
+/// with every block placed once and the world matching the plan.
+#[test]
+fn a_hostile_peer_in_the_build_graph_crashes_no_consumer_and_the_build_completes() {
+    let _one = one_graph();
+    let s = Setup::new("hostile-build");
+    let path = stopped_stays_stopped(&s, "build.toml");
+    let graph = parsed(&path);
+    let demo = Demo::start_graph(&s, "pyramid:3,1", Some(&path));
+    let peer = Peer::new(&s);
+    let status = || s.json(&["status", "--namespace", &s.ns, "--seconds", "1"]);
+    let stop = |service: &str| {
+        signal(demo.pid(service), rustix::process::Signal::TERM);
+        wait_stopped(service, || demo.services());
+    };
+    demo.wait_for_action(2);
+
+    // The pose, while the mission flies (it holds without one).
+    stop("fusion");
+    peer.attack("fusion/pose");
+    std::thread::sleep(Duration::from_millis(500));
+    let fusion = respawn(&s, &graph, "fusion", |_| {});
+    let after = status();
+    assert!(
+        refused_in(&after, "mission", "fusion/pose") >= 1,
+        "the mission on fusion/pose: {after}"
+    );
+
+    // The setpoints, with the mission stopped (the vehicle holds on its last one).
+    stop("mission");
+    peer.attack("vehicle/setpoint");
+    std::thread::sleep(Duration::from_millis(500));
+    let after = status();
+    let sim = input_of(&after, "sim", "vehicle/setpoint");
+    assert!(
+        sim["invalid"].as_u64().unwrap() >= 1
+            && sim["last_invalid"]
+                .as_str()
+                .unwrap()
+                .contains("refused by the service"),
+        "the simulator on vehicle/setpoint: {after}"
+    );
+
+    // The plan, with the planner stopped, to a mission waiting for one (its own progress file,
+    // so it does not resume the build's): refused, not flown, not saved.
+    stop("planner");
+    let fresh = s.path().join("fresh-mission.json");
+    let waiting = respawn(&s, &graph, "mission", |args| {
+        let i = args.iter().position(|a| a == "--progress").unwrap();
+        args[i + 1] = fresh.display().to_string();
+    });
+    peer.attack("planner/plan");
+    std::thread::sleep(Duration::from_millis(500));
+    let after = status();
+    let plans = input_of(&after, "mission", "planner/plan");
+    assert!(
+        plans["invalid"].as_u64().unwrap() >= 2
+            && plans["last_invalid"]
+                .as_str()
+                .unwrap()
+                .contains("refused by the service"),
+        "the waiting mission on planner/plan (codes at the boundary, NaN by the mission): {after}"
+    );
+    assert!(
+        !fresh.exists(),
+        "a hostile plan was taken:\n{}",
+        waiting.stderr()
+    );
+    assert!(waiting.terminate(Duration::from_secs(10)).success());
+
+    // The planner's requests, from hostile clients beside the demo's.
+    let planner = respawn(&s, &graph, "planner", |_| {});
+    peer.attack("planner/requests");
+    std::thread::sleep(Duration::from_millis(500));
+    let after = status();
+    assert!(
+        refused_in(&after, "planner", "planner/requests") >= 1,
+        "the planner on planner/requests: {after}"
+    );
+
+    // The build goes on from the saved progress and ends as a clean build does.
+    let mut mission = respawn(&s, &graph, "mission", |_| {});
+    let services = demo.services();
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert_eq!(report["restarts"], 0, "{report}");
+    for x in services {
+        let name = x["name"].as_str().unwrap();
+        assert!(
+            x["last_exit"].is_null() || x["last_exit"] == "exit status 0",
+            "{name}: {}\n{log}",
+            x["last_exit"]
+        );
+    }
+    for mut p in [fusion, planner] {
+        assert!(p.try_wait().is_none(), "{}", p.stderr());
+    }
+    assert!(mission.try_wait().is_none(), "{}", mission.stderr());
+    assert!(
+        mission.stderr().contains("resuming plan"),
+        "{}",
+        mission.stderr()
+    );
 }

@@ -62,7 +62,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         let received_ns = monotonic_now_ns();
         let header = *frame.user_header();
         if let Err(why) = check_frame(&header, frame.payload().len(), &camera) {
-            frames.refuse();
+            frames.reject(&why);
             ctx.warn("frame", format!("{why} (frame skipped)"));
             return Ok(());
         }

@@ -60,7 +60,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         }
         while let Some(a) = attitudes.receive()? {
             if !attitude.push(a.stamp_ns, a.world_from_vehicle) {
-                attitudes.refuse(); // counted as dropped
+                attitudes.reject("an attitude that is no rotation or is stamped ahead");
             }
         }
         while let Some(o) = observations.receive()? {

@@ -165,6 +165,39 @@ impl Default for MissionConfig {
     }
 }
 
+/// How far ahead of now a pose's source stamp may be: further, and it would pass for fresh
+/// for as long as the clock takes to reach it.
+pub const MAX_POSE_LEAD_NS: u64 = 1_000_000_000;
+
+/// Why the mission cannot fly on `pose`, taken at `now_ns`, if it cannot: a certainty that is no
+/// probability, a position (or covariance) claimed valid that is not a number, or a source stamp
+/// more than [`MAX_POSE_LEAD_NS`] in the future. Fusion sends none of these; a pose it sends
+/// without a position (status other than `Ok`) carries whatever its fields hold and is held on
+/// anyway.
+#[must_use]
+pub fn pose_fault(pose: &PoseEstimate, now_ns: u64) -> Option<String> {
+    if !(0.0..=1.0).contains(&pose.certainty) {
+        return Some(format!("certainty {} is no probability", pose.certainty));
+    }
+    if pose.source_stamp_ns > now_ns.saturating_add(MAX_POSE_LEAD_NS) {
+        return Some(format!(
+            "source stamp {} ns is {} ms ahead of now",
+            pose.source_stamp_ns,
+            (pose.source_stamp_ns - now_ns) / 1_000_000
+        ));
+    }
+    let finite = pose.position_world_m.iter().all(|x| x.is_finite())
+        && pose
+            .covariance_world_m2
+            .iter()
+            .flatten()
+            .all(|x| x.is_finite());
+    if pose.status == FusionStatus::Ok && !finite {
+        return Some("a valid pose whose position or covariance is not finite".to_owned());
+    }
+    None
+}
+
 /// The site for working on `slot`: the camera `standoff_m` above the centre of its bottom face.
 #[must_use]
 pub fn site_above(slot: Slot, cell_size_m: f64, standoff_m: f64) -> Site {
@@ -778,6 +811,54 @@ mod tests {
     use std::cell::RefCell;
     use std::collections::HashSet;
     use std::rc::Rc;
+
+    #[test]
+    fn a_pose_no_fusion_sends_is_named_and_a_real_one_passes() {
+        let now = 5_000_000_000;
+        let mut good = PoseEstimate {
+            source_stamp_ns: now - 30_000_000,
+            position_world_m: [1.0, 2.0, 1.0],
+            certainty: 0.97,
+            ..PoseEstimate::default()
+        };
+        good.status = FusionStatus::Ok.into();
+        assert_eq!(pose_fault(&good, now), None);
+        let broken = |edit: &dyn Fn(&mut PoseEstimate)| {
+            let mut p = good.clone();
+            edit(&mut p);
+            pose_fault(&p, now)
+        };
+        for (edit, says) in [
+            (
+                &(|p: &mut PoseEstimate| p.certainty = f64::NAN) as &dyn Fn(&mut PoseEstimate),
+                "certainty NaN",
+            ),
+            (&|p: &mut PoseEstimate| p.certainty = 1.5, "certainty 1.5"),
+            (
+                &|p: &mut PoseEstimate| p.position_world_m[2] = f64::NAN,
+                "not finite",
+            ),
+            (
+                &|p: &mut PoseEstimate| p.covariance_world_m2[1][1] = f64::INFINITY,
+                "not finite",
+            ),
+            (
+                &|p: &mut PoseEstimate| p.source_stamp_ns = now + 2_000_000_000,
+                "2000 ms ahead",
+            ),
+        ] {
+            let why = broken(edit).expect("refused");
+            assert!(why.contains(says), "{why}");
+        }
+        // Without a position, the position is not read: held on, not refused.
+        assert_eq!(
+            broken(&|p: &mut PoseEstimate| {
+                p.status = FusionStatus::NoUsableMarkers.into();
+                p.position_world_m = [f64::NAN; 3];
+            }),
+            None
+        );
+    }
 
     #[derive(Default)]
     struct World {

@@ -20,7 +20,7 @@ use iceoryx2::prelude::{ZeroCopySend, ipc};
 
 use crate::{
     Bookkeeping, Localization, Mission, MissionConfig, MissionError, Progress, ProgressStore,
-    Report, Site, Vehicle,
+    Report, Site, Vehicle, pose_fault,
 };
 
 /// Polled between attempts: true asks to give up ([`MissionError::Stopped`]).
@@ -113,22 +113,49 @@ impl<S: Transport> Vehicle for PortVehicle<'_, S> {
 pub struct PortPoses<S: Transport = ipc::Service> {
     /// The pose topic.
     pub poses: Input<PoseEstimate, (), S>,
+    /// When a refused pose was last logged.
+    pub warned: Option<Instant>,
+}
+
+impl<S: Transport> PortPoses<S> {
+    /// The newest pose, unless [`pose_fault`] refuses it (counted in the health and logged at
+    /// most once a second): `None` then, and the mission keeps the last good one.
+    fn newest(&mut self) -> Result<Option<PoseEstimate>, MissionError> {
+        let newest = self
+            .poses
+            .latest()
+            .map_err(|e| MissionError::Localization(e.to_string()))?;
+        let Some(why) = newest
+            .as_ref()
+            .and_then(|p| pose_fault(p, monotonic_now_ns()))
+        else {
+            return Ok(newest);
+        };
+        self.poses.reject(&why);
+        if self
+            .warned
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            tracing::warn!("fusion/pose: {why} (pose refused)");
+            self.warned = Some(Instant::now());
+        }
+        Ok(None)
+    }
 }
 
 impl<S: Transport> Localization for PortPoses<S> {
     fn next_pose(&mut self, timeout: Duration) -> Result<Option<PoseEstimate>, MissionError> {
-        let err = |e: String| MissionError::Localization(e);
-        let mut newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
-        if newest.is_none() {
-            // Block on the pose topic's event, not in a busy loop. A signal interrupts the wait:
-            // no pose, and the caller's stop check decides (SIGTERM: a stop, exit 0).
-            match self.poses.port().listener().timed_wait(|_| {}, timeout) {
-                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(err(format!("{e:?}"))),
-            }
-            newest = self.poses.latest().map_err(|e| err(e.to_string()))?;
+        let newest = self.newest()?;
+        if newest.is_some() {
+            return Ok(newest);
         }
-        Ok(newest)
+        // Block on the pose topic's event, not in a busy loop. A signal interrupts the wait: no
+        // pose, and the caller's stop check decides (SIGTERM: a stop, exit 0).
+        match self.poses.port().listener().timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(MissionError::Localization(format!("{e:?}"))),
+        }
+        self.newest()
     }
 }
 
@@ -155,7 +182,9 @@ impl<S: Transport> Bookkeeping for PortBookkeeping<'_, S> {
 }
 
 /// Waits in `node`'s loop for a plan on `plans`, calling `say` with an idle report every second
-/// meanwhile. `None` once stopped (or under `--describe`).
+/// meanwhile. A plan that breaks [`Progress::check`] (a cell size that is no length, a slot out
+/// of range, a move to where it starts) is refused, counted in the health and logged, and the
+/// wait goes on. `None` once stopped (or under `--describe`).
 ///
 /// # Errors
 /// The plan topic failing.
@@ -171,7 +200,17 @@ pub fn wait_for_plan<S: Transport>(
         say,
         |plan| {
             while let Some(s) = plans.receive()? {
-                *plan = Some((*s.user_header(), s.payload().to_vec()));
+                let header = *s.user_header();
+                // The invariants a resumed flight is held to, held to the plan before it is
+                // flown.
+                match Progress::start(header.plan_id, header.cell_size_m, s.payload()).check() {
+                    Ok(()) => *plan = Some((header, s.payload().to_vec())),
+                    Err(why) => {
+                        let why = format!("plan {}: {why}", header.plan_id);
+                        tracing::warn!("planner/plan: {why} (plan refused)");
+                        plans.reject(&why);
+                    }
+                }
             }
             Ok(())
         },
@@ -262,7 +301,10 @@ pub fn fly<S: Transport>(
             timeout,
             stop: &stop,
         },
-        localization: PortPoses { poses: ports.poses },
+        localization: PortPoses {
+            poses: ports.poses,
+            warned: None,
+        },
         bookkeeping: PortBookkeeping {
             client: ports.book,
             timeout,

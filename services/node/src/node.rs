@@ -844,15 +844,21 @@ impl InputCounter {
         let Some((_, n)) = c.inputs.get_mut(self.index) else {
             return;
         };
-        n.invalid += 1;
         let log = due || n.last_invalid.is_empty();
         if log {
-            tracing::warn!("{refusal} ({} refused on this input so far)", n.invalid);
-        }
-        // The topic is the input's own: the health keeps what and who.
-        n.last_invalid = format!("{}, from {}", refusal.invalid, refusal.peer);
-        if log {
+            tracing::warn!("{refusal} ({} refused on this input so far)", n.invalid + 1);
             c.refusal_logged = Some(Instant::now());
+        }
+        drop(c);
+        // The topic is the input's own: the health keeps what and who.
+        self.invalid(format!("{}, from {}", refusal.invalid, refusal.peer));
+    }
+
+    /// One more invalid sample on this input, `why` its reason in the health.
+    fn invalid(&self, why: String) {
+        if let Some((_, n)) = self.counters.borrow_mut().inputs.get_mut(self.index) {
+            n.invalid += 1;
+            n.last_invalid = why;
         }
     }
 }
@@ -877,6 +883,15 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Inp
     /// Counts a sample the node refused (stale, out of order) as dropped.
     pub fn refuse(&self) {
         self.counter.count(0, 1);
+    }
+
+    /// Counts a sample that passed the boundary but that the service cannot take (a NaN
+    /// setpoint, a plan whose cell size is no length) as dropped and invalid, `why` kept as the
+    /// input's last refusal in the health. The caller logs it (see [`Ctx::warn`]).
+    pub fn reject(&self, why: &str) {
+        self.counter.count(0, 1);
+        self.counter
+            .invalid(format!("refused by the service: {why}"));
     }
 }
 

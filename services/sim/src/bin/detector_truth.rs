@@ -53,7 +53,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             match World::from_message(&msg) {
                 Ok(w) => world = Some((msg.version, w)),
                 Err(e) => {
-                    worlds.refuse();
+                    worlds.reject(&e.to_string());
                     ctx.warn(
                         "world",
                         format!("sim/world version {} refused: {e}", msg.version),

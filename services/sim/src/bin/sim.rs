@@ -74,7 +74,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             && let Some(sp) = setpoints.latest()?
             && let Err(e) = motion.set_target(&sp)
         {
-            setpoints.refuse();
+            setpoints.reject(&e);
             if let Some(ctx) = ctx {
                 ctx.warn("setpoint", e);
             }
