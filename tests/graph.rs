@@ -40,8 +40,9 @@ fn one_graph() -> MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-const SERVICES: [&str; 7] = [
+const SERVICES: [&str; 8] = [
     "breadcrumb-sim",
+    "breadcrumb-recorder",
     "breadcrumb-camera",
     "breadcrumb-detector",
     "breadcrumb-detector-truth",
@@ -1207,6 +1208,8 @@ fn a_hostile_peer_on_every_topic_crashes_nothing_and_each_refusal_is_counted() {
     // less where the debug binaries share two busy cores, so the rate asked of the camera here
     // only says the loop runs at all; that it keeps up with the camera is the test.
     let (frames, poses) = (rate("camera/frames"), rate("fusion/pose"));
+    // The figure itself, for a release run of this test (`cargo test --release`) to quote.
+    eprintln!("after the attack: camera/frames at {frames:.2} Hz, fusion/pose at {poses:.2} Hz");
     assert!(
         frames >= 5.0 && poses >= 0.9 * frames,
         "after the attack: frames at {frames} Hz, poses at {poses} Hz: {status}"
@@ -1320,4 +1323,131 @@ fn a_hostile_peer_in_the_build_graph_crashes_no_consumer_and_the_build_completes
         "{}",
         mission.stderr()
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The recorder (issue 18).
+
+/// The offset of the top-level `u64` field `name` of the struct `type_name`, from a recorded
+/// schema's layouts: the file decoded with what it says of itself.
+fn offset_in_schema(schema: &Value, type_name: &str, name: &str) -> Option<usize> {
+    let layout = schema["layouts"]
+        .as_array()?
+        .iter()
+        .find(|l| l["type_name"] == type_name)?;
+    let field = layout["fields"]
+        .as_array()?
+        .iter()
+        .find(|f| f["name"] == name && f["type"]["name"] == "u64")?;
+    usize::try_from(field["offset"].as_u64()?).ok()
+}
+
+#[test]
+fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_order() {
+    let _one = one_graph();
+    let s = Setup::new("record");
+    let out = s.path().join("run.mcap");
+    let mut text = graph(&[]);
+    let attached = s.path().join("localize.toml");
+    text.push_str(&format!(
+        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\", \"--attach\", \"{}\"]\n",
+        out.display(),
+        attached.display()
+    ));
+    let path = s.write("localize.toml", &text);
+    let up = s.up(&path, &[]);
+    let t0 = Instant::now();
+    while s.status_file_json().is_none_or(|v| {
+        v["services"]
+            .as_array()
+            .is_none_or(|a| a.iter().any(|x| x["state"] != "ready"))
+    }) {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{}", up.log());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(6));
+    let log = up.log();
+    drop(up); // SIGTERM: the recorder writes its summary
+    let bytes = std::fs::read(&out).unwrap_or_else(|e| panic!("{}: {e}\n{log}", out.display()));
+
+    // Read with the mcap crate's reader (not the recorder's code): a summary, a channel per
+    // registered stream, the graph attached.
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .unwrap_or_else(|| panic!("no summary: the recorder did not finish\n{log}"));
+    let registry = breadcrumb_interfaces::registry::registry();
+    let streams: Vec<_> = registry.iter().filter(|t| t.tap.is_some()).collect();
+    assert_eq!(
+        summary.channels.len(),
+        streams.len(),
+        "{:?}",
+        summary.channels
+    );
+    assert_eq!(summary.attachment_indexes.len(), 1);
+    let attachment = mcap::read::attachment(&bytes, &summary.attachment_indexes[0]).unwrap();
+    assert_eq!(attachment.data.as_ref(), text.as_bytes());
+    let mut per_topic: std::collections::BTreeMap<String, Vec<(u64, Vec<u8>)>> =
+        std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        per_topic
+            .entry(m.channel.topic.clone())
+            .or_default()
+            .push((m.log_time, m.data.into_owned()));
+    }
+    // Every stream of the loop flowed and was recorded whole: the frame sequence numbers each
+    // carries (read at the offset its recorded schema gives) follow one another without a gap
+    // where the producer sends every frame (the camera), and only rise where a stage may skip
+    // a frame it fell behind on; its log times (the messages' own stamps) never go back.
+    for (topic, seq_field, every) in [
+        ("camera/frames", "seq", true),
+        ("camera/frame_truth", "frame_seq", true),
+        ("detector/observations", "frame_seq", false),
+        ("noise/covariances", "frame_seq", false),
+        ("fusion/pose", "frame_seq", false),
+    ] {
+        let messages = per_topic
+            .get(topic)
+            .unwrap_or_else(|| panic!("nothing recorded on {topic}: {:?}", per_topic.keys()));
+        assert!(messages.len() >= 20, "{topic}: {} messages", messages.len());
+        let channel = summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap();
+        let schema_record = channel.schema.as_ref().unwrap();
+        let schema: Value = serde_json::from_slice(&schema_record.data).unwrap();
+        // A slice topic's message starts with its header: the second layout.
+        let type_name = schema["layouts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .rev()
+            .find_map(|l| l["type_name"].as_str())
+            .unwrap()
+            .to_owned();
+        let at = offset_in_schema(&schema, &type_name, seq_field)
+            .unwrap_or_else(|| panic!("{topic}: no {seq_field} in {schema}"));
+        let seqs: Vec<u64> = messages
+            .iter()
+            .map(|(_, d)| u64::from_le_bytes(d[at..at + 8].try_into().unwrap()))
+            .collect();
+        assert!(
+            seqs.windows(2)
+                .all(|w| if every { w[1] == w[0] + 1 } else { w[1] > w[0] }),
+            "{topic}: a gap in {seqs:?}"
+        );
+        assert!(
+            messages.windows(2).all(|w| w[0].0 <= w[1].0),
+            "{topic}: log times go back"
+        );
+    }
+    for topic in [
+        "vehicle/attitude",
+        "sim/world",
+        "bookkeeping/marker_map",
+        "node/health",
+    ] {
+        assert!(per_topic.contains_key(topic), "nothing recorded on {topic}");
+    }
 }

@@ -447,6 +447,110 @@ struct_layout!(NodeHealth {
     inputs
 });
 
+/// The bytes of `value` as they lie in memory, into `out` (cleared first, then `size_of::<P>()`
+/// long): every byte that holds a field's value as it is, every other byte zero (padding, and
+/// the places of a vector or string past its count, which may never have been written). What a
+/// recorder stores: the value bit for bit, nothing uninitialized, so a reader with the layout
+/// decodes it and a replay publishes it unchanged.
+pub fn defined_bytes<P: Layout>(value: &P, out: &mut Vec<u8>) {
+    let layout = P::layout();
+    out.clear();
+    out.resize(layout.size, 0);
+    // SAFETY: `value` is a live `P` of `layout.size` bytes, the layout the compiler's.
+    unsafe { copy_defined(&layout, (&raw const *value).cast::<u8>(), out) };
+}
+
+/// The elements of `items` as [`defined_bytes`] lays them out, one after the other, appended
+/// to `out`.
+pub fn extend_defined<T: Layout>(items: &[T], out: &mut Vec<u8>) {
+    let layout = T::layout();
+    if let Shape::Scalar { .. } = layout.shape {
+        // A number has no padding: the elements' bytes as they are (a frame's pixels).
+        // SAFETY: a slice of scalars is `size_of_val` initialized bytes.
+        out.extend_from_slice(unsafe {
+            core::slice::from_raw_parts(items.as_ptr().cast::<u8>(), size_of_val(items))
+        });
+        return;
+    }
+    for item in items {
+        let at = out.len();
+        out.resize(at + layout.size, 0);
+        // SAFETY: as in `defined_bytes`, for each element.
+        unsafe { copy_defined(&layout, (&raw const *item).cast::<u8>(), &mut out[at..]) };
+    }
+}
+
+/// Copies the defined bytes of a value of `layout` at `src` into `dst` (zeroed by the caller).
+///
+/// # Safety
+/// `src` points to `layout.size` readable bytes of a value of that layout; `dst` is at least
+/// that long. A vector's or string's count is clamped to its capacity.
+unsafe fn copy_defined(layout: &TypeLayout, src: *const u8, dst: &mut [u8]) {
+    // SAFETY (every read): offsets and sizes from the compiler's layout of the value at `src`.
+    unsafe {
+        match &layout.shape {
+            Shape::Scalar { .. } | Shape::Enum { .. } => {
+                core::ptr::copy_nonoverlapping(src, dst.as_mut_ptr(), layout.size);
+            }
+            Shape::Array { element, len } => {
+                for i in 0..*len {
+                    let at = i * element.size;
+                    copy_defined(element, src.add(at), &mut dst[at..]);
+                }
+            }
+            Shape::Vec {
+                element,
+                capacity,
+                len_offset,
+            } => {
+                let len = src.add(*len_offset).cast::<u64>().read_unaligned();
+                let len = usize::try_from(len).unwrap_or(usize::MAX).min(*capacity);
+                for i in 0..len {
+                    let at = i * element.size;
+                    copy_defined(element, src.add(at), &mut dst[at..]);
+                }
+                core::ptr::copy_nonoverlapping(
+                    src.add(*len_offset),
+                    dst.as_mut_ptr().add(*len_offset),
+                    size_of::<u64>(),
+                );
+            }
+            Shape::String {
+                capacity,
+                len_offset,
+            } => {
+                let len = src.add(*len_offset).cast::<u64>().read_unaligned();
+                let len = usize::try_from(len).unwrap_or(usize::MAX).min(*capacity);
+                core::ptr::copy_nonoverlapping(src, dst.as_mut_ptr(), len);
+                core::ptr::copy_nonoverlapping(
+                    src.add(*len_offset),
+                    dst.as_mut_ptr().add(*len_offset),
+                    size_of::<u64>(),
+                );
+            }
+            Shape::Struct { fields, .. } => {
+                for f in fields {
+                    copy_defined(&f.layout, src.add(f.offset), &mut dst[f.offset..]);
+                }
+            }
+        }
+    }
+}
+
+/// The top-level `u64` field `name` of a struct of `layout`, read from its bytes `bytes` (as
+/// [`defined_bytes`] gives them); `None` if there is no such field or too few bytes.
+#[must_use]
+pub fn read_u64_field(layout: &TypeLayout, name: &str, bytes: &[u8]) -> Option<u64> {
+    let Shape::Struct { fields, .. } = &layout.shape else {
+        return None;
+    };
+    let f = fields
+        .iter()
+        .find(|f| f.name == name && f.layout.shape == Shape::Scalar { name: "u64" })?;
+    let raw = bytes.get(f.offset..f.offset + 8)?;
+    Some(u64::from_le_bytes(raw.try_into().ok()?))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -594,5 +698,54 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn defined_bytes_are_the_fields_bit_for_bit_and_zero_elsewhere() {
+        use crate::{MarkerObservation, MarkerObservations};
+        use iceoryx2_bb_container::vector::Vector as _;
+        let mut obs = MarkerObservations {
+            frame_seq: 42,
+            ..MarkerObservations::default()
+        };
+        obs.observations
+            .push(MarkerObservation {
+                id: 7,
+                ..MarkerObservation::default()
+            })
+            .unwrap();
+        let mut bytes = Vec::new();
+        defined_bytes(&obs, &mut bytes);
+        assert_eq!(bytes.len(), size_of::<MarkerObservations>());
+        let layout = MarkerObservations::layout();
+        assert_eq!(read_u64_field(&layout, "frame_seq", &bytes), Some(42));
+        assert_eq!(read_u64_field(&layout, "no_such_field", &bytes), None);
+        // The same bytes read back are the same value.
+        // SAFETY: `bytes` holds a `MarkerObservations` laid out by the compiler, every field
+        // valid for its bits.
+        let back: MarkerObservations = unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast()) };
+        assert_eq!(back, obs);
+        // Everything past the one element's place and before the count is zero.
+        let Shape::Struct { fields, .. } = &layout.shape else {
+            panic!()
+        };
+        let field = fields.iter().find(|f| f.name == "observations").unwrap();
+        let Shape::Vec {
+            element,
+            len_offset,
+            ..
+        } = &field.layout.shape
+        else {
+            panic!()
+        };
+        let unused = field.offset + element.size..field.offset + len_offset;
+        assert!(bytes[unused].iter().all(|&b| b == 0));
+        let mut appended = vec![1, 2];
+        extend_defined(&[obs.clone(), obs.clone()], &mut appended);
+        assert_eq!(&appended[2..2 + bytes.len()], &bytes[..]);
+        assert_eq!(appended.len(), 2 + 2 * bytes.len());
+        let mut pixels = Vec::new();
+        extend_defined(&[3_u8, 4, 5], &mut pixels);
+        assert_eq!(pixels, [3, 4, 5]);
     }
 }

@@ -25,6 +25,7 @@ pub mod messages;
 pub mod private;
 pub mod process;
 pub mod registry;
+pub mod tap;
 pub mod topics;
 pub mod wire;
 

@@ -62,7 +62,16 @@ pub struct TopicInfo {
     /// invariants, one per [`crate::hostile::Breakage`] the type can suffer; how many it sent.
     /// A topic of one publisher needs its producer stopped first.
     pub hostile: fn(&iceoryx2::node::Node<ipc::Service>, &Namespace) -> Result<usize, String>,
+    /// A tap on the topic in namespace `ns` for a recorder ([`crate::tap`]); `None` for a
+    /// request service, which a third process cannot see.
+    pub tap: Option<Tapper>,
 }
+
+/// Opens a [`crate::tap::Tap`] on a topic.
+pub type Tapper = fn(
+    &iceoryx2::node::Node<ipc::Service>,
+    &Namespace,
+) -> Result<Box<dyn crate::tap::Tap>, crate::topics::TransportError>;
 
 pub(crate) fn value_layouts<P: Layout>(_: &Topic<P>) -> Vec<TypeLayout> {
     vec![P::layout()]
@@ -191,6 +200,7 @@ macro_rules! value {
             roundtrip: |ns| $crate::registry::roundtrip_value(&$t, ns),
             layouts: || $crate::registry::value_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_value(&$t, node, ns),
+            tap: Some(|node, ns| $crate::tap::value(&$t, node, ns)),
         }
     };
 }
@@ -205,6 +215,7 @@ macro_rules! slice {
             roundtrip: |ns| $crate::registry::roundtrip_slice(&$t, ns),
             layouts: || $crate::registry::slice_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_slice(&$t, node, ns),
+            tap: Some(|node, ns| $crate::tap::slice(&$t, node, ns)),
         }
     };
 }
@@ -219,6 +230,7 @@ macro_rules! request {
             roundtrip: |ns| $crate::registry::roundtrip_request(&$t, ns),
             layouts: || $crate::registry::request_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_request(&$t, node, ns),
+            tap: None,
         }
     };
 }

@@ -1,0 +1,343 @@
+//! The recorder (issue 18, its first part): the graph's topics into one MCAP file.
+//!
+//! - One channel per topic. A message is the sample's bytes as they lie in shared memory
+//!   ([`breadcrumb_interfaces::tap`]: every field bit for bit, padding zero; a slice sample its
+//!   header's bytes then its elements'), so a replay publishes exactly what was sent.
+//! - The channel's schema is named by the payload's versioned type name, encoded
+//!   [`SCHEMA_ENCODING`]: the topic's field layouts from the registry (names, types, offsets,
+//!   units), which any reader can decode a message with.
+//! - Log time is the message's own monotonic stamp (its `stamp_ns` or `source_stamp_ns`), or the
+//!   time it was received for a type without one; publish time is when it was received. The
+//!   file's `clock` metadata pairs a monotonic and a wall-clock instant, taken together.
+//! - zstd chunks, each closed at least once a [`FLUSH_PERIOD`]: a recorder killed mid-run leaves
+//!   a file readable up to its last closed chunk (MCAP keeps the schemas and channels inside the
+//!   chunks, so the summary a killed writer never wrote is not needed).
+//!
+//! Not here yet (issue 18's other points): view channels in Foxglove's schemas, replay, the
+//! live view, request traffic through a journal, size caps and rotation.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime};
+
+use breadcrumb_interfaces::monotonic_now_ns;
+use breadcrumb_interfaces::registry::{TopicInfo, TopicKind};
+use breadcrumb_interfaces::tap::{Tap, Tapped};
+
+/// How a message's bytes are to be read: the payload as it lies in memory on the recording
+/// machine (little-endian, the compiler's `#[repr(C)]` layout given by the schema).
+pub const MESSAGE_ENCODING: &str = "breadcrumb.repr_c.v1";
+
+/// How a schema is written: JSON, `{"topic", "kind", "type_name", "layouts"}` with the layouts
+/// of `breadcrumb topics --layouts`.
+pub const SCHEMA_ENCODING: &str = "breadcrumb.layout.v1+json";
+
+/// The MCAP profile of a breadcrumb recording.
+pub const PROFILE: &str = "breadcrumb";
+
+/// The longest a chunk stays open: what a killed recorder can lose.
+pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+
+/// The uncompressed size at which a chunk closes before its time is up.
+const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
+
+/// What stops a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be created (it exists, or its directory is missing or not writable).
+    #[error("{}: cannot create the recording: {why}", path.display())]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        why: String,
+    },
+    /// Writing failed (a full disk): the file holds what was flushed before.
+    #[error("{}: writing failed ({why}); the recording stops, the file keeps what was flushed before", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        why: String,
+    },
+    /// A topic could not be read.
+    #[error("{topic}: {why}")]
+    Read {
+        /// The topic.
+        topic: String,
+        /// What failed.
+        why: String,
+    },
+}
+
+/// One recorded topic's counts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicCount {
+    /// The topic.
+    pub topic: &'static str,
+    /// Messages written.
+    pub recorded: u64,
+    /// Samples refused at the boundary (not written).
+    pub refused: u64,
+}
+
+struct Channel {
+    id: u16,
+    count: TopicCount,
+    sequence: u32,
+}
+
+/// A recording being written.
+pub struct Recording {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: Vec<Channel>,
+    buffer: Vec<u8>,
+    flushed: Instant,
+}
+
+/// The schema document of `info` ([`SCHEMA_ENCODING`]).
+#[must_use]
+pub fn schema_of(info: &TopicInfo) -> serde_json::Value {
+    serde_json::json!({
+        "topic": info.name,
+        "kind": info.kind.name(),
+        "type_name": info.type_name,
+        "layouts": (info.layouts)(),
+    })
+}
+
+/// Nanoseconds since the Unix epoch now (0 before it).
+fn unix_now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+impl Recording {
+    /// Creates `path` (it must not exist; mode 0600, not through a symlink) for a recording of
+    /// namespace `namespace`, with the file's `breadcrumb` and `clock` metadata.
+    ///
+    /// # Errors
+    /// [`RecordError::Create`].
+    pub fn create(path: &Path, namespace: &str) -> Result<Self, RecordError> {
+        use std::os::unix::fs::OpenOptionsExt as _;
+        let create = |why: String| RecordError::Create {
+            path: path.to_owned(),
+            why,
+        };
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(path)
+            .map_err(|e| create(e.to_string()))?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile(PROFILE)
+            .create(BufWriter::new(file))
+            .map_err(|e| create(e.to_string()))?;
+        let mut r = Self {
+            path: path.to_owned(),
+            writer,
+            channels: Vec::new(),
+            buffer: Vec::new(),
+            flushed: Instant::now(),
+        };
+        let (monotonic, unix) = (monotonic_now_ns(), unix_now_ns());
+        r.metadata(
+            "breadcrumb",
+            &[
+                ("version", env!("CARGO_PKG_VERSION").to_owned()),
+                ("namespace", namespace.to_owned()),
+                ("message_encoding", MESSAGE_ENCODING.to_owned()),
+                ("schema_encoding", SCHEMA_ENCODING.to_owned()),
+            ],
+        )
+        .map_err(|e| create(e.to_string()))?;
+        r.metadata(
+            "clock",
+            &[
+                ("monotonic_ns", monotonic.to_string()),
+                ("unix_ns", unix.to_string()),
+            ],
+        )
+        .map_err(|e| create(e.to_string()))?;
+        Ok(r)
+    }
+
+    fn write_error(&self, e: impl std::fmt::Display) -> RecordError {
+        RecordError::Write {
+            path: self.path.clone(),
+            why: e.to_string(),
+        }
+    }
+
+    /// A metadata record `name` of `pairs`.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn metadata(&mut self, name: &str, pairs: &[(&str, String)]) -> Result<(), RecordError> {
+        let metadata = pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect();
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: name.to_owned(),
+                metadata,
+            })
+            .map_err(|e| self.write_error(e))
+    }
+
+    /// A file kept in the recording (the graph, a calibration) as an attachment `name`.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+        let now = unix_now_ns();
+        self.writer
+            .attach(&mcap::Attachment {
+                log_time: now,
+                create_time: now,
+                name: name.to_owned(),
+                media_type: media_type.to_owned(),
+                data: Cow::Borrowed(data),
+            })
+            .map_err(|e| self.write_error(e))
+    }
+
+    /// A channel for `info`'s topic; the taps given to [`Self::poll`] follow the order of the
+    /// channels added.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`]; [`RecordError::Read`] for a request topic (not a stream).
+    pub fn add(&mut self, info: &TopicInfo) -> Result<(), RecordError> {
+        if info.kind == TopicKind::RequestResponse {
+            return Err(RecordError::Read {
+                topic: info.name.to_owned(),
+                why: "a request service is not a stream a recorder can read".to_owned(),
+            });
+        }
+        let schema = serde_json::to_vec(&schema_of(info)).map_err(|e| self.write_error(e))?;
+        let schema_id = self
+            .writer
+            .add_schema(&info.type_name, SCHEMA_ENCODING, &schema)
+            .map_err(|e| self.write_error(e))?;
+        let metadata = BTreeMap::from([("kind".to_owned(), info.kind.name().to_owned())]);
+        let id = self
+            .writer
+            .add_channel(schema_id, info.name, MESSAGE_ENCODING, &metadata)
+            .map_err(|e| self.write_error(e))?;
+        self.channels.push(Channel {
+            id,
+            count: TopicCount {
+                topic: info.name,
+                recorded: 0,
+                refused: 0,
+            },
+            sequence: 0,
+        });
+        Ok(())
+    }
+
+    /// Writes every sample the taps hold (`taps[i]` the tap of the `i`-th channel added), and
+    /// closes the chunk if it is [`FLUSH_PERIOD`] old; how many it wrote. A refused sample is
+    /// counted and logged (the first one of a topic, then every thousandth).
+    ///
+    /// # Errors
+    /// [`RecordError::Write`], [`RecordError::Read`].
+    pub fn poll(&mut self, taps: &[Box<dyn Tap>]) -> Result<usize, RecordError> {
+        assert_eq!(taps.len(), self.channels.len(), "one tap per channel");
+        let mut written = 0;
+        for (tap, ch) in taps.iter().zip(&mut self.channels) {
+            let _ = tap.drain();
+            loop {
+                let got = tap.next(&mut self.buffer).map_err(|e| RecordError::Read {
+                    topic: tap.topic().to_owned(),
+                    why: e.to_string(),
+                })?;
+                match got {
+                    None => break,
+                    Some(Tapped::Refused(r)) => {
+                        ch.count.refused += 1;
+                        if ch.count.refused % 1000 == 1 {
+                            tracing::warn!(
+                                "{r} (not recorded; {} refused on this topic)",
+                                ch.count.refused
+                            );
+                        }
+                    }
+                    Some(Tapped::Sample { stamp_ns }) => {
+                        let received = monotonic_now_ns();
+                        let header = mcap::records::MessageHeader {
+                            channel_id: ch.id,
+                            sequence: ch.sequence,
+                            log_time: stamp_ns.unwrap_or(received),
+                            publish_time: received,
+                        };
+                        self.writer
+                            .write_to_known_channel(&header, &self.buffer)
+                            .map_err(|e| RecordError::Write {
+                                path: self.path.clone(),
+                                why: e.to_string(),
+                            })?;
+                        ch.sequence = ch.sequence.wrapping_add(1);
+                        ch.count.recorded += 1;
+                        written += 1;
+                    }
+                }
+            }
+        }
+        if self.flushed.elapsed() >= FLUSH_PERIOD {
+            self.flush()?;
+        }
+        Ok(written)
+    }
+
+    /// Closes the chunk and hands it to the file.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.writer.flush().map_err(|e| self.write_error(e))?;
+        self.flushed = Instant::now();
+        Ok(())
+    }
+
+    /// Each topic's counts so far.
+    #[must_use]
+    pub fn counts(&self) -> Vec<TopicCount> {
+        self.channels.iter().map(|c| c.count.clone()).collect()
+    }
+
+    /// Writes the summary and the footer and syncs the file; each topic's counts.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn finish(mut self) -> Result<Vec<TopicCount>, RecordError> {
+        self.writer.finish().map_err(|e| self.write_error(e))?;
+        let counts = self.counts();
+        let path = self.path.clone();
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| RecordError::Write {
+                path: path.clone(),
+                why: e.error().to_string(),
+            })?;
+        file.sync_all().map_err(|e| RecordError::Write {
+            path,
+            why: e.to_string(),
+        })?;
+        Ok(counts)
+    }
+}
+
+#[cfg(test)]
+mod tests;
