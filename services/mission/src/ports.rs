@@ -197,6 +197,7 @@ pub fn wait_for_plan<S: Transport>(
         node,
         plans,
         "waiting for a plan on planner/plan",
+        PLAN_POLL,
         say,
         |plan| {
             while let Some(s) = plans.receive()? {
@@ -228,7 +229,7 @@ pub fn wait_for_map<S: Transport>(
     say: impl Fn(&Report),
 ) -> anyhow::Result<Option<MarkerMap>> {
     let what = "waiting for the marker map on bookkeeping/marker_map";
-    wait_until_taken(node, maps, what, say, |map| {
+    wait_until_taken(node, maps, what, MAP_POLL, say, |map| {
         while let Some(m) = maps.receive()? {
             if m.supersedes(map.as_ref()) {
                 *map = Some(m);
@@ -238,19 +239,28 @@ pub fn wait_for_map<S: Transport>(
     })
 }
 
-/// Runs `node`'s loop on `input` until `take` has filled its slot, polled as well as woken (a
-/// sample from the topic's history arrives without an event), saying `idle` once a second
-/// meanwhile; the slot, `None` if the node was stopped first.
+/// How often the wait for a plan looks for one that came without an event (from the topic's
+/// history): a plan can take a while to come.
+const PLAN_POLL: Duration = Duration::from_millis(200);
+
+/// How often the wait for the marker map looks: bookkeeping's history reaches a new subscriber
+/// within [`breadcrumb_node::HISTORY_REFRESH`], and every build waits for it before it flies.
+const MAP_POLL: Duration = Duration::from_millis(20);
+
+/// Runs `node`'s loop on `input` until `take` has filled its slot, polled every `poll` as well
+/// as woken (a sample from the topic's history arrives without an event), saying `idle` once a
+/// second meanwhile; the slot, `None` if the node was stopped first.
 fn wait_until_taken<S: Transport, T>(
     node: &mut Node<S>,
     input: &dyn breadcrumb_node::Wakeable<S>,
     idle: &str,
+    poll: Duration,
     say: impl Fn(&Report),
     mut take: impl FnMut(&mut Option<T>) -> anyhow::Result<()>,
 ) -> anyhow::Result<Option<T>> {
     let mut taken = None;
     let mut said: Option<Instant> = None;
-    node.run(&[input], &[Duration::from_millis(200)], |_wake, ctx| {
+    node.run(&[input], &[poll], |_wake, ctx| {
         take(&mut taken)?;
         if taken.is_some() {
             ctx.stop();
