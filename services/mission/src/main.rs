@@ -14,7 +14,7 @@ use breadcrumb_interfaces::topics::{
 use breadcrumb_mission::ports::{
     FlightPorts, fly, on_change_or_every, status_message, wait_for_map, wait_for_plan,
 };
-use breadcrumb_mission::{MissionConfig, MissionError, Progress, ProgressStore, Report};
+use breadcrumb_mission::{MissionConfig, MissionError, ProgressStore, Report};
 use breadcrumb_node::args;
 use breadcrumb_node::{Node, Transport};
 
@@ -73,11 +73,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         tracing::info!("resuming {}", p.summary());
         p
     } else {
-        let Some((header, actions)) = wait_for_plan(node, &plans, |r| say(r, 0))? else {
+        let Some(p) = wait_for_plan(node, &plans, |r| say(r, 0))? else {
             return Ok(()); // stopped (or --describe)
         };
-        tracing::info!("plan {} with {} actions", header.plan_id, actions.len());
-        let p = Progress::start(header.plan_id, header.cell_size_m, &actions);
+        tracing::info!("plan {} with {} actions", p.plan_id, p.actions.len());
         store.save(&p)?;
         p
     };

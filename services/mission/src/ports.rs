@@ -184,7 +184,8 @@ impl<S: Transport> Bookkeeping for PortBookkeeping<'_, S> {
 /// Waits in `node`'s loop for a plan on `plans`, calling `say` with an idle report every second
 /// meanwhile. A plan that breaks [`Progress::check`] (a cell size that is no length, a slot out
 /// of range, a move to where it starts) is refused, counted in the health and logged, and the
-/// wait goes on. `None` once stopped (or under `--describe`).
+/// wait goes on. The plan's start ([`Progress::start`]), checked; `None` once stopped (or under
+/// `--describe`).
 ///
 /// # Errors
 /// The plan topic failing.
@@ -192,7 +193,7 @@ pub fn wait_for_plan<S: Transport>(
     node: &mut Node<S>,
     plans: &Input<[PlanAction], PlanHeader, S>,
     say: impl Fn(&Report),
-) -> anyhow::Result<Option<(PlanHeader, Vec<PlanAction>)>> {
+) -> anyhow::Result<Option<Progress>> {
     wait_until_taken(
         node,
         plans,
@@ -204,8 +205,9 @@ pub fn wait_for_plan<S: Transport>(
                 let header = *s.user_header();
                 // The invariants a resumed flight is held to, held to the plan before it is
                 // flown.
-                match Progress::start(header.plan_id, header.cell_size_m, s.payload()).check() {
-                    Ok(()) => *plan = Some((header, s.payload().to_vec())),
+                let start = Progress::start(header.plan_id, header.cell_size_m, s.payload());
+                match start.check() {
+                    Ok(()) => *plan = Some(start),
                     Err(why) => {
                         let why = format!("plan {}: {why}", header.plan_id);
                         tracing::warn!("planner/plan: {why} (plan refused)");

@@ -111,7 +111,8 @@ pub fn schema_of(info: &TopicInfo) -> serde_json::Value {
 }
 
 /// Nanoseconds since the Unix epoch now (0 before it).
-fn unix_now_ns() -> u64 {
+#[must_use]
+pub fn unix_now_ns() -> u64 {
     SystemTime::now()
         .duration_since(SystemTime::UNIX_EPOCH)
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))

@@ -14,7 +14,7 @@ use breadcrumb_interfaces::registry::{TopicKind, registry};
 use breadcrumb_interfaces::tap::Tap;
 use breadcrumb_interfaces::topics::TransportError;
 use breadcrumb_node::{Node, Wakeable};
-use breadcrumb_recorder::{FLUSH_PERIOD, Recording};
+use breadcrumb_recorder::{FLUSH_PERIOD, Recording, unix_now_ns};
 
 /// The recorder of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -76,9 +76,7 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         .collect();
     let ns = node.namespace().as_str();
     let out = if args.out.is_dir() {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
+        let secs = unix_now_ns() / 1_000_000_000;
         args.out
             .join(format!("{}-{secs}.mcap", ns.replace('/', "_")))
     } else {
