@@ -66,14 +66,21 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             ctx.warn("frame", format!("{why} (frame skipped)"));
             return Ok(());
         }
-        let tags = detector
-            .detect(
-                frame.payload(),
-                header.width as usize,
-                header.height as usize,
-                header.stride_bytes as usize,
-            )?
-            .tags;
+        let found = detector.detect(
+            frame.payload(),
+            header.width as usize,
+            header.height as usize,
+            header.stride_bytes as usize,
+        )?;
+        tracing::debug!(
+            frame = header.seq,
+            pass = ?found.pass,
+            lost = ?found.lost,
+            tags = found.tags.len(),
+            pixels = found.pixels_searched,
+            us = monotonic_now_ns().saturating_sub(received_ns) / 1000,
+        );
+        let tags = found.tags;
         drop(frame);
         let (mut out, skipped) = observe_frame(&mut pose, &header, &tags);
         for (id, why) in skipped {

@@ -200,6 +200,8 @@ pub struct FrameDetections {
     pub pass: Pass,
     /// Pixels searched, the windows' sum (or the frame's, for a full pass).
     pub pixels_searched: usize,
+    /// The tracked tags the windows lost ([`Pass::Recovered`]; empty otherwise).
+    pub lost: Vec<u32>,
 }
 
 /// A [`MarkerDetector`] that searches windows around the tags it last saw.
@@ -336,6 +338,7 @@ impl TrackingDetector {
         }
         let mut pass = Pass::Full;
         let mut searched = 0;
+        let mut lost = Vec::new();
         if !periodic && !self.tracks.is_empty() {
             let windows = self.windows(width, height, &hints);
             searched = windows.iter().map(Window::area).sum();
@@ -430,9 +433,16 @@ impl TrackingDetector {
                     tags: found,
                     pass: Pass::Windows,
                     pixels_searched: searched,
+                    lost: Vec::new(),
                 });
             }
             pass = Pass::Recovered;
+            lost = self
+                .tracks
+                .iter()
+                .map(|t| t.tag.id)
+                .filter(|&id| found.iter().all(|f| f.id != id) && !hinted(&hints, id))
+                .collect();
         }
         let tags = self.full.detect(pixels, width, height, stride)?;
         self.since_full = 0;
@@ -442,6 +452,7 @@ impl TrackingDetector {
             tags,
             pass,
             pixels_searched: searched + width * height,
+            lost,
         })
     }
 
