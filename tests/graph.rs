@@ -40,9 +40,10 @@ fn one_graph() -> MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-const SERVICES: [&str; 8] = [
+const SERVICES: [&str; 9] = [
     "breadcrumb-sim",
     "breadcrumb-recorder",
+    "breadcrumb-replay",
     "breadcrumb-camera",
     "breadcrumb-detector",
     "breadcrumb-detector-truth",
@@ -824,6 +825,35 @@ fn a_small_structure_is_built_to_completion() {
     assert!(f(&report, "pose_rmse_m") < 0.01, "{report}");
     assert_eq!(report["restarts"], 0, "{report}");
     assert_prediction_against_flight(&s, &run_dir, &report, &log);
+    // The demo recorded itself, into the user's recordings directory (the sandbox's), finished.
+    let recording = report["recording"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{report}"));
+    assert!(
+        Path::new(recording).starts_with(s.state_home()),
+        "{recording}"
+    );
+    assert!(
+        log.contains(&format!("demo: recorded in {recording}")),
+        "{log}"
+    );
+    let contents = s.json(&["record", "--recover", recording]);
+    assert_eq!(contents["complete"], true, "{contents}");
+    let topics: Vec<&str> = contents["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|c| c["topic"].as_str())
+        .collect();
+    for t in [
+        "camera/frames",
+        "fusion/pose",
+        "mission/status",
+        "planner/plan",
+    ] {
+        assert!(topics.contains(&t), "{t} not recorded: {contents}");
+    }
+    assert!(f(&report, "recording_mb") > 0.0, "{report}");
 }
 
 #[test]
@@ -919,7 +949,12 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
 fn the_shipped_graphs_pass_the_check_and_build_toml_draws_the_real_flow() {
     let s = Setup::new("shipped");
     let graphs = Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs");
-    for name in ["localize.toml", "build.toml", "perception.toml"] {
+    for name in [
+        "localize.toml",
+        "build.toml",
+        "perception.toml",
+        "replay.toml",
+    ] {
         let path = graphs.join(name);
         let out = s
             .command(&["graph", "check", path.to_str().unwrap()])
@@ -1342,10 +1377,9 @@ fn offset_in_schema(schema: &Value, type_name: &str, name: &str) -> Option<usize
     usize::try_from(field["offset"].as_u64()?).ok()
 }
 
-#[test]
-fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_order() {
-    let _one = one_graph();
-    let s = Setup::new("record");
+/// The localization graph with a recorder (its graph file attached), run for `seconds` once
+/// every service is ready, then stopped: the recording, the graph's text and the run's log.
+fn record_localize(s: &Setup, seconds: u64) -> (PathBuf, String, String) {
     let out = s.path().join("run.mcap");
     let mut text = graph(&[]);
     let attached = s.path().join("localize.toml");
@@ -1356,6 +1390,15 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
     ));
     let path = s.write("localize.toml", &text);
     let up = s.up(&path, &[]);
+    wait_all_ready(s, &up);
+    std::thread::sleep(Duration::from_secs(seconds));
+    let log = up.log();
+    drop(up); // SIGTERM: the recorder writes its summary
+    (out, text, log)
+}
+
+/// Until every service of `up` is ready (a minute at most).
+fn wait_all_ready(s: &Setup, up: &Up) {
     let t0 = Instant::now();
     while s.status_file_json().is_none_or(|v| {
         v["services"]
@@ -1365,9 +1408,13 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
         assert!(t0.elapsed() < Duration::from_secs(60), "{}", up.log());
         std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_secs(6));
-    let log = up.log();
-    drop(up); // SIGTERM: the recorder writes its summary
+}
+
+#[test]
+fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_order() {
+    let _one = one_graph();
+    let s = Setup::new("record");
+    let (out, text, log) = record_localize(&s, 6);
     let bytes = std::fs::read(&out).unwrap_or_else(|e| panic!("{}: {e}\n{log}", out.display()));
 
     // Read with the mcap crate's reader (not the recorder's code): a summary, a channel per
@@ -1450,4 +1497,212 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
     ] {
         assert!(per_topic.contains_key(topic), "nothing recorded on {topic}");
     }
+}
+
+#[test]
+fn a_replayed_recording_runs_detection_noise_and_fusion_again_to_the_recorded_poses() {
+    let _one = one_graph();
+    let s = Setup::new("replay");
+    let (out, _, log) = record_localize(&s, 8);
+    let rerun = s.json(&["replay", out.to_str().unwrap(), "--rerun"]);
+    let recorded = rerun["recorded_poses"].as_u64().unwrap();
+    let matched = rerun["matched_frames"].as_u64().unwrap();
+    assert!(recorded >= 40, "{rerun}\n{log}");
+    // The re-run stages take the newest frame when they fall behind, as the recorded ones
+    // did; most frames are the same ones.
+    assert!(matched * 10 >= recorded * 8, "{rerun}");
+    assert_eq!(rerun["restarts"], 0, "{rerun}");
+    assert_eq!(rerun["refused_rerun_poses"], 0, "{rerun}");
+    // The same binaries on the same bytes: the same poses, to the bit where both have one.
+    // A pose's status may differ only where the marker map had not reached fusion yet, in
+    // the recording or in the re-run (the first frames).
+    assert!(f(&rerun, "max_position_diff_m") <= 1e-9, "{rerun}");
+    assert!(f(&rerun, "max_covariance_diff_m2") <= 1e-12, "{rerun}");
+    assert!(f(&rerun, "max_certainty_diff") <= 1e-9, "{rerun}");
+    let changes = rerun["status_changes"].as_object().unwrap();
+    assert!(
+        changes.keys().all(|k| k.contains("NoUsableMarkers")),
+        "{rerun}"
+    );
+    assert!(rerun["status_differs"].as_u64().unwrap() <= 3, "{rerun}");
+}
+
+/// A recording with one channel the replay knows (`fusion/pose`, two good messages and one of
+/// the wrong size) and two it must skip (a topic it does not have, a type name it does not
+/// read), unchunked so that a cut keeps the messages before it.
+fn small_recording(s: &Setup) -> PathBuf {
+    use breadcrumb_interfaces::layout::defined_bytes;
+    let path = s.path().join("small.mcap");
+    let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut w = mcap::WriteOptions::new()
+        .use_chunks(false)
+        .profile(breadcrumb_recorder::PROFILE)
+        .create(file)
+        .unwrap();
+    let registry = breadcrumb_interfaces::registry::registry();
+    let pose_info = registry.iter().find(|t| t.name == "fusion/pose").unwrap();
+    let schema = serde_json::to_vec(&breadcrumb_recorder::schema_of(pose_info)).unwrap();
+    let encoding = breadcrumb_recorder::MESSAGE_ENCODING;
+    let layout = breadcrumb_recorder::SCHEMA_ENCODING;
+    let good = w.add_schema(&pose_info.type_name, layout, &schema).unwrap();
+    let old = w
+        .add_schema("breadcrumb.VehicleAttitude.v0", layout, b"{}")
+        .unwrap();
+    let no_map = std::collections::BTreeMap::new();
+    let poses = w
+        .add_channel(good, "fusion/pose", encoding, &no_map)
+        .unwrap();
+    let unknown = w
+        .add_channel(good, "fusion/old_pose", encoding, &no_map)
+        .unwrap();
+    let attitude = w
+        .add_channel(old, "vehicle/attitude", encoding, &no_map)
+        .unwrap();
+    let mut bytes = Vec::new();
+    let message = |channel_id, k: u64| mcap::records::MessageHeader {
+        channel_id,
+        sequence: u32::try_from(k).unwrap(),
+        log_time: k,
+        publish_time: k,
+    };
+    for k in 0..2u64 {
+        let pose = breadcrumb_interfaces::PoseEstimate {
+            frame_seq: k,
+            ..Default::default()
+        };
+        defined_bytes(&pose, &mut bytes);
+        w.write_to_known_channel(&message(poses, k), &bytes)
+            .unwrap();
+        w.write_to_known_channel(&message(unknown, k), &bytes)
+            .unwrap();
+        w.write_to_known_channel(&message(attitude, k), &[0; 8])
+            .unwrap();
+    }
+    w.write_to_known_channel(&message(poses, 2), &bytes[..10])
+        .unwrap();
+    w.finish().unwrap();
+    path
+}
+
+#[test]
+fn replay_names_a_foreign_or_cut_file_and_what_it_skips_or_refuses() {
+    let s = Setup::new("replay-bad");
+    let run = |file: &Path| {
+        let out = s
+            .command(&["replay", file.to_str().unwrap(), "--rate", "max"])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        (out.status.code(), stderr)
+    };
+    // Not MCAP: one error line naming the file and the problem, nothing sent.
+    let foreign = s.write("notes.mcap", "these are notes, not a recording\n");
+    let (code, stderr) = run(&foreign);
+    assert_eq!(code, Some(1), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("ERROR")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(errors[0].contains("notes.mcap") && errors[0].contains("not an MCAP file"));
+
+    // Channels it does not know are skipped and named with the reason; a message of the wrong
+    // size is counted and not sent; the rest is replayed.
+    let small = small_recording(&s);
+    let (code, stderr) = run(&small);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("channel fusion/old_pose: no such topic"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("channel vehicle/attitude: recorded as breadcrumb.VehicleAttitude.v0"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("fusion/pose: 10 bytes are no sample of it"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("replayed 2 messages on 1 topics (1 refused, 2 channels skipped)"),
+        "{stderr}"
+    );
+
+    // Cut short: what is before the cut is replayed, and the cut is named.
+    let whole = std::fs::read(&small).unwrap();
+    let cut = s.path().join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() * 2 / 3]).unwrap();
+    let (code, stderr) = run(&cut);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(stderr.contains("the file ends early"), "{stderr}");
+
+    // And --rerun of a file with nothing to compare: one line, exit 2.
+    let out = s
+        .command(&["replay", foreign.to_str().unwrap(), "--rerun"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("not an MCAP file"), "{stderr}");
+}
+
+#[test]
+fn a_recorder_killed_mid_run_leaves_a_file_with_every_message_but_the_last_second() {
+    let _one = one_graph();
+    let s = Setup::new("record-kill");
+    let out = s.path().join("killed.mcap");
+    let mut text = graph(&[]);
+    // Not restarted: a new recorder would refuse to write over the file.
+    text.push_str(&format!(
+        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\"]\nrestart = \"never\"\n",
+        out.display()
+    ));
+    let path = s.write("localize.toml", &text);
+    let up = s.up(&path, &[]);
+    wait_all_ready(&s, &up);
+    std::thread::sleep(Duration::from_secs(5));
+    let killed_at = breadcrumb_interfaces::monotonic_now_ns();
+    sigkill(up.pid("recorder").expect("the recorder runs"));
+    std::thread::sleep(Duration::from_millis(500));
+    let log = up.log();
+    drop(up);
+
+    // What the reader says was kept: not finished, cut inside the open chunk.
+    let contents = s.json(&["record", "--recover", out.to_str().unwrap()]);
+    assert_eq!(contents["complete"], false, "{contents}\n{log}");
+    let cut = contents["cut_short"].as_str().unwrap();
+    assert!(cut.contains("ends early"), "{cut}");
+    let frames = contents["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "camera/frames")
+        .unwrap_or_else(|| panic!("no frames kept: {contents}"));
+    // Every frame received more than a second before the kill is in a closed chunk; a frame's
+    // own stamp is its exposure, which its rendering and the hop put up to half a second before
+    // it is received.
+    let last = frames["last_log_time_ns"].as_u64().unwrap();
+    assert!(
+        last + 1_500_000_000 >= killed_at,
+        "the last frame kept is {} ms before the kill",
+        (killed_at - last) / 1_000_000
+    );
+    // And none is missing before it: the frames kept follow one another (read with the mcap
+    // crate's stream reader, which stops at the cut).
+    let file = std::io::BufReader::new(std::fs::File::open(&out).unwrap());
+    let mut seqs = Vec::new();
+    for m in mcap::io::MessageReader::new(file) {
+        let Ok(m) = m else { break };
+        if m.channel.topic == "camera/frames" {
+            let schema: Value =
+                serde_json::from_slice(&m.channel.schema.as_ref().unwrap().data).unwrap();
+            let at = offset_in_schema(&schema, "breadcrumb.FrameHeader.v1", "seq").unwrap();
+            seqs.push(u64::from_le_bytes(m.data[at..at + 8].try_into().unwrap()));
+        }
+    }
+    assert_eq!(seqs.len() as u64, frames["messages"].as_u64().unwrap());
+    assert!(seqs.len() >= 30, "{} frames", seqs.len());
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "a gap in {seqs:?}"
+    );
 }

@@ -20,6 +20,7 @@
 
 pub mod files;
 pub mod hostile;
+pub mod inject;
 pub mod layout;
 pub mod messages;
 pub mod private;

@@ -65,7 +65,16 @@ pub struct TopicInfo {
     /// A tap on the topic in namespace `ns` for a recorder ([`crate::tap`]); `None` for a
     /// request service, which a third process cannot see.
     pub tap: Option<Tapper>,
+    /// An injector on the topic in namespace `ns` for a replay ([`crate::inject`]); `None` for
+    /// a request service.
+    pub inject: Option<Injector>,
 }
+
+/// Opens a [`crate::inject::Inject`] on a topic.
+pub type Injector = fn(
+    &iceoryx2::node::Node<ipc::Service>,
+    &Namespace,
+) -> Result<Box<dyn crate::inject::Inject>, crate::topics::TransportError>;
 
 /// Opens a [`crate::tap::Tap`] on a topic.
 pub type Tapper = fn(
@@ -201,6 +210,7 @@ macro_rules! value {
             layouts: || $crate::registry::value_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_value(&$t, node, ns),
             tap: Some(|node, ns| $crate::tap::value(&$t, node, ns)),
+            inject: Some(|node, ns| $crate::inject::value(&$t, node, ns)),
         }
     };
 }
@@ -216,6 +226,7 @@ macro_rules! slice {
             layouts: || $crate::registry::slice_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_slice(&$t, node, ns),
             tap: Some(|node, ns| $crate::tap::slice(&$t, node, ns)),
+            inject: Some(|node, ns| $crate::inject::slice(&$t, node, ns)),
         }
     };
 }
@@ -231,6 +242,7 @@ macro_rules! request {
             layouts: || $crate::registry::request_layouts(&$t),
             hostile: |node, ns| $crate::hostile::send_request(&$t, node, ns),
             tap: None,
+            inject: None,
         }
     };
 }

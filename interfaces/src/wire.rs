@@ -286,6 +286,29 @@ pub fn checked_copy<P: ZeroCopySend + Validate>(payload: &P) -> Result<P, Invali
     Ok(core::mem::ManuallyDrop::into_inner(copy))
 }
 
+/// A `P` from its bytes in memory (a recording's message, [`crate::tap`]), checked as a
+/// subscriber checks a sample.
+///
+/// # Errors
+/// The bytes are not `size_of::<P>()` long, or make a value that is refused.
+pub fn checked_from_bytes<P: ZeroCopySend + Validate>(bytes: &[u8]) -> Result<P, Invalid> {
+    if bytes.len() != core::mem::size_of::<P>() {
+        return Err(Invalid::new(format!(
+            "{} bytes, not the {} of the type",
+            bytes.len(),
+            core::mem::size_of::<P>()
+        )));
+    }
+    // SAFETY: `bytes` holds a `P`'s worth; `P: ZeroCopySend` is self-contained and valid for
+    // any bit pattern (every enum and bool a `Code`); the value is handed out only once it
+    // passed the check, and never dropped before.
+    let copy = core::mem::ManuallyDrop::new(unsafe {
+        core::ptr::read_unaligned(bytes.as_ptr().cast::<P>())
+    });
+    copy.validate()?;
+    Ok(core::mem::ManuallyDrop::into_inner(copy))
+}
+
 /// Every element of `items`, naming the first wrong one by its index.
 ///
 /// # Errors

@@ -28,10 +28,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use crate::experiments::{bench, demo, localize};
+use crate::experiments::{bench, demo, localize, replay};
 use crate::failure::Failure;
 use crate::offline::{coverage, noise, plan, structure, walk};
-use crate::run::{graph, status, topics, up};
+use crate::run::{graph, record, status, topics, up};
 
 /// Localization and assembly planning for an underwater vehicle that moves its own fiducial
 /// markers.
@@ -89,6 +89,12 @@ enum Command {
     /// Latency benchmarks of the loop: the transport hop against a socket, the stages, the whole
     /// loop across processes, the authors' Python pipeline; JSON (`--quick`: under a minute).
     Bench(bench::BenchArgs),
+    /// Record a running graph's streams into one MCAP file until SIGINT; `--recover FILE` says
+    /// what a recording holds, finished or cut short.
+    Record(record::RecordArgs),
+    /// Publish a recording (MCAP) again at its recorded pace, into a graph's namespace; with
+    /// `--rerun`, run detection, noise and fusion again on its frames and compare the poses.
+    Replay(replay::ReplayArgs),
 }
 
 /// Indented JSON in which an array of scalars (a point, a matrix row) stays on one line.
@@ -180,6 +186,8 @@ fn main() -> ExitCode {
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Record(a) => record::run(a),
+        Command::Replay(a) => replay::run(a),
     };
     match result {
         // Nothing to print (`graph check` of a sound graph).

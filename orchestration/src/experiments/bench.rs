@@ -239,8 +239,13 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     let sequence = sequence_detection(flight.path())?;
     // The whole loop, across real processes, stamped at the camera's publish: the detector as it
     // ships (windows between full passes), then with a full pass on every frame.
-    let (loop_ms, memory) = run_loop(flight.path(), &[], loop_s)?;
-    let (loop_full_ms, _) = run_loop(flight.path(), &["--full-frame-every", "1"], loop_s)?;
+    let (loop_ms, memory) = run_loop(flight.path(), &[], loop_s, None)?;
+    let (loop_full_ms, _) = run_loop(flight.path(), &["--full-frame-every", "1"], loop_s, None)?;
+    // The same loop while a recorder writes every stream, every frame, into MCAP: what recording
+    // costs the loop (issue 18's budget: 10 % at p50), the file's size, the recorder's CPU.
+    let recorded = flight.path().join("bench.mcap");
+    let (loop_recorded_ms, _) = run_loop(flight.path(), &[], loop_s, Some(&recorded))?;
+    let _ = std::fs::remove_file(&recorded);
     // Paced at the camera's 15 Hz, as the loop is timed and as the authors' node runs; and back
     // to back, which is faster (warm caches, no wake-ups) and is reported beside it.
     let repeat = if a.quick { 1 } else { 2 };
@@ -276,6 +281,10 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
         json!(loop_full_p50 - p50(&sequence["full_frame"])),
     );
     ratios.insert(
+        "loop_with_recorder_over_loop_p50".to_owned(),
+        json!(p50(&loop_recorded_ms) / loop_p50),
+    );
+    ratios.insert(
         "baseline_over_loop_p50".to_owned(),
         json!(baseline_p50.map(|b| b / loop_p50)),
     );
@@ -290,6 +299,7 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     stages.insert("detection_of_the_loop_frames".to_owned(), sequence);
     out.insert("loop_ms".to_owned(), loop_ms);
     out.insert("loop_full_frame_ms".to_owned(), loop_full_ms);
+    out.insert("loop_with_recorder_ms".to_owned(), loop_recorded_ms);
     out.insert("stages_ms".to_owned(), Value::Object(stages));
     out.insert("baseline_ms".to_owned(), baseline_paced);
     out.insert("baseline_back_to_back_ms".to_owned(), baseline_back_to_back);
@@ -470,12 +480,18 @@ fn run_loop(
     flight: &Path,
     detector_args: &[&str],
     seconds: f64,
+    recording: Option<&Path>,
 ) -> Result<(Value, Value), Failure> {
     let source = format!("images:{}", flight.display());
-    let graph = bench_graph(
+    let mut graph = bench_graph(
         &["--source", &source, "--rate-hz", "15", "--stamp", "publish"],
         detector_args,
     )?;
+    if let Some(path) = recording {
+        // Every stream, every frame.
+        crate::experiments::recording::add_recorder(&mut graph, path, 1, &[])?;
+    }
+    let started = std::time::Instant::now();
     let ns = Namespace::new(&format!("bench-{}", std::process::id()))
         .map_err(|e| Failure::Run(e.to_string()))?;
     let options =
@@ -490,6 +506,7 @@ fn run_loop(
         &AtomicBool::new(false),
     );
     let shm_during = shm_bytes();
+    let recorder_cpu_s = crate::experiments::recording::recorder_cpu_seconds(&running.services());
     let mut peaks = Map::new();
     for s in running.services() {
         if let Some(pid) = s.pid {
@@ -498,8 +515,16 @@ fn run_loop(
     }
     let _states = running.shutdown();
     let summary = summary.map_err(Failure::Run)?;
+    let mut latency = json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz, "stages": summary.loop_stages_ms});
+    if let Some(path) = recording {
+        latency["recorder"] = crate::experiments::recording::report(
+            path,
+            started.elapsed().as_secs_f64(),
+            recorder_cpu_s,
+        );
+    }
     Ok((
-        json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz, "stages": summary.loop_stages_ms}),
+        latency,
         json!({"peak_rss_mib": peaks, "shared_memory_mib": (shm_during.saturating_sub(shm_before)) as f64 / (1024.0 * 1024.0)}),
     ))
 }

@@ -6,4 +6,5 @@
 pub(crate) const GRAPHS: &[(&str, &str)] = &[
     ("localize.toml", include_str!("../../graphs/localize.toml")),
     ("build.toml", include_str!("../../graphs/build.toml")),
+    ("replay.toml", include_str!("../../graphs/replay.toml")),
 ];

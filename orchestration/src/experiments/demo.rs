@@ -29,6 +29,7 @@ use iceoryx2_bb_container::vector::Vector;
 use serde_json::{Value, json};
 
 use crate::experiments::flight::{self, Step};
+use crate::experiments::recording;
 use crate::failure::Failure;
 use breadcrumb_runtime::graph::{BinarySearch, Graph};
 use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
@@ -63,6 +64,11 @@ pub(crate) struct DemoArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Do not record the run (by default every stream goes into a new MCAP file in the user's
+    /// recordings directory, `$XDG_STATE_HOME/breadcrumb/recordings` or
+    /// `~/.local/state/breadcrumb/recordings`; the report names it).
+    #[arg(long)]
+    no_record: bool,
 }
 
 fn world_file(structure: &Structure) -> String {
@@ -184,7 +190,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     let structure = Structure::from_arg(&a.structure)
         .and_then(|s| s.with_markers(a.markers as usize))
         .map_err(|e| Failure::bad("--structure", e))?;
-    let graph = match &a.graph {
+    let mut graph = match &a.graph {
         Some(path) => Graph::load(path).map_err(|e| Failure::bad("--graph", e))?,
         None => Graph::embedded(
             "build.toml",
@@ -219,6 +225,16 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     )
     .map_err(|e| Failure::Run(format!("cannot write the world file: {e}")))?;
     let request = request(&structure, a.radius, a.refine)?;
+    let recording = if a.no_record {
+        None
+    } else {
+        let mut attach = vec![run_dir.join("world.json")];
+        attach.extend(a.graph.clone());
+        let path = recording::new_file(&ns_text)?;
+        // A frame a second: the file stays tens of MB a minute.
+        recording::add_recorder(&mut graph, &path, recording::DEMO_FRAMES_EVERY, &attach)?;
+        Some(path)
+    };
 
     let cancel = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -250,7 +266,9 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     let recorded = recorder
         .join()
         .map_err(|_| Failure::Run("the flight recorder panicked".to_owned()))?;
+    let recorder_cpu_s = recording::recorder_cpu_seconds(&running.services());
     let states = running.shutdown();
+    let run_seconds = started.elapsed().as_secs_f64();
     let built = outcome?;
     let summary = summary.map_err(Failure::Run)?;
     let recorded = recorded.map_err(Failure::Run)?;
@@ -281,6 +299,13 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         "plan_id": built.plan_id,
         "prediction_vs_flight": prediction,
     });
+    let mut report = report;
+    if let (Some(path), Value::Object(map)) = (&recording, &mut report) {
+        if let Value::Object(lines) = recording::report(path, run_seconds, recorder_cpu_s) {
+            map.extend(lines);
+        }
+        eprintln!("demo: recorded in {}", path.display());
+    }
     let text = serde_json::to_string_pretty(&report)
         .map_err(|e| Failure::Run(format!("cannot write the report: {e}")))?;
     crate::files::write_atomic(&a.report, &text)

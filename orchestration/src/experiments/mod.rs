@@ -7,3 +7,5 @@ pub(crate) mod built_in;
 pub(crate) mod demo;
 pub(crate) mod flight;
 pub(crate) mod localize;
+pub(crate) mod recording;
+pub(crate) mod replay;

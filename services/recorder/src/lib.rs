@@ -1,4 +1,4 @@
-//! The recorder (issue 18, its first part): the graph's topics into one MCAP file.
+//! The recorder (issue 18, in progress): the graph's topics into one MCAP file.
 //!
 //! - One channel per topic. A message is the sample's bytes as they lie in shared memory
 //!   ([`breadcrumb_interfaces::tap`]: every field bit for bit, padding zero; a slice sample its
@@ -13,8 +13,15 @@
 //!   a file readable up to its last closed chunk (MCAP keeps the schemas and channels inside the
 //!   chunks, so the summary a killed writer never wrote is not needed).
 //!
-//! Not here yet (issue 18's other points): view channels in Foxglove's schemas, replay, the
-//! live view, request traffic through a journal, size caps and rotation.
+//! Beside the writer: [`replay`] publishes a recording again, [`contents`] says what one holds
+//! (a recorder killed mid-run leaves it unfinished), [`place`] says where recordings go.
+//!
+//! Not here yet (issue 18's other points): view channels in Foxglove's schemas, the live view,
+//! request traffic through a journal, size caps and rotation.
+
+pub mod contents;
+pub mod place;
+pub mod replay;
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -82,12 +89,18 @@ pub struct TopicCount {
     pub recorded: u64,
     /// Samples refused at the boundary (not written).
     pub refused: u64,
+    /// Samples left out by the topic's decimation ([`Recording::add_every`]).
+    pub decimated: u64,
 }
 
 struct Channel {
     id: u16,
     count: TopicCount,
     sequence: u32,
+    /// One sample in this many is written.
+    every: u64,
+    /// Samples taken so far (written or decimated).
+    taken: u64,
 }
 
 /// A recording being written.
@@ -218,6 +231,16 @@ impl Recording {
     /// # Errors
     /// [`RecordError::Write`]; [`RecordError::Read`] for a request topic (not a stream).
     pub fn add(&mut self, info: &TopicInfo) -> Result<(), RecordError> {
+        self.add_every(info, 1)
+    }
+
+    /// As [`Self::add`], writing one sample in `every` (the first, then every `every`-th; the
+    /// others counted as decimated): frames once a second, say. The channel's metadata says so.
+    ///
+    /// # Errors
+    /// As [`Self::add`].
+    pub fn add_every(&mut self, info: &TopicInfo, every: u64) -> Result<(), RecordError> {
+        let every = every.max(1);
         if info.kind == TopicKind::RequestResponse {
             return Err(RecordError::Read {
                 topic: info.name.to_owned(),
@@ -229,7 +252,10 @@ impl Recording {
             .writer
             .add_schema(&info.type_name, SCHEMA_ENCODING, &schema)
             .map_err(|e| self.write_error(e))?;
-        let metadata = BTreeMap::from([("kind".to_owned(), info.kind.name().to_owned())]);
+        let metadata = BTreeMap::from([
+            ("kind".to_owned(), info.kind.name().to_owned()),
+            ("every".to_owned(), every.to_string()),
+        ]);
         let id = self
             .writer
             .add_channel(schema_id, info.name, MESSAGE_ENCODING, &metadata)
@@ -240,8 +266,11 @@ impl Recording {
                 topic: info.name,
                 recorded: 0,
                 refused: 0,
+                decimated: 0,
             },
             sequence: 0,
+            every,
+            taken: 0,
         });
         Ok(())
     }
@@ -274,6 +303,11 @@ impl Recording {
                         }
                     }
                     Some(Tapped::Sample { stamp_ns }) => {
+                        ch.taken += 1;
+                        if (ch.taken - 1) % ch.every != 0 {
+                            ch.count.decimated += 1;
+                            continue;
+                        }
                         let received = monotonic_now_ns();
                         let header = mcap::records::MessageHeader {
                             channel_id: ch.id,

@@ -8,25 +8,30 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context as _, bail};
+use anyhow::Context as _;
 use breadcrumb_interfaces::files::read_limited;
-use breadcrumb_interfaces::registry::{TopicKind, registry};
 use breadcrumb_interfaces::tap::Tap;
 use breadcrumb_interfaces::topics::TransportError;
 use breadcrumb_node::{Node, Wakeable};
-use breadcrumb_recorder::{FLUSH_PERIOD, Recording, unix_now_ns};
+use breadcrumb_recorder::place::{chosen_streams, decimations, output_path};
+use breadcrumb_recorder::{FLUSH_PERIOD, Recording};
 
 /// The recorder of breadcrumb.
 #[derive(Debug, clap::Parser)]
 #[command(name = "breadcrumb-recorder", version, about)]
 struct Args {
     /// The MCAP file to write (it must not exist), or a directory to write
-    /// `<namespace>-<unix seconds>.mcap` in.
+    /// `<namespace>-<unix seconds>.mcap` in [default: the user's recordings directory,
+    /// `$XDG_STATE_HOME/breadcrumb/recordings` or `~/.local/state/breadcrumb/recordings`].
     #[arg(long, value_name = "FILE|DIR")]
-    out: PathBuf,
+    out: Option<PathBuf>,
     /// Record only this topic (repeatable; default: every registered stream).
     #[arg(long = "topic", value_name = "NAME")]
     topics: Vec<String>,
+    /// Record one sample in N of a topic, `TOPIC=N` (repeatable): `camera/frames=15` keeps a
+    /// frame a second of a 15 Hz camera.
+    #[arg(long = "every", value_name = "TOPIC=N")]
+    every: Vec<String>,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
@@ -59,29 +64,10 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     if node.describe_now() {
         return Ok(()); // no declared ports: taps
     }
-    let registry = registry();
-    for t in &args.topics {
-        match registry.iter().find(|i| i.name == t) {
-            None => bail!("--topic {t}: no such topic (see `breadcrumb topics`)"),
-            Some(i) if i.kind == TopicKind::RequestResponse => {
-                bail!("--topic {t}: a request service, which a recorder cannot see")
-            }
-            Some(_) => {}
-        }
-    }
-    let chosen: Vec<_> = registry
-        .iter()
-        .filter(|i| i.tap.is_some())
-        .filter(|i| args.topics.is_empty() || args.topics.iter().any(|t| t == i.name))
-        .collect();
+    let chosen = chosen_streams(&args.topics).map_err(anyhow::Error::msg)?;
+    let every = decimations(&args.every).map_err(anyhow::Error::msg)?;
     let ns = node.namespace().as_str();
-    let out = if args.out.is_dir() {
-        let secs = unix_now_ns() / 1_000_000_000;
-        args.out
-            .join(format!("{}-{secs}.mcap", ns.replace('/', "_")))
-    } else {
-        args.out.clone()
-    };
+    let out = output_path(args.out.as_deref(), ns)?;
     let mut recording = Recording::create(&out, ns)?;
     for path in &args.attach {
         let text = read_limited(path, MAX_ATTACHMENT_BYTES)
@@ -94,7 +80,11 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     }
     let mut taps = Vec::new();
     for info in &chosen {
-        recording.add(info)?;
+        let n = every
+            .iter()
+            .find(|(t, _)| t == info.name)
+            .map_or(1, |e| e.1);
+        recording.add_every(info, n)?;
         let open = info.tap.context("a stream has a tap")?;
         taps.push(open(node.iceoryx(), node.namespace())?);
     }

@@ -164,3 +164,118 @@ fn a_file_whose_recorder_died_reads_up_to_its_last_closed_chunk() -> anyhow::Res
     assert_eq!(seqs, [0, 1, 2]);
     Ok(())
 }
+
+/// `n` poses (0..n) recorded on `fusion/pose` of `ns` with one in `every` kept: the file.
+fn recorded_poses(
+    dir: &Path,
+    ns: &Namespace,
+    n: u64,
+    every: u64,
+) -> anyhow::Result<(PathBuf, Vec<TopicCount>)> {
+    let node = breadcrumb_interfaces::process::node("recorder-test")?;
+    let registry = registry();
+    let info = registry
+        .iter()
+        .find(|t| t.name == POSE.name)
+        .expect("registered");
+    let taps = vec![(info.tap.expect("a stream"))(&node, ns)?];
+    let path = dir.join("poses.mcap");
+    let mut recording = Recording::create(&path, ns.as_str())?;
+    recording.add_every(info, every)?;
+    let poses = POSE.publisher(&node, ns)?;
+    for k in 0..n {
+        poses.publish(pose(k))?;
+        recording.poll(&taps)?; // one at a time: the subscriber's buffer never overflows
+    }
+    let counts = recording.finish()?;
+    Ok((path, counts))
+}
+
+#[test]
+fn decimation_keeps_the_first_sample_then_one_in_n_and_counts_the_others() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (path, counts) = recorded_poses(dir.path(), &namespace("every"), 7, 3)?;
+    assert_eq!((counts[0].recorded, counts[0].decimated), (3, 4));
+    let bytes = std::fs::read(&path)?;
+    let mut seqs = Vec::new();
+    for m in mcap::MessageStream::new(&bytes)? {
+        let m = m?;
+        assert_eq!(m.channel.metadata["every"], "3");
+        let pose: PoseEstimate = breadcrumb_interfaces::wire::checked_from_bytes(&m.data)?;
+        seqs.push(pose.frame_seq);
+    }
+    assert_eq!(seqs, [0, 3, 6]);
+    assert!(place::decimations(&["camera/frames=0".to_owned()]).is_err());
+    assert!(place::decimations(&["no/such=2".to_owned()]).is_err());
+    assert_eq!(
+        place::decimations(&["camera/frames=15".to_owned()]),
+        Ok(vec![("camera/frames".to_owned(), 15)])
+    );
+    Ok(())
+}
+
+#[test]
+fn a_replay_publishes_the_recorded_samples_again_bit_for_bit() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (path, _) = recorded_poses(dir.path(), &namespace("replay-rec"), 3, 1)?;
+    // Into another namespace, to a subscriber there.
+    let node = breadcrumb_interfaces::process::node("replay-test")?;
+    let ns = namespace("replay-out");
+    let sub = POSE.subscriber(&node, &ns)?;
+    let mut replay = replay::Replay::open(&path, &[], replay::Rate::Max)?;
+    let mut got = Vec::new();
+    loop {
+        match replay.step(&node, &ns)? {
+            replay::Step::End => break,
+            replay::Step::Wait(_) => panic!("--rate max never waits"),
+            replay::Step::Sent => {}
+        }
+        while let Some(d) = sub.receive()? {
+            match d {
+                breadcrumb_interfaces::topics::Delivery::Valid(p) => got.push(p),
+                breadcrumb_interfaces::topics::Delivery::Refused(r) => panic!("{r:?}"),
+            }
+        }
+    }
+    assert_eq!(got, (0..3).map(pose).collect::<Vec<_>>());
+    let summary = replay.finish();
+    assert_eq!(summary.replayed.len(), 1);
+    assert_eq!(
+        (summary.replayed[0].sent, summary.replayed[0].refused),
+        (3, 0)
+    );
+    assert!(summary.skipped.is_empty() && summary.cut_short.is_none());
+    Ok(())
+}
+
+#[test]
+fn the_contents_of_a_finished_and_of_a_cut_recording_are_told_apart() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (path, _) = recorded_poses(dir.path(), &namespace("contents"), 5, 1)?;
+    let whole = contents::inspect(&path)?;
+    assert!(whole.complete && whole.cut_short.is_none(), "{whole:?}");
+    assert_eq!(whole.messages, 5);
+    assert_eq!(whole.channels[0].topic, POSE.name);
+    assert_eq!(
+        (
+            whole.channels[0].first_log_time_ns,
+            whole.channels[0].last_log_time_ns
+        ),
+        (1_000, 1_004)
+    );
+    // Cut inside the summary: every message is still there, the file is not finished.
+    let bytes = std::fs::read(&path)?;
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() - 40])?;
+    let c = contents::inspect(&cut)?;
+    assert!(!c.complete, "{c:?}");
+    assert_eq!(c.messages, 5);
+    // Not MCAP at all: refused, naming the problem.
+    let foreign = dir.path().join("foreign.mcap");
+    std::fs::write(&foreign, b"a text file, not a recording")?;
+    let e = contents::inspect(&foreign)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("not an MCAP file"), "{e}");
+    Ok(())
+}

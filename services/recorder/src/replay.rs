@@ -1,0 +1,384 @@
+//! A recording published again: each message of the chosen channels sent on its topic as the
+//! bytes it was recorded with (its own stamps inside), at the recorded pace or faster.
+//!
+//! The file is read as a stream ([`mcap::io::MessageReader`]: memory grows with a chunk, not
+//! with the file), in file order, which is the order the recorder received the messages; the
+//! pace follows their publish times (when they were received). A channel is replayed only when
+//! the running binaries know it as it was recorded: its topic registered, its schema named by
+//! the same versioned type name and holding the same layouts. Any other channel is skipped and
+//! reported once, never sent. A message whose bytes make a sample its subscribers would refuse
+//! (a tampered file) is counted and not sent ([`breadcrumb_interfaces::inject`]).
+//!
+//! A file that is not MCAP is refused before anything is sent. A file cut short (a recorder
+//! killed mid-run) is replayed up to the last message that can be read, and the replay says so.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use breadcrumb_interfaces::Namespace;
+use breadcrumb_interfaces::inject::{Inject, InjectError};
+use breadcrumb_interfaces::registry::{TopicInfo, registry};
+use iceoryx2::prelude::ipc;
+use mcap::McapError;
+
+use crate::{MESSAGE_ENCODING, SCHEMA_ENCODING};
+
+/// How fast a recording is replayed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Rate {
+    /// This many times the recorded pace (1: as recorded).
+    Times(f64),
+    /// Without waiting: each message as soon as the one before was sent.
+    Max,
+}
+
+impl std::str::FromStr for Rate {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "max" {
+            return Ok(Self::Max);
+        }
+        match s.parse::<f64>() {
+            Ok(x) if x.is_finite() && x > 0.0 => Ok(Self::Times(x)),
+            _ => Err(format!(
+                "{s:?}: a positive factor of the recorded pace (1: as recorded) or \"max\""
+            )),
+        }
+    }
+}
+
+/// Why a replay stopped or could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The file could not be opened or read.
+    #[error("{}: {why}", path.display())]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        why: String,
+    },
+    /// A topic could not be published.
+    #[error("{0}")]
+    Publish(String),
+}
+
+/// One replayed channel's counts.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct ChannelCount {
+    /// The topic.
+    pub topic: String,
+    /// Messages sent.
+    pub sent: u64,
+    /// Messages whose bytes its subscribers would refuse: not sent.
+    pub refused: u64,
+}
+
+/// A channel not replayed, and why.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct Skipped {
+    /// The channel's topic.
+    pub topic: String,
+    /// Why.
+    pub why: String,
+    /// Its messages in the file.
+    pub messages: u64,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ReplaySummary {
+    /// The channels replayed, in the order they were met.
+    pub replayed: Vec<ChannelCount>,
+    /// The channels skipped.
+    pub skipped: Vec<Skipped>,
+    /// Set when the file ends early: what was wrong where it stopped being readable.
+    pub cut_short: Option<String>,
+}
+
+/// What one step of a replay did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// A message was sent (or counted as refused, or skipped with its channel).
+    Sent,
+    /// The next message is due in this long.
+    Wait(Duration),
+    /// The file is done.
+    End,
+}
+
+#[derive(Clone, Copy)]
+enum Route {
+    Send(usize),
+    Skip(usize),
+}
+
+/// A recording being replayed.
+pub struct Replay<R: Read> {
+    path: PathBuf,
+    reader: mcap::io::MessageReader<R>,
+    /// The next message, read and not yet due.
+    pending: Option<mcap::Message<'static>>,
+    routes: HashMap<u16, Route>,
+    injectors: Vec<Box<dyn Inject>>,
+    summary: ReplaySummary,
+    rate: Rate,
+    topics: Vec<String>,
+    /// The first message's publish time and when it was sent.
+    start: Option<(u64, Instant)>,
+    /// When the publishers last handed their history to new subscribers.
+    refreshed: Instant,
+    done: bool,
+}
+
+/// How often the publishers hand their history (the marker map) to subscribers that came
+/// since: a stage that starts after the map was replayed still gets it.
+pub const HISTORY_REFRESH: Duration = Duration::from_millis(100);
+
+impl Replay<BufReader<File>> {
+    /// Opens `path` to replay the channels of `topics` (all of them if empty) at `rate`, and
+    /// reads up to its first message: a file that is not MCAP is refused here.
+    ///
+    /// # Errors
+    /// [`ReplayError::File`].
+    pub fn open(path: &Path, topics: &[String], rate: Rate) -> Result<Self, ReplayError> {
+        let file = File::open(path).map_err(|e| ReplayError::File {
+            path: path.to_owned(),
+            why: e.to_string(),
+        })?;
+        Self::new(path, BufReader::new(file), topics, rate)
+    }
+}
+
+impl<R: Read> Replay<R> {
+    /// A replay of the recording `source` reads (named `path` in what it says).
+    ///
+    /// # Errors
+    /// [`ReplayError::File`]: not an MCAP file, or not one message in it can be read.
+    pub fn new(path: &Path, source: R, topics: &[String], rate: Rate) -> Result<Self, ReplayError> {
+        let mut replay = Self {
+            path: path.to_owned(),
+            reader: mcap::io::MessageReader::new(source),
+            pending: None,
+            routes: HashMap::new(),
+            injectors: Vec::new(),
+            summary: ReplaySummary::default(),
+            rate,
+            topics: topics.to_vec(),
+            start: None,
+            refreshed: Instant::now(),
+            done: false,
+        };
+        match replay.reader.next() {
+            Some(Ok(m)) => replay.pending = Some(m),
+            Some(Err(e)) => {
+                return Err(ReplayError::File {
+                    path: path.to_owned(),
+                    why: describe(&e, 0),
+                });
+            }
+            None => replay.done = true,
+        }
+        Ok(replay)
+    }
+
+    /// Sends the next message if it is due (opening its topic's publisher in namespace `ns`
+    /// the first time its channel is met).
+    ///
+    /// # Errors
+    /// [`ReplayError::Publish`]: a topic could not be opened or published on.
+    pub fn step(
+        &mut self,
+        node: &iceoryx2::node::Node<ipc::Service>,
+        ns: &Namespace,
+    ) -> Result<Step, ReplayError> {
+        if self.refreshed.elapsed() >= HISTORY_REFRESH {
+            self.refreshed = Instant::now();
+            for i in &self.injectors {
+                i.update_connections()
+                    .map_err(|e| ReplayError::Publish(e.to_string()))?;
+            }
+        }
+        let Some(message) = self.pending.take() else {
+            return Ok(Step::End);
+        };
+        let route = match self.routes.get(&message.channel.id) {
+            Some(route) => *route,
+            None => self.route(&message.channel, node, ns)?,
+        };
+        match route {
+            Route::Skip(i) => self.summary.skipped[i].messages += 1,
+            Route::Send(i) => {
+                if let Some(wait) = self.due(message.publish_time) {
+                    self.pending = Some(message);
+                    return Ok(Step::Wait(wait));
+                }
+                let count = &mut self.summary.replayed[i];
+                match self.injectors[i].send(&message.data) {
+                    Ok(()) => count.sent += 1,
+                    Err(e @ (InjectError::Size { .. } | InjectError::Invalid { .. })) => {
+                        count.refused += 1;
+                        if count.refused % 1000 == 1 {
+                            tracing::warn!(
+                                "{}: message {}: {e} (not sent; {} refused on this topic)",
+                                self.path.display(),
+                                message.sequence,
+                                count.refused
+                            );
+                        }
+                    }
+                    Err(InjectError::Transport(e)) => {
+                        return Err(ReplayError::Publish(e.to_string()));
+                    }
+                }
+            }
+        }
+        self.read_next();
+        Ok(Step::Sent)
+    }
+
+    /// How long until a message received at `publish_time` is due; `None`: now.
+    fn due(&mut self, publish_time: u64) -> Option<Duration> {
+        let Rate::Times(rate) = self.rate else {
+            return None;
+        };
+        let &mut (t0, s0) = self.start.get_or_insert((publish_time, Instant::now()));
+        let offset = Duration::from_secs_f64(publish_time.saturating_sub(t0) as f64 * 1e-9 / rate);
+        (s0 + offset).checked_duration_since(Instant::now())
+    }
+
+    fn read_next(&mut self) {
+        if self.done {
+            return;
+        }
+        match self.reader.next() {
+            Some(Ok(m)) => self.pending = Some(m),
+            Some(Err(e)) => {
+                let read: u64 = self
+                    .summary
+                    .replayed
+                    .iter()
+                    .map(|c| c.sent + c.refused)
+                    .sum();
+                let skipped: u64 = self.summary.skipped.iter().map(|s| s.messages).sum();
+                let why = describe(&e, read + skipped);
+                tracing::warn!("{}: {why}", self.path.display());
+                self.summary.cut_short = Some(why);
+                self.done = true;
+            }
+            None => self.done = true,
+        }
+    }
+
+    /// Decides what to do with the messages of `channel`: replay them on its topic, or skip
+    /// them, saying why once.
+    fn route(
+        &mut self,
+        channel: &mcap::Channel<'_>,
+        node: &iceoryx2::node::Node<ipc::Service>,
+        ns: &Namespace,
+    ) -> Result<Route, ReplayError> {
+        let route = match self.replayable(channel) {
+            Err(why) => {
+                if self.topics.is_empty() || self.topics.contains(&channel.topic) {
+                    tracing::warn!(
+                        "{}: channel {}: {why}; skipped",
+                        self.path.display(),
+                        channel.topic
+                    );
+                }
+                self.summary.skipped.push(Skipped {
+                    topic: channel.topic.clone(),
+                    why,
+                    messages: 0,
+                });
+                Route::Skip(self.summary.skipped.len() - 1)
+            }
+            Ok(open) => {
+                let injector = open(node, ns).map_err(|e| ReplayError::Publish(e.to_string()))?;
+                self.injectors.push(injector);
+                self.summary.replayed.push(ChannelCount {
+                    topic: channel.topic.clone(),
+                    sent: 0,
+                    refused: 0,
+                });
+                Route::Send(self.injectors.len() - 1)
+            }
+        };
+        self.routes.insert(channel.id, route);
+        Ok(route)
+    }
+
+    /// The injector of `channel`'s topic, if the running binaries know it as recorded.
+    fn replayable(
+        &self,
+        channel: &mcap::Channel<'_>,
+    ) -> Result<breadcrumb_interfaces::registry::Injector, String> {
+        if !self.topics.is_empty() && !self.topics.contains(&channel.topic) {
+            return Err("not among the topics asked for".to_owned());
+        }
+        if channel.message_encoding != MESSAGE_ENCODING {
+            return Err(format!(
+                "message encoding {:?}, not {MESSAGE_ENCODING:?}",
+                channel.message_encoding
+            ));
+        }
+        let registry = registry();
+        let info = registry
+            .iter()
+            .find(|i| i.name == channel.topic)
+            .ok_or_else(|| "no such topic in this version of breadcrumb".to_owned())?;
+        let schema = channel.schema.as_ref().ok_or("no schema")?;
+        if schema.name != info.type_name {
+            return Err(format!(
+                "recorded as {}, which this version does not read (it has {})",
+                schema.name, info.type_name
+            ));
+        }
+        if schema.encoding != SCHEMA_ENCODING || !same_layouts(info, &schema.data) {
+            return Err(format!(
+                "{} recorded with other field layouts than this build's",
+                schema.name
+            ));
+        }
+        info.inject
+            .ok_or_else(|| "a request service, which is not replayed".to_owned())
+    }
+
+    /// What was replayed so far.
+    #[must_use]
+    pub fn summary(&self) -> &ReplaySummary {
+        &self.summary
+    }
+
+    /// The summary, once done.
+    #[must_use]
+    pub fn finish(self) -> ReplaySummary {
+        self.summary
+    }
+}
+
+/// Whether the schema document `data` ([`SCHEMA_ENCODING`]) holds `info`'s layouts.
+fn same_layouts(info: &TopicInfo, data: &[u8]) -> bool {
+    let Ok(doc) = serde_json::from_slice::<serde_json::Value>(data) else {
+        return false;
+    };
+    serde_json::to_value((info.layouts)()).is_ok_and(|mine| doc.get("layouts") == Some(&mine))
+}
+
+/// `e`, met after `read` messages, as a sentence.
+#[must_use]
+pub fn describe(e: &McapError, read: u64) -> String {
+    match e {
+        McapError::BadMagic => "not an MCAP file (it does not start with MCAP's magic)".to_owned(),
+        McapError::UnexpectedEof | McapError::UnexpectedEoc => format!(
+            "the file ends early (a recorder stopped without closing it?): {read} messages \
+             before the cut were read"
+        ),
+        other => format!("unreadable after {read} messages: {other}"),
+    }
+}
