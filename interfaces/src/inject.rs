@@ -91,11 +91,7 @@ impl<P: Debug + ZeroCopySend + Validate + 'static> Inject for ValueInject<P> {
     }
 
     fn update_connections(&self) -> Result<(), TransportError> {
-        use iceoryx2::port::update_connections::UpdateConnections as _;
-        self.publisher
-            .port()
-            .update_connections()
-            .map_err(|e| io_error(self.topic, "update connections", &e))
+        self.publisher.update_connections()
     }
 
     fn send(&self, bytes: &[u8]) -> Result<(), InjectError> {
@@ -136,11 +132,7 @@ where
     }
 
     fn update_connections(&self) -> Result<(), TransportError> {
-        use iceoryx2::port::update_connections::UpdateConnections as _;
-        self.publisher
-            .port()
-            .update_connections()
-            .map_err(|e| io_error(self.topic, "update connections", &e))
+        self.publisher.update_connections()
     }
 
     fn send(&self, bytes: &[u8]) -> Result<(), InjectError> {

@@ -592,6 +592,18 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
         &self.topic
     }
 
+    /// Hands the topic's history to the subscribers that came since the last send (a state's
+    /// publisher calls it now and then, so a late subscriber still gets the state).
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn update_connections(&self) -> Result<(), TransportError> {
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.port
+            .update_connections()
+            .map_err(|e| io_error(&self.topic, "update connections", format!("{e:?}")))
+    }
+
     /// Sends a sample written in place and wakes the receivers.
     ///
     /// # Errors

@@ -154,7 +154,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph or status (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph, status, topics, localize, demo, bench, record or replay (see --help)"
             );
             return ExitCode::from(2);
         }

@@ -48,6 +48,29 @@ pub const PROFILE: &str = "breadcrumb";
 /// The longest a chunk stays open: what a killed recorder can lose.
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 
+/// zstd's fastest positive level: a frame's 1.5 MB compress in about a millisecond, which the
+/// loop it shares two CPUs with does not feel (the default, 3, is about three times slower).
+const ZSTD_LEVEL: u32 = 1;
+
+/// How much the recorder lowers its own scheduling priority by default (`nice`): recording is
+/// background work, and on a small computer the loop's stages must win the CPU when both want
+/// it.
+pub const DEFAULT_NICE: i32 = 10;
+
+/// Lowers this thread's (and the threads it starts later) scheduling priority by `by` (0: as
+/// it is). Any user may lower its own priority.
+///
+/// # Errors
+/// The kernel refused, as one sentence.
+pub fn lower_priority(by: i32) -> Result<(), String> {
+    if by == 0 {
+        return Ok(());
+    }
+    rustix::process::nice(by)
+        .map(drop)
+        .map_err(|e| format!("cannot lower the recorder's priority by {by}: {e}"))
+}
+
 /// The uncompressed size at which a chunk closes before its time is up.
 const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
 
@@ -151,6 +174,7 @@ impl Recording {
             .map_err(|e| create(e.to_string()))?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
             .chunk_size(Some(CHUNK_BYTES))
             .profile(PROFILE)
             .create(BufWriter::new(file))

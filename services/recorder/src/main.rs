@@ -14,7 +14,7 @@ use breadcrumb_interfaces::tap::Tap;
 use breadcrumb_interfaces::topics::TransportError;
 use breadcrumb_node::{Node, Wakeable};
 use breadcrumb_recorder::place::{chosen_streams, decimations, output_path};
-use breadcrumb_recorder::{FLUSH_PERIOD, Recording};
+use breadcrumb_recorder::{DEFAULT_NICE, FLUSH_PERIOD, Recording, lower_priority};
 
 /// The recorder of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -32,6 +32,10 @@ struct Args {
     /// frame a second of a 15 Hz camera.
     #[arg(long = "every", value_name = "TOPIC=N")]
     every: Vec<String>,
+    /// Lower the recorder's scheduling priority by this much (0 to 19), so the loop's stages
+    /// win the CPU when both want it.
+    #[arg(long, default_value_t = DEFAULT_NICE, value_parser = clap::value_parser!(i32).range(0..=19))]
+    nice: i32,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
@@ -64,6 +68,7 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     if node.describe_now() {
         return Ok(()); // no declared ports: taps
     }
+    lower_priority(args.nice).map_err(anyhow::Error::msg)?;
     let chosen = chosen_streams(&args.topics).map_err(anyhow::Error::msg)?;
     let every = decimations(&args.every).map_err(anyhow::Error::msg)?;
     let ns = node.namespace().as_str();
