@@ -1513,6 +1513,7 @@ fn a_replayed_recording_runs_detection_noise_and_fusion_again_to_the_recorded_po
     assert!(matched * 10 >= recorded * 8, "{rerun}");
     assert_eq!(rerun["restarts"], 0, "{rerun}");
     assert_eq!(rerun["refused_rerun_poses"], 0, "{rerun}");
+    assert_eq!(rerun["non_finite_frames"], 0, "{rerun}");
     // The same binaries on the same bytes: the same poses, to the bit where both have one.
     // A pose's status may differ only where the marker map had not reached fusion yet, in
     // the recording or in the re-run (the first frames).

@@ -38,6 +38,16 @@ pub enum InjectError {
         /// What is wrong.
         invalid: Invalid,
     },
+    /// No sample of that size could be loaned (shared memory exhausted).
+    #[error("{topic}: no sample of {len} bytes could be loaned: {why}")]
+    Loan {
+        /// The topic's name.
+        topic: &'static str,
+        /// How many bytes were asked for.
+        len: usize,
+        /// iceoryx2's error.
+        why: String,
+    },
     /// The transport failed.
     #[error(transparent)]
     Transport(#[from] TransportError),
@@ -61,14 +71,6 @@ pub trait Inject {
     /// # Errors
     /// [`TransportError::Io`].
     fn update_connections(&self) -> Result<(), TransportError>;
-}
-
-fn io_error(topic: &str, operation: &'static str, e: &impl Debug) -> TransportError {
-    TransportError::Io {
-        topic: topic.to_owned(),
-        operation,
-        detail: format!("{e:?}"),
-    }
 }
 
 /// A `T` read from the start of `bytes` (at least `size_of::<T>()` of them), never dropped.
@@ -110,7 +112,11 @@ impl<P: Debug + ZeroCopySend + Validate + 'static> Inject for ValueInject<P> {
             .publisher
             .port()
             .loan_uninit()
-            .map_err(|e| io_error(self.topic, "loan", &e))?;
+            .map_err(|e| InjectError::Loan {
+                topic: self.topic,
+                len: bytes.len(),
+                why: format!("{e:?}"),
+            })?;
         // Checked: a value its subscribers take.
         self.publisher.send(sample.write_payload(value))?;
         Ok(())
@@ -146,11 +152,32 @@ where
         }
         let header = *read::<H>(bytes);
         let n = (bytes.len() - h) / t;
-        let mut sample = self
-            .publisher
-            .port()
-            .loan_slice_uninit(n)
-            .map_err(|e| io_error(self.topic, "loan", &e))?;
+        // The header first, and the count it gives: nothing is loaned for a sample that is
+        // refused (a tiny file can unpack to a huge one).
+        let invalid = |invalid| InjectError::Invalid {
+            topic: self.topic,
+            invalid,
+        };
+        header.validate().map_err(|e| invalid(e.within("header")))?;
+        if n != header.expected_len() {
+            return Err(InjectError::Size {
+                topic: self.topic,
+                len: bytes.len(),
+                expected: format!(
+                    "its header describes {} elements, the bytes hold {n}",
+                    header.expected_len()
+                ),
+            });
+        }
+        let mut sample =
+            self.publisher
+                .port()
+                .loan_slice_uninit(n)
+                .map_err(|e| InjectError::Loan {
+                    topic: self.topic,
+                    len: bytes.len(),
+                    why: format!("{e:?}"),
+                })?;
         *sample.user_header_mut() = header;
         let elements = &bytes[h..];
         for (i, slot) in sample.payload_mut().iter_mut().enumerate() {
@@ -160,14 +187,9 @@ where
         let sample = unsafe { sample.assume_init() };
         // Checked as a subscriber checks it, in our own memory (no peer writes there).
         header
-            .validate()
-            .map_err(|e| e.within("header"))
-            .and_then(|()| header.check_payload(sample.payload()))
+            .check_payload(sample.payload())
             .and_then(|()| validate_all(sample.payload()))
-            .map_err(|invalid| InjectError::Invalid {
-                topic: self.topic,
-                invalid,
-            })?;
+            .map_err(invalid)?;
         self.publisher.send(sample)?;
         Ok(())
     }

@@ -854,6 +854,9 @@ pub trait SliceHeader<T>: Validate {
     fn check_payload(&self, payload: &[T]) -> Result<(), Invalid>;
     /// A header that describes `payload` (a round-trip test's sample).
     fn describing(payload: &[T]) -> Self;
+    /// How many elements a payload this header describes holds, exactly (a sender that makes
+    /// its samples from bytes, a replay, sends no more than that).
+    fn expected_len(&self) -> usize;
 }
 
 impl SliceHeader<u8> for FrameHeader {
@@ -863,6 +866,9 @@ impl SliceHeader<u8> for FrameHeader {
     fn describing(payload: &[u8]) -> Self {
         // One row: any length is a frame of that width.
         Self::mono8(0, 0, u32::try_from(payload.len()).unwrap_or(u32::MAX), 1)
+    }
+    fn expected_len(&self) -> usize {
+        self.payload_len()
     }
 }
 
@@ -883,6 +889,9 @@ impl SliceHeader<PlanAction> for PlanHeader {
             action_count: u32::try_from(payload.len()).unwrap_or(u32::MAX),
             ..Self::default()
         }
+    }
+    fn expected_len(&self) -> usize {
+        self.action_count as usize
     }
 }
 

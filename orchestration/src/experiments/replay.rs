@@ -19,13 +19,16 @@ use breadcrumb_interfaces::process::node;
 use breadcrumb_interfaces::topics::{Delivery, POSE};
 use breadcrumb_interfaces::wire::checked_from_bytes;
 use breadcrumb_interfaces::{FusionStatus, Namespace, PoseEstimate};
-use breadcrumb_recorder::replay::{Rate, describe};
+use breadcrumb_recorder::replay::{Rate, describe, known, reader};
 use breadcrumb_runtime::graph::{BinarySearch, Graph};
 use breadcrumb_runtime::status::ServiceState;
 use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
 /// The replay's binary, beside `breadcrumb`.
 const REPLAY_BINARY: &str = "breadcrumb-replay";
+
+/// The topics the re-run stages publish: compared, never replayed into the re-run.
+const RERUN_OUTPUTS: [&str; 3] = ["detector/observations", "noise/covariances", "fusion/pose"];
 
 /// How long the graph may take to be up before the replay starts.
 const READY_WAIT: Duration = Duration::from_secs(60);
@@ -65,11 +68,13 @@ pub(crate) fn run(a: &ReplayArgs) -> Result<Value, Failure> {
     if a.rerun {
         return rerun(a);
     }
-    let mut args: Vec<OsString> = vec![a.file.clone().into(), "--rate".into()];
+    let mut args: Vec<OsString> = vec!["--rate".into()];
     args.push(rate_text(a.rate).into());
     for t in &a.topics {
         args.extend(["--topic".into(), t.into()]);
     }
+    // The file last, after `--`: a name that starts with `-` is still a file.
+    args.extend(["--".into(), a.file.clone().into()]);
     Err(crate::run::exec_service(
         REPLAY_BINARY,
         &args,
@@ -110,8 +115,31 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
         "--rate".to_owned(),
         rate_text(a.rate),
     ]);
-    for t in &a.topics {
-        replay.args.extend(["--topic".to_owned(), t.clone()]);
+    if !a.topics.is_empty() {
+        // The topics given replace the graph's; never one the re-run itself makes.
+        if let Some(t) = a
+            .topics
+            .iter()
+            .find(|t| RERUN_OUTPUTS.contains(&t.as_str()))
+        {
+            return Err(Failure::bad(
+                "--topic",
+                format!("{t} is made by the re-run stages, not replayed into them"),
+            ));
+        }
+        let mut kept = Vec::new();
+        let mut args = replay.args.iter();
+        while let Some(arg) = args.next() {
+            if arg == "--topic" {
+                args.next();
+            } else {
+                kept.push(arg.clone());
+            }
+        }
+        replay.args = kept;
+        for t in &a.topics {
+            replay.args.extend(["--topic".to_owned(), t.clone()]);
+        }
     }
     let ns_text = a
         .namespace
@@ -133,6 +161,7 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
         .subscriber(&iox, &ns)
         .map_err(|e| Failure::Run(e.to_string()))?;
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
+    let run_dir = running.run_dir().to_path_buf();
     start_when_up(&running, &cancel)?;
     let mut rerun: BTreeMap<u64, PoseEstimate> = BTreeMap::new();
     let mut refused = 0u64;
@@ -163,8 +192,9 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
     let replay_state = states.iter().find(|s| s.name == "replay").map(|s| s.state);
     if replay_state == Some(ServiceState::Failed) {
         return Err(Failure::Run(format!(
-            "the replay failed ({}); its log is in the run directory",
-            replay_exit.unwrap_or_else(|| "no exit status".to_owned())
+            "the replay failed ({}); its log is {}",
+            replay_exit.unwrap_or_else(|| "no exit status".to_owned()),
+            run_dir.join("logs").join("replay.log").display()
         )));
     }
     let mut report = compare(&recorded, &rerun);
@@ -182,9 +212,14 @@ fn start_when_up(running: &supervisor::RunningGraph, cancel: &AtomicBool) -> Res
         let services = running.services();
         if let Some(s) = services.iter().find(|s| s.state == ServiceState::Failed) {
             return Err(Failure::Run(format!(
-                "{} failed before the replay started ({}); its log is in the run directory",
+                "{} failed before the replay started ({}); its log is {}",
                 s.name,
-                s.last_exit.as_deref().unwrap_or("no exit status")
+                s.last_exit.as_deref().unwrap_or("no exit status"),
+                running
+                    .run_dir()
+                    .join("logs")
+                    .join(format!("{}.log", s.name))
+                    .display()
             )));
         }
         if services.iter().all(|s| s.state == ServiceState::Ready) {
@@ -212,7 +247,8 @@ fn recorded_poses(path: &Path) -> Result<BTreeMap<u64, PoseEstimate>, Failure> {
     let file =
         File::open(path).map_err(|e| Failure::bad("FILE", format!("{}: {e}", path.display())))?;
     let mut poses = BTreeMap::new();
-    for message in mcap::io::MessageReader::new(BufReader::new(file)) {
+    let mut channel = None;
+    for message in reader(BufReader::new(file)) {
         let message = match message {
             Ok(m) => m,
             // A file cut short: the poses before the cut (the replay says where it was cut).
@@ -228,6 +264,25 @@ fn recorded_poses(path: &Path) -> Result<BTreeMap<u64, PoseEstimate>, Failure> {
         };
         if message.channel.topic != POSE.name {
             continue;
+        }
+        // One channel of poses, recorded as this build writes them.
+        match channel {
+            None => {
+                known(&message.channel).map_err(|why| {
+                    Failure::bad(
+                        "FILE",
+                        format!("{}: its {}: {why}", path.display(), POSE.name),
+                    )
+                })?;
+                channel = Some(message.channel.id);
+            }
+            Some(id) if id != message.channel.id => {
+                return Err(Failure::bad(
+                    "FILE",
+                    format!("{}: more than one channel of {}", path.display(), POSE.name),
+                ));
+            }
+            Some(_) => {}
         }
         let pose: PoseEstimate = checked_from_bytes(&message.data).map_err(|e| {
             Failure::bad(
@@ -252,7 +307,7 @@ fn recorded_poses(path: &Path) -> Result<BTreeMap<u64, PoseEstimate>, Failure> {
 
 /// The largest differences between the recorded and the re-run pose of each frame both have.
 fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEstimate>) -> Value {
-    let (mut matched, mut status_differs) = (0usize, 0usize);
+    let (mut matched, mut status_differs, mut non_finite) = (0usize, 0usize, 0usize);
     let (mut position, mut covariance, mut certainty) = (0.0f64, 0.0f64, 0.0f64);
     let mut worst_frame = None;
     let mut changed: BTreeMap<String, usize> = BTreeMap::new();
@@ -267,6 +322,18 @@ fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEst
             continue;
         }
         if r.status != FusionStatus::Ok {
+            continue;
+        }
+        // A NaN would hide from the largest differences below: counted apart.
+        let numbers = |e: &PoseEstimate| {
+            e.position_world_m
+                .iter()
+                .chain(e.covariance_world_m2.iter().flatten())
+                .chain([&e.certainty])
+                .all(|x| x.is_finite())
+        };
+        if !(numbers(r) && numbers(p)) {
+            non_finite += 1;
             continue;
         }
         let d = (0..3)
@@ -291,6 +358,7 @@ fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEst
         "rerun_poses": rerun.len(),
         "matched_frames": matched,
         "status_differs": status_differs,
+        "non_finite_frames": non_finite,
         "status_changes": changed,
         "max_position_diff_m": position,
         "max_covariance_diff_m2": covariance,

@@ -19,9 +19,12 @@ use crate::failure::Failure;
 /// process's place, in namespace `ns` if given (else the one of the environment): its lines and
 /// its exit status are the command's. Returns only if it cannot be run.
 pub(crate) fn exec_service(binary: &str, args: &[OsString], ns: Option<&str>) -> Failure {
+    // Absolute directories only: a relative PATH entry would run whatever the current
+    // directory holds under that name.
     let Some(path) = BinarySearch::from_env()
         .dirs
         .iter()
+        .filter(|d| d.is_absolute())
         .map(|d| d.join(binary))
         .find(|p| p.is_file())
     else {

@@ -7,7 +7,7 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
-use crate::replay::{ReplayError, describe};
+use crate::replay::{ReplayError, describe, reader};
 
 /// One channel's messages in a recording.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
@@ -50,7 +50,7 @@ pub fn inspect(path: &Path) -> Result<Contents, ReplayError> {
     let mut channels: BTreeMap<String, ChannelContents> = BTreeMap::new();
     let mut messages = 0u64;
     let mut cut_short = None;
-    for message in mcap::io::MessageReader::new(BufReader::new(file)) {
+    for message in reader(BufReader::new(file)) {
         let m = match message {
             Ok(m) => m,
             Err(e @ mcap::McapError::BadMagic) if messages == 0 => {

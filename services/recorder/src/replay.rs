@@ -26,6 +26,30 @@ use mcap::McapError;
 
 use crate::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 
+/// The longest record read from a file (a chunk, compressed or not, an attachment): past it
+/// the file is refused there, so a hostile length field cannot make the reader allocate what it
+/// claims. Well above what a recorder writes (chunks close at 8 MB, attachments at 64 MB).
+pub const MAX_RECORD_BYTES: usize = 256 * 1024 * 1024;
+
+/// The slowest pace `--rate` takes, a factor of the recorded one.
+pub const MIN_RATE: f64 = 1e-3;
+
+/// The longest wait between two messages replayed at the recorded pace: a longer gap in the
+/// recording (a hostile publish time, a clock jump) is not waited out; the pace starts again
+/// from the next message, and the replay says so.
+pub const MAX_GAP: Duration = Duration::from_secs(10);
+
+/// A stream reader of the recording `source` holds, with a limit on every record's length
+/// ([`MAX_RECORD_BYTES`]) and each chunk's CRC checked before its messages are handed out.
+pub fn reader<R: Read>(source: R) -> mcap::io::MessageReader<R> {
+    mcap::io::MessageReader::new_with_options(
+        source,
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(MAX_RECORD_BYTES)
+            .with_prevalidate_chunk_crcs(true),
+    )
+}
+
 /// How fast a recording is replayed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Rate {
@@ -43,9 +67,9 @@ impl std::str::FromStr for Rate {
             return Ok(Self::Max);
         }
         match s.parse::<f64>() {
-            Ok(x) if x.is_finite() && x > 0.0 => Ok(Self::Times(x)),
+            Ok(x) if x.is_finite() && x >= MIN_RATE => Ok(Self::Times(x)),
             _ => Err(format!(
-                "{s:?}: a positive factor of the recorded pace (1: as recorded) or \"max\""
+                "{s:?}: a factor of the recorded pace from {MIN_RATE} (1: as recorded), or \"max\""
             )),
         }
     }
@@ -132,6 +156,8 @@ pub struct Replay<R: Read> {
     start: Option<(u64, Instant)>,
     /// When the publishers last handed their history to new subscribers.
     refreshed: Instant,
+    /// The publish time of the last message sent.
+    last_sent: Option<u64>,
     done: bool,
 }
 
@@ -162,7 +188,7 @@ impl<R: Read> Replay<R> {
     pub fn new(path: &Path, source: R, topics: &[String], rate: Rate) -> Result<Self, ReplayError> {
         let mut replay = Self {
             path: path.to_owned(),
-            reader: mcap::io::MessageReader::new(source),
+            reader: reader(source),
             pending: None,
             routes: HashMap::new(),
             injectors: Vec::new(),
@@ -171,6 +197,7 @@ impl<R: Read> Replay<R> {
             topics: topics.to_vec(),
             start: None,
             refreshed: Instant::now(),
+            last_sent: None,
             done: false,
         };
         match replay.reader.next() {
@@ -217,10 +244,15 @@ impl<R: Read> Replay<R> {
                     self.pending = Some(message);
                     return Ok(Step::Wait(wait));
                 }
+                self.last_sent = Some(message.publish_time);
                 let count = &mut self.summary.replayed[i];
                 match self.injectors[i].send(&message.data) {
                     Ok(()) => count.sent += 1,
-                    Err(e @ (InjectError::Size { .. } | InjectError::Invalid { .. })) => {
+                    Err(
+                        e @ (InjectError::Size { .. }
+                        | InjectError::Invalid { .. }
+                        | InjectError::Loan { .. }),
+                    ) => {
                         count.refused += 1;
                         if count.refused % 1000 == 1 {
                             tracing::warn!(
@@ -241,14 +273,38 @@ impl<R: Read> Replay<R> {
         Ok(Step::Sent)
     }
 
-    /// How long until a message received at `publish_time` is due; `None`: now.
+    /// How long until a message received at `publish_time` is due; `None`: now. A time that
+    /// goes back from the message sent before is due at once; a gap of more than [`MAX_GAP`]
+    /// after it (at this pace) is not waited out: the pace starts again from this message.
     fn due(&mut self, publish_time: u64) -> Option<Duration> {
         let Rate::Times(rate) = self.rate else {
             return None;
         };
-        let &mut (t0, s0) = self.start.get_or_insert((publish_time, Instant::now()));
-        let offset = Duration::from_secs_f64(publish_time.saturating_sub(t0) as f64 * 1e-9 / rate);
-        (s0 + offset).checked_duration_since(Instant::now())
+        let now = Instant::now();
+        let gap_s = self
+            .last_sent
+            .map_or(0.0, |p| (publish_time as f64 - p as f64) * 1e-9 / rate);
+        if gap_s < 0.0 {
+            return None;
+        }
+        let (t0, s0) = *self.start.get_or_insert((publish_time, now));
+        let due = Duration::try_from_secs_f64(publish_time.saturating_sub(t0) as f64 * 1e-9 / rate)
+            .ok()
+            .and_then(|offset| s0.checked_add(offset));
+        match due {
+            Some(due) if gap_s <= MAX_GAP.as_secs_f64() => {
+                Some(due.saturating_duration_since(now)).filter(|w| !w.is_zero())
+            }
+            _ => {
+                tracing::warn!(
+                    "{}: the recording's times jump {gap_s:.1} s ahead; replaying on from there \
+                     without waiting it out",
+                    self.path.display()
+                );
+                self.start = Some((publish_time, now));
+                None
+            }
+        }
     }
 
     fn read_next(&mut self) {
@@ -321,31 +377,8 @@ impl<R: Read> Replay<R> {
         if !self.topics.is_empty() && !self.topics.contains(&channel.topic) {
             return Err("not among the topics asked for".to_owned());
         }
-        if channel.message_encoding != MESSAGE_ENCODING {
-            return Err(format!(
-                "message encoding {:?}, not {MESSAGE_ENCODING:?}",
-                channel.message_encoding
-            ));
-        }
-        let registry = registry();
-        let info = registry
-            .iter()
-            .find(|i| i.name == channel.topic)
-            .ok_or_else(|| "no such topic in this version of breadcrumb".to_owned())?;
-        let schema = channel.schema.as_ref().ok_or("no schema")?;
-        if schema.name != info.type_name {
-            return Err(format!(
-                "recorded as {}, which this version does not read (it has {})",
-                schema.name, info.type_name
-            ));
-        }
-        if schema.encoding != SCHEMA_ENCODING || !same_layouts(info, &schema.data) {
-            return Err(format!(
-                "{} recorded with other field layouts than this build's",
-                schema.name
-            ));
-        }
-        info.inject
+        known(channel)?
+            .inject
             .ok_or_else(|| "a request service, which is not replayed".to_owned())
     }
 
@@ -362,6 +395,39 @@ impl<R: Read> Replay<R> {
     }
 }
 
+/// The registry's entry of `channel`'s topic, if this build knows the channel as recorded: the
+/// message encoding, the topic, the schema's versioned type name and its field layouts; else
+/// why not, as a sentence.
+///
+/// # Errors
+/// What differs.
+pub fn known(channel: &mcap::Channel<'_>) -> Result<TopicInfo, String> {
+    if channel.message_encoding != MESSAGE_ENCODING {
+        return Err(format!(
+            "message encoding {:?}, not {MESSAGE_ENCODING:?}",
+            channel.message_encoding
+        ));
+    }
+    let info = registry()
+        .into_iter()
+        .find(|i| i.name == channel.topic)
+        .ok_or_else(|| "no such topic in this version of breadcrumb".to_owned())?;
+    let schema = channel.schema.as_ref().ok_or("no schema")?;
+    if schema.name != info.type_name {
+        return Err(format!(
+            "recorded as {}, which this version does not read (it has {})",
+            schema.name, info.type_name
+        ));
+    }
+    if schema.encoding != SCHEMA_ENCODING || !same_layouts(&info, &schema.data) {
+        return Err(format!(
+            "{} recorded with other field layouts than this build's",
+            schema.name
+        ));
+    }
+    Ok(info)
+}
+
 /// Whether the schema document `data` ([`SCHEMA_ENCODING`]) holds `info`'s layouts.
 fn same_layouts(info: &TopicInfo, data: &[u8]) -> bool {
     let Ok(doc) = serde_json::from_slice::<serde_json::Value>(data) else {
@@ -374,7 +440,13 @@ fn same_layouts(info: &TopicInfo, data: &[u8]) -> bool {
 #[must_use]
 pub fn describe(e: &McapError, read: u64) -> String {
     match e {
-        McapError::BadMagic => "not an MCAP file (it does not start with MCAP's magic)".to_owned(),
+        McapError::BadMagic if read == 0 => {
+            "not an MCAP file (it does not start with MCAP's magic)".to_owned()
+        }
+        McapError::BadMagic => format!(
+            "its closing magic is wrong (damaged at its end, or not written by a recorder): \
+             {read} messages before it were read"
+        ),
         McapError::UnexpectedEof | McapError::UnexpectedEoc => format!(
             "the file ends early (a recorder stopped without closing it?): {read} messages \
              before the cut were read"

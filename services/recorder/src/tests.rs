@@ -279,3 +279,30 @@ fn the_contents_of_a_finished_and_of_a_cut_recording_are_told_apart() -> anyhow:
     assert!(e.contains("not an MCAP file"), "{e}");
     Ok(())
 }
+
+#[test]
+fn a_pace_too_slow_or_a_frame_its_header_does_not_describe_is_refused() -> anyhow::Result<()> {
+    use std::str::FromStr as _;
+    assert!(replay::Rate::from_str("1e-300").is_err());
+    assert!(replay::Rate::from_str("NaN").is_err());
+    assert_eq!(replay::Rate::from_str("max"), Ok(replay::Rate::Max));
+    assert_eq!(replay::Rate::from_str("2"), Ok(replay::Rate::Times(2.0)));
+    // A frame whose bytes hold more than its header describes: refused before any loan.
+    let node = breadcrumb_interfaces::process::node("replay-test")?;
+    let ns = namespace("inject-frame");
+    let registry = registry();
+    let info = registry
+        .iter()
+        .find(|t| t.name == FRAMES.name)
+        .expect("registered");
+    let inject = (info.inject.expect("a stream"))(&node, &ns)?;
+    let mut bytes = Vec::new();
+    defined_bytes(&FrameHeader::mono8(1, 2, 4, 3), &mut bytes);
+    let good = bytes.len() + 12;
+    bytes.resize(bytes.len() + 1_000_000, 0);
+    let e = inject.send(&bytes).expect_err("refused").to_string();
+    assert!(e.contains("describes 12 elements"), "{e}");
+    bytes.truncate(good);
+    inject.send(&bytes)?;
+    Ok(())
+}
