@@ -201,6 +201,18 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
     report["namespace"] = Value::from(ns_text);
     report["refused_rerun_poses"] = Value::from(refused);
     report["restarts"] = Value::from(restarts);
+    if report["matched_frames"] == 0 {
+        // Nothing compared is no agreement.
+        return Err(Failure::Report {
+            value: report,
+            why: format!(
+                "no re-run pose matched a recorded frame ({} recorded, {} re-run); the logs are in {}",
+                recorded.len(),
+                rerun.len(),
+                run_dir.join("logs").display()
+            ),
+        });
+    }
     Ok(report)
 }
 

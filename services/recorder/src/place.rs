@@ -71,9 +71,10 @@ pub fn chosen_streams(names: &[String]) -> Result<Vec<TopicInfo>, String> {
 /// The decimations `--every TOPIC=N` gives: each topic with the one sample in `N` it records.
 ///
 /// # Errors
-/// A spec that is not `TOPIC=N` with `N` a positive integer, as one sentence.
+/// A spec that is not `TOPIC=N` with `N` a positive integer, or a topic given twice, as one
+/// sentence.
 pub fn decimations(specs: &[String]) -> Result<Vec<(String, u64)>, String> {
-    specs
+    let parsed: Vec<(String, u64)> = specs
         .iter()
         .map(|spec| {
             let bad = || {
@@ -93,5 +94,11 @@ pub fn decimations(specs: &[String]) -> Result<Vec<(String, u64)>, String> {
                 _ => Err(bad()),
             }
         })
-        .collect()
+        .collect::<Result<_, _>>()?;
+    for (i, (topic, _)) in parsed.iter().enumerate() {
+        if parsed[..i].iter().any(|(t, _)| t == topic) {
+            return Err(format!("--every: {topic} is given twice"));
+        }
+    }
+    Ok(parsed)
 }

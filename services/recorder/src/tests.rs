@@ -207,6 +207,8 @@ fn decimation_keeps_the_first_sample_then_one_in_n_and_counts_the_others() -> an
     assert_eq!(seqs, [0, 3, 6]);
     assert!(place::decimations(&["camera/frames=0".to_owned()]).is_err());
     assert!(place::decimations(&["no/such=2".to_owned()]).is_err());
+    let twice = ["camera/frames=2".to_owned(), "camera/frames=3".to_owned()];
+    assert!(place::decimations(&twice).is_err());
     assert_eq!(
         place::decimations(&["camera/frames=15".to_owned()]),
         Ok(vec![("camera/frames".to_owned(), 15)])
