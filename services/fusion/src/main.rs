@@ -63,10 +63,17 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 attitudes.reject("an attitude that is no rotation or is stamped ahead");
             }
         }
+        // The covariances first, then the observations: a frame's observations were sent
+        // before its covariances, so every covariance taken here finds its observations even
+        // when both came while this pass ran (the other order lost such a frame).
+        let mut fresh = Vec::new();
+        while let Some(c) = covariances.receive()? {
+            fresh.push(c);
+        }
         while let Some(o) = observations.receive()? {
             pending.push(o.frame_seq, o);
         }
-        while let Some(c) = covariances.receive()? {
+        for c in fresh {
             // The span starts as fusion takes the covariances (not at the wake-up: they may
             // arrive while it handles the other inputs of an earlier one).
             let received_ns = monotonic_now_ns();
