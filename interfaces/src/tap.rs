@@ -45,6 +45,13 @@ pub trait Tap {
     /// [`TransportError::Io`].
     fn next(&self, out: &mut Vec<u8>) -> Result<Option<Tapped>, TransportError>;
 
+    /// The oldest buffered sample taken and checked as [`Tap::next`] does, its bytes not copied
+    /// (a sample a decimating recorder leaves out); its stamp is not read.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    fn skip(&self) -> Result<Option<Tapped>, TransportError>;
+
     /// The listener a WaitSet waits on for the topic's samples.
     fn listener(&self) -> &Listener<ipc::Service>;
 
@@ -92,6 +99,18 @@ impl<P: Debug + ZeroCopySend + Validate + Layout + 'static> Tap for ValueTap<P> 
             Delivery::Refused(r) => Tapped::Refused(r),
         }))
     }
+
+    fn skip(&self) -> Result<Option<Tapped>, TransportError> {
+        Ok(self.sub.receive()?.map(skipped))
+    }
+}
+
+/// What a skipped delivery was.
+fn skipped<T>(d: Delivery<T>) -> Tapped {
+    match d {
+        Delivery::Valid(_) => Tapped::Sample { stamp_ns: None },
+        Delivery::Refused(r) => Tapped::Refused(r),
+    }
 }
 
 struct SliceTap<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> {
@@ -127,6 +146,10 @@ where
             }
             Delivery::Refused(r) => Tapped::Refused(r),
         }))
+    }
+
+    fn skip(&self) -> Result<Option<Tapped>, TransportError> {
+        Ok(self.sub.receive()?.map(skipped))
     }
 }
 

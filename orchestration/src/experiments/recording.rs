@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use breadcrumb_runtime::graph::{BinarySearch, Graph, RestartPolicy, ServiceSpec};
+use breadcrumb_runtime::graph::{Graph, RestartPolicy, ServiceSpec};
 use breadcrumb_runtime::status::ServiceStatus;
 use serde_json::{Value, json};
 
@@ -40,17 +40,12 @@ pub(crate) fn add_recorder(
     frames_every: u64,
     attach: &[PathBuf],
 ) -> Result<(), Failure> {
-    let binary = BinarySearch::from_env()
-        .dirs
-        .iter()
-        .map(|d| d.join("breadcrumb-recorder"))
-        .find(|p| p.is_file())
-        .ok_or_else(|| {
-            Failure::Run(
-                "breadcrumb-recorder not found beside breadcrumb (--no-record runs without it)"
-                    .to_owned(),
-            )
-        })?;
+    let binary = crate::run::service_binary("breadcrumb-recorder").ok_or_else(|| {
+        Failure::Run(
+            "breadcrumb-recorder not found beside breadcrumb (--no-record runs without it)"
+                .to_owned(),
+        )
+    })?;
     let template = graph
         .services
         .first()

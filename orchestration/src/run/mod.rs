@@ -15,19 +15,22 @@ use breadcrumb_runtime::graph::BinarySearch;
 
 use crate::failure::Failure;
 
-/// Runs the service `binary` (found beside `breadcrumb`, else on `PATH`) with `args` in this
-/// process's place, in namespace `ns` if given (else the one of the environment): its lines and
-/// its exit status are the command's. Returns only if it cannot be run.
-pub(crate) fn exec_service(binary: &str, args: &[OsString], ns: Option<&str>) -> Failure {
-    // Absolute directories only: a relative PATH entry would run whatever the current
-    // directory holds under that name.
-    let Some(path) = BinarySearch::from_env()
+/// The service `binary` beside `breadcrumb`, else on `PATH` (absolute directories only: a
+/// relative PATH entry would run whatever the current directory holds under that name).
+pub(crate) fn service_binary(binary: &str) -> Option<std::path::PathBuf> {
+    BinarySearch::from_env()
         .dirs
         .iter()
         .filter(|d| d.is_absolute())
         .map(|d| d.join(binary))
         .find(|p| p.is_file())
-    else {
+}
+
+/// Runs the service `binary` (found beside `breadcrumb`, else on `PATH`) with `args` in this
+/// process's place, in namespace `ns` if given (else the one of the environment): its lines and
+/// its exit status are the command's. Returns only if it cannot be run.
+pub(crate) fn exec_service(binary: &str, args: &[OsString], ns: Option<&str>) -> Failure {
+    let Some(path) = service_binary(binary) else {
         return Failure::Run(format!("{binary} not found beside breadcrumb or on PATH"));
     };
     let mut command = std::process::Command::new(path);

@@ -311,7 +311,14 @@ impl Recording {
         for (tap, ch) in taps.iter().zip(&mut self.channels) {
             let _ = tap.drain();
             loop {
-                let got = tap.next(&mut self.buffer).map_err(|e| RecordError::Read {
+                // A sample the decimation leaves out is checked and counted, never copied.
+                let keep = ch.taken % ch.every == 0;
+                let got = if keep {
+                    tap.next(&mut self.buffer)
+                } else {
+                    tap.skip()
+                };
+                let got = got.map_err(|e| RecordError::Read {
                     topic: tap.topic().to_owned(),
                     why: e.to_string(),
                 })?;
@@ -328,7 +335,7 @@ impl Recording {
                     }
                     Some(Tapped::Sample { stamp_ns }) => {
                         ch.taken += 1;
-                        if (ch.taken - 1) % ch.every != 0 {
+                        if !keep {
                             ch.count.decimated += 1;
                             continue;
                         }
