@@ -1424,9 +1424,10 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
         .unwrap_or_else(|| panic!("no summary: the recorder did not finish\n{log}"));
     let registry = breadcrumb_interfaces::registry::registry();
     let streams: Vec<_> = registry.iter().filter(|t| t.tap.is_some()).collect();
+    let views = breadcrumb_view::channels();
     assert_eq!(
         summary.channels.len(),
-        streams.len(),
+        streams.len() + views.len(),
         "{:?}",
         summary.channels
     );
@@ -1497,6 +1498,221 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
     ] {
         assert!(per_topic.contains_key(topic), "nothing recorded on {topic}");
     }
+
+    // The view channels: Foxglove's schemas (protobuf, a FileDescriptorSet that names the
+    // type) for the pictures, JSON for the plot values; their messages decode with Foxglove's
+    // own types, and their log times never go back either.
+    let schema_of = |topic: &str| {
+        let c = summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap_or_else(|| panic!("no channel {topic}"));
+        let s = c.schema.as_ref().unwrap();
+        (
+            s.name.clone(),
+            s.encoding.clone(),
+            s.data.to_vec(),
+            c.message_encoding.clone(),
+        )
+    };
+    for (topic, name) in [
+        (breadcrumb_view::CAMERA, "foxglove.CompressedImage"),
+        (breadcrumb_view::TAGS, "foxglove.ImageAnnotations"),
+        (breadcrumb_view::SCENE, "foxglove.SceneUpdate"),
+        (breadcrumb_view::VEHICLE, "foxglove.SceneUpdate"),
+        (breadcrumb_view::TF, "foxglove.FrameTransforms"),
+    ] {
+        let (schema, encoding, data, message_encoding) = schema_of(topic);
+        assert_eq!(
+            (
+                schema.as_str(),
+                encoding.as_str(),
+                message_encoding.as_str()
+            ),
+            (name, "protobuf", "protobuf")
+        );
+        let short = name.trim_start_matches("foxglove.");
+        assert!(
+            data.windows(short.len()).any(|w| w == short.as_bytes()),
+            "{topic}: the descriptor set does not name {short}"
+        );
+    }
+    let (_, encoding, _, message_encoding) = schema_of(breadcrumb_view::LOOP);
+    assert_eq!(
+        (encoding.as_str(), message_encoding.as_str()),
+        ("jsonschema", "json")
+    );
+    let on = |topic: &str| {
+        per_topic
+            .get(topic)
+            .unwrap_or_else(|| panic!("nothing on {topic}: {:?}", per_topic.keys()))
+    };
+    use foxglove::Decode as _;
+    let images = on(breadcrumb_view::CAMERA);
+    // Five images a second (the recorder's default) of 6 s of frames.
+    assert!(images.len() >= 20, "{} images", images.len());
+    let image = foxglove::schemas::CompressedImage::decode(&images[0].1[..]).unwrap();
+    assert_eq!(image.format, "jpeg");
+    assert_eq!(&image.data[..2], &[0xFF, 0xD8]);
+    let tags = on(breadcrumb_view::TAGS);
+    assert!(tags.iter().any(|(_, d)| {
+        !foxglove::schemas::ImageAnnotations::decode(&d[..])
+            .unwrap()
+            .points
+            .is_empty()
+    }));
+    let scene =
+        foxglove::schemas::SceneUpdate::decode(&on(breadcrumb_view::SCENE).last().unwrap().1[..])
+            .unwrap();
+    let markers = scene.entities.iter().find(|e| e.id == "markers").unwrap();
+    assert_eq!(markers.texts.len(), 12, "the field's 12 markers");
+    let vehicle =
+        foxglove::schemas::SceneUpdate::decode(&on(breadcrumb_view::VEHICLE)[0].1[..]).unwrap();
+    assert_eq!(
+        vehicle.entities[0].spheres.len(),
+        1,
+        "the covariance ellipsoid"
+    );
+    foxglove::schemas::FrameTransforms::decode(&on(breadcrumb_view::TF)[0].1[..]).unwrap();
+    let values: Value =
+        serde_json::from_slice(&on(breadcrumb_view::LOOP).last().unwrap().1).unwrap();
+    assert_eq!(values["status"], "Ok", "{values}");
+    assert!(values["certainty"].as_f64().unwrap() > 0.0, "{values}");
+    // (The localize graph has no mission: `/view/mission` stays empty.)
+    for c in &views {
+        let m = per_topic.get(c.topic).map_or(&[][..], Vec::as_slice);
+        assert!(
+            m.windows(2).all(|w| w[0].0 <= w[1].0),
+            "{}: log times go back",
+            c.topic
+        );
+    }
+}
+
+/// The port the live view logged it listens on, once it has.
+fn live_port(up: &Up) -> u16 {
+    let t0 = Instant::now();
+    loop {
+        let log = up.log();
+        if let Some(at) = log.find("live view on ws://127.0.0.1:") {
+            let rest = &log[at + "live view on ws://127.0.0.1:".len()..];
+            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+            return digits.parse().unwrap();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no live view line\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn a_websocket_client_subscribes_to_two_live_channels_and_decodes_their_messages() {
+    use foxglove::Decode as _;
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest as _;
+    let _one = one_graph();
+    let s = Setup::new("live");
+    let mut text = graph(&[]);
+    // Any free port, on loopback (the default address).
+    text.push_str("\n[[service]]\nname = \"live\"\nbinary = \"breadcrumb-live\"\nargs = [\"--port\", \"0\"]\n");
+    let path = s.write("localize.toml", &text);
+    let up = s.up(&path, &[]);
+    wait_all_ready(&s, &up);
+    let port = live_port(&up);
+
+    // A client of the Foxglove WebSocket protocol of its own: tungstenite, the subprotocol,
+    // the advertisement, a subscription, the binary message frames.
+    let stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut request = format!("ws://127.0.0.1:{port}")
+        .into_client_request()
+        .unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, response) = tungstenite::client::client(request, stream).unwrap();
+    assert_eq!(
+        response.headers()["Sec-WebSocket-Protocol"],
+        "foxglove.sdk.v1"
+    );
+    let mut channels: std::collections::BTreeMap<String, (u64, String)> = Default::default();
+    let t0 = Instant::now();
+    while !(channels.contains_key(breadcrumb_view::CAMERA)
+        && channels.contains_key(breadcrumb_view::LOOP))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no advertisement: {channels:?}\n{}",
+            up.log()
+        );
+        if let Message::Text(t) = ws.read().unwrap() {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    channels.insert(
+                        c["topic"].as_str().unwrap().to_owned(),
+                        (
+                            c["id"].as_u64().unwrap(),
+                            c["schemaName"].as_str().unwrap().to_owned(),
+                        ),
+                    );
+                }
+            }
+        }
+    }
+    assert_eq!(
+        channels.len(),
+        breadcrumb_view::channels().len(),
+        "{channels:?}"
+    );
+    assert_eq!(
+        channels[breadcrumb_view::CAMERA].1,
+        "foxglove.CompressedImage"
+    );
+    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": [
+        {"id": 1, "channelId": channels[breadcrumb_view::CAMERA].0},
+        {"id": 2, "channelId": channels[breadcrumb_view::LOOP].0},
+    ]});
+    ws.send(Message::Text(subscribe.to_string().into()))
+        .unwrap();
+    let (mut images, mut values) = (0, 0);
+    let t0 = Instant::now();
+    while images < 3 || values < 10 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{images} images, {values} values\n{}",
+            up.log()
+        );
+        let Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        // Message data: op 1, the subscription id, the log time, the payload.
+        assert_eq!(b[0], 1);
+        let subscription = u32::from_le_bytes(b[1..5].try_into().unwrap());
+        let log_time = u64::from_le_bytes(b[5..13].try_into().unwrap());
+        assert!(log_time > 0);
+        let payload = &b[13..];
+        match subscription {
+            1 => {
+                let image = foxglove::schemas::CompressedImage::decode(payload).unwrap();
+                assert_eq!(image.format, "jpeg");
+                assert_eq!(&image.data[..2], &[0xFF, 0xD8]);
+                images += 1;
+            }
+            2 => {
+                let v: Value = serde_json::from_slice(payload).unwrap();
+                assert!(v["status"].is_string(), "{v}");
+                values += 1;
+            }
+            other => panic!("a message for subscription {other}"),
+        }
+    }
+    let _ = ws.close(None);
 }
 
 #[test]

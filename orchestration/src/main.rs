@@ -31,7 +31,7 @@ use clap::{Parser, Subcommand};
 use crate::experiments::{bench, demo, localize, replay};
 use crate::failure::Failure;
 use crate::offline::{coverage, noise, plan, structure, walk};
-use crate::run::{graph, record, status, topics, up};
+use crate::run::{graph, live, record, status, topics, up};
 
 /// Localization and assembly planning for an underwater vehicle that moves its own fiducial
 /// markers.
@@ -92,6 +92,9 @@ enum Command {
     /// Record a running graph's streams into one MCAP file until SIGINT; `--recover FILE` says
     /// what a recording holds, finished or cut short.
     Record(record::RecordArgs),
+    /// Serve a running graph's views live to Foxglove (a WebSocket server on loopback unless
+    /// `--bind` says otherwise): the camera with its tags, the 3D scene, the plot values.
+    Live(live::LiveArgs),
     /// Publish a recording (MCAP) again at its recorded pace, into a graph's namespace; with
     /// `--rerun`, run detection, noise and fusion again on its frames and compare the poses.
     Replay(replay::ReplayArgs),
@@ -154,7 +157,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph, status, topics, localize, demo, bench, record or replay (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph, status, topics, localize, demo, bench, record, live or replay (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -187,6 +190,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Record(a) => record::run(a),
+        Command::Live(a) => live::run(a),
         Command::Replay(a) => replay::run(a),
     };
     match result {

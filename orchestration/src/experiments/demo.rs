@@ -69,6 +69,10 @@ pub(crate) struct DemoArgs {
     /// `~/.local/state/breadcrumb/recordings`; the report names it).
     #[arg(long)]
     no_record: bool,
+    /// Serve the run live to Foxglove on loopback's PORT [default 8765] (`breadcrumb-live`:
+    /// the camera with its tags, the 3D scene, the plot values); open `ws://127.0.0.1:PORT`.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+    live: Option<u16>,
 }
 
 fn world_file(structure: &Structure) -> String {
@@ -235,6 +239,12 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         recording::add_recorder(&mut graph, &path, recording::DEMO_FRAMES_EVERY, &attach)?;
         Some(path)
     };
+    if let Some(port) = a.live {
+        recording::add_live(&mut graph, port)?;
+        eprintln!(
+            "demo: live view on ws://127.0.0.1:{port} (Foxglove: open a Foxglove WebSocket connection)"
+        );
+    }
 
     let cancel = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -40,17 +40,6 @@ pub(crate) fn add_recorder(
     frames_every: u64,
     attach: &[PathBuf],
 ) -> Result<(), Failure> {
-    let binary = crate::run::service_binary("breadcrumb-recorder").ok_or_else(|| {
-        Failure::Run(
-            "breadcrumb-recorder not found beside breadcrumb (--no-record runs without it)"
-                .to_owned(),
-        )
-    })?;
-    let template = graph
-        .services
-        .first()
-        .cloned()
-        .ok_or_else(|| Failure::Run("the graph has no service".to_owned()))?;
     let mut args = vec![
         "--out".to_owned(),
         path.display().to_string(),
@@ -60,10 +49,45 @@ pub(crate) fn add_recorder(
     for f in attach {
         args.extend(["--attach".to_owned(), f.display().to_string()]);
     }
+    add_watcher(graph, RECORDER, "breadcrumb-recorder", args, "--no-record")
+}
+
+/// The live view's service name in a graph it is added to.
+pub(crate) const LIVE: &str = "live";
+
+/// Adds the live view (`breadcrumb-live`) to `graph`, serving on loopback's `port`. Never
+/// restarted either: a viewer that fails leaves the loop alone.
+///
+/// # Errors
+/// `breadcrumb-live` is not found, or the graph is empty.
+pub(crate) fn add_live(graph: &mut Graph, port: u16) -> Result<(), Failure> {
+    let args = vec!["--port".to_owned(), port.to_string()];
+    add_watcher(graph, LIVE, "breadcrumb-live", args, "without --live")
+}
+
+/// Adds `binary` with `args` to `graph` as service `name`, a watcher of the graph's topics
+/// (taps, no declared ports) that is never restarted; `without` says how to run without it.
+fn add_watcher(
+    graph: &mut Graph,
+    name: &str,
+    binary: &str,
+    args: Vec<String>,
+    without: &str,
+) -> Result<(), Failure> {
+    let found = crate::run::service_binary(binary).ok_or_else(|| {
+        Failure::Run(format!(
+            "{binary} not found beside breadcrumb ({without} runs without it)"
+        ))
+    })?;
+    let template = graph
+        .services
+        .first()
+        .cloned()
+        .ok_or_else(|| Failure::Run("the graph has no service".to_owned()))?;
     graph.services.push(ServiceSpec {
-        name: RECORDER.to_owned(),
-        binary,
-        binary_as_written: "breadcrumb-recorder".to_owned(),
+        name: name.to_owned(),
+        binary: found,
+        binary_as_written: binary.to_owned(),
         args,
         after: Vec::new(),
         after_written: false,

@@ -2,6 +2,7 @@
 //! `topics`, over the runtime library (`breadcrumb-runtime`).
 
 pub(crate) mod graph;
+pub(crate) mod live;
 pub(crate) mod record;
 pub(crate) mod status;
 pub(crate) mod topics;

@@ -805,6 +805,19 @@ impl<S: Transport, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Wakeab
     }
 }
 
+/// A recorder's or a viewer's tap wakes the loop as an input does.
+impl Wakeable for Box<dyn breadcrumb_interfaces::tap::Tap> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        (**self).listener()
+    }
+    fn drain(&self) -> Result<usize, TransportError> {
+        (**self).drain()
+    }
+    fn topic(&self) -> &str {
+        (**self).topic()
+    }
+}
+
 /// A subscription, counting what it takes for the node's health.
 pub struct Input<
     P: ?Sized + Debug + IceoryxSend + 'static,

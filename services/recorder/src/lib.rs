@@ -16,8 +16,11 @@
 //! Beside the writer: [`replay`] publishes a recording again, [`contents`] says what one holds
 //! (a recorder killed mid-run leaves it unfinished), [`place`] says where recordings go.
 //!
-//! Not here yet (issue 18's other points): view channels in Foxglove's schemas, the live view,
-//! request traffic through a journal, size caps and rotation.
+//! - View channels ([`Recording::add_views`]): what [`breadcrumb_view`] makes of the recorded
+//!   messages, in Foxglove's well-known schemas, so the file opens as a picture in Foxglove.
+//!
+//! Not here yet (issue 18's other points): request traffic through a journal, size caps and
+//! rotation.
 
 pub mod contents;
 pub mod place;
@@ -41,6 +44,9 @@ pub const MESSAGE_ENCODING: &str = "breadcrumb.repr_c.v1";
 /// How a schema is written: JSON, `{"topic", "kind", "type_name", "layouts"}` with the layouts
 /// of `breadcrumb topics --layouts`.
 pub const SCHEMA_ENCODING: &str = "breadcrumb.layout.v1+json";
+
+/// The `kind` in a view channel's metadata (a stream's is its topic kind).
+pub const VIEW_KIND: &str = "view";
 
 /// The MCAP profile of a breadcrumb recording.
 pub const PROFILE: &str = "breadcrumb";
@@ -126,11 +132,22 @@ struct Channel {
     taken: u64,
 }
 
+/// The view channels of a recording and what made them.
+struct ViewChannels {
+    views: breadcrumb_view::Views,
+    /// The MCAP channel of each of [`breadcrumb_view::channels`].
+    ids: Vec<u16>,
+    written: u64,
+    /// Messages no view could be made of (logged, the first and then every thousandth).
+    failed: u64,
+}
+
 /// A recording being written.
 pub struct Recording {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
     channels: Vec<Channel>,
+    views: Option<ViewChannels>,
     buffer: Vec<u8>,
     flushed: Instant,
 }
@@ -183,6 +200,7 @@ impl Recording {
             path: path.to_owned(),
             writer,
             channels: Vec::new(),
+            views: None,
             buffer: Vec::new(),
             flushed: Instant::now(),
         };
@@ -299,6 +317,76 @@ impl Recording {
         Ok(())
     }
 
+    /// Adds the view channels ([`breadcrumb_view::channels`]): from now on each recorded message
+    /// a view is made of also writes its view messages, stamped as it is.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn add_views(&mut self, settings: breadcrumb_view::Settings) -> Result<(), RecordError> {
+        let mut ids = Vec::new();
+        for c in breadcrumb_view::channels() {
+            let schema = self
+                .writer
+                .add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)
+                .map_err(|e| self.write_error(e))?;
+            let metadata = BTreeMap::from([("kind".to_owned(), VIEW_KIND.to_owned())]);
+            let id = self
+                .writer
+                .add_channel(schema, c.topic, c.message_encoding, &metadata)
+                .map_err(|e| self.write_error(e))?;
+            ids.push(id);
+        }
+        self.views = Some(ViewChannels {
+            views: breadcrumb_view::Views::new(settings),
+            ids,
+            written: 0,
+            failed: 0,
+        });
+        Ok(())
+    }
+
+    /// The view messages written so far, and what the camera's images cost; `None` without
+    /// views.
+    #[must_use]
+    pub fn view_counts(&self) -> Option<(u64, breadcrumb_view::ImageCost)> {
+        self.views
+            .as_ref()
+            .map(|v| (v.written, v.views.image_cost()))
+    }
+
+    /// The view messages of the message in the buffer, written beside it.
+    fn write_views(&mut self, topic: &str, received: u64) -> Result<(), RecordError> {
+        let Some(v) = &mut self.views else {
+            return Ok(());
+        };
+        let made = match v.views.take(topic, &self.buffer) {
+            Ok(made) => made,
+            Err(e) => {
+                v.failed += 1;
+                if v.failed % 1000 == 1 {
+                    tracing::warn!("no view of a message: {e} ({} so far)", v.failed);
+                }
+                return Ok(());
+            }
+        };
+        for m in made {
+            let header = mcap::records::MessageHeader {
+                channel_id: v.ids[m.channel],
+                sequence: u32::try_from(v.written).unwrap_or(u32::MAX),
+                log_time: m.log_time_ns,
+                publish_time: received,
+            };
+            self.writer
+                .write_to_known_channel(&header, &m.data)
+                .map_err(|e| RecordError::Write {
+                    path: self.path.clone(),
+                    why: e.to_string(),
+                })?;
+            v.written += 1;
+        }
+        Ok(())
+    }
+
     /// Writes every sample the taps hold (`taps[i]` the tap of the `i`-th channel added), and
     /// closes the chunk if it is [`FLUSH_PERIOD`] old; how many it wrote. A refused sample is
     /// counted and logged (the first one of a topic, then every thousandth).
@@ -308,11 +396,12 @@ impl Recording {
     pub fn poll(&mut self, taps: &[Box<dyn Tap>]) -> Result<usize, RecordError> {
         assert_eq!(taps.len(), self.channels.len(), "one tap per channel");
         let mut written = 0;
-        for (tap, ch) in taps.iter().zip(&mut self.channels) {
+        for (i, tap) in taps.iter().enumerate() {
             let _ = tap.drain();
             loop {
+                let ch = &mut self.channels[i];
                 // A sample the decimation leaves out is checked and counted, never copied.
-                let keep = ch.taken % ch.every == 0;
+                let keep = ch.taken.is_multiple_of(ch.every);
                 let got = if keep {
                     tap.next(&mut self.buffer)
                 } else {
@@ -355,6 +444,7 @@ impl Recording {
                         ch.sequence = ch.sequence.wrapping_add(1);
                         ch.count.recorded += 1;
                         written += 1;
+                        self.write_views(tap.topic(), received)?;
                     }
                 }
             }

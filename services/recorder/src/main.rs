@@ -10,8 +10,6 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use breadcrumb_interfaces::files::read_limited;
-use breadcrumb_interfaces::tap::Tap;
-use breadcrumb_interfaces::topics::TransportError;
 use breadcrumb_node::{Node, Wakeable};
 use breadcrumb_recorder::place::{chosen_streams, decimations, output_path};
 use breadcrumb_recorder::{DEFAULT_NICE, FLUSH_PERIOD, Recording, lower_priority};
@@ -36,24 +34,17 @@ struct Args {
     /// win the CPU when both want it.
     #[arg(long, default_value_t = DEFAULT_NICE, value_parser = clap::value_parser!(i32).range(0..=19))]
     nice: i32,
+    /// Leave out the view channels (the camera as JPEG, the tags, the 3D scene, transforms and
+    /// plot values in Foxglove's schemas).
+    #[arg(long)]
+    no_views: bool,
+    /// At most this many camera images a second in the views (each one a JPEG to encode; the
+    /// exact frames are recorded as `camera/frames` whatever this is).
+    #[arg(long, default_value_t = 5.0, value_parser = breadcrumb_node::args::positive)]
+    view_image_hz: f64,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
-}
-
-/// A tap wakes the loop as an input does.
-struct Waker<'a>(&'a dyn Tap);
-
-impl Wakeable for Waker<'_> {
-    fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service> {
-        self.0.listener()
-    }
-    fn drain(&self) -> Result<usize, TransportError> {
-        self.0.drain()
-    }
-    fn topic(&self) -> &str {
-        self.0.topic()
-    }
 }
 
 /// The largest file `--attach` keeps.
@@ -83,6 +74,12 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         );
         recording.attach(&name, "text/plain", text.as_bytes())?;
     }
+    if !args.no_views {
+        recording.add_views(breadcrumb_view::Settings {
+            image_period_ns: (1e9 / args.view_image_hz) as u64,
+            ..breadcrumb_view::Settings::default()
+        })?;
+    }
     let mut taps = Vec::new();
     for info in &chosen {
         let n = every
@@ -95,13 +92,20 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     }
     tracing::info!("recording {} topics into {}", taps.len(), out.display());
     node.ready();
-    let wakers: Vec<Waker<'_>> = taps.iter().map(|t| Waker(&**t)).collect();
-    let wakers: Vec<&dyn Wakeable> = wakers.iter().map(|w| w as &dyn Wakeable).collect();
+    let wakers: Vec<&dyn Wakeable> = taps.iter().map(|t| t as &dyn Wakeable).collect();
     node.run(&wakers, &[FLUSH_PERIOD / 4], |_, _| {
         recording.poll(&taps)?;
         Ok(())
     })?;
     recording.poll(&taps)?;
+    if let Some((written, cost)) = recording.view_counts() {
+        tracing::info!(
+            "views: {written} messages; {} camera images at {:.1} ms each, {:.1} % of the frames' bytes",
+            cost.images,
+            1e3 * cost.seconds / cost.images.max(1) as f64,
+            100.0 * cost.jpeg_bytes as f64 / cost.raw_bytes.max(1) as f64
+        );
+    }
     let counts = recording.finish()?;
     let recorded: u64 = counts.iter().map(|c| c.recorded).sum();
     let refused: u64 = counts.iter().map(|c| c.refused).sum();

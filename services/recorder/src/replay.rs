@@ -340,7 +340,10 @@ impl<R: Read> Replay<R> {
     ) -> Result<Route, ReplayError> {
         let route = match self.replayable(channel) {
             Err(why) => {
-                if self.topics.is_empty() || self.topics.contains(&channel.topic) {
+                // A view is the recorder's picture of messages that are replayed: no news.
+                if !is_view(channel)
+                    && (self.topics.is_empty() || self.topics.contains(&channel.topic))
+                {
                     tracing::warn!(
                         "{}: channel {}: {why}; skipped",
                         self.path.display(),
@@ -377,6 +380,9 @@ impl<R: Read> Replay<R> {
         if !self.topics.is_empty() && !self.topics.contains(&channel.topic) {
             return Err("not among the topics asked for".to_owned());
         }
+        if is_view(channel) {
+            return Err(VIEW_SKIPPED.to_owned());
+        }
         known(channel)?
             .inject
             .ok_or_else(|| "a request service, which is not replayed".to_owned())
@@ -393,6 +399,19 @@ impl<R: Read> Replay<R> {
     pub fn finish(self) -> ReplaySummary {
         self.summary
     }
+}
+
+/// Why a view channel is skipped.
+pub const VIEW_SKIPPED: &str =
+    "a view (the recorder's picture of the recorded messages), not replayed";
+
+/// Whether `channel` is one of the recorder's view channels ([`crate::Recording::add_views`]).
+#[must_use]
+pub fn is_view(channel: &mcap::Channel<'_>) -> bool {
+    channel
+        .metadata
+        .get("kind")
+        .is_some_and(|k| k == crate::VIEW_KIND)
 }
 
 /// The registry's entry of `channel`'s topic, if this build knows the channel as recorded: the
