@@ -77,6 +77,9 @@ pub fn lower_priority(by: i32) -> Result<(), String> {
         .map_err(|e| format!("cannot lower the recorder's priority by {by}: {e}"))
 }
 
+/// The most samples of one topic a poll takes (a topic's subscriber buffer holds at most 64).
+const MAX_PER_POLL: usize = 256;
+
 /// The uncompressed size at which a chunk closes before its time is up.
 const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
 
@@ -398,7 +401,9 @@ impl Recording {
         let mut written = 0;
         for (i, tap) in taps.iter().enumerate() {
             let _ = tap.drain();
-            loop {
+            // A topic flooded faster than it is written is not let starve the others: the rest
+            // waits for the next poll (the period's timer at the latest).
+            for _ in 0..MAX_PER_POLL {
                 let ch = &mut self.channels[i];
                 // A sample the decimation leaves out is checked and counted, never copied.
                 let keep = ch.taken.is_multiple_of(ch.every);

@@ -19,6 +19,9 @@ pub struct EncodeError {
     why: String,
 }
 
+/// The longest side a JPEG holds (libjpeg's limit), pixels.
+const MAX_SIDE: u32 = 65_500;
+
 /// JPEG quality of the view's frames (OpenCV's scale, 0 to 100).
 pub const JPEG_QUALITY: i32 = 80;
 
@@ -35,6 +38,12 @@ pub fn jpeg(header: &FrameHeader, pixels: &[u8], quality: i32) -> Result<Vec<u8>
     header
         .validate(pixels.len())
         .map_err(|e| fail(e.to_string()))?;
+    if header.width > MAX_SIDE || header.height > MAX_SIDE {
+        return Err(fail(format!(
+            "{} x {} pixels: JPEG's sides stop at {MAX_SIDE}",
+            header.width, header.height
+        )));
+    }
     let format = header.pixel_format.get().map_err(|e| fail(e.to_string()))?;
     let (w, h) = (header.width as usize, header.height as usize);
     let stride = header.stride_bytes as usize;

@@ -35,8 +35,8 @@ use breadcrumb_interfaces::messages::{
     FrameHeader, FrameTruth, FusionStatus, MarkerMap, MarkerObservations, MissionStatus,
     PlanAction, PlanHeader, PoseEstimate, SimWorld, VehicleAttitude,
 };
-use breadcrumb_interfaces::topics;
 use breadcrumb_interfaces::wire::{Invalid, Validate, checked_from_bytes};
+use breadcrumb_interfaces::{monotonic_now_ns, topics};
 use foxglove::Encode;
 use foxglove::schemas::{
     Color, CompressedImage, FrameTransform, FrameTransforms, ImageAnnotations, Point2,
@@ -163,19 +163,23 @@ pub struct ViewMessage {
 /// How the views are made.
 #[derive(Debug, Clone, Copy)]
 pub struct Settings {
-    /// At most one [`CAMERA`] image in this long (by the frames' stamps), ns: encoding is the
-    /// views' one real cost.
+    /// At most one [`CAMERA`] image in this long (by this machine's clock, not the frames'
+    /// stamps, which a peer sets), ns: encoding is the views' one real cost.
     pub image_period_ns: u64,
     /// JPEG quality, 0 to 100.
     pub jpeg_quality: i32,
+    /// At most one [`SCENE`] in this long, ns: a change within it is drawn when it is up (a
+    /// scene holds up to thousands of blocks).
+    pub scene_period_ns: u64,
 }
 
 impl Default for Settings {
-    /// Five images a second at quality 80.
+    /// Five images a second at quality 80, ten scenes.
     fn default() -> Self {
         Self {
             image_period_ns: 200_000_000,
             jpeg_quality: image::JPEG_QUALITY,
+            scene_period_ns: 100_000_000,
         }
     }
 }
@@ -213,13 +217,18 @@ pub struct ImageCost {
 #[derive(Default)]
 pub struct Views {
     settings: Settings,
-    last_image_ns: Option<u64>,
     attitude: Option<VehicleAttitude>,
     in_view: Option<(u64, usize)>,
     scene: scene::Scene,
     cost: ImageCost,
     /// Each channel's latest log time.
     last_log: [u64; 7],
+    /// When the last image was encoded (or failed to be), this machine's clock.
+    last_image_at: Option<u64>,
+    /// The newest stamp of a change the scene has not drawn yet.
+    scene_pending: Option<u64>,
+    /// When the last scene was drawn, this machine's clock.
+    last_scene_at: Option<u64>,
 }
 
 fn decode<P: ZeroCopySend + Validate>(topic: &str, bytes: &[u8]) -> Result<P, ViewError> {
@@ -346,24 +355,21 @@ impl Views {
             ));
         } else if topic == topics::MARKER_MAP.name {
             let map = decode::<MarkerMap>(topic, bytes)?;
-            let stamp = map.stamp_ns;
+            self.scene_pending = Some(map.stamp_ns);
             self.scene.map = Some(map);
-            out.push(self.scene.update(stamp));
         } else if topic == topics::PLAN.name {
             let (header, rest) = split::<PlanHeader>(topic, bytes)?;
             let actions = rest
                 .chunks_exact(size_of::<PlanAction>())
                 .map(|c| decode::<PlanAction>(topic, c))
                 .collect::<Result<Vec<_>, _>>()?;
-            let stamp = header.stamp_ns;
+            self.scene_pending = Some(header.stamp_ns);
             self.scene.plan = Some((header, actions));
-            out.push(self.scene.update(stamp));
         } else if topic == topics::MISSION_STATUS.name {
             let status = decode::<MissionStatus>(topic, bytes)?;
             out.push(mission_values(&status));
-            let stamp = status.stamp_ns;
+            self.scene_pending = Some(status.stamp_ns);
             self.scene.mission = Some(status);
-            out.push(self.scene.update(stamp));
         } else if topic == topics::SIM_WORLD.name {
             let world = decode::<SimWorld>(topic, bytes)?;
             // The simulator publishes as the vehicle moves; the scene changes with its version.
@@ -372,19 +378,30 @@ impl Views {
                 .world
                 .as_ref()
                 .is_none_or(|w| w.version != world.version);
-            let stamp = world.stamp_ns;
-            self.scene.world = Some(Box::new(world));
             if changed {
+                self.scene_pending = Some(world.stamp_ns);
+            }
+            self.scene.world = Some(Box::new(world));
+        }
+        let now = monotonic_now_ns();
+        if let Some(stamp) = self.scene_pending {
+            let due = self
+                .last_scene_at
+                .is_none_or(|t| now.saturating_sub(t) >= self.settings.scene_period_ns);
+            if due {
                 out.push(self.scene.update(stamp));
+                self.scene_pending = None;
+                self.last_scene_at = Some(now);
             }
         }
         // A channel's log times never go back, though its sources' stamps may (a transform
         // of a pose arrives after the truth of a later frame; the marker map's stamp is when
         // its version was made): a view made of a late message is logged when the channel's
         // latest one was. The `timestamp` inside stays the source's own.
+        // A stamp from the future (a peer's clock) is logged now: one cannot pin a channel.
         for m in &mut out {
             let last = &mut self.last_log[m.channel];
-            m.log_time_ns = m.log_time_ns.max(*last);
+            m.log_time_ns = m.log_time_ns.min(now).max(*last);
             *last = m.log_time_ns;
         }
         Ok(out)
@@ -397,19 +414,21 @@ impl Views {
         out: &mut Vec<ViewMessage>,
     ) -> Result<(), ViewError> {
         let stamp = header.stamp_ns;
+        let now = monotonic_now_ns();
         if self
-            .last_image_ns
-            .is_some_and(|t| stamp >= t && stamp - t < self.settings.image_period_ns)
+            .last_image_at
+            .is_some_and(|t| now.saturating_sub(t) < self.settings.image_period_ns)
         {
             return Ok(());
         }
+        // A frame that fails to encode waits its period too.
+        self.last_image_at = Some(now);
         let t0 = std::time::Instant::now();
         let jpeg = image::jpeg(header, pixels, self.settings.jpeg_quality)?;
         self.cost.images += 1;
         self.cost.seconds += t0.elapsed().as_secs_f64();
         self.cost.jpeg_bytes += jpeg.len() as u64;
         self.cost.raw_bytes += header.payload_len() as u64;
-        self.last_image_ns = Some(stamp);
         out.push(ViewMessage {
             channel: index_of(CAMERA),
             log_time_ns: stamp,
@@ -500,7 +519,18 @@ fn transform(stamp: u64, parent: &str, child: &str, t: [f64; 3], q: [f64; 4]) ->
     }
 }
 
-fn transforms(stamp: u64, transforms: Vec<FrameTransform>) -> ViewMessage {
+/// The transforms whose numbers are all finite (a non-finite one would poison a viewer's whole
+/// transform tree).
+fn transforms(stamp: u64, mut transforms: Vec<FrameTransform>) -> ViewMessage {
+    transforms.retain(|t| {
+        let (v, q) = (
+            t.translation.unwrap_or_default(),
+            t.rotation.unwrap_or_default(),
+        );
+        [v.x, v.y, v.z, q.x, q.y, q.z, q.w]
+            .iter()
+            .all(|x| x.is_finite())
+    });
     ViewMessage {
         channel: index_of(TF),
         log_time_ns: stamp,

@@ -18,6 +18,10 @@ use crate::{SCENE, ViewMessage, WORLD_FRAME, color, encoded, index_of, quaternio
 /// The side of a marker's black square where no simulator says it: the project's AprilTag.
 const DEFAULT_MARKER_SIDE_M: f64 = 0.1143;
 
+/// The most blocks a scene draws (the simulator's most): a plan or a world that claims more is
+/// drawn up to here, so one message cannot make a scene of millions of cubes.
+const MAX_DRAWN: usize = breadcrumb_interfaces::messages::MAX_SIM_BLOCKS;
+
 /// How many of the plan's next actions are drawn.
 const NEXT_STEPS: usize = 3;
 
@@ -96,11 +100,17 @@ fn entity(stamp: u64, id: &str) -> SceneEntity {
 
 impl Scene {
     fn cell(&self) -> Option<f64> {
+        let usable = |c: f64| c.is_finite() && c > 0.0;
         self.plan
             .as_ref()
             .map(|(h, _)| h.cell_size_m)
-            .or_else(|| self.world.as_ref().map(|w| w.cell_size_m))
-            .filter(|c| c.is_finite() && *c > 0.0)
+            .filter(|c| usable(*c))
+            .or_else(|| {
+                self.world
+                    .as_ref()
+                    .map(|w| w.cell_size_m)
+                    .filter(|c| usable(*c))
+            })
     }
 
     /// The slots the vehicle has filled: the plan's blocks before the mission's next action
@@ -111,12 +121,20 @@ impl Scene {
                 .iter()
                 .filter(|a| a.index < m.next_action && a.kind == PlanActionKind::PlaceBlock)
                 .map(|a| a.to)
+                .take(MAX_DRAWN)
                 .collect(),
             (Some(_), _) => Vec::new(),
             (None, _) => self
                 .world
                 .as_ref()
-                .map(|w| w.blocks.as_slice().to_vec())
+                .map(|w| {
+                    w.blocks
+                        .as_slice()
+                        .iter()
+                        .copied()
+                        .take(MAX_DRAWN)
+                        .collect()
+                })
                 .unwrap_or_default(),
         }
     }
@@ -140,20 +158,31 @@ impl Scene {
     /// a cell to spare, and the placed blocks.
     fn structure(&self, stamp: u64, c: f64) -> SceneEntity {
         let mut e = entity(stamp, "structure");
-        let mut footprint: Vec<[i32; 2]> = self
+        // In cells, as f64: a slot at i32's ends, or a marker far away, is no overflow.
+        let mut footprint: Vec<[f64; 2]> = self
             .plan
             .as_ref()
-            .map(|(_, a)| a.iter().map(|a| [a.to[0], a.to[1]]).collect())
+            .map(|(_, a)| {
+                a.iter()
+                    .take(MAX_DRAWN)
+                    .map(|a| [f64::from(a.to[0]), f64::from(a.to[1])])
+                    .collect()
+            })
             .unwrap_or_default();
-        footprint.extend(self.placed().iter().map(|s| [s[0], s[1]]));
+        footprint.extend(
+            self.placed()
+                .iter()
+                .map(|s| [f64::from(s[0]), f64::from(s[1])]),
+        );
         if let Some(w) = &self.world {
-            footprint.extend(w.markers.as_slice().iter().map(|m| {
-                // Truncation towards the cell below: the slot the marker lies in.
-                [
-                    (m.pose.x_m / c).floor() as i32,
-                    (m.pose.y_m / c).floor() as i32,
-                ]
-            }));
+            // The cell the marker lies in.
+            footprint.extend(
+                w.markers
+                    .as_slice()
+                    .iter()
+                    .map(|m| [(m.pose.x_m / c).floor(), (m.pose.y_m / c).floor()])
+                    .filter(|p| p.iter().all(|v| v.is_finite())),
+            );
         }
         if let (Some(lo), Some(hi)) = (
             footprint
@@ -165,8 +194,8 @@ impl Scene {
                 .copied()
                 .reduce(|a, b| [a[0].max(b[0]), a[1].max(b[1])]),
         ) {
-            let (x0, y0) = (f64::from(lo[0] - 1) * c, f64::from(lo[1] - 1) * c);
-            let (x1, y1) = (f64::from(hi[0] + 2) * c, f64::from(hi[1] + 2) * c);
+            let (x0, y0) = ((lo[0] - 1.0) * c, (lo[1] - 1.0) * c);
+            let (x1, y1) = ((hi[0] + 2.0) * c, (hi[1] + 2.0) * c);
             e.cubes.push(cube(
                 [
                     (x0 + x1) / 2.0,
@@ -319,16 +348,20 @@ fn ellipsoid(cov: &[[f64; 3]; 3]) -> Option<([f64; 3], [f64; 4])> {
     if !m.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let eigen = SymmetricEigen::new(m);
-    if eigen.eigenvalues.iter().any(|l| *l < 0.0) {
+    // Bounded iterations: a covariance the solver does not settle on gives no ellipsoid.
+    let eigen = SymmetricEigen::try_new(m, f64::EPSILON, 1000)?;
+    // Rounding leaves a singular covariance's zero eigenvalue a hair below zero.
+    let largest = eigen.eigenvalues.amax();
+    if eigen.eigenvalues.iter().any(|l| *l < -1e-12 * largest) {
         return None;
     }
+    let eigenvalues = eigen.eigenvalues.map(|l| l.max(0.0));
     let mut axes = eigen.eigenvectors;
     if axes.determinant() < 0.0 {
         axes.column_mut(2).neg_mut(); // a rotation, not a reflection
     }
     let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(axes));
-    let d = eigen.eigenvalues.map(|l| 6.0 * l.sqrt());
+    let d = eigenvalues.map(|l| 6.0 * l.sqrt());
     Some(([d[0], d[1], d[2]], [q.w, q.i, q.j, q.k]))
 }
 

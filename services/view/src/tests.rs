@@ -62,7 +62,10 @@ fn frame(seq: u64, stamp_ns: u64) -> Vec<u8> {
 
 #[test]
 fn frames_become_jpegs_no_more_often_than_the_period_and_tags_outline_each_marker() {
-    let mut views = Views::new(Settings::default());
+    let mut views = Views::new(Settings {
+        image_period_ns: 40_000_000,
+        ..Settings::default()
+    });
     let first = views
         .take(topics::FRAMES.name, &frame(1, 1_000_000_000))
         .unwrap();
@@ -72,13 +75,15 @@ fn frames_become_jpegs_no_more_often_than_the_period_and_tags_outline_each_marke
         ("jpeg", 1_000_000_000)
     );
     assert_eq!(image.timestamp, Some(timestamp(1_000_000_000)));
-    // 100 ms later: inside the 200 ms period, no image; 200 ms after the first: one.
+    // At once again, whatever its stamp says: inside the period (this machine's clock), no
+    // image; once the period is up, one.
     assert!(
         views
-            .take(topics::FRAMES.name, &frame(2, 1_100_000_000))
+            .take(topics::FRAMES.name, &frame(2, 9_000_000_000))
             .unwrap()
             .is_empty()
     );
+    std::thread::sleep(std::time::Duration::from_millis(45));
     assert_eq!(
         views
             .take(topics::FRAMES.name, &frame(3, 1_200_000_000))
@@ -88,6 +93,7 @@ fn frames_become_jpegs_no_more_often_than_the_period_and_tags_outline_each_marke
     );
     assert_eq!(views.image_cost().images, 2);
     let short = frame(4, 2_000_000_000);
+    std::thread::sleep(std::time::Duration::from_millis(45));
     let e = views
         .take(topics::FRAMES.name, &short[..100])
         .unwrap_err()
@@ -188,7 +194,10 @@ fn plan_bytes(plan_id: u64, actions: &[PlanAction]) -> Vec<u8> {
 
 #[test]
 fn the_scene_holds_the_blocks_the_mission_placed_the_markers_and_the_next_steps() {
-    let mut views = Views::default();
+    let mut views = Views::new(Settings {
+        scene_period_ns: 0,
+        ..Settings::default()
+    });
     let actions: Vec<PlanAction> = (0..5)
         .map(|i| PlanAction {
             index: i,
@@ -348,4 +357,75 @@ fn a_channels_log_times_never_go_back_though_its_sources_stamps_do() {
         Some(timestamp(1_000)),
         "its own stamp"
     );
+}
+
+#[test]
+fn hostile_numbers_draw_a_bounded_scene_and_pin_no_clock() {
+    let mut views = Views::new(Settings {
+        scene_period_ns: 0,
+        ..Settings::default()
+    });
+    // Slots at i32's ends, and more blocks than any world holds.
+    let mut actions: Vec<PlanAction> = (0..10_000)
+        .map(|i| PlanAction {
+            index: i,
+            kind: PlanActionKind::PlaceBlock.into(),
+            to: [i32::MAX, i32::MIN, 0],
+            ..PlanAction::default()
+        })
+        .collect();
+    actions[0].to = [i32::MIN, i32::MAX, i32::MAX];
+    views
+        .take(topics::PLAN.name, &plan_bytes(1, &actions))
+        .unwrap();
+    let status = MissionStatus {
+        plan_id: 1,
+        next_action: u32::MAX,
+        stamp_ns: u64::MAX, // from the future
+        ..MissionStatus::default()
+    };
+    let out = views
+        .take(topics::MISSION_STATUS.name, &bytes(&status))
+        .unwrap();
+    let scene = on(&out, SCENE)[0];
+    assert!(scene.log_time_ns < u64::MAX, "a future stamp is logged now");
+    let scene = SceneUpdate::decode(&scene.data[..]).unwrap();
+    let structure = scene.entities.iter().find(|e| e.id == "structure").unwrap();
+    assert_eq!(
+        structure.cubes.len(),
+        1 + breadcrumb_interfaces::messages::MAX_SIM_BLOCKS
+    );
+    // A NaN pose gives values, and no transform.
+    let pose = PoseEstimate {
+        position_world_m: [f64::NAN, 0.0, 0.0],
+        ..PoseEstimate::default()
+    };
+    let out = views.take(topics::POSE.name, &bytes(&pose)).unwrap();
+    let tf = FrameTransforms::decode(&on(&out, TF)[0].data[..]).unwrap();
+    assert_eq!(tf.transforms.len(), 1, "only the mount");
+}
+
+#[test]
+fn a_burst_of_changes_draws_the_scene_once_a_period_and_the_last_change_after_it() {
+    let mut views = Views::new(Settings {
+        scene_period_ns: 30_000_000,
+        ..Settings::default()
+    });
+    let mut map = MarkerMap::default();
+    let drawn = |out: &[ViewMessage]| on(out, SCENE).len();
+    assert_eq!(
+        drawn(&views.take(topics::MARKER_MAP.name, &bytes(&map)).unwrap()),
+        1
+    );
+    map.version = 2;
+    assert_eq!(
+        drawn(&views.take(topics::MARKER_MAP.name, &bytes(&map)).unwrap()),
+        0
+    );
+    std::thread::sleep(std::time::Duration::from_millis(35));
+    // Any message after the period draws the pending change.
+    let out = views
+        .take(topics::ATTITUDE.name, &bytes(&VehicleAttitude::default()))
+        .unwrap();
+    assert_eq!(drawn(&out), 1);
 }

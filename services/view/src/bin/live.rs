@@ -41,6 +41,9 @@ struct Args {
     image_hz: f64,
 }
 
+/// The most samples of one topic a wake-up takes.
+const MAX_PER_WAKE: usize = 64;
+
 /// How often the loop looks whether a client came or went, with nothing to read.
 const IDLE_PERIOD: Duration = Duration::from_millis(250);
 
@@ -100,7 +103,8 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
     node.run(&wakers, &[IDLE_PERIOD], |_, _| {
         for tap in &taps {
             let _ = tap.drain();
-            loop {
+            // A flooded topic does not starve the others (the rest waits for the next wake).
+            for _ in 0..MAX_PER_WAKE {
                 // Frames nobody watches are taken and let go, not encoded.
                 let skipping = tap.topic() == FRAMES.name && !camera.has_sinks();
                 let got = if skipping {
