@@ -40,9 +40,10 @@ fn one_graph() -> MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-const SERVICES: [&str; 9] = [
+const SERVICES: [&str; 10] = [
     "breadcrumb-sim",
     "breadcrumb-recorder",
+    "breadcrumb-live",
     "breadcrumb-replay",
     "breadcrumb-camera",
     "breadcrumb-detector",
@@ -1588,6 +1589,76 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
             c.topic
         );
     }
+}
+
+#[test]
+fn a_recorder_at_a_full_disk_stops_saying_why_and_the_loop_goes_on() {
+    let _one = one_graph();
+    let s = Setup::new("full");
+    let out = s.path().join("full.mcap");
+    let mut text = graph(&[]);
+    // A file-size limit (util-linux's prlimit) stands in for a full disk: writing past it fails
+    // (EFBIG) as writing to a full disk does (ENOSPC). Every frame: 4 MB last about a second.
+    text.push_str(&format!(
+        "\n[[service]]\nname = \"recorder\"\nbinary = \"/usr/bin/prlimit\"\nargs = [\"--fsize=4000000\", \"{}\", \"--out\", \"{}\"]\nrestart = \"never\"\n",
+        bin_dir().join("breadcrumb-recorder").display(),
+        out.display()
+    ));
+    let path = s.write("localize.toml", &text);
+    let up = s.up(&path, &[]);
+    let t0 = Instant::now();
+    while !up.log().contains("writing failed") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the recorder never failed\n{}",
+            up.log()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let log = up.log();
+    let line = log.lines().find(|l| l.contains("writing failed")).unwrap();
+    assert!(
+        line.contains("full.mcap") && line.contains("File too large"),
+        "{line}"
+    );
+    assert!(line.contains("recorded before it: "), "{line}");
+    // The loop goes on without it: located poses from frames after the failure, no service
+    // restarted, the recorder failed and left alone.
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
+    let poses = POSE
+        .subscriber(&node, &Namespace::new(&s.ns).unwrap())
+        .unwrap();
+    let failed_ns = monotonic_now_ns();
+    let t0 = Instant::now();
+    let mut located = 0;
+    while located < 15 && t0.elapsed() < Duration::from_secs(10) {
+        while let Some(p) = poses.receive().unwrap().map(|d| d.valid().expect("valid")) {
+            if p.status == FusionStatus::Ok && p.source_stamp_ns > failed_ns {
+                located += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        located >= 15,
+        "{located} poses after the recorder failed\n{}",
+        up.log()
+    );
+    let services = up.services();
+    let recorder = services.iter().find(|x| x["name"] == "recorder").unwrap();
+    assert_eq!(recorder["state"], "failed", "{services:?}");
+    assert!(
+        services
+            .iter()
+            .filter(|x| x["name"] != "recorder")
+            .all(|x| x["state"] == "ready" && x["restarts"] == 0),
+        "{services:?}"
+    );
+    // The file keeps what was flushed before the failure.
+    let contents = breadcrumb_recorder::contents::inspect(&out).unwrap();
+    assert!(!contents.complete);
+    assert!(contents.messages > 0, "{contents:?}");
 }
 
 /// The port the live view logged it listens on, once it has.

@@ -19,6 +19,13 @@ pub(crate) struct RecordArgs {
     /// Record only this topic (repeatable; default: every registered stream).
     #[arg(long = "topic", value_name = "NAME")]
     topics: Vec<String>,
+    /// Close a file once it holds this many megabytes and go on in a new part (the recorder's
+    /// default: 2000; 0: no cap).
+    #[arg(long, value_name = "MB")]
+    max_mb: Option<u64>,
+    /// Keep at most this many parts on disk, removing the oldest (default: every part).
+    #[arg(long, value_name = "N")]
+    keep_parts: Option<u64>,
     /// Keep this file in the recording as an attachment (repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
@@ -28,7 +35,7 @@ pub(crate) struct RecordArgs {
     /// Record nothing: say what the recording FILE holds (JSON: per channel the messages and
     /// the log times they span; whether it was finished, or where it was cut short, as a
     /// recorder that was killed leaves it). A file cut short is read up to its last whole chunk.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["out", "topics", "attach"])]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["out", "topics", "attach", "max_mb", "keep_parts"])]
     recover: Option<PathBuf>,
 }
 
@@ -51,6 +58,12 @@ pub(crate) fn run(a: &RecordArgs) -> Result<Value, Failure> {
     }
     for f in &a.attach {
         args.extend(["--attach".into(), f.into()]);
+    }
+    if let Some(mb) = a.max_mb {
+        args.extend(["--max-mb".into(), mb.to_string().into()]);
+    }
+    if let Some(n) = a.keep_parts {
+        args.extend(["--keep-parts".into(), n.to_string().into()]);
     }
     Err(super::exec_service(
         "breadcrumb-recorder",

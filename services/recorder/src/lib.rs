@@ -112,6 +112,21 @@ pub enum RecordError {
     },
 }
 
+/// `e` with its causes: mcap says only "I/O error from writing" where the file system said
+/// why (no space left on device).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text = format!("{text}: {more}");
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// One recorded topic's counts.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TopicCount {
@@ -133,6 +148,15 @@ struct Channel {
     every: u64,
     /// Samples taken so far (written or decimated).
     taken: u64,
+    /// The channel's record, written again at the head of each part.
+    schema_name: String,
+    schema: Vec<u8>,
+    metadata: BTreeMap<String, String>,
+    /// A topic a late subscriber gets the latest of (a state: the map, the plan, the pose):
+    /// its latest message is written again at the head of each part, so that every part
+    /// holds the state it starts in.
+    keeps_latest: bool,
+    latest: Option<(mcap::records::MessageHeader, Vec<u8>)>,
 }
 
 /// The view channels of a recording and what made them.
@@ -145,7 +169,7 @@ struct ViewChannels {
     failed: u64,
 }
 
-/// A recording being written.
+/// A recording being written: one file, or parts of at most [`Recording::set_max_bytes`] each.
 pub struct Recording {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
@@ -153,6 +177,69 @@ pub struct Recording {
     views: Option<ViewChannels>,
     buffer: Vec<u8>,
     flushed: Instant,
+    namespace: String,
+    /// The first part's path; the others are named after it ([`part_path`]).
+    first: PathBuf,
+    /// The parts on disk, the current one last.
+    parts: Vec<PathBuf>,
+    /// The current part's number, from 0.
+    part: usize,
+    max_bytes: Option<u64>,
+    /// The most parts kept on disk (the oldest removed): `None`, all.
+    keep_parts: Option<usize>,
+    /// Attachments, written into every part.
+    attachments: Vec<(String, String, Vec<u8>)>,
+}
+
+/// The path of part `n` (from 0) of a recording whose first part is `first`:
+/// `dive.mcap`, `dive.part-1.mcap`, `dive.part-2.mcap`...
+#[must_use]
+pub fn part_path(first: &Path, n: usize) -> PathBuf {
+    if n == 0 {
+        return first.to_owned();
+    }
+    let stem = first
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    first.with_file_name(format!("{stem}.part-{n}.mcap"))
+}
+
+/// Creates `path` (it must not exist; mode 0600, not through a symlink) and an MCAP writer on
+/// it.
+fn open_writer(path: &Path) -> Result<mcap::Writer<BufWriter<File>>, RecordError> {
+    use std::os::unix::fs::OpenOptionsExt as _;
+    let create = |why: String| RecordError::Create {
+        path: path.to_owned(),
+        why,
+    };
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(|e| create(chain(&e)))?;
+    mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(ZSTD_LEVEL)
+        .chunk_size(Some(CHUNK_BYTES))
+        .profile(PROFILE)
+        .create(BufWriter::new(file))
+        .map_err(|e| create(chain(&e)))
+}
+
+/// Writes `writer`'s summary and footer and syncs its file.
+fn close_writer(writer: mcap::Writer<BufWriter<File>>, path: &Path) -> Result<(), RecordError> {
+    let fail = |why: String| RecordError::Write {
+        path: path.to_owned(),
+        why,
+    };
+    let mut writer = writer;
+    writer.finish().map_err(|e| fail(chain(&e)))?;
+    let file = writer
+        .into_inner()
+        .into_inner()
+        .map_err(|e| fail(chain(e.error())))?;
+    file.sync_all().map_err(|e| fail(chain(&e)))
 }
 
 /// The schema document of `info` ([`SCHEMA_ENCODING`]).
@@ -174,6 +261,30 @@ pub fn unix_now_ns() -> u64 {
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
+/// The view channels ([`breadcrumb_view::channels`]) added to `writer`: their ids, in order.
+fn add_view_channels(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    path: &Path,
+) -> Result<Vec<u16>, RecordError> {
+    let fail = |e: mcap::McapError| RecordError::Write {
+        path: path.to_owned(),
+        why: chain(&e),
+    };
+    let mut ids = Vec::new();
+    for c in breadcrumb_view::channels() {
+        let schema = writer
+            .add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)
+            .map_err(fail)?;
+        let metadata = BTreeMap::from([("kind".to_owned(), VIEW_KIND.to_owned())]);
+        ids.push(
+            writer
+                .add_channel(schema, c.topic, c.message_encoding, &metadata)
+                .map_err(fail)?,
+        );
+    }
+    Ok(ids)
+}
+
 impl Recording {
     /// Creates `path` (it must not exist; mode 0600, not through a symlink) for a recording of
     /// namespace `namespace`, with the file's `breadcrumb` and `clock` metadata.
@@ -181,24 +292,7 @@ impl Recording {
     /// # Errors
     /// [`RecordError::Create`].
     pub fn create(path: &Path, namespace: &str) -> Result<Self, RecordError> {
-        use std::os::unix::fs::OpenOptionsExt as _;
-        let create = |why: String| RecordError::Create {
-            path: path.to_owned(),
-            why,
-        };
-        let file = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .mode(0o600)
-            .open(path)
-            .map_err(|e| create(e.to_string()))?;
-        let writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(ZSTD_LEVEL)
-            .chunk_size(Some(CHUNK_BYTES))
-            .profile(PROFILE)
-            .create(BufWriter::new(file))
-            .map_err(|e| create(e.to_string()))?;
+        let writer = open_writer(path)?;
         let mut r = Self {
             path: path.to_owned(),
             writer,
@@ -206,33 +300,120 @@ impl Recording {
             views: None,
             buffer: Vec::new(),
             flushed: Instant::now(),
+            namespace: namespace.to_owned(),
+            first: path.to_owned(),
+            parts: vec![path.to_owned()],
+            part: 0,
+            max_bytes: None,
+            keep_parts: None,
+            attachments: Vec::new(),
         };
+        r.head().map_err(|e| RecordError::Create {
+            path: path.to_owned(),
+            why: chain(&e),
+        })?;
+        Ok(r)
+    }
+
+    /// Closes the file and goes on in a new part once a file holds `max_bytes` (checked as each
+    /// chunk is closed, so a part may pass it by a chunk), keeping at most `keep_parts` parts
+    /// on disk (the oldest removed first; `None`: every part). Each part is a whole
+    /// recording: its metadata (`part` says which), attachments, every channel and the latest
+    /// message of each state topic.
+    pub fn set_max_bytes(&mut self, max_bytes: Option<u64>, keep_parts: Option<usize>) {
+        self.max_bytes = max_bytes.map(|b| b.max(1));
+        self.keep_parts = keep_parts.map(|k| k.max(1));
+    }
+
+    /// The parts on disk, the current one last (one without a size cap).
+    #[must_use]
+    pub fn parts(&self) -> &[PathBuf] {
+        &self.parts
+    }
+
+    /// The head of the current part: its metadata and attachments, then (in a later part)
+    /// every channel again and the latest message of each state topic.
+    fn head(&mut self) -> Result<(), RecordError> {
         let (monotonic, unix) = (monotonic_now_ns(), unix_now_ns());
-        r.metadata(
+        let part = self.part;
+        self.metadata(
             "breadcrumb",
             &[
                 ("version", env!("CARGO_PKG_VERSION").to_owned()),
-                ("namespace", namespace.to_owned()),
+                ("namespace", self.namespace.clone()),
                 ("message_encoding", MESSAGE_ENCODING.to_owned()),
                 ("schema_encoding", SCHEMA_ENCODING.to_owned()),
+                ("part", part.to_string()),
             ],
-        )
-        .map_err(|e| create(e.to_string()))?;
-        r.metadata(
+        )?;
+        self.metadata(
             "clock",
             &[
                 ("monotonic_ns", monotonic.to_string()),
                 ("unix_ns", unix.to_string()),
             ],
-        )
-        .map_err(|e| create(e.to_string()))?;
-        Ok(r)
+        )?;
+        for (name, media_type, data) in std::mem::take(&mut self.attachments) {
+            self.write_attachment(&name, &media_type, &data)?;
+            self.attachments.push((name, media_type, data));
+        }
+        for i in 0..self.channels.len() {
+            let ch = &self.channels[i];
+            let schema_id = self
+                .writer
+                .add_schema(&ch.schema_name, SCHEMA_ENCODING, &ch.schema)
+                .map_err(|e| self.write_error(e))?;
+            let id = self
+                .writer
+                .add_channel(schema_id, ch.count.topic, MESSAGE_ENCODING, &ch.metadata)
+                .map_err(|e| self.write_error(e))?;
+            let ch = &mut self.channels[i];
+            ch.id = id;
+            if let Some((mut header, data)) = ch.latest.take() {
+                header.channel_id = id;
+                let written = self.writer.write_to_known_channel(&header, &data);
+                self.channels[i].latest = Some((header, data));
+                written.map_err(|e| self.write_error(e))?;
+            }
+        }
+        if let Some(v) = &mut self.views {
+            v.ids = add_view_channels(&mut self.writer, &self.path)?;
+            v.views.redraw();
+        }
+        Ok(())
     }
 
-    fn write_error(&self, e: impl std::fmt::Display) -> RecordError {
+    /// Closes the current part and opens the next one.
+    fn rotate(&mut self) -> Result<(), RecordError> {
+        let next = part_path(&self.first, self.part + 1);
+        let writer = open_writer(&next)?;
+        let old = std::mem::replace(&mut self.writer, writer);
+        let old_path = std::mem::replace(&mut self.path, next.clone());
+        close_writer(old, &old_path)?;
+        self.parts.push(next);
+        self.part += 1;
+        self.head()?;
+        tracing::info!(
+            "{} reached the size cap; the recording goes on in {}",
+            old_path.display(),
+            self.path.display()
+        );
+        if let Some(keep) = self.keep_parts {
+            while self.parts.len() > keep {
+                let oldest = self.parts.remove(0);
+                match std::fs::remove_file(&oldest) {
+                    Ok(()) => tracing::info!("removed {} (--keep-parts {keep})", oldest.display()),
+                    Err(e) => tracing::warn!("cannot remove {}: {e}", oldest.display()),
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn write_error(&self, e: impl std::error::Error) -> RecordError {
         RecordError::Write {
             path: self.path.clone(),
-            why: e.to_string(),
+            why: chain(&e),
         }
     }
 
@@ -258,6 +439,18 @@ impl Recording {
     /// # Errors
     /// [`RecordError::Write`].
     pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+        self.write_attachment(name, media_type, data)?;
+        self.attachments
+            .push((name.to_owned(), media_type.to_owned(), data.to_vec()));
+        Ok(())
+    }
+
+    fn write_attachment(
+        &mut self,
+        name: &str,
+        media_type: &str,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
         let now = unix_now_ns();
         self.writer
             .attach(&mcap::Attachment {
@@ -316,6 +509,11 @@ impl Recording {
             sequence: 0,
             every,
             taken: 0,
+            schema_name: info.type_name.clone(),
+            schema,
+            metadata,
+            keeps_latest: info.qos.is_some_and(|q| q.history_size > 0),
+            latest: None,
         });
         Ok(())
     }
@@ -326,19 +524,7 @@ impl Recording {
     /// # Errors
     /// [`RecordError::Write`].
     pub fn add_views(&mut self, settings: breadcrumb_view::Settings) -> Result<(), RecordError> {
-        let mut ids = Vec::new();
-        for c in breadcrumb_view::channels() {
-            let schema = self
-                .writer
-                .add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)
-                .map_err(|e| self.write_error(e))?;
-            let metadata = BTreeMap::from([("kind".to_owned(), VIEW_KIND.to_owned())]);
-            let id = self
-                .writer
-                .add_channel(schema, c.topic, c.message_encoding, &metadata)
-                .map_err(|e| self.write_error(e))?;
-            ids.push(id);
-        }
+        let ids = add_view_channels(&mut self.writer, &self.path)?;
         self.views = Some(ViewChannels {
             views: breadcrumb_view::Views::new(settings),
             ids,
@@ -383,7 +569,7 @@ impl Recording {
                 .write_to_known_channel(&header, &m.data)
                 .map_err(|e| RecordError::Write {
                     path: self.path.clone(),
-                    why: e.to_string(),
+                    why: chain(&e),
                 })?;
             v.written += 1;
         }
@@ -414,7 +600,7 @@ impl Recording {
                 };
                 let got = got.map_err(|e| RecordError::Read {
                     topic: tap.topic().to_owned(),
-                    why: e.to_string(),
+                    why: chain(&e),
                 })?;
                 match got {
                     None => break,
@@ -444,10 +630,15 @@ impl Recording {
                             .write_to_known_channel(&header, &self.buffer)
                             .map_err(|e| RecordError::Write {
                                 path: self.path.clone(),
-                                why: e.to_string(),
+                                why: chain(&e),
                             })?;
                         ch.sequence = ch.sequence.wrapping_add(1);
                         ch.count.recorded += 1;
+                        if ch.keeps_latest {
+                            let latest = ch.latest.get_or_insert_with(|| (header, Vec::new()));
+                            latest.0 = header;
+                            latest.1.clone_from(&self.buffer);
+                        }
                         written += 1;
                         self.write_views(tap.topic(), received)?;
                     }
@@ -467,7 +658,20 @@ impl Recording {
     pub fn flush(&mut self) -> Result<(), RecordError> {
         self.writer.flush().map_err(|e| self.write_error(e))?;
         self.flushed = Instant::now();
+        if let Some(max) = self.max_bytes {
+            // The chunk is in the file's buffer: what the file holds, near enough.
+            let len = self.writer_position();
+            if len >= max {
+                self.rotate()?;
+            }
+        }
         Ok(())
+    }
+
+    /// The bytes written to the current part so far (its file's length once buffered bytes
+    /// land).
+    fn writer_position(&self) -> u64 {
+        std::fs::metadata(&self.path).map_or(0, |m| m.len())
     }
 
     /// Each topic's counts so far.
@@ -480,22 +684,9 @@ impl Recording {
     ///
     /// # Errors
     /// [`RecordError::Write`].
-    pub fn finish(mut self) -> Result<Vec<TopicCount>, RecordError> {
-        self.writer.finish().map_err(|e| self.write_error(e))?;
+    pub fn finish(self) -> Result<Vec<TopicCount>, RecordError> {
         let counts = self.counts();
-        let path = self.path.clone();
-        let file = self
-            .writer
-            .into_inner()
-            .into_inner()
-            .map_err(|e| RecordError::Write {
-                path: path.clone(),
-                why: e.error().to_string(),
-            })?;
-        file.sync_all().map_err(|e| RecordError::Write {
-            path,
-            why: e.to_string(),
-        })?;
+        close_writer(self.writer, &self.path)?;
         Ok(counts)
     }
 }

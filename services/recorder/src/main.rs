@@ -42,10 +42,20 @@ struct Args {
     /// exact frames are recorded as `camera/frames` whatever this is).
     #[arg(long, default_value_t = 5.0, value_parser = breadcrumb_node::args::positive)]
     view_image_hz: f64,
+    /// Close a file once it holds this many megabytes (10^6 bytes) and go on in a new part,
+    /// `NAME.part-1.mcap`, `NAME.part-2.mcap`..., each a whole recording (0: no cap).
+    #[arg(long, value_name = "MB", default_value_t = DEFAULT_MAX_MB)]
+    max_mb: u64,
+    /// Keep at most this many parts on disk, removing the oldest (default: every part).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    keep_parts: Option<u64>,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
 }
+
+/// A part's default size cap, MB: under the 4 GiB a FAT32 stick holds.
+const DEFAULT_MAX_MB: u64 = 2000;
 
 /// The largest file `--attach` keeps.
 const MAX_ATTACHMENT_BYTES: u64 = 64 * 1024 * 1024;
@@ -60,11 +70,24 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         return Ok(()); // no declared ports: taps
     }
     lower_priority(args.nice).map_err(anyhow::Error::msg)?;
+    // A file over the process's size limit (`ulimit -f`) is then a failed write, which stops
+    // the recording with its reason as a full disk does, not a signal that kills the recorder
+    // before it says anything.
+    signal_hook::flag::register(
+        signal_hook::consts::SIGXFSZ,
+        std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+    )
+    .context("cannot handle SIGXFSZ")?;
     let chosen = chosen_streams(&args.topics).map_err(anyhow::Error::msg)?;
     let every = decimations(&args.every).map_err(anyhow::Error::msg)?;
     let ns = node.namespace().as_str();
     let out = output_path(args.out.as_deref(), ns)?;
     let mut recording = Recording::create(&out, ns)?;
+    recording.set_max_bytes(
+        (args.max_mb > 0).then(|| args.max_mb.saturating_mul(1_000_000)),
+        args.keep_parts
+            .map(|k| usize::try_from(k).unwrap_or(usize::MAX)),
+    );
     for path in &args.attach {
         let text = read_limited(path, MAX_ATTACHMENT_BYTES)
             .with_context(|| format!("--attach {}", path.display()))?;
@@ -93,11 +116,25 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     tracing::info!("recording {} topics into {}", taps.len(), out.display());
     node.ready();
     let wakers: Vec<&dyn Wakeable> = taps.iter().map(|t| t as &dyn Wakeable).collect();
-    node.run(&wakers, &[FLUSH_PERIOD / 4], |_, _| {
+    let polled = node.run(&wakers, &[FLUSH_PERIOD / 4], |_, _| {
         recording.poll(&taps)?;
         Ok(())
-    })?;
+    });
+    if let Err(e) = polled {
+        // A full disk (or a file over its limit): the loop goes on without the recorder, and
+        // the parts written keep what was flushed before.
+        anyhow::bail!(
+            "{e:#}; recorded before it: {}",
+            recording
+                .parts()
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     recording.poll(&taps)?;
+    let parts = recording.parts().to_vec();
     if let Some((written, cost)) = recording.view_counts() {
         tracing::info!(
             "views: {written} messages; {} camera images at {:.1} ms each, {:.1} % of the frames' bytes",
@@ -112,7 +149,11 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     tracing::info!(
         "recorded {recorded} messages on {} topics into {} ({refused} refused)",
         counts.iter().filter(|c| c.recorded > 0).count(),
-        out.display()
+        parts
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     Ok(())
 }

@@ -308,3 +308,57 @@ fn a_pace_too_slow_or_a_frame_its_header_does_not_describe_is_refused() -> anyho
     inject.send(&bytes)?;
     Ok(())
 }
+
+#[test]
+fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in()
+-> anyhow::Result<()> {
+    let node = breadcrumb_interfaces::process::node("recorder-test")?;
+    let ns = namespace("parts");
+    let registry = registry();
+    let info = registry
+        .iter()
+        .find(|t| t.name == POSE.name)
+        .expect("registered");
+    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("dive.mcap");
+    let mut recording = Recording::create(&path, ns.as_str())?;
+    recording.attach("graph.toml", "text/plain", b"[[service]]")?;
+    recording.add(info)?;
+    // Any chunk passes one byte: a new part at every flush; two kept.
+    recording.set_max_bytes(Some(1), Some(2));
+    let poses = POSE.publisher(&node, &ns)?;
+    for part in 0..3_u64 {
+        // Part 2 gets no new pose: it starts with the latest one all the same.
+        if part < 2 {
+            poses.publish(pose(part))?;
+        }
+        recording.poll(&taps)?;
+        recording.flush()?;
+    }
+    let parts = recording.parts().to_vec();
+    recording.finish()?;
+    assert_eq!(
+        parts,
+        [
+            dir.path().join("dive.part-2.mcap"),
+            dir.path().join("dive.part-3.mcap")
+        ],
+        "the oldest removed"
+    );
+    assert!(!path.exists() && !dir.path().join("dive.part-1.mcap").exists());
+    for (part, expect) in parts.iter().zip([[1_u64], [1]]) {
+        let bytes = std::fs::read(part)?;
+        let summary = mcap::Summary::read(&bytes)?.expect("a whole file");
+        assert_eq!(summary.channels.len(), 1);
+        assert_eq!(summary.attachment_indexes.len(), 1, "{}", part.display());
+        let seqs: Vec<u64> = mcap::MessageStream::new(&bytes)?
+            .map(|m| {
+                let m = m.expect("a message");
+                u64::from_le_bytes(m.data[..8].try_into().expect("frame_seq"))
+            })
+            .collect();
+        assert_eq!(seqs, expect, "{}", part.display());
+    }
+    Ok(())
+}

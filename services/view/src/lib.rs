@@ -300,6 +300,16 @@ impl Views {
         }
     }
 
+    /// Draws the whole scene again with the next message (a recording's new part starts with
+    /// it).
+    pub fn redraw(&mut self) {
+        let scene = index_of(SCENE);
+        if self.last_log[scene] > 0 {
+            self.scene_pending = Some(self.last_log[scene]);
+            self.last_scene_at = None;
+        }
+    }
+
     /// What the images have cost so far.
     #[must_use]
     pub fn image_cost(&self) -> ImageCost {
