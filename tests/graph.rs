@@ -855,6 +855,73 @@ fn a_small_structure_is_built_to_completion() {
         assert!(topics.contains(&t), "{t} not recorded: {contents}");
     }
     assert!(f(&report, "recording_mb") > 0.0, "{report}");
+    assert_journaled(Path::new(recording), &report);
+}
+
+/// The request-response traffic of a build, through the journal its servers publish: the
+/// planner's, bookkeeping's and the manipulator's requests each with its reply (paired by
+/// sequence), a marker request and a put-down per marker move, each payload its type's.
+fn assert_journaled(recording: &Path, report: &Value) {
+    use breadcrumb_interfaces::topics::JOURNAL;
+    use breadcrumb_interfaces::wire::checked_from_bytes;
+    use breadcrumb_interfaces::{JournalHeader, JournalKind};
+    let bytes = std::fs::read(recording).unwrap();
+    let n = size_of::<JournalHeader>();
+    let mut entries: Vec<(JournalHeader, Vec<u8>)> = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == JOURNAL.name {
+            let header: JournalHeader = checked_from_bytes(&m.data[..n]).unwrap();
+            assert_eq!(header.payload_len as usize, m.data.len() - n);
+            entries.push((header, m.data[n..].to_vec()));
+        }
+    }
+    let of = |topic: &str, kind: JournalKind| -> Vec<&(JournalHeader, Vec<u8>)> {
+        entries
+            .iter()
+            .filter(|(h, _)| h.topic.as_str() == topic && h.kind == kind)
+            .collect()
+    };
+    for topic in [
+        "planner/requests",
+        "bookkeeping/marker_requests",
+        "vehicle/manipulator",
+    ] {
+        let (requests, replies) = (
+            of(topic, JournalKind::Request),
+            of(topic, JournalKind::Reply),
+        );
+        assert!(!requests.is_empty(), "{topic}: nothing journaled");
+        assert_eq!(
+            requests.len(),
+            replies.len(),
+            "{topic}: a request without its reply"
+        );
+        for (reply, _) in &replies {
+            assert!(
+                requests.iter().any(|(q, _)| q.service == reply.service
+                    && q.sequence == reply.request_sequence
+                    && q.stamp_ns <= reply.stamp_ns),
+                "{topic}: a reply to no request: {reply:?}"
+            );
+        }
+    }
+    let marker_requests = of("bookkeeping/marker_requests", JournalKind::Request);
+    let moves = report["marker_moves"].as_u64().unwrap() as usize;
+    // A pick-up and a put-down per move.
+    assert!(
+        marker_requests.len() >= 2 * moves,
+        "{} for {moves} moves",
+        marker_requests.len()
+    );
+    let (header, payload) = marker_requests[0];
+    let (request_type, _) = MARKER_REQUESTS
+        .type_name()
+        .split_once(" -> ")
+        .map(|(q, r)| (q.to_owned(), r.to_owned()))
+        .unwrap();
+    assert_eq!(header.type_name.as_str(), request_type);
+    checked_from_bytes::<breadcrumb_interfaces::MarkerRequest>(payload).unwrap();
 }
 
 #[test]

@@ -434,6 +434,16 @@ struct_layout!(InputHealth {
     last_invalid,
     last_ns
 });
+struct_layout!(JournalHeader {
+    stamp_ns,
+    sequence,
+    request_sequence,
+    service,
+    topic,
+    type_name,
+    kind,
+    payload_len
+});
 struct_layout!(NodeHealth {
     stamp_ns,
     service,

@@ -941,6 +941,47 @@ pub struct NodeHealth {
     pub inputs: StaticVec<InputHealth, MAX_HEALTH_INPUTS>,
 }
 
+// ---------------------------------------------------------------------------------------------
+// The journal of request-response traffic (every server, through the runtime)
+
+crate::wire_enum! {
+    /// What a [`JournalHeader`]'s entry holds.
+    #[derive(Default)]
+    pub enum JournalKind {
+        /// A request the server took (it passed the checks).
+        #[default]
+        Request = 0,
+        /// The reply the server sent to one.
+        Reply = 1,
+    }
+}
+
+/// The user header of a journal entry: one request a server took or one reply it sent, the
+/// payload's bytes (as they lay in shared memory, padding zeroed) the sample's `[u8]`. A third
+/// process (a recorder) cannot see a request-response service; the node runtime publishes its
+/// servers' traffic here.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.JournalHeader.v1")]
+pub struct JournalHeader {
+    /// When the server took the request or sent the reply, ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// Entries this node journaled before this one.
+    pub sequence: u64,
+    /// A reply's request: that request's `sequence` (a request's own).
+    pub request_sequence: u64,
+    /// The serving node.
+    pub service: StaticString<NAME_CAPACITY>,
+    /// The request-response topic, inside the namespace (`bookkeeping/marker_requests`).
+    pub topic: StaticString<NAME_CAPACITY>,
+    /// The payload's versioned type name (the request's or the reply's).
+    pub type_name: StaticString<NAME_CAPACITY>,
+    /// Request or reply.
+    pub kind: Code<JournalKind>,
+    /// Bytes of the payload.
+    pub payload_len: u32,
+}
+
 /// `text` as a [`StaticString`] of capacity `N`: the one rule by which every service puts free
 /// text on the wire. iceoryx2's strings hold ASCII without NUL only, so a few common symbols are
 /// spelled in ASCII (`±` as `+/-`, `≤` as `<=`, `—` as `-`, ...), any other character becomes

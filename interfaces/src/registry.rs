@@ -168,8 +168,8 @@ pub(crate) fn roundtrip_request<Req, Resp>(
     ns: &Namespace,
 ) -> Result<(), String>
 where
-    Req: Debug + ZeroCopySend + Default + PartialEq + Validate + 'static,
-    Resp: Debug + ZeroCopySend + Default + Clone + PartialEq + Validate + 'static,
+    Req: Debug + ZeroCopySend + Default + PartialEq + Validate + Layout + 'static,
+    Resp: Debug + ZeroCopySend + Default + Clone + PartialEq + Validate + Layout + 'static,
 {
     let node = local_node()?;
     let server = topic.server(&node, ns).map_err(|e| e.to_string())?;

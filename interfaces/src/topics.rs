@@ -22,12 +22,14 @@ use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 
+use crate::layout::{Layout, defined_bytes};
 use crate::wire::{Invalid, Validate, checked_copy};
 
 use crate::messages::{
-    FrameHeader, FrameTruth, ManipulatorCommand, ManipulatorReply, MarkerMap, MarkerObservations,
-    MarkerReply, MarkerRequest, MissionStatus, NodeHealth, ObservationCovariances, PlanAction,
-    PlanHeader, PlanReply, PlanRequest, PoseEstimate, SimWorld, VehicleAttitude, VehicleSetpoint,
+    FrameHeader, FrameTruth, JournalHeader, JournalKind, ManipulatorCommand, ManipulatorReply,
+    MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionStatus, NodeHealth,
+    ObservationCovariances, PlanAction, PlanHeader, PlanReply, PlanRequest, PoseEstimate, SimWorld,
+    VehicleAttitude, VehicleSetpoint,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -293,6 +295,23 @@ topics! {
             expected_period: Some(Duration::from_secs(1)),
         },
     );
+    /// Every request a server took and every reply it sent ([`JournalHeader`] with the payload's
+    /// bytes), published by the node runtime: one topic, one publisher per serving node, so a
+    /// recorder sees the request-response traffic it cannot subscribe to.
+    /// A recorder that subscribes late gets each server's last 8 entries (a plan requested as
+    /// the graph starts). Kept small: a plan request's entry is about 50 kB, and each
+    /// publisher's shared memory holds every place a subscriber may buffer.
+    slice JOURNAL: Topic<[u8], JournalHeader> = Topic::new(
+        "node/journal",
+        PubSubQos {
+            history_size: 8,
+            subscriber_max_buffer_size: 8,
+            safe_overflow: true,
+            max_publishers: 32,
+            max_subscribers: 8,
+            expected_period: None,
+        },
+    );
     /// Manipulator commands to the vehicle (the simulator's, or a real one's driver).
     request MANIPULATOR: RequestTopic<ManipulatorCommand, ManipulatorReply> =
         RequestTopic::new("vehicle/manipulator");
@@ -306,7 +325,7 @@ topics! {
 
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
-pub const ALL_TOPIC_NAMES: [&str; 11] = [
+pub const ALL_TOPIC_NAMES: [&str; 12] = [
     FRAMES.name,
     FRAME_TRUTH.name,
     OBSERVATIONS.name,
@@ -318,6 +337,7 @@ pub const ALL_TOPIC_NAMES: [&str; 11] = [
     PLAN.name,
     MISSION_STATUS.name,
     SETPOINT.name,
+    JOURNAL.name,
 ];
 
 /// A sender: an iceoryx2 publisher and the notifier that wakes the receivers.
@@ -872,6 +892,29 @@ impl SliceHeader<u8> for FrameHeader {
     }
 }
 
+impl SliceHeader<u8> for JournalHeader {
+    fn check_payload(&self, payload: &[u8]) -> Result<(), Invalid> {
+        if self.payload_len as usize == payload.len() {
+            Ok(())
+        } else {
+            Err(Invalid::new(format!(
+                "the header counts {} bytes, the sample holds {}",
+                self.payload_len,
+                payload.len()
+            )))
+        }
+    }
+    fn describing(payload: &[u8]) -> Self {
+        Self {
+            payload_len: u32::try_from(payload.len()).unwrap_or(u32::MAX),
+            ..Self::default()
+        }
+    }
+    fn expected_len(&self) -> usize {
+        self.payload_len as usize
+    }
+}
+
 impl SliceHeader<PlanAction> for PlanHeader {
     fn check_payload(&self, payload: &[PlanAction]) -> Result<(), Invalid> {
         if self.action_count as usize == payload.len() {
@@ -941,7 +984,13 @@ pub struct Server<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopyS
     topic: String,
     refused: core::cell::Cell<u64>,
     on_request: Option<RequestHook>,
+    journal: Option<JournalHook>,
 }
+
+/// Called with each request a [`Server`] takes and each reply it sends, with the payload's bytes
+/// (padding zeroed) and, for a reply, the journal sequence of its request; returns the entry's
+/// sequence (the node runtime publishes them on [`JOURNAL`]).
+pub type JournalHook = Box<dyn Fn(JournalKind, &[u8], u64) -> u64>;
 
 /// Called with every request a [`Server`] takes: `None` for one that passed the checks, the
 /// refusal for one that did not (the node runtime counts and reports them).
@@ -1062,6 +1111,7 @@ impl<Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> RequestTopic<Req, Re
             topic,
             refused: core::cell::Cell::new(0),
             on_request: None,
+            journal: None,
         })
     }
 }
@@ -1219,6 +1269,11 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
         self.on_request = Some(hook);
     }
 
+    /// Journals every request taken and every reply sent from now on through `hook`.
+    pub fn journal(&mut self, hook: JournalHook) {
+        self.journal = Some(hook);
+    }
+
     /// Requests refused so far.
     #[must_use]
     pub fn refused(&self) -> u64 {
@@ -1233,7 +1288,7 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
     /// [`TransportError::Io`].
     pub fn receive(&self) -> Result<Option<Request<S, Req, Resp>>, TransportError>
     where
-        Req: Validate,
+        Req: Validate + Layout,
     {
         loop {
             let Some(active) = self
@@ -1248,7 +1303,16 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
                     if let Some(hook) = &self.on_request {
                         hook(None);
                     }
-                    return Ok(Some(Request { payload, active }));
+                    let journal_sequence = self.journal.as_ref().map_or(0, |journal| {
+                        let mut bytes = Vec::new();
+                        defined_bytes(&payload, &mut bytes);
+                        journal(JournalKind::Request, &bytes, 0)
+                    });
+                    return Ok(Some(Request {
+                        payload,
+                        active,
+                        journal_sequence,
+                    }));
                 }
                 Err(invalid) => {
                     let refusal = Refusal {
@@ -1269,11 +1333,15 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn reply(
-        &self,
-        request: &Request<S, Req, Resp>,
-        reply: Resp,
-    ) -> Result<(), TransportError> {
+    pub fn reply(&self, request: &Request<S, Req, Resp>, reply: Resp) -> Result<(), TransportError>
+    where
+        Resp: Layout,
+    {
+        if let Some(journal) = &self.journal {
+            let mut bytes = Vec::new();
+            defined_bytes(&reply, &mut bytes);
+            journal(JournalKind::Reply, &bytes, request.journal_sequence);
+        }
         request
             .active
             .send_copy(reply)
@@ -1289,6 +1357,8 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
 pub struct Request<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> {
     payload: Req,
     active: Active<S, Req, Resp>,
+    /// Its entry in the server's journal (0 without one).
+    journal_sequence: u64,
 }
 
 impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Request<S, Req, Resp> {

@@ -1,6 +1,6 @@
 //! The node: its ports, its loop, its health.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::ffi::OsString;
 use std::fmt::Debug;
 use std::rc::Rc;
@@ -11,12 +11,13 @@ use std::time::{Duration, Instant};
 use anyhow::anyhow;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node_of};
 use breadcrumb_interfaces::topics::{
-    Client, Delivery, HEALTH, Publisher, Refusal, RequestTopic, Server, SliceHeader, SliceSample,
-    Subscriber, Topic, TransportError,
+    Client, Delivery, HEALTH, JOURNAL, Publisher, Refusal, RequestTopic, Server, SliceHeader,
+    SliceSample, Subscriber, Topic, TransportError,
 };
 use breadcrumb_interfaces::wire::Validate;
 use breadcrumb_interfaces::{
-    InputHealth, MAX_HEALTH_INPUTS, Namespace, NodeHealth, NodeState, monotonic_now_ns, wire_text,
+    InputHealth, JournalHeader, JournalKind, MAX_HEALTH_INPUTS, Namespace, NodeHealth, NodeState,
+    monotonic_now_ns, wire_text,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::local;
@@ -120,6 +121,8 @@ pub struct Node<S: Transport = ipc::Service> {
     ports: Vec<Port>,
     counters: Shared,
     health: Option<Publisher<S, NodeHealth, ()>>,
+    /// The journal of this node's servers' traffic, opened with the first server.
+    journal: Option<Rc<Journal<S>>>,
     sequence: u64,
     wakeups: u64,
     state: NodeState,
@@ -190,6 +193,7 @@ impl<S: Transport> Node<S> {
             ports: Vec::new(),
             counters: Shared::default(),
             health,
+            journal: None,
             sequence: 0,
             wakeups: 0,
             state: NodeState::Running,
@@ -356,6 +360,33 @@ impl<S: Transport> Node<S> {
     {
         let mut server = topic.server(&self.iox, &self.namespace)?;
         self.declare(PortKind::Server, topic.name, request_type_name(topic));
+        if !self.describe && self.journal.is_none() {
+            self.journal = Some(Rc::new(Journal {
+                publisher: JOURNAL.publisher(&self.iox, &self.namespace, JOURNAL_INITIAL_BYTES)?,
+                service: self.service,
+                sequence: Cell::new(0),
+                failed: Cell::new(0),
+            }));
+        }
+        // Every serving node publishes its journal: an output it declares once.
+        if !self.ports.iter().any(|p| p.topic == JOURNAL.name) {
+            self.declare(PortKind::Output, JOURNAL.name, JOURNAL.type_name());
+        }
+        if let Some(journal) = &self.journal {
+            let journal = Rc::clone(journal);
+            // SAFETY: `type_name` only returns the derive's string literal.
+            let (q, r) = unsafe {
+                (
+                    <Req as ZeroCopySend>::type_name(),
+                    <Resp as ZeroCopySend>::type_name(),
+                )
+            };
+            let name = topic.name;
+            server.journal(Box::new(move |kind, bytes, answers| {
+                let type_name = if kind == JournalKind::Request { q } else { r };
+                journal.write(name, type_name, kind, bytes, answers)
+            }));
+        }
         let counter = InputCounter {
             index: self.new_input(topic.name),
             counters: Rc::clone(&self.counters),
@@ -753,7 +784,7 @@ impl<S: Transport> Ctx<'_, S> {
 /// The iceoryx2 service types a [`Node`] runs on: `ipc::Service` between processes (every
 /// binary) and `local::Service` inside one (a wiring test, [`crate::testing::InProcess`]).
 /// Wiring written over `S: Transport` runs on both.
-pub trait Transport: Service {
+pub trait Transport: Service + 'static {
     /// Attaches `listener` to `waitset` (what the two types' listeners share, spelled once).
     ///
     /// # Errors
@@ -815,6 +846,57 @@ impl Wakeable for Box<dyn breadcrumb_interfaces::tap::Tap> {
     }
     fn topic(&self) -> &str {
         (**self).topic()
+    }
+}
+
+/// The first slice a journal publisher loans, bytes (it grows to the largest request: a plan
+/// request is about 50 kB).
+const JOURNAL_INITIAL_BYTES: usize = 4096;
+
+/// A node's journal of its servers' traffic ([`JOURNAL`]).
+struct Journal<S: Transport> {
+    publisher: Publisher<S, [u8], JournalHeader>,
+    service: &'static str,
+    sequence: Cell<u64>,
+    /// Entries that could not be published (logged, the first and then every hundredth).
+    failed: Cell<u64>,
+}
+
+impl<S: Transport> Journal<S> {
+    /// Publishes one entry; its sequence. A failure is logged, never the server's: the
+    /// journal is a record of the traffic, not part of it.
+    fn write(
+        &self,
+        topic: &str,
+        type_name: &str,
+        kind: JournalKind,
+        bytes: &[u8],
+        answers: u64,
+    ) -> u64 {
+        let sequence = self.sequence.get();
+        self.sequence.set(sequence + 1);
+        let header = JournalHeader {
+            stamp_ns: monotonic_now_ns(),
+            sequence,
+            request_sequence: if kind == JournalKind::Request {
+                sequence
+            } else {
+                answers
+            },
+            service: wire_text(self.service),
+            topic: wire_text(topic),
+            type_name: wire_text(type_name),
+            kind: kind.into(),
+            payload_len: u32::try_from(bytes.len()).unwrap_or(u32::MAX),
+        };
+        if let Err(e) = self.publisher.publish_slice(header, bytes) {
+            let failed = self.failed.get() + 1;
+            self.failed.set(failed);
+            if failed % 100 == 1 {
+                tracing::warn!("{topic}: not journaled ({failed} so far): {e}");
+            }
+        }
+        sequence
     }
 }
 

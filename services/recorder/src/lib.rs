@@ -25,6 +25,7 @@
 pub mod contents;
 pub mod place;
 pub mod replay;
+mod viewer;
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -159,9 +160,9 @@ struct Channel {
     latest: Option<(mcap::records::MessageHeader, Vec<u8>)>,
 }
 
-/// The view channels of a recording and what made them.
+/// The view channels of a recording and what makes them.
 struct ViewChannels {
-    views: breadcrumb_view::Views,
+    worker: viewer::ViewWorker,
     /// The MCAP channel of each of [`breadcrumb_view::channels`].
     ids: Vec<u16>,
     written: u64,
@@ -378,7 +379,7 @@ impl Recording {
         }
         if let Some(v) = &mut self.views {
             v.ids = add_view_channels(&mut self.writer, &self.path)?;
-            v.views.redraw();
+            v.worker.redraw();
         }
         Ok(())
     }
@@ -525,8 +526,9 @@ impl Recording {
     /// [`RecordError::Write`].
     pub fn add_views(&mut self, settings: breadcrumb_view::Settings) -> Result<(), RecordError> {
         let ids = add_view_channels(&mut self.writer, &self.path)?;
+        let worker = viewer::ViewWorker::start(settings).map_err(|e| self.write_error(e))?;
         self.views = Some(ViewChannels {
-            views: breadcrumb_view::Views::new(settings),
+            worker,
             ids,
             written: 0,
             failed: 0,
@@ -534,44 +536,67 @@ impl Recording {
         Ok(())
     }
 
-    /// The view messages written so far, and what the camera's images cost; `None` without
-    /// views.
+    /// The view messages written so far, what the camera's images cost, and the messages left
+    /// out of the views because their thread was behind; `None` without views.
     #[must_use]
-    pub fn view_counts(&self) -> Option<(u64, breadcrumb_view::ImageCost)> {
+    pub fn view_counts(&self) -> Option<(u64, breadcrumb_view::ImageCost, u64)> {
         self.views
             .as_ref()
-            .map(|v| (v.written, v.views.image_cost()))
+            .map(|v| (v.written, v.worker.cost(), v.worker.behind))
     }
 
-    /// The view messages of the message in the buffer, written beside it.
-    fn write_views(&mut self, topic: &str, received: u64) -> Result<(), RecordError> {
+    /// Lets the views' thread make what it holds and writes it (once the topics are drained;
+    /// [`Self::finish`] does it too); no view is made after it.
+    ///
+    /// # Errors
+    /// [`RecordError::Write`].
+    pub fn finish_views(&mut self) -> Result<(), RecordError> {
+        let made = self
+            .views
+            .as_mut()
+            .map(|v| v.worker.finish())
+            .unwrap_or_default();
+        self.write_views(made)
+    }
+
+    /// Hands the message in the buffer to the views' thread.
+    fn offer_view(&mut self, topic: &'static str, received: u64) {
+        if let Some(v) = &mut self.views {
+            v.worker.offer(topic, &self.buffer, received);
+        }
+    }
+
+    /// Writes the view messages the views' thread has made (`made`).
+    fn write_views(&mut self, made: Vec<viewer::Made>) -> Result<(), RecordError> {
         let Some(v) = &mut self.views else {
             return Ok(());
         };
-        let made = match v.views.take(topic, &self.buffer) {
-            Ok(made) => made,
-            Err(e) => {
-                v.failed += 1;
-                if v.failed % 1000 == 1 {
-                    tracing::warn!("no view of a message: {e} ({} so far)", v.failed);
+        for (result, received) in made {
+            let messages = match result {
+                Ok(messages) => messages,
+                Err(e) => {
+                    v.failed += 1;
+                    if v.failed % 1000 == 1 {
+                        tracing::warn!("no view of a message: {e} ({} so far)", v.failed);
+                    }
+                    continue;
                 }
-                return Ok(());
-            }
-        };
-        for m in made {
-            let header = mcap::records::MessageHeader {
-                channel_id: v.ids[m.channel],
-                sequence: u32::try_from(v.written).unwrap_or(u32::MAX),
-                log_time: m.log_time_ns,
-                publish_time: received,
             };
-            self.writer
-                .write_to_known_channel(&header, &m.data)
-                .map_err(|e| RecordError::Write {
-                    path: self.path.clone(),
-                    why: chain(&e),
-                })?;
-            v.written += 1;
+            for m in messages {
+                let header = mcap::records::MessageHeader {
+                    channel_id: v.ids[m.channel],
+                    sequence: u32::try_from(v.written).unwrap_or(u32::MAX),
+                    log_time: m.log_time_ns,
+                    publish_time: received,
+                };
+                self.writer
+                    .write_to_known_channel(&header, &m.data)
+                    .map_err(|e| RecordError::Write {
+                        path: self.path.clone(),
+                        why: chain(&e),
+                    })?;
+                v.written += 1;
+            }
         }
         Ok(())
     }
@@ -640,11 +665,17 @@ impl Recording {
                             latest.1.clone_from(&self.buffer);
                         }
                         written += 1;
-                        self.write_views(tap.topic(), received)?;
+                        self.offer_view(tap.topic(), received);
                     }
                 }
             }
         }
+        let made = self
+            .views
+            .as_ref()
+            .map(|v| v.worker.ready())
+            .unwrap_or_default();
+        self.write_views(made)?;
         if self.flushed.elapsed() >= FLUSH_PERIOD {
             self.flush()?;
         }
@@ -684,7 +715,8 @@ impl Recording {
     ///
     /// # Errors
     /// [`RecordError::Write`].
-    pub fn finish(self) -> Result<Vec<TopicCount>, RecordError> {
+    pub fn finish(mut self) -> Result<Vec<TopicCount>, RecordError> {
+        self.finish_views()?;
         let counts = self.counts();
         close_writer(self.writer, &self.path)?;
         Ok(counts)

@@ -135,15 +135,17 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     }
     recording.poll(&taps)?;
     let parts = recording.parts().to_vec();
-    if let Some((written, cost)) = recording.view_counts() {
+    recording.finish_views()?;
+    let views = recording.view_counts();
+    let counts = recording.finish()?;
+    if let Some((written, cost, behind)) = views {
         tracing::info!(
-            "views: {written} messages; {} camera images at {:.1} ms each, {:.1} % of the frames' bytes",
+            "views: {written} messages; {} camera images at {:.1} ms each, {:.1} % of the frames' bytes; {behind} messages left out (the views' thread behind)",
             cost.images,
             1e3 * cost.seconds / cost.images.max(1) as f64,
             100.0 * cost.jpeg_bytes as f64 / cost.raw_bytes.max(1) as f64
         );
     }
-    let counts = recording.finish()?;
     let recorded: u64 = counts.iter().map(|c| c.recorded).sum();
     let refused: u64 = counts.iter().map(|c| c.refused).sum();
     tracing::info!(

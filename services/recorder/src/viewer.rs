@@ -1,0 +1,156 @@
+//! The views of a recording ([`breadcrumb_view`]), made on a thread of their own: the recording
+//! thread hands each message a view is made of to it and writes what comes back, so encoding a
+//! camera image (tens of milliseconds on a small computer) never holds up the draining of the
+//! topics, whose buffers are short (a subscriber holds two frames).
+//!
+//! Nothing here blocks the recording: a frame is handed over at most once an image period, and
+//! a message the worker has no room for is left out of the views (counted), never waited for.
+
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use breadcrumb_interfaces::topics::FRAMES;
+use breadcrumb_view::{ImageCost, Settings, ViewMessage, Views};
+
+/// Messages waiting for the worker at most.
+const QUEUE: usize = 256;
+
+enum Job {
+    Message {
+        topic: &'static str,
+        bytes: Vec<u8>,
+        received: u64,
+    },
+    Redraw,
+}
+
+/// What the worker made of one message: its view messages and when the message was received,
+/// or why it made none.
+pub(crate) type Made = (Result<Vec<ViewMessage>, String>, u64);
+
+/// The worker thread and its queues.
+pub(crate) struct ViewWorker {
+    jobs: Option<SyncSender<Job>>,
+    made: Receiver<Made>,
+    thread: Option<JoinHandle<()>>,
+    cost: Arc<Mutex<ImageCost>>,
+    image_period: Duration,
+    last_frame: Option<Instant>,
+    /// Messages left out of the views because the worker was behind.
+    pub(crate) behind: u64,
+}
+
+impl ViewWorker {
+    /// Starts the worker, making views with `settings`.
+    ///
+    /// # Errors
+    /// The thread cannot be started.
+    pub(crate) fn start(settings: Settings) -> std::io::Result<Self> {
+        let (jobs, inbox) = sync_channel::<Job>(QUEUE);
+        let (outbox, made) = sync_channel::<Made>(QUEUE);
+        let cost = Arc::new(Mutex::new(ImageCost::default()));
+        let shared = Arc::clone(&cost);
+        let thread = std::thread::Builder::new()
+            .name("views".to_owned())
+            .spawn(move || {
+                let mut views = Views::new(settings);
+                for job in inbox {
+                    match job {
+                        Job::Redraw => views.redraw(),
+                        Job::Message {
+                            topic,
+                            bytes,
+                            received,
+                        } => {
+                            let out = views.take(topic, &bytes).map_err(|e| e.to_string());
+                            if let Ok(mut c) = shared.lock() {
+                                *c = views.image_cost();
+                            }
+                            if outbox.send((out, received)).is_err() {
+                                return; // the recording is gone
+                            }
+                        }
+                    }
+                }
+            })?;
+        Ok(Self {
+            jobs: Some(jobs),
+            made,
+            thread: Some(thread),
+            cost,
+            image_period: Duration::from_nanos(settings.image_period_ns),
+            last_frame: None,
+            behind: 0,
+        })
+    }
+
+    /// Hands the message `bytes` of `topic`, received at `received`, to the worker: a frame
+    /// only once its image period is up (the others would be left out anyway, and are not
+    /// copied).
+    pub(crate) fn offer(&mut self, topic: &'static str, bytes: &[u8], received: u64) {
+        if topic == FRAMES.name {
+            let now = Instant::now();
+            if self
+                .last_frame
+                .is_some_and(|t| now.duration_since(t) < self.image_period)
+            {
+                return;
+            }
+            self.last_frame = Some(now);
+        }
+        let job = Job::Message {
+            topic,
+            bytes: bytes.to_vec(),
+            received,
+        };
+        if let Some(jobs) = &self.jobs {
+            match jobs.try_send(job) {
+                Ok(()) => {}
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => self.behind += 1,
+            }
+        }
+    }
+
+    /// Asks for the whole scene again with the next message (a new part).
+    pub(crate) fn redraw(&self) {
+        if let Some(jobs) = &self.jobs {
+            let _ = jobs.try_send(Job::Redraw);
+        }
+    }
+
+    /// What the worker has made so far, without waiting.
+    pub(crate) fn ready(&self) -> Vec<Made> {
+        let mut out = Vec::new();
+        loop {
+            match self.made.try_recv() {
+                Ok(m) => out.push(m),
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => return out,
+            }
+        }
+    }
+
+    /// Lets the worker finish what it holds; everything it made that was not taken yet.
+    pub(crate) fn finish(&mut self) -> Vec<Made> {
+        self.jobs = None; // the worker's loop ends once its queue is empty
+        let mut out = Vec::new();
+        if let Some(thread) = self.thread.take() {
+            // Taken while it works, so that a full outbox never stalls it.
+            while !thread.is_finished() {
+                out.extend(self.ready());
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if thread.join().is_err() {
+                tracing::warn!("the views' thread panicked; the recording has no more views");
+            }
+        }
+        out.extend(self.ready());
+        out
+    }
+
+    /// What the camera's images have cost so far.
+    pub(crate) fn cost(&self) -> ImageCost {
+        self.cost.lock().map(|c| *c).unwrap_or_default()
+    }
+}
