@@ -1452,7 +1452,10 @@ fn record_localize(s: &Setup, seconds: u64) -> (PathBuf, String, String) {
     let mut text = graph(&[]);
     let attached = s.path().join("localize.toml");
     text.push_str(&format!(
-        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\", \"--attach\", \"{}\"]\n",
+        // At the scheduler's default priority: the whole-graph tests share two CPUs with the
+        // other tests, and a recorder at its default `nice 10` yields to them until a frame
+        // goes by (the bench measures the default's cost).
+        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\", \"--attach\", \"{}\", \"--nice\", \"0\"]\n",
         out.display(),
         attached.display()
     ));
@@ -1565,6 +1568,46 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
         "node/health",
     ] {
         assert!(per_topic.contains_key(topic), "nothing recorded on {topic}");
+    }
+
+    // Recorded plus missing equals sent. The recorder's counts (its `recorder` metadata
+    // record) say what it wrote of each stream, which is what the file holds; on a topic
+    // whose messages count what their publisher sent, the numbers between the first and the
+    // last message recorded are all there: none missing, none dropped.
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "recorder")
+        .unwrap_or_else(|| panic!("no counts\n{log}"));
+    let counts = mcap::read::metadata(&bytes, index).unwrap().metadata;
+    for info in &streams {
+        let c: Value = serde_json::from_str(&counts[info.name]).unwrap();
+        let in_file = per_topic.get(info.name).map_or(0, Vec::len);
+        assert_eq!(
+            c["recorded"].as_u64(),
+            Some(in_file as u64),
+            "{}: {c}",
+            info.name
+        );
+        assert_eq!(c["refused"], 0, "{}: {c}", info.name);
+        assert_eq!(c["missing"], 0, "{}: {c}", info.name);
+    }
+    // Each node's heartbeats, by their own sequence: every one from the first recorded on.
+    let mut beats: std::collections::BTreeMap<String, Vec<u64>> = Default::default();
+    for (_, data) in &per_topic["node/health"] {
+        let h: breadcrumb_interfaces::NodeHealth =
+            breadcrumb_interfaces::wire::checked_from_bytes(data).unwrap();
+        beats
+            .entry(h.service.to_string())
+            .or_default()
+            .push(h.sequence);
+    }
+    assert!(beats.len() >= 6, "{beats:?}");
+    for (service, seqs) in &beats {
+        assert!(
+            seqs.windows(2).all(|w| w[1] == w[0] + 1),
+            "{service}: heartbeats missing in {seqs:?}"
+        );
     }
 
     // The view channels: Foxglove's schemas (protobuf, a FileDescriptorSet that names the

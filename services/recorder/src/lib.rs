@@ -139,6 +139,77 @@ pub struct TopicCount {
     pub refused: u64,
     /// Samples left out by the topic's decimation ([`Recording::add_every`]).
     pub decimated: u64,
+    /// On a topic whose messages count what their publisher sent ([`SEQUENCED`]): the numbers
+    /// missing between the messages recorded, i.e. sent and not recorded (or, where a
+    /// publisher skips, never sent). 0 on the other topics.
+    pub missing: u64,
+}
+
+/// The topics whose messages carry their publisher's count of the messages it sent: the
+/// field, and on a topic of many publishers the field that tells them apart.
+pub const SEQUENCED: [(&str, &str, Option<&str>); 4] = [
+    ("camera/frames", "seq", None),
+    ("camera/frame_truth", "frame_seq", None),
+    ("node/health", "sequence", Some("service")),
+    ("node/journal", "sequence", Some("service")),
+];
+
+/// Where a sequenced topic's numbers lie in its messages, and the last one of each publisher.
+struct Sequence {
+    /// The `u64` sequence field's offset.
+    at: usize,
+    /// The publisher's field (offset, bytes), on a topic of many.
+    key: Option<(usize, usize)>,
+    last: BTreeMap<Vec<u8>, u64>,
+}
+
+impl Sequence {
+    /// For `info`'s topic, if it is one of [`SEQUENCED`]: the message's struct is its value's,
+    /// or a slice's header (the last layout), which the message starts with.
+    fn of(info: &TopicInfo) -> Option<Self> {
+        use breadcrumb_interfaces::layout::Shape;
+        let (_, field, key) = SEQUENCED.iter().find(|(t, _, _)| *t == info.name)?;
+        let layout = (info.layouts)().pop()?;
+        let Shape::Struct { fields, .. } = &layout.shape else {
+            return None;
+        };
+        let find = |name: &str| fields.iter().find(|f| f.name == name);
+        let at = find(field)?.offset;
+        let key = match key {
+            Some(k) => {
+                let f = find(k)?;
+                Some((f.offset, f.layout.size))
+            }
+            None => None,
+        };
+        Some(Self {
+            at,
+            key,
+            last: BTreeMap::new(),
+        })
+    }
+
+    /// The numbers missing before `message` (0 for a publisher's first, or one that started
+    /// again from a lower number).
+    fn missing(&mut self, message: &[u8]) -> u64 {
+        let Some(seq) = message
+            .get(self.at..self.at + 8)
+            .and_then(|b| b.try_into().ok())
+            .map(u64::from_le_bytes)
+        else {
+            return 0;
+        };
+        let key = self
+            .key
+            .and_then(|(at, n)| message.get(at..at + n))
+            .map(<[u8]>::to_vec)
+            .unwrap_or_default();
+        let before = self.last.insert(key, seq);
+        match before {
+            Some(b) if seq > b => seq - b - 1,
+            _ => 0,
+        }
+    }
 }
 
 struct Channel {
@@ -158,6 +229,8 @@ struct Channel {
     /// holds the state it starts in.
     keeps_latest: bool,
     latest: Option<(mcap::records::MessageHeader, Vec<u8>)>,
+    /// A sequenced topic's numbers, when every message is recorded (not decimated).
+    numbers: Option<Sequence>,
 }
 
 /// The view channels of a recording and what makes them.
@@ -506,6 +579,7 @@ impl Recording {
                 recorded: 0,
                 refused: 0,
                 decimated: 0,
+                missing: 0,
             },
             sequence: 0,
             every,
@@ -515,6 +589,7 @@ impl Recording {
             metadata,
             keeps_latest: info.qos.is_some_and(|q| q.history_size > 0),
             latest: None,
+            numbers: if every == 1 { Sequence::of(info) } else { None },
         });
         Ok(())
     }
@@ -659,6 +734,9 @@ impl Recording {
                             })?;
                         ch.sequence = ch.sequence.wrapping_add(1);
                         ch.count.recorded += 1;
+                        if let Some(numbers) = &mut ch.numbers {
+                            ch.count.missing += numbers.missing(&self.buffer);
+                        }
                         if ch.keeps_latest {
                             let latest = ch.latest.get_or_insert_with(|| (header, Vec::new()));
                             latest.0 = header;
@@ -718,6 +796,19 @@ impl Recording {
     pub fn finish(mut self) -> Result<Vec<TopicCount>, RecordError> {
         self.finish_views()?;
         let counts = self.counts();
+        // What was taken and left, for a reader to hold the file to (the `recorder` record).
+        let pairs: Vec<(&str, String)> = counts
+            .iter()
+            .map(|c| {
+                let text = serde_json::json!({
+                    "recorded": c.recorded, "refused": c.refused,
+                    "decimated": c.decimated, "missing": c.missing,
+                })
+                .to_string();
+                (c.topic, text)
+            })
+            .collect();
+        self.metadata("recorder", &pairs)?;
         close_writer(self.writer, &self.path)?;
         Ok(counts)
     }

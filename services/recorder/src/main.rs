@@ -148,8 +148,9 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     }
     let recorded: u64 = counts.iter().map(|c| c.recorded).sum();
     let refused: u64 = counts.iter().map(|c| c.refused).sum();
+    let missing: u64 = counts.iter().map(|c| c.missing).sum();
     tracing::info!(
-        "recorded {recorded} messages on {} topics into {} ({refused} refused)",
+        "recorded {recorded} messages on {} topics into {} ({refused} refused, {missing} missing from publishers' sequences)",
         counts.iter().filter(|c| c.recorded > 0).count(),
         parts
             .iter()

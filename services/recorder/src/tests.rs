@@ -362,3 +362,40 @@ fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in
     }
     Ok(())
 }
+
+#[test]
+fn numbers_missing_from_a_publishers_sequence_are_counted_and_the_counts_kept_in_the_file()
+-> anyhow::Result<()> {
+    let node = breadcrumb_interfaces::process::node("recorder-test")?;
+    let ns = namespace("missing");
+    let registry = registry();
+    let info = registry
+        .iter()
+        .find(|t| t.name == FRAMES.name)
+        .expect("registered");
+    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("frames.mcap");
+    let mut recording = Recording::create(&path, ns.as_str())?;
+    recording.add(info)?;
+    let frames = FRAMES.publisher(&node, &ns, 16)?;
+    // Frame 11 never reaches the recorder; 13 and 14 are gone too.
+    for seq in [9, 10, 12, 15] {
+        frames.publish_slice(FrameHeader::mono8(seq, seq, 4, 1), &[0; 4])?;
+        recording.poll(&taps)?;
+    }
+    let counts = recording.finish()?;
+    assert_eq!((counts[0].recorded, counts[0].missing), (4, 3));
+    let bytes = std::fs::read(&path)?;
+    let summary = mcap::Summary::read(&bytes)?.expect("a summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "recorder")
+        .expect("the recorder's counts");
+    let record = mcap::read::metadata(&bytes, index)?;
+    let frames: serde_json::Value = serde_json::from_str(&record.metadata[FRAMES.name])?;
+    assert_eq!(frames["missing"], 3);
+    assert_eq!(frames["recorded"], 4);
+    Ok(())
+}
