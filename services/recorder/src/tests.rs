@@ -21,6 +21,40 @@ fn pose(k: u64) -> PoseEstimate {
     }
 }
 
+/// A recording of one topic in its own namespace: the process's node, the namespace, the tap,
+/// the directory and the recording (created in it as `file`, its channel added).
+struct OneTopic {
+    node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    ns: Namespace,
+    taps: Vec<Box<dyn Tap>>,
+    dir: tempfile::TempDir,
+    path: PathBuf,
+    recording: Recording,
+}
+
+fn one_topic(test: &str, topic: &str, file: &str) -> anyhow::Result<OneTopic> {
+    let node = breadcrumb_interfaces::process::node("recorder-test")?;
+    let ns = namespace(test);
+    let registry = registry();
+    let info = registry
+        .iter()
+        .find(|t| t.name == topic)
+        .expect("registered");
+    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join(file);
+    let mut recording = Recording::create(&path, ns.as_str())?;
+    recording.add(info)?;
+    Ok(OneTopic {
+        node,
+        ns,
+        taps,
+        dir,
+        path,
+        recording,
+    })
+}
+
 #[test]
 fn samples_are_recorded_bit_for_bit_with_their_layouts_and_own_stamps() -> anyhow::Result<()> {
     let node = breadcrumb_interfaces::process::node("recorder-test")?;
@@ -128,18 +162,14 @@ fn a_recording_never_overwrites_a_file_nor_follows_a_link() -> anyhow::Result<()
 
 #[test]
 fn a_file_whose_recorder_died_reads_up_to_its_last_closed_chunk() -> anyhow::Result<()> {
-    let node = breadcrumb_interfaces::process::node("recorder-test")?;
-    let ns = namespace("killed");
-    let registry = registry();
-    let info = registry
-        .iter()
-        .find(|t| t.name == POSE.name)
-        .expect("registered");
-    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
-    let dir = tempfile::tempdir()?;
-    let path = dir.path().join("killed.mcap");
-    let mut recording = Recording::create(&path, ns.as_str())?;
-    recording.add(info)?;
+    let OneTopic {
+        node,
+        ns,
+        taps,
+        dir: _dir,
+        path,
+        mut recording,
+    } = one_topic("killed", POSE.name, "killed.mcap")?;
     let poses = POSE.publisher(&node, &ns)?;
     // Fewer than the topic's subscriber buffer holds (4), so none is overwritten unread.
     for k in 0..3 {
@@ -312,19 +342,15 @@ fn a_pace_too_slow_or_a_frame_its_header_does_not_describe_is_refused() -> anyho
 #[test]
 fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in()
 -> anyhow::Result<()> {
-    let node = breadcrumb_interfaces::process::node("recorder-test")?;
-    let ns = namespace("parts");
-    let registry = registry();
-    let info = registry
-        .iter()
-        .find(|t| t.name == POSE.name)
-        .expect("registered");
-    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
-    let dir = tempfile::tempdir()?;
-    let path = dir.path().join("dive.mcap");
-    let mut recording = Recording::create(&path, ns.as_str())?;
+    let OneTopic {
+        node,
+        ns,
+        taps,
+        dir,
+        path,
+        mut recording,
+    } = one_topic("parts", POSE.name, "dive.mcap")?;
     recording.attach("graph.toml", "text/plain", b"[[service]]")?;
-    recording.add(info)?;
     // Any chunk passes one byte: a new part at every flush; two kept.
     recording.set_max_bytes(Some(1), Some(2));
     let poses = POSE.publisher(&node, &ns)?;
@@ -366,18 +392,14 @@ fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in
 #[test]
 fn numbers_missing_from_a_publishers_sequence_are_counted_and_the_counts_kept_in_the_file()
 -> anyhow::Result<()> {
-    let node = breadcrumb_interfaces::process::node("recorder-test")?;
-    let ns = namespace("missing");
-    let registry = registry();
-    let info = registry
-        .iter()
-        .find(|t| t.name == FRAMES.name)
-        .expect("registered");
-    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
-    let dir = tempfile::tempdir()?;
-    let path = dir.path().join("frames.mcap");
-    let mut recording = Recording::create(&path, ns.as_str())?;
-    recording.add(info)?;
+    let OneTopic {
+        node,
+        ns,
+        taps,
+        dir: _dir,
+        path,
+        mut recording,
+    } = one_topic("missing", FRAMES.name, "frames.mcap")?;
     let frames = FRAMES.publisher(&node, &ns, 16)?;
     // Frame 11 never reaches the recorder; 13 and 14 are gone too.
     for seq in [9, 10, 12, 15] {
