@@ -25,7 +25,6 @@
 pub mod contents;
 pub mod place;
 pub mod replay;
-mod viewer;
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -235,7 +234,7 @@ struct Channel {
 
 /// The view channels of a recording and what makes them.
 struct ViewChannels {
-    worker: viewer::ViewWorker,
+    worker: breadcrumb_view::worker::ViewWorker,
     /// The MCAP channel of each of [`breadcrumb_view::channels`].
     ids: Vec<u16>,
     written: u64,
@@ -601,7 +600,8 @@ impl Recording {
     /// [`RecordError::Write`].
     pub fn add_views(&mut self, settings: breadcrumb_view::Settings) -> Result<(), RecordError> {
         let ids = add_view_channels(&mut self.writer, &self.path)?;
-        let worker = viewer::ViewWorker::start(settings).map_err(|e| self.write_error(e))?;
+        let worker = breadcrumb_view::worker::ViewWorker::start(settings)
+            .map_err(|e| self.write_error(e))?;
         self.views = Some(ViewChannels {
             worker,
             ids,
@@ -642,7 +642,7 @@ impl Recording {
     }
 
     /// Writes the view messages the views' thread has made (`made`).
-    fn write_views(&mut self, made: Vec<viewer::Made>) -> Result<(), RecordError> {
+    fn write_views(&mut self, made: Vec<breadcrumb_view::worker::Made>) -> Result<(), RecordError> {
         let Some(v) = &mut self.views else {
             return Ok(());
         };

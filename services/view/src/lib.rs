@@ -28,6 +28,7 @@
 
 pub mod image;
 mod scene;
+pub mod worker;
 
 use std::borrow::Cow;
 

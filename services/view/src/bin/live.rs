@@ -21,6 +21,7 @@ use breadcrumb_interfaces::registry::registry;
 use breadcrumb_interfaces::tap::{Tap, Tapped};
 use breadcrumb_interfaces::topics::FRAMES;
 use breadcrumb_node::{Node, Wakeable};
+use breadcrumb_view::worker::ViewWorker;
 use breadcrumb_view::{Settings, Views, channels};
 use foxglove::{PartialMetadata, Schema, WebSocketServer};
 
@@ -44,8 +45,8 @@ struct Args {
 /// The most samples of one topic a wake-up takes.
 const MAX_PER_WAKE: usize = 64;
 
-/// How often the loop looks whether a client came or went, with nothing to read.
-const IDLE_PERIOD: Duration = Duration::from_millis(250);
+/// How often the loop hands on what the views' thread made, with nothing to read.
+const IDLE_PERIOD: Duration = Duration::from_millis(100);
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("live", serve)
@@ -91,17 +92,42 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
             args.bind
         );
     }
-    let mut views = Views::new(Settings {
+    // The views are made on a thread of their own: a JPEG never holds up the taps.
+    let mut worker = ViewWorker::start(Settings {
         image_period_ns: (1e9 / args.image_hz) as u64,
         ..Settings::default()
-    });
+    })
+    .context("cannot start the views' thread")?;
     let camera = outputs[0].clone();
     let mut buffer = Vec::new();
     let mut failed = 0_u64;
+    let mut serve = |made: Vec<breadcrumb_view::worker::Made>| {
+        for (result, _) in made {
+            match result {
+                Ok(messages) => {
+                    for m in messages {
+                        outputs[m.channel].log_with_meta(
+                            &m.data,
+                            PartialMetadata {
+                                log_time: Some(m.log_time_ns),
+                            },
+                        );
+                    }
+                }
+                Err(e) => {
+                    failed += 1;
+                    if failed % 1000 == 1 {
+                        tracing::warn!("no view of a message: {e} ({failed} so far)");
+                    }
+                }
+            }
+        }
+    };
     node.ready();
     let wakers: Vec<&dyn Wakeable> = taps.iter().map(|t| t as &dyn Wakeable).collect();
     node.run(&wakers, &[IDLE_PERIOD], |_, _| {
         for tap in &taps {
+            let tap: &dyn Tap = &**tap;
             let _ = tap.drain();
             // A flooded topic does not starve the others (the rest waits for the next wake).
             for _ in 0..MAX_PER_WAKE {
@@ -116,34 +142,20 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
                     None => break,
                     Some(Tapped::Refused(r)) => tracing::debug!("{r} (not shown)"),
                     Some(Tapped::Sample { .. }) if skipping => {}
-                    Some(Tapped::Sample { .. }) => match views.take(tap.topic(), &buffer) {
-                        Ok(made) => {
-                            for m in made {
-                                outputs[m.channel].log_with_meta(
-                                    &m.data,
-                                    PartialMetadata {
-                                        log_time: Some(m.log_time_ns),
-                                    },
-                                );
-                            }
-                        }
-                        Err(e) => {
-                            failed += 1;
-                            if failed % 1000 == 1 {
-                                tracing::warn!("no view of a message: {e} ({failed} so far)");
-                            }
-                        }
-                    },
+                    Some(Tapped::Sample { .. }) => worker.offer(tap.topic(), &buffer, 0),
                 }
             }
         }
+        serve(worker.ready());
         Ok(())
     })?;
-    let cost = views.image_cost();
+    serve(worker.finish());
+    let cost = worker.cost();
     tracing::info!(
-        "served {} camera images at {:.1} ms each",
+        "served {} camera images at {:.1} ms each ({} messages left out: the views' thread behind)",
         cost.images,
-        1e3 * cost.seconds / cost.images.max(1) as f64
+        1e3 * cost.seconds / cost.images.max(1) as f64,
+        worker.behind
     );
     server.stop().wait_blocking();
     Ok(())

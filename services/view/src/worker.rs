@@ -1,10 +1,10 @@
-//! The views of a recording ([`breadcrumb_view`]), made on a thread of their own: the recording
-//! thread hands each message a view is made of to it and writes what comes back, so encoding a
-//! camera image (tens of milliseconds on a small computer) never holds up the draining of the
-//! topics, whose buffers are short (a subscriber holds two frames).
+//! [`Views`] on a thread of their own: the recorder's (or the live view's) thread hands each
+//! message a view is made of to it and writes what comes back, so encoding a camera image (tens
+//! of milliseconds on a small computer) never holds up the draining of the topics, whose buffers
+//! are short (a subscriber holds two frames).
 //!
-//! Nothing here blocks the recording: a frame is handed over at most once an image period, and
-//! a message the worker has no room for is left out of the views (counted), never waited for.
+//! Nothing here blocks the caller: a frame is handed over at most once an image period, and a
+//! message the worker has no room for is left out of the views (counted), never waited for.
 
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
@@ -12,7 +12,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::FRAMES;
-use breadcrumb_view::{ImageCost, Settings, ViewMessage, Views};
+
+use crate::{ImageCost, Settings, ViewMessage, Views};
 
 /// Messages waiting for the worker at most.
 const QUEUE: usize = 256;
@@ -28,10 +29,10 @@ enum Job {
 
 /// What the worker made of one message: its view messages and when the message was received,
 /// or why it made none.
-pub(crate) type Made = (Result<Vec<ViewMessage>, String>, u64);
+pub type Made = (Result<Vec<ViewMessage>, String>, u64);
 
 /// The worker thread and its queues.
-pub(crate) struct ViewWorker {
+pub struct ViewWorker {
     jobs: Option<SyncSender<Job>>,
     made: Receiver<Made>,
     thread: Option<JoinHandle<()>>,
@@ -39,7 +40,7 @@ pub(crate) struct ViewWorker {
     image_period: Duration,
     last_frame: Option<Instant>,
     /// Messages left out of the views because the worker was behind.
-    pub(crate) behind: u64,
+    pub behind: u64,
 }
 
 impl ViewWorker {
@@ -47,7 +48,7 @@ impl ViewWorker {
     ///
     /// # Errors
     /// The thread cannot be started.
-    pub(crate) fn start(settings: Settings) -> std::io::Result<Self> {
+    pub fn start(settings: Settings) -> std::io::Result<Self> {
         let (jobs, inbox) = sync_channel::<Job>(QUEUE);
         let (outbox, made) = sync_channel::<Made>(QUEUE);
         let cost = Arc::new(Mutex::new(ImageCost::default()));
@@ -89,7 +90,7 @@ impl ViewWorker {
     /// Hands the message `bytes` of `topic`, received at `received`, to the worker: a frame
     /// only once its image period is up (the others would be left out anyway, and are not
     /// copied).
-    pub(crate) fn offer(&mut self, topic: &'static str, bytes: &[u8], received: u64) {
+    pub fn offer(&mut self, topic: &'static str, bytes: &[u8], received: u64) {
         if topic == FRAMES.name {
             let now = Instant::now();
             if self
@@ -114,14 +115,14 @@ impl ViewWorker {
     }
 
     /// Asks for the whole scene again with the next message (a new part).
-    pub(crate) fn redraw(&self) {
+    pub fn redraw(&self) {
         if let Some(jobs) = &self.jobs {
             let _ = jobs.try_send(Job::Redraw);
         }
     }
 
     /// What the worker has made so far, without waiting.
-    pub(crate) fn ready(&self) -> Vec<Made> {
+    pub fn ready(&self) -> Vec<Made> {
         let mut out = Vec::new();
         loop {
             match self.made.try_recv() {
@@ -132,7 +133,7 @@ impl ViewWorker {
     }
 
     /// Lets the worker finish what it holds; everything it made that was not taken yet.
-    pub(crate) fn finish(&mut self) -> Vec<Made> {
+    pub fn finish(&mut self) -> Vec<Made> {
         self.jobs = None; // the worker's loop ends once its queue is empty
         let mut out = Vec::new();
         if let Some(thread) = self.thread.take() {
@@ -150,7 +151,7 @@ impl ViewWorker {
     }
 
     /// What the camera's images have cost so far.
-    pub(crate) fn cost(&self) -> ImageCost {
+    pub fn cost(&self) -> ImageCost {
         self.cost.lock().map(|c| *c).unwrap_or_default()
     }
 }
