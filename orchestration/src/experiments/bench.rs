@@ -244,7 +244,11 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     // The same loop while a recorder writes every stream, every frame, into MCAP: what recording
     // costs the loop (issue 18's budget: 10 % at p50), the file's size, the recorder's CPU.
     let recorded = flight.path().join("bench.mcap");
-    let (loop_recorded_ms, _) = run_loop(flight.path(), &[], loop_s, Some(&recorded))?;
+    let (loop_recorded_ms, _) = run_loop(flight.path(), &[], loop_s, Some((&recorded, &[])))?;
+    let _ = std::fs::remove_file(&recorded);
+    // And with the recorder at idle priority (`--idle`).
+    let (loop_idle_recorded_ms, _) =
+        run_loop(flight.path(), &[], loop_s, Some((&recorded, &["--idle"])))?;
     let _ = std::fs::remove_file(&recorded);
     // Paced at the camera's 15 Hz, as the loop is timed and as the authors' node runs; and back
     // to back, which is faster (warm caches, no wake-ups) and is reported beside it.
@@ -285,6 +289,10 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
         json!(p50(&loop_recorded_ms) / loop_p50),
     );
     ratios.insert(
+        "loop_with_idle_recorder_over_loop_p50".to_owned(),
+        json!(p50(&loop_idle_recorded_ms) / loop_p50),
+    );
+    ratios.insert(
         "baseline_over_loop_p50".to_owned(),
         json!(baseline_p50.map(|b| b / loop_p50)),
     );
@@ -300,6 +308,10 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     out.insert("loop_ms".to_owned(), loop_ms);
     out.insert("loop_full_frame_ms".to_owned(), loop_full_ms);
     out.insert("loop_with_recorder_ms".to_owned(), loop_recorded_ms);
+    out.insert(
+        "loop_with_idle_recorder_ms".to_owned(),
+        loop_idle_recorded_ms,
+    );
     out.insert("stages_ms".to_owned(), Value::Object(stages));
     out.insert("baseline_ms".to_owned(), baseline_paced);
     out.insert("baseline_back_to_back_ms".to_owned(), baseline_back_to_back);
@@ -480,16 +492,16 @@ fn run_loop(
     flight: &Path,
     detector_args: &[&str],
     seconds: f64,
-    recording: Option<&Path>,
+    recording: Option<(&Path, &[&str])>,
 ) -> Result<(Value, Value), Failure> {
     let source = format!("images:{}", flight.display());
     let mut graph = bench_graph(
         &["--source", &source, "--rate-hz", "15", "--stamp", "publish"],
         detector_args,
     )?;
-    if let Some(path) = recording {
+    if let Some((path, extra)) = recording {
         // Every stream, every frame.
-        crate::experiments::recording::add_recorder(&mut graph, path, 1, &[])?;
+        crate::experiments::recording::add_recorder(&mut graph, path, 1, &[], extra)?;
     }
     let started = std::time::Instant::now();
     let ns = Namespace::new(&format!("bench-{}", std::process::id()))
@@ -516,7 +528,7 @@ fn run_loop(
     let _states = running.shutdown();
     let summary = summary.map_err(Failure::Run)?;
     let mut latency = json!({"p50": summary.loop_latency_ms.p50, "p99": summary.loop_latency_ms.p99, "frames": summary.frames, "rate_hz": summary.rate_hz, "stages": summary.loop_stages_ms});
-    if let Some(path) = recording {
+    if let Some((path, _)) = recording {
         latency["recorder"] = crate::experiments::recording::report(
             path,
             started.elapsed().as_secs_f64(),

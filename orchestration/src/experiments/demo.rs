@@ -236,7 +236,13 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         attach.extend(a.graph.clone());
         let path = recording::new_file(&ns_text)?;
         // A frame a second: the file stays tens of MB a minute.
-        recording::add_recorder(&mut graph, &path, recording::DEMO_FRAMES_EVERY, &attach)?;
+        recording::add_recorder(
+            &mut graph,
+            &path,
+            recording::DEMO_FRAMES_EVERY,
+            &attach,
+            &[],
+        )?;
         Some(path)
     };
     if let Some(port) = a.live {

@@ -29,7 +29,7 @@ pub(crate) fn new_file(namespace: &str) -> Result<PathBuf, Failure> {
 }
 
 /// Adds a recorder of every stream to `graph`, writing `path` (one camera frame in
-/// `frames_every`) with `attach` kept in it. It is never restarted (a recorder that stops, at a
+/// `frames_every`) with `attach` kept in it, and the recorder's arguments `extra`. It is never restarted (a recorder that stops, at a
 /// full disk say, leaves the loop alone and its file as it was).
 ///
 /// # Errors
@@ -39,13 +39,15 @@ pub(crate) fn add_recorder(
     path: &Path,
     frames_every: u64,
     attach: &[PathBuf],
+    extra: &[&str],
 ) -> Result<(), Failure> {
-    let mut args = vec![
+    let mut args: Vec<String> = extra.iter().map(|a| (*a).to_owned()).collect();
+    args.extend([
         "--out".to_owned(),
         path.display().to_string(),
         "--every".to_owned(),
         format!("camera/frames={frames_every}"),
-    ];
+    ]);
     for f in attach {
         args.extend(["--attach".to_owned(), f.display().to_string()]);
     }

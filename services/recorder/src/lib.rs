@@ -80,6 +80,27 @@ pub fn lower_priority(by: i32) -> Result<(), String> {
 /// The most samples of one topic a poll takes (a topic's subscriber buffer holds at most 64).
 const MAX_PER_POLL: usize = 256;
 
+/// Runs this thread (and the threads it starts later) only on CPU time nothing else wants:
+/// Linux's `SCHED_IDLE`, which any user may choose for its own threads. Stronger than any
+/// `nice`: the loop's stages never wait for the recorder, which in turn falls behind (and
+/// counts what it missed) when the CPUs are busy.
+///
+/// # Errors
+/// The kernel refused, as one sentence.
+pub fn run_when_idle() -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: a system call on the calling thread (pid 0) with a valid parameter block.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &raw const param) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "cannot run the recorder at idle priority: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
 /// The uncompressed size at which a chunk closes before its time is up.
 const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
 

@@ -34,6 +34,11 @@ struct Args {
     /// win the CPU when both want it.
     #[arg(long, default_value_t = DEFAULT_NICE, value_parser = clap::value_parser!(i32).range(0..=19))]
     nice: i32,
+    /// Run only on CPU time nothing else wants (Linux's `SCHED_IDLE`, below any `nice`): the
+    /// loop never waits for the recorder, which falls behind, and counts what it missed, when
+    /// the CPUs are busy.
+    #[arg(long)]
+    idle: bool,
     /// Leave out the view channels (the camera as JPEG, the tags, the 3D scene, transforms and
     /// plot values in Foxglove's schemas).
     #[arg(long)]
@@ -70,6 +75,9 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         return Ok(()); // no declared ports: taps
     }
     lower_priority(args.nice).map_err(anyhow::Error::msg)?;
+    if args.idle {
+        breadcrumb_recorder::run_when_idle().map_err(anyhow::Error::msg)?;
+    }
     // A file over the process's size limit (`ulimit -f`) is then a failed write, which stops
     // the recording with its reason as a full disk does, not a signal that kills the recorder
     // before it says anything.

@@ -421,3 +421,17 @@ fn numbers_missing_from_a_publishers_sequence_are_counted_and_the_counts_kept_in
     assert_eq!(frames["recorded"], 4);
     Ok(())
 }
+
+#[test]
+fn a_thread_asked_to_run_when_idle_is_scheduled_so() {
+    // In a thread of its own: the policy is the thread's, and the test's other threads keep
+    // theirs.
+    std::thread::spawn(|| {
+        run_when_idle().expect("any user may choose SCHED_IDLE");
+        // SAFETY: a system call about the calling thread.
+        let policy = unsafe { libc::sched_getscheduler(0) };
+        assert_eq!(policy, libc::SCHED_IDLE);
+    })
+    .join()
+    .expect("the thread ran");
+}
