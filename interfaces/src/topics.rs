@@ -1337,15 +1337,19 @@ impl<S: Service, Req: Debug + ZeroCopySend, Resp: Debug + ZeroCopySend> Server<S
     where
         Resp: Layout,
     {
-        if let Some(journal) = &self.journal {
+        // Journaled once sent: a reply that failed to go is not in the journal.
+        let journaled = self.journal.as_ref().map(|_| {
             let mut bytes = Vec::new();
             defined_bytes(&reply, &mut bytes);
-            journal(JournalKind::Reply, &bytes, request.journal_sequence);
-        }
+            bytes
+        });
         request
             .active
             .send_copy(reply)
             .map_err(|e| io_error(&self.topic, "reply", e))?;
+        if let (Some(journal), Some(bytes)) = (&self.journal, journaled) {
+            journal(JournalKind::Reply, &bytes, request.journal_sequence);
+        }
         self.reply_notifier
             .notify()
             .map_err(|e| io_error(&self.topic, "notify", e))?;

@@ -174,6 +174,9 @@ pub const SEQUENCED: [(&str, &str, Option<&str>); 4] = [
     ("node/journal", "sequence", Some("service")),
 ];
 
+/// The most publishers of one topic whose numbers are followed (a topic has at most 32).
+const MAX_PUBLISHERS_TRACKED: usize = 64;
+
 /// Where a sequenced topic's numbers lie in its messages, and the last one of each publisher.
 struct Sequence {
     /// The `u64` sequence field's offset.
@@ -224,6 +227,11 @@ impl Sequence {
             .and_then(|(at, n)| message.get(at..at + n))
             .map(<[u8]>::to_vec)
             .unwrap_or_default();
+        // A peer inventing publishers cannot grow this without bound: past the most a topic
+        // has, the numbers start again.
+        if self.last.len() >= MAX_PUBLISHERS_TRACKED && !self.last.contains_key(&key) {
+            self.last.clear();
+        }
         let before = self.last.insert(key, seq);
         match before {
             Some(b) if seq > b => seq - b - 1,
@@ -283,6 +291,10 @@ pub struct Recording {
     keep_parts: Option<usize>,
     /// Attachments, written into every part.
     attachments: Vec<(String, String, Vec<u8>)>,
+    /// Earlier parts being closed.
+    closing: Vec<std::thread::JoinHandle<Result<(), RecordError>>>,
+    /// Stream messages written into the current part after its head.
+    since_head: u64,
 }
 
 /// The path of part `n` (from 0) of a recording whose first part is `first`:
@@ -401,6 +413,8 @@ impl Recording {
             max_bytes: None,
             keep_parts: None,
             attachments: Vec::new(),
+            closing: Vec::new(),
+            since_head: 0,
         };
         r.head().map_err(|e| RecordError::Create {
             path: path.to_owned(),
@@ -428,6 +442,7 @@ impl Recording {
     /// The head of the current part: its metadata and attachments, then (in a later part)
     /// every channel again and the latest message of each state topic.
     fn head(&mut self) -> Result<(), RecordError> {
+        self.since_head = 0;
         let (monotonic, unix) = (monotonic_now_ns(), unix_now_ns());
         let part = self.part;
         self.metadata(
@@ -479,13 +494,26 @@ impl Recording {
 
     /// Closes the current part and opens the next one.
     fn rotate(&mut self) -> Result<(), RecordError> {
-        let next = part_path(&self.first, self.part + 1);
+        // A part left by an earlier recording of the same name is stepped over, not refused.
+        let mut n = self.part + 1;
+        while std::fs::symlink_metadata(part_path(&self.first, n)).is_ok() {
+            n += 1;
+        }
+        let next = part_path(&self.first, n);
         let writer = open_writer(&next)?;
+        self.parts.push(next.clone());
+        self.part = n;
         let old = std::mem::replace(&mut self.writer, writer);
-        let old_path = std::mem::replace(&mut self.path, next.clone());
-        close_writer(old, &old_path)?;
-        self.parts.push(next);
-        self.part += 1;
+        let old_path = std::mem::replace(&mut self.path, next);
+        // Closed on a thread: its summary and the sync of up to a part's size take seconds on
+        // slow storage, longer than the topics' buffers hold.
+        let closing = old_path.clone();
+        self.closing.push(
+            std::thread::Builder::new()
+                .name("close-part".to_owned())
+                .spawn(move || close_writer(old, &closing))
+                .map_err(|e| self.write_error(e))?,
+        );
         self.head()?;
         tracing::info!(
             "{} reached the size cap; the recording goes on in {}",
@@ -607,7 +635,10 @@ impl Recording {
             schema_name: info.type_name.clone(),
             schema,
             metadata,
-            keeps_latest: info.qos.is_some_and(|q| q.history_size > 0),
+            // A state of one publisher (of many, the latest would be one of theirs).
+            keeps_latest: info
+                .qos
+                .is_some_and(|q| q.history_size > 0 && q.max_publishers == 1),
             latest: None,
             numbers: if every == 1 { Sequence::of(info) } else { None },
         });
@@ -755,8 +786,12 @@ impl Recording {
                             })?;
                         ch.sequence = ch.sequence.wrapping_add(1);
                         ch.count.recorded += 1;
+                        self.since_head += 1;
                         if let Some(numbers) = &mut ch.numbers {
-                            ch.count.missing += numbers.missing(&self.buffer);
+                            ch.count.missing = ch
+                                .count
+                                .missing
+                                .saturating_add(numbers.missing(&self.buffer));
                         }
                         if ch.keeps_latest {
                             let latest = ch.latest.get_or_insert_with(|| (header, Vec::new()));
@@ -791,7 +826,9 @@ impl Recording {
         if let Some(max) = self.max_bytes {
             // The chunk is in the file's buffer: what the file holds, near enough.
             let len = self.writer_position();
-            if len >= max {
+            // Not before a message follows the head: a cap below the head's size (the
+            // attachments) would otherwise make a part a second.
+            if len >= max && self.since_head > 0 {
                 self.rotate()?;
             }
         }

@@ -351,11 +351,16 @@ fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in
         mut recording,
     } = one_topic("parts", POSE.name, "dive.mcap")?;
     recording.attach("graph.toml", "text/plain", b"[[service]]")?;
-    // Any chunk passes one byte: a new part at every flush; two kept.
+    // Any chunk passes one byte: a new part at every flush after a message; two kept.
     recording.set_max_bytes(Some(1), Some(2));
+    std::fs::write(
+        dir.path().join("dive.part-2.mcap"),
+        b"an earlier recording's",
+    )?;
     let poses = POSE.publisher(&node, &ns)?;
     for part in 0..3_u64 {
-        // Part 2 gets no new pose: it starts with the latest one all the same.
+        // The third pass brings no pose: the last part holds the latest one all the same,
+        // and no part follows it.
         if part < 2 {
             poses.publish(pose(part))?;
         }
@@ -364,16 +369,17 @@ fn a_capped_recording_goes_on_in_whole_parts_each_holding_the_state_it_starts_in
     }
     let parts = recording.parts().to_vec();
     recording.finish()?;
+    // A part-2 left by an earlier recording of the name is stepped over.
     assert_eq!(
         parts,
         [
-            dir.path().join("dive.part-2.mcap"),
+            dir.path().join("dive.part-1.mcap"),
             dir.path().join("dive.part-3.mcap")
         ],
-        "the oldest removed"
+        "the oldest removed, no part made without a message after its head"
     );
-    assert!(!path.exists() && !dir.path().join("dive.part-1.mcap").exists());
-    for (part, expect) in parts.iter().zip([[1_u64], [1]]) {
+    assert!(!path.exists());
+    for (part, expect) in parts.iter().zip([&[0_u64, 1][..], &[1]]) {
         let bytes = std::fs::read(part)?;
         let summary = mcap::Summary::read(&bytes)?.expect("a whole file");
         assert_eq!(summary.channels.len(), 1);

@@ -56,7 +56,12 @@ impl ViewWorker {
         let thread = std::thread::Builder::new()
             .name("views".to_owned())
             .spawn(move || {
-                let mut views = Views::new(settings);
+                // Frames come no more often than their period (`offer`): the worker makes an
+                // image of each, whenever it gets to it.
+                let mut views = Views::new(Settings {
+                    image_period_ns: 0,
+                    ..settings
+                });
                 for job in inbox {
                     match job {
                         Job::Redraw => views.redraw(),
@@ -91,6 +96,9 @@ impl ViewWorker {
     /// only once its image period is up (the others would be left out anyway, and are not
     /// copied).
     pub fn offer(&mut self, topic: &'static str, bytes: &[u8], received: u64) {
+        if !Views::sources().contains(&topic) {
+            return; // no view is made of it: not copied
+        }
         if topic == FRAMES.name {
             let now = Instant::now();
             if self
