@@ -267,8 +267,6 @@ struct ViewChannels {
     /// The MCAP channel of each of [`breadcrumb_view::channels`].
     ids: Vec<u16>,
     written: u64,
-    /// Messages no view could be made of (logged, the first and then every thousandth).
-    failed: u64,
 }
 
 /// A recording being written: one file, or parts of at most [`Recording::set_max_bytes`] each.
@@ -658,7 +656,6 @@ impl Recording {
             worker,
             ids,
             written: 0,
-            failed: 0,
         });
         Ok(())
     }
@@ -698,17 +695,7 @@ impl Recording {
         let Some(v) = &mut self.views else {
             return Ok(());
         };
-        for (result, received) in made {
-            let messages = match result {
-                Ok(messages) => messages,
-                Err(e) => {
-                    v.failed += 1;
-                    if v.failed % 1000 == 1 {
-                        tracing::warn!("no view of a message: {e} ({} so far)", v.failed);
-                    }
-                    continue;
-                }
-            };
+        for (messages, received) in made {
             for m in messages {
                 let header = mcap::records::MessageHeader {
                     channel_id: v.ids[m.channel],

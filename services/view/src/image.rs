@@ -51,18 +51,26 @@ pub fn jpeg(header: &FrameHeader, pixels: &[u8], quality: i32) -> Result<Vec<u8>
         PixelFormat::Mono8 | PixelFormat::Mono16 => 1,
         PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
     };
-    // Rows packed, in OpenCV's channel order: one copy, cheap beside the encoding.
-    let mut packed = Vec::with_capacity(w * h * channels);
-    for row in 0..h {
-        let line = &pixels[row * stride..row * stride + w * format.bytes_per_pixel()];
-        match format {
-            PixelFormat::Mono8 | PixelFormat::Bgr8 => packed.extend_from_slice(line),
-            PixelFormat::Mono16 => packed.extend(line.chunks_exact(2).map(|p| p[1])),
-            PixelFormat::Rgb8 => {
-                packed.extend(line.chunks_exact(3).flat_map(|p| [p[2], p[1], p[0]]));
+    // Rows packed, in OpenCV's channel order. A packed frame already in that order (grey or
+    // BGR, no padding: the camera's frames) is encoded where it lies, not copied.
+    let row_bytes = w * format.bytes_per_pixel();
+    let in_order = matches!(format, PixelFormat::Mono8 | PixelFormat::Bgr8);
+    let packed: std::borrow::Cow<'_, [u8]> = if in_order && stride == row_bytes {
+        std::borrow::Cow::Borrowed(&pixels[..row_bytes * h])
+    } else {
+        let mut packed = Vec::with_capacity(w * h * channels);
+        for row in 0..h {
+            let line = &pixels[row * stride..row * stride + row_bytes];
+            match format {
+                PixelFormat::Mono8 | PixelFormat::Bgr8 => packed.extend_from_slice(line),
+                PixelFormat::Mono16 => packed.extend(line.chunks_exact(2).map(|p| p[1])),
+                PixelFormat::Rgb8 => {
+                    packed.extend(line.chunks_exact(3).flat_map(|p| [p[2], p[1], p[0]]));
+                }
             }
         }
-    }
+        std::borrow::Cow::Owned(packed)
+    };
     let rows = i32::try_from(h).map_err(|e| fail(e.to_string()))?;
     let flat = Mat::new_rows_cols_with_data(
         rows,

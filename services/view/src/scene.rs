@@ -158,6 +158,7 @@ impl Scene {
     /// a cell to spare, and the placed blocks.
     fn structure(&self, stamp: u64, c: f64) -> SceneEntity {
         let mut e = entity(stamp, "structure");
+        let placed = self.placed();
         // In cells, as f64: a slot at i32's ends, or a marker far away, is no overflow.
         let mut footprint: Vec<[f64; 2]> = self
             .plan
@@ -169,11 +170,7 @@ impl Scene {
                     .collect()
             })
             .unwrap_or_default();
-        footprint.extend(
-            self.placed()
-                .iter()
-                .map(|s| [f64::from(s[0]), f64::from(s[1])]),
-        );
+        footprint.extend(placed.iter().map(|s| [f64::from(s[0]), f64::from(s[1])]));
         if let Some(w) = &self.world {
             // The cell the marker lies in.
             footprint.extend(
@@ -206,7 +203,7 @@ impl Scene {
                 color(0.55, 0.55, 0.5, 1.0),
             ));
         }
-        for s in self.placed() {
+        for s in placed {
             e.cubes.push(cube(
                 centre(s, c),
                 [c * 0.98; 3],

@@ -27,9 +27,10 @@ enum Job {
     Redraw,
 }
 
-/// What the worker made of one message: its view messages and when the message was received,
-/// or why it made none.
-pub type Made = (Result<Vec<ViewMessage>, String>, u64);
+/// What the worker made of one message: its view messages and when the message was received.
+/// A message no view could be made of is logged by the worker (the first, then every
+/// thousandth) and makes nothing.
+pub type Made = (Vec<ViewMessage>, u64);
 
 /// The worker thread and its queues.
 pub struct ViewWorker {
@@ -62,6 +63,7 @@ impl ViewWorker {
                     image_period_ns: 0,
                     ..settings
                 });
+                let mut failed = 0_u64;
                 for job in inbox {
                     match job {
                         Job::Redraw => views.redraw(),
@@ -70,7 +72,13 @@ impl ViewWorker {
                             bytes,
                             received,
                         } => {
-                            let out = views.take(topic, &bytes).map_err(|e| e.to_string());
+                            let out = views.take(topic, &bytes).unwrap_or_else(|e| {
+                                failed += 1;
+                                if failed % 1000 == 1 {
+                                    tracing::warn!("no view of a message: {e} ({failed} so far)");
+                                }
+                                Vec::new()
+                            });
                             if let Ok(mut c) = shared.lock() {
                                 *c = views.image_cost();
                             }

@@ -100,27 +100,14 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
     .context("cannot start the views' thread")?;
     let camera = outputs[0].clone();
     let mut buffer = Vec::new();
-    let mut failed = 0_u64;
-    let mut serve = |made: Vec<breadcrumb_view::worker::Made>| {
-        for (result, _) in made {
-            match result {
-                Ok(messages) => {
-                    for m in messages {
-                        outputs[m.channel].log_with_meta(
-                            &m.data,
-                            PartialMetadata {
-                                log_time: Some(m.log_time_ns),
-                            },
-                        );
-                    }
-                }
-                Err(e) => {
-                    failed += 1;
-                    if failed % 1000 == 1 {
-                        tracing::warn!("no view of a message: {e} ({failed} so far)");
-                    }
-                }
-            }
+    let serve = |made: Vec<breadcrumb_view::worker::Made>| {
+        for m in made.into_iter().flat_map(|(messages, _)| messages) {
+            outputs[m.channel].log_with_meta(
+                &m.data,
+                PartialMetadata {
+                    log_time: Some(m.log_time_ns),
+                },
+            );
         }
     };
     node.ready();
