@@ -1507,8 +1507,13 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
     assert_eq!(attachment.data.as_ref(), text.as_bytes());
     let mut per_topic: std::collections::BTreeMap<String, Vec<(u64, Vec<u8>)>> =
         std::collections::BTreeMap::new();
+    let mut sequences: std::collections::BTreeMap<String, Vec<u32>> = Default::default();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
+        sequences
+            .entry(m.channel.topic.clone())
+            .or_default()
+            .push(m.sequence);
         per_topic
             .entry(m.channel.topic.clone())
             .or_default()
@@ -1592,6 +1597,25 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
         assert_eq!(c["refused"], 0, "{}: {c}", info.name);
         assert_eq!(c["missing"], 0, "{}: {c}", info.name);
     }
+    // On a value topic of one publisher a message's sequence is its publisher's count of what
+    // it sent (its header's): from the first recorded on, every one is in the file.
+    let mut counted = 0;
+    for info in &streams {
+        let one = info.qos.is_some_and(|q| q.max_publishers == 1);
+        let Some(seqs) = sequences.get(info.name) else {
+            continue;
+        };
+        if !one || info.kind != breadcrumb_interfaces::registry::TopicKind::PublishSubscribe {
+            continue;
+        }
+        assert!(
+            seqs.windows(2).all(|w| w[1] == w[0] + 1),
+            "{}: its publisher sent messages the file lacks: {seqs:?}",
+            info.name
+        );
+        counted += 1;
+    }
+    assert!(counted >= 6, "{:?}", sequences.keys());
     // Each node's heartbeats, by their own sequence: every one from the first recorded on.
     let mut beats: std::collections::BTreeMap<String, Vec<u64>> = Default::default();
     for (_, data) in &per_topic["node/health"] {
@@ -1923,6 +1947,29 @@ fn a_replayed_recording_runs_detection_noise_and_fusion_again_to_the_recorded_po
         "{rerun}"
     );
     assert!(rerun["status_differs"].as_u64().unwrap() <= 3, "{rerun}");
+}
+
+#[test]
+fn a_replay_at_max_rate_waits_for_the_loop_so_every_frame_is_run_again() {
+    let _one = one_graph();
+    let s = Setup::new("replay-max");
+    let (out, _, log) = record_localize(&s, 6);
+    let rerun = s.json(&["replay", out.to_str().unwrap(), "--rerun", "--rate", "max"]);
+    let recorded = rerun["recorded_poses"].as_u64().unwrap();
+    let matched = rerun["matched_frames"].as_u64().unwrap();
+    assert!(recorded >= 30, "{rerun}\n{log}");
+    // Sent without waiting, the frames would flood a detector that takes the newest; paced
+    // by the poses, each frame is taken, and every recorded pose has its re-run twin.
+    assert!(
+        rerun["rerun_poses"].as_u64().unwrap() + 2 >= recorded,
+        "{rerun}"
+    );
+    assert!(matched + 3 >= recorded, "{rerun}");
+    assert!(f(&rerun, "max_position_diff_m") <= 1e-9, "{rerun}");
+    let paced = &rerun["replay"]["paced"];
+    assert_eq!(paced["after"], "fusion/pose", "{rerun}");
+    assert!(paced["timed_out"].as_u64().unwrap() <= 2, "{rerun}");
+    assert!(paced["stopped"].is_null(), "{rerun}");
 }
 
 /// A recording with one channel the replay knows (`fusion/pose`, two good messages and one of

@@ -84,7 +84,7 @@ fn read<T: ZeroCopySend>(bytes: &[u8]) -> ManuallyDrop<T> {
 
 struct ValueInject<P: Debug + ZeroCopySend + 'static> {
     topic: &'static str,
-    publisher: Publisher<ipc::Service, P, ()>,
+    publisher: Publisher<ipc::Service, P, crate::topics::MessageHeader>,
 }
 
 impl<P: Debug + ZeroCopySend + Validate + 'static> Inject for ValueInject<P> {

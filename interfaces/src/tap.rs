@@ -14,7 +14,9 @@ use iceoryx2::prelude::{ZeroCopySend, ipc};
 
 use crate::Namespace;
 use crate::layout::{Layout, TypeLayout, defined_bytes, extend_defined, read_u64_field};
-use crate::topics::{Delivery, Refusal, SliceHeader, Subscriber, Topic, TransportError};
+use crate::topics::{
+    Delivery, MessageHeader, Origin, Refusal, SliceHeader, Subscriber, Topic, TransportError,
+};
 use crate::wire::Validate;
 
 /// The fields a sample's own stamp is read from, the first one it has: when it was made
@@ -29,6 +31,9 @@ pub enum Tapped {
     Sample {
         /// Its own stamp ([`STAMP_FIELDS`]), if its type has one.
         stamp_ns: Option<u64>,
+        /// Its publisher and the publisher's count ([`crate::topics::MessageHeader`]), on a
+        /// value topic.
+        origin: Option<Origin>,
     },
     /// A sample refused at the boundary (nothing in the buffer).
     Refused(Refusal),
@@ -71,7 +76,7 @@ fn stamp_of(layout: &TypeLayout, bytes: &[u8]) -> Option<u64> {
 
 struct ValueTap<P: Debug + ZeroCopySend + 'static> {
     topic: &'static str,
-    sub: Subscriber<ipc::Service, P, ()>,
+    sub: Subscriber<ipc::Service, P, MessageHeader>,
     layout: TypeLayout,
 }
 
@@ -89,11 +94,12 @@ impl<P: Debug + ZeroCopySend + Validate + Layout + 'static> Tap for ValueTap<P> 
     }
 
     fn next(&self, out: &mut Vec<u8>) -> Result<Option<Tapped>, TransportError> {
-        Ok(self.sub.receive()?.map(|d| match d {
+        Ok(self.sub.receive_from()?.map(|(d, origin)| match d {
             Delivery::Valid(v) => {
                 defined_bytes(&v, out);
                 Tapped::Sample {
                     stamp_ns: stamp_of(&self.layout, out),
+                    origin: Some(origin),
                 }
             }
             Delivery::Refused(r) => Tapped::Refused(r),
@@ -101,14 +107,20 @@ impl<P: Debug + ZeroCopySend + Validate + Layout + 'static> Tap for ValueTap<P> 
     }
 
     fn skip(&self) -> Result<Option<Tapped>, TransportError> {
-        Ok(self.sub.receive()?.map(skipped))
+        Ok(self
+            .sub
+            .receive_from()?
+            .map(|(d, origin)| skipped(d, Some(origin))))
     }
 }
 
 /// What a skipped delivery was.
-fn skipped<T>(d: Delivery<T>) -> Tapped {
+fn skipped<T>(d: Delivery<T>, origin: Option<Origin>) -> Tapped {
     match d {
-        Delivery::Valid(_) => Tapped::Sample { stamp_ns: None },
+        Delivery::Valid(_) => Tapped::Sample {
+            stamp_ns: None,
+            origin,
+        },
         Delivery::Refused(r) => Tapped::Refused(r),
     }
 }
@@ -142,14 +154,17 @@ where
                 defined_bytes(s.user_header(), out);
                 let stamp_ns = stamp_of(&self.header, out);
                 extend_defined(s.payload(), out);
-                Tapped::Sample { stamp_ns }
+                Tapped::Sample {
+                    stamp_ns,
+                    origin: None,
+                }
             }
             Delivery::Refused(r) => Tapped::Refused(r),
         }))
     }
 
     fn skip(&self) -> Result<Option<Tapped>, TransportError> {
-        Ok(self.sub.receive()?.map(skipped))
+        Ok(self.sub.receive()?.map(|d| skipped(d, None)))
     }
 }
 

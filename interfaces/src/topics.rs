@@ -178,10 +178,54 @@ const STATE_QOS: PubSubQos = PubSubQos {
     expected_period: None,
 };
 
+/// The user header of every value topic: how many messages its publisher sent before this one
+/// (from 0), written by [`Publisher::send`]. A receiver that finds a gap in one publisher's
+/// counts knows how many it missed; the recorder counts them, and writes the count as the
+/// message's MCAP `sequence`. A slice topic's header carries its own numbers (a frame's `seq`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MessageHeader.v1")]
+pub struct MessageHeader {
+    /// Messages the publisher sent before this one.
+    pub count: u64,
+}
+
+/// A user header the publisher writes its count into ([`MessageHeader`]); a slice topic's
+/// header, which carries numbers of its own, takes none.
+pub trait Counted {
+    /// Writes the publisher's count of the messages it sent before this one.
+    fn set_count(&mut self, _count: u64) {}
+    /// The publisher's count, if this header carries one.
+    fn count(&self) -> Option<u64> {
+        None
+    }
+}
+
+impl Counted for MessageHeader {
+    fn set_count(&mut self, count: u64) {
+        self.count = count;
+    }
+    fn count(&self) -> Option<u64> {
+        Some(self.count)
+    }
+}
+impl Counted for FrameHeader {}
+impl Counted for PlanHeader {}
+impl Counted for JournalHeader {}
+
+/// Where a sample came from: its publisher, and the publisher's count if its header carries one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Origin {
+    /// The publisher's iceoryx2 id.
+    pub publisher: u128,
+    /// Messages the publisher sent before this one ([`MessageHeader`]).
+    pub count: Option<u64>,
+}
+
 /// A publish-subscribe topic carrying `Payload` (a type or a slice `[T]`) with user header
 /// `Header`.
 #[derive(Debug)]
-pub struct Topic<Payload: ?Sized, Header = ()> {
+pub struct Topic<Payload: ?Sized, Header = MessageHeader> {
     /// Name inside the namespace, e.g. `camera/frames`.
     pub name: &'static str,
     /// Its QoS.
@@ -350,6 +394,8 @@ pub struct Publisher<
     port: iceoryx2::port::publisher::Publisher<S, P, H>,
     notifier: Notifier<S>,
     topic: String,
+    /// Messages sent so far ([`Counted`]).
+    sent: core::sync::atomic::AtomicU64,
 }
 
 /// A receiver: an iceoryx2 subscriber and the listener a WaitSet waits on.
@@ -464,6 +510,7 @@ impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + Defaul
             port,
             notifier: notifier(node, &opened.name, &opened.topic)?,
             topic: opened.topic.clone(),
+            sent: core::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -597,8 +644,11 @@ fn drain<S: Service>(listener: &Listener<S>, topic: &str) -> Result<usize, Trans
     Ok(n)
 }
 
-impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static>
-    Publisher<S, P, H>
+impl<
+    S: Service,
+    P: Debug + IceoryxSend + ?Sized + 'static,
+    H: Debug + ZeroCopySend + Counted + 'static,
+> Publisher<S, P, H>
 {
     /// The iceoryx2 publisher, to loan samples from and write them in place.
     #[must_use]
@@ -628,10 +678,14 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     ///
     /// # Errors
     /// [`TransportError::Io`].
-    pub fn send(&self, sample: SampleMut<S, P, H>) -> Result<(), TransportError> {
+    pub fn send(&self, mut sample: SampleMut<S, P, H>) -> Result<(), TransportError> {
+        use core::sync::atomic::Ordering::Relaxed;
+        let count = self.sent.load(Relaxed);
+        sample.user_header_mut().set_count(count);
         sample
             .send()
             .map_err(|e| io_error(&self.topic, "send", e))?;
+        self.sent.store(count.wrapping_add(1), Relaxed);
         self.notifier
             .notify()
             .map_err(|e| io_error(&self.topic, "notify", e))?;
@@ -639,8 +693,11 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + Default + 'static>
-    Publisher<S, P, H>
+impl<
+    S: Service,
+    P: Debug + ZeroCopySend + 'static,
+    H: Debug + ZeroCopySend + Default + Counted + 'static,
+> Publisher<S, P, H>
 {
     /// Moves `value` into a loaned sample, sends it and wakes the receivers.
     ///
@@ -658,7 +715,7 @@ impl<S: Service, P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + De
 impl<
     S: Service,
     T: Debug + ZeroCopySend + Copy + 'static,
-    H: Debug + ZeroCopySend + Default + 'static,
+    H: Debug + ZeroCopySend + Default + Counted + 'static,
 > Publisher<S, [T], H>
 {
     /// Copies `values` into a loaned slice with `header`, sends it and wakes the receivers.
@@ -708,8 +765,11 @@ impl<S: Service, P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopyS
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCopySend + 'static>
-    Subscriber<S, P, H>
+impl<
+    S: Service,
+    P: Debug + ZeroCopySend + Validate + 'static,
+    H: Debug + ZeroCopySend + Counted + 'static,
+> Subscriber<S, P, H>
 {
     /// The oldest buffered sample, if any: a copy of it, checked ([`Validate`]) after it was
     /// copied, so the peer cannot change what was checked; or why it was refused.
@@ -717,6 +777,14 @@ impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCo
     /// # Errors
     /// [`TransportError::Io`].
     pub fn receive(&self) -> Result<Option<Delivery<P>>, TransportError> {
+        Ok(self.receive_from()?.map(|(d, _)| d))
+    }
+
+    /// As [`Self::receive`], with where the sample came from.
+    ///
+    /// # Errors
+    /// [`TransportError::Io`].
+    pub fn receive_from(&self) -> Result<Option<(Delivery<P>, Origin)>, TransportError> {
         let Some(sample) = self
             .port
             .receive()
@@ -725,21 +793,30 @@ impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCo
             return Ok(None);
         };
         let checked = checked_copy(sample.payload());
-        let peer = sample.header().publisher_id().value();
+        let origin = Origin {
+            publisher: sample.header().publisher_id().value(),
+            count: sample.user_header().count(),
+        };
         drop(sample);
-        Ok(Some(match checked {
-            Ok(copy) => Delivery::Valid(copy),
-            Err(invalid) => Delivery::Refused(Refusal {
-                topic: self.topic.clone(),
-                peer: format!("publisher {peer:032x}"),
-                invalid,
-            }),
-        }))
+        Ok(Some((
+            match checked {
+                Ok(copy) => Delivery::Valid(copy),
+                Err(invalid) => Delivery::Refused(Refusal {
+                    topic: self.topic.clone(),
+                    peer: format!("publisher {:032x}", origin.publisher),
+                    invalid,
+                }),
+            },
+            origin,
+        )))
     }
 }
 
-impl<S: Service, P: Debug + ZeroCopySend + Validate + 'static, H: Debug + ZeroCopySend + 'static>
-    Subscriber<S, P, H>
+impl<
+    S: Service,
+    P: Debug + ZeroCopySend + Validate + 'static,
+    H: Debug + ZeroCopySend + Counted + 'static,
+> Subscriber<S, P, H>
 {
     /// The newest buffered delivery, dropping the older ones (refused or not).
     ///
@@ -866,7 +943,7 @@ impl<S: Service, T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 's
 }
 
 /// The header of a slice topic, checked against its elements.
-pub trait SliceHeader<T>: Validate {
+pub trait SliceHeader<T>: Validate + Counted {
     /// Whether the header describes `payload` (a frame's size, a plan's count).
     ///
     /// # Errors

@@ -78,7 +78,7 @@ fn publish_until_printed(
     publisher: &breadcrumb_interfaces::topics::Publisher<
         iceoryx2::prelude::ipc::Service,
         PoseEstimate,
-        (),
+        breadcrumb_interfaces::topics::MessageHeader,
     >,
     running: &Process,
     p: &PoseEstimate,

@@ -241,15 +241,11 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     // ships (windows between full passes), then with a full pass on every frame.
     let (loop_ms, memory) = run_loop(flight.path(), &[], loop_s, None)?;
     let (loop_full_ms, _) = run_loop(flight.path(), &["--full-frame-every", "1"], loop_s, None)?;
-    // The same loop while a recorder writes every stream, every frame, into MCAP: what recording
-    // costs the loop (issue 18's budget: 10 % at p50), the file's size, the recorder's CPU.
-    let recorded = flight.path().join("bench.mcap");
-    let (loop_recorded_ms, _) = run_loop(flight.path(), &[], loop_s, Some((&recorded, &[])))?;
-    let _ = std::fs::remove_file(&recorded);
-    // And with the recorder at idle priority (`--idle`).
-    let (loop_idle_recorded_ms, _) =
-        run_loop(flight.path(), &[], loop_s, Some((&recorded, &["--idle"])))?;
-    let _ = std::fs::remove_file(&recorded);
+    // What recording costs the loop (issue 18's budget: 10 % at p50): the same loop without a
+    // recorder, with one writing every stream, every frame, into MCAP as it ships (woken by
+    // the pose, a frame read once the loop is done with it), and with one reading every
+    // message as it comes (`--after none`, as it did before), in interleaved rounds.
+    let recorder_cost = recorder_cost(flight.path(), loop_s, if a.quick { 2 } else { 4 })?;
     // Paced at the camera's 15 Hz, as the loop is timed and as the authors' node runs; and back
     // to back, which is faster (warm caches, no wake-ups) and is reported beside it.
     let repeat = if a.quick { 1 } else { 2 };
@@ -285,14 +281,6 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
         json!(loop_full_p50 - p50(&sequence["full_frame"])),
     );
     ratios.insert(
-        "loop_with_recorder_over_loop_p50".to_owned(),
-        json!(p50(&loop_recorded_ms) / loop_p50),
-    );
-    ratios.insert(
-        "loop_with_idle_recorder_over_loop_p50".to_owned(),
-        json!(p50(&loop_idle_recorded_ms) / loop_p50),
-    );
-    ratios.insert(
         "baseline_over_loop_p50".to_owned(),
         json!(baseline_p50.map(|b| b / loop_p50)),
     );
@@ -307,11 +295,7 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     stages.insert("detection_of_the_loop_frames".to_owned(), sequence);
     out.insert("loop_ms".to_owned(), loop_ms);
     out.insert("loop_full_frame_ms".to_owned(), loop_full_ms);
-    out.insert("loop_with_recorder_ms".to_owned(), loop_recorded_ms);
-    out.insert(
-        "loop_with_idle_recorder_ms".to_owned(),
-        loop_idle_recorded_ms,
-    );
+    out.insert("recorder_cost".to_owned(), recorder_cost);
     out.insert("stages_ms".to_owned(), Value::Object(stages));
     out.insert("baseline_ms".to_owned(), baseline_paced);
     out.insert("baseline_back_to_back_ms".to_owned(), baseline_back_to_back);
@@ -539,6 +523,72 @@ fn run_loop(
         latency,
         json!({"peak_rss_mib": peaks, "shared_memory_mib": (shm_during.saturating_sub(shm_before)) as f64 / (1024.0 * 1024.0)}),
     ))
+}
+
+/// The loop on the frames of `flight` without a recorder, with the recorder as it ships, and
+/// with one reading every message as it comes (`--after none`): `rounds` interleaved rounds
+/// of `seconds` each, every stream and every frame recorded. Each configuration's loop p50 and
+/// p99 per round, the median over rounds of each recorder's p50 against the same round's
+/// without (a round's three runs see the same machine), and the recorders' file sizes and
+/// CPU shares.
+fn recorder_cost(flight: &Path, seconds: f64, rounds: usize) -> Result<Value, Failure> {
+    const CONFIGS: [(&str, Option<&[&str]>); 3] = [
+        ("without", None),
+        ("recorder", Some(&[])),
+        ("eager_recorder", Some(&["--after", "none"])),
+    ];
+    let recorded = flight.join("bench.mcap");
+    let mut runs: Vec<Vec<Value>> = vec![Vec::new(); CONFIGS.len()];
+    for _ in 0..rounds {
+        for (i, (_, extra)) in CONFIGS.iter().enumerate() {
+            let recording = extra.map(|e| (recorded.as_path(), e));
+            let (latency, _) = run_loop(flight, &[], seconds, recording)?;
+            let _ = std::fs::remove_file(&recorded);
+            runs[i].push(latency);
+        }
+    }
+    let p50s = |runs: &[Value]| -> Vec<f64> {
+        runs.iter()
+            .map(|v| v["p50"].as_f64().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        v.retain(|x| x.is_finite());
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| {
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                f64::midpoint(v[n / 2 - 1], v[n / 2])
+            }
+        })
+    };
+    let without = p50s(&runs[0]);
+    let mut out = Map::new();
+    out.insert("rounds".to_owned(), json!(rounds));
+    out.insert("seconds".to_owned(), json!(seconds));
+    for (i, (name, extra)) in CONFIGS.iter().enumerate() {
+        let field = |k: &str| -> Vec<Value> { runs[i].iter().map(|v| v[k].clone()).collect() };
+        let mut c =
+            json!({"p50_ms": field("p50"), "p99_ms": field("p99"), "frames": field("frames")});
+        if extra.is_some() {
+            let ratios: Vec<f64> = p50s(&runs[i])
+                .iter()
+                .zip(&without)
+                .map(|(w, o)| w / o)
+                .collect();
+            c["p50_over_without"] = json!(ratios);
+            c["p50_over_without_median"] = json!(median(ratios));
+            let rec = |k: &str| -> Vec<Value> {
+                runs[i].iter().map(|v| v["recorder"][k].clone()).collect()
+            };
+            c["recording_mb_per_min"] = json!(rec("recording_mb_per_min"));
+            c["recorder_cpu_share"] = json!(rec("recorder_cpu_share"));
+        }
+        out.insert((*name).to_owned(), c);
+    }
+    Ok(Value::Object(out))
 }
 
 /// What on this machine sets a hop's wake-up cost: the CPUs, the idle driver and, for a guest,

@@ -20,7 +20,7 @@ use breadcrumb_interfaces::topics::{Delivery, POSE};
 use breadcrumb_interfaces::wire::checked_from_bytes;
 use breadcrumb_interfaces::{FusionStatus, Namespace, PoseEstimate};
 use breadcrumb_recorder::replay::{Rate, describe, known, reader};
-use breadcrumb_runtime::graph::{BinarySearch, Graph};
+use breadcrumb_runtime::graph::{BinarySearch, Graph, RUN_DIR_PLACEHOLDER};
 use breadcrumb_runtime::status::ServiceState;
 use breadcrumb_runtime::supervisor::{self, SupervisorOptions};
 
@@ -29,6 +29,9 @@ const REPLAY_BINARY: &str = "breadcrumb-replay";
 
 /// The topics the re-run stages publish: compared, never replayed into the re-run.
 const RERUN_OUTPUTS: [&str; 3] = ["detector/observations", "noise/covariances", "fusion/pose"];
+
+/// The replay's summary in the re-run's directory (`breadcrumb-replay --summary`).
+const REPLAY_SUMMARY: &str = "replay-summary.json";
 
 /// How long the graph may take to be up before the replay starts.
 const READY_WAIT: Duration = Duration::from_secs(60);
@@ -41,9 +44,15 @@ const DRAIN: Duration = Duration::from_secs(2);
 pub(crate) struct ReplayArgs {
     /// The MCAP file a recorder wrote.
     file: PathBuf,
-    /// The pace: a factor of the recorded one (1: as recorded), or `max`.
+    /// The pace: a factor of the recorded one (1: as recorded), or `max`: as fast as the loop
+    /// takes the frames (each one once `--after` has answered the one before).
     #[arg(long, default_value = "1")]
     rate: Rate,
+    /// At `--rate max`, send a frame only once this topic (the loop's last stage) has answered
+    /// the one before, or half a second later; `none`: send every message at once [default:
+    /// `fusion/pose`].
+    #[arg(long, value_name = "TOPIC|none")]
+    after: Option<String>,
     /// Replay only this topic (repeatable; default: every channel; with `--rerun`: the re-run
     /// stages' inputs).
     #[arg(long = "topic", value_name = "NAME")]
@@ -70,6 +79,9 @@ pub(crate) fn run(a: &ReplayArgs) -> Result<Value, Failure> {
     }
     let mut args: Vec<OsString> = vec!["--rate".into()];
     args.push(rate_text(a.rate).into());
+    if let Some(after) = &a.after {
+        args.extend(["--after".into(), after.into()]);
+    }
     for t in &a.topics {
         args.extend(["--topic".into(), t.into()]);
     }
@@ -114,6 +126,13 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
         "--paused".to_owned(),
         "--rate".to_owned(),
         rate_text(a.rate),
+    ]);
+    if let Some(after) = &a.after {
+        replay.args.extend(["--after".to_owned(), after.clone()]);
+    }
+    replay.args.extend([
+        "--summary".to_owned(),
+        format!("{RUN_DIR_PLACEHOLDER}/{REPLAY_SUMMARY}"),
     ]);
     if !a.topics.is_empty() {
         // The topics given replace the graph's; never one the re-run itself makes.
@@ -168,7 +187,10 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
     let mut done: Option<Instant> = None;
     let mut replay_exit = None;
     while !cancel.load(Ordering::Relaxed) && done.is_none_or(|t| t.elapsed() < DRAIN) {
-        std::thread::sleep(Duration::from_millis(20));
+        // Woken by each pose (its buffer is shallow, and at `--rate max` they come fast).
+        let _ = poses
+            .listener()
+            .timed_wait(|_| {}, Duration::from_millis(20));
         loop {
             match poses.receive() {
                 Ok(Some(Delivery::Valid(p))) => {
@@ -198,6 +220,11 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
         )));
     }
     let mut report = compare(&recorded, &rerun);
+    // What the replay sent, skipped and how the loop paced it (`--rate max`).
+    report["replay"] = std::fs::read(run_dir.join(REPLAY_SUMMARY))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or(Value::Null);
     report["namespace"] = Value::from(ns_text);
     report["refused_rerun_poses"] = Value::from(refused);
     report["restarts"] = Value::from(restarts);

@@ -36,7 +36,10 @@ fn start(namespace: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Process {
 
 /// The newest map with `version`, waiting for it (history reaches a new subscriber within the
 /// service's refresh interval).
-fn map_version(subscriber: &Subscriber<ipc::Service, MarkerMap, ()>, version: u64) -> MarkerMap {
+fn map_version(
+    subscriber: &Subscriber<ipc::Service, MarkerMap, breadcrumb_interfaces::topics::MessageHeader>,
+    version: u64,
+) -> MarkerMap {
     let deadline = Instant::now() + TIMEOUT;
     let mut newest = None;
     loop {

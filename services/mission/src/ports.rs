@@ -9,7 +9,7 @@
 use std::cell::RefCell;
 use std::time::{Duration, Instant};
 
-use breadcrumb_interfaces::topics::{Client, TransportError};
+use breadcrumb_interfaces::topics::{Client, MessageHeader, TransportError};
 use breadcrumb_interfaces::{
     ManipulatorCommand, ManipulatorReply, ManipulatorStatus, MarkerMap, MarkerReply, MarkerRequest,
     MissionState, MissionStatus, PlanAction, PlanHeader, PoseEstimate, VehicleSetpoint,
@@ -70,7 +70,7 @@ where
 /// The vehicle on `vehicle/setpoint` and `vehicle/manipulator`.
 pub struct PortVehicle<'a, S: Transport = ipc::Service> {
     /// Position setpoints.
-    pub setpoints: Output<VehicleSetpoint, (), S>,
+    pub setpoints: Output<VehicleSetpoint, MessageHeader, S>,
     /// The manipulator's service.
     pub manipulator: Client<S, ManipulatorCommand, ManipulatorReply>,
     /// How long a reply may take before the command is sent again.
@@ -112,7 +112,7 @@ impl<S: Transport> Vehicle for PortVehicle<'_, S> {
 /// The fused pose on `fusion/pose`.
 pub struct PortPoses<S: Transport = ipc::Service> {
     /// The pose topic.
-    pub poses: Input<PoseEstimate, (), S>,
+    pub poses: Input<PoseEstimate, MessageHeader, S>,
     /// When a refused pose was last logged.
     pub warned: Option<Instant>,
 }
@@ -227,7 +227,7 @@ pub fn wait_for_plan<S: Transport>(
 /// A failed receive.
 pub fn wait_for_map<S: Transport>(
     node: &mut Node<S>,
-    maps: &Input<MarkerMap, (), S>,
+    maps: &Input<MarkerMap, MessageHeader, S>,
     say: impl Fn(&Report),
 ) -> anyhow::Result<Option<MarkerMap>> {
     let what = "waiting for the marker map on bookkeeping/marker_map";
@@ -278,11 +278,11 @@ fn wait_until_taken<S: Transport, T>(
 /// The ports a flight uses.
 pub struct FlightPorts<S: Transport = ipc::Service> {
     /// Position setpoints.
-    pub setpoints: Output<VehicleSetpoint, (), S>,
+    pub setpoints: Output<VehicleSetpoint, MessageHeader, S>,
     /// The manipulator's service.
     pub manipulator: Client<S, ManipulatorCommand, ManipulatorReply>,
     /// The fused pose.
-    pub poses: Input<PoseEstimate, (), S>,
+    pub poses: Input<PoseEstimate, MessageHeader, S>,
     /// Bookkeeping's request service.
     pub book: Client<S, MarkerRequest, MarkerReply>,
     /// How long a peer may take to answer before a request is sent again.

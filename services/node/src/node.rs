@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::anyhow;
 use breadcrumb_interfaces::process::{announce_ready, namespace_from_env, node_of};
 use breadcrumb_interfaces::topics::{
-    Client, Delivery, HEALTH, JOURNAL, Publisher, Refusal, RequestTopic, Server, SliceHeader,
-    SliceSample, Subscriber, Topic, TransportError,
+    Client, Counted, Delivery, HEALTH, JOURNAL, MessageHeader, Publisher, Refusal, RequestTopic,
+    Server, SliceHeader, SliceSample, Subscriber, Topic, TransportError,
 };
 use breadcrumb_interfaces::wire::Validate;
 use breadcrumb_interfaces::{
@@ -120,7 +120,7 @@ pub struct Node<S: Transport = ipc::Service> {
     iox: iceoryx2::node::Node<S>,
     ports: Vec<Port>,
     counters: Shared,
-    health: Option<Publisher<S, NodeHealth, ()>>,
+    health: Option<Publisher<S, NodeHealth, MessageHeader>>,
     /// The journal of this node's servers' traffic, opened with the first server.
     journal: Option<Rc<Journal<S>>>,
     sequence: u64,
@@ -276,7 +276,7 @@ impl<S: Transport> Node<S> {
     pub fn input<P: Debug + ZeroCopySend + 'static>(
         &mut self,
         topic: &Topic<P>,
-    ) -> Result<Input<P, (), S>, TransportError> {
+    ) -> Result<Input<P, MessageHeader, S>, TransportError> {
         let sub = topic.subscriber(&self.iox, &self.namespace)?;
         self.declare(PortKind::Input, topic.name, topic.type_name());
         let counter = InputCounter {
@@ -296,7 +296,7 @@ impl<S: Transport> Node<S> {
     ) -> Result<Input<[T], H, S>, TransportError>
     where
         T: Debug + ZeroCopySend + 'static,
-        H: Debug + ZeroCopySend + Default + 'static,
+        H: Debug + ZeroCopySend + Counted + Default + 'static,
     {
         let sub = topic.subscriber(&self.iox, &self.namespace)?;
         self.declare(PortKind::Input, topic.name, topic.type_name());
@@ -314,7 +314,7 @@ impl<S: Transport> Node<S> {
     pub fn output<P: Debug + ZeroCopySend + Default + 'static>(
         &mut self,
         topic: &Topic<P>,
-    ) -> Result<Output<P, (), S>, TransportError> {
+    ) -> Result<Output<P, MessageHeader, S>, TransportError> {
         let publisher = topic.publisher(&self.iox, &self.namespace)?;
         self.declare(PortKind::Output, topic.name, topic.type_name());
         Ok(Output {
@@ -335,7 +335,7 @@ impl<S: Transport> Node<S> {
     ) -> Result<Output<[T], H, S>, TransportError>
     where
         T: Debug + ZeroCopySend + 'static,
-        H: Debug + ZeroCopySend + Default + 'static,
+        H: Debug + ZeroCopySend + Counted + Default + 'static,
     {
         let publisher = topic.publisher(&self.iox, &self.namespace, max_len)?;
         self.declare(PortKind::Output, topic.name, topic.type_name());
@@ -668,7 +668,7 @@ pub trait State {
     fn topic(&self) -> &'static str;
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> State
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport> State
     for Output<P, H, S>
 {
     fn update_connections(&self) -> Result<(), String> {
@@ -903,7 +903,7 @@ impl<S: Transport> Journal<S> {
 /// A subscription, counting what it takes for the node's health.
 pub struct Input<
     P: ?Sized + Debug + IceoryxSend + 'static,
-    H: Debug + ZeroCopySend + 'static = (),
+    H: Debug + ZeroCopySend + Counted + 'static = MessageHeader,
     S: Transport = ipc::Service,
 > {
     sub: Subscriber<S, P, H>,
@@ -958,7 +958,7 @@ impl InputCounter {
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Debug
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport> Debug
     for Input<P, H, S>
 {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -968,7 +968,9 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Deb
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Input<P, H, S> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport>
+    Input<P, H, S>
+{
     /// The subscriber underneath.
     #[must_use]
     pub fn port(&self) -> &Subscriber<S, P, H> {
@@ -990,7 +992,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Inp
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Wakeable<S>
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport> Wakeable<S>
     for Input<P, H, S>
 {
     fn listener(&self) -> &Listener<S> {
@@ -1041,7 +1043,7 @@ impl InputCounter {
 impl<P, H, S> Input<P, H, S>
 where
     P: Debug + ZeroCopySend + Validate,
-    H: Debug + ZeroCopySend,
+    H: Debug + ZeroCopySend + Counted,
     S: Transport,
 {
     /// The oldest buffered sample that passes the checks, if any: a checked copy. Samples
@@ -1066,7 +1068,7 @@ where
 impl<T, H, S> Input<[T], H, S>
 where
     T: Debug + ZeroCopySend + Validate,
-    H: Debug + ZeroCopySend + SliceHeader<T> + Copy,
+    H: Debug + ZeroCopySend + Counted + SliceHeader<T> + Copy,
     S: Transport,
 {
     /// The oldest buffered sample that passes the checks, if any (its header checked against
@@ -1091,7 +1093,7 @@ where
 /// A publisher, counting what it sends for the node's health.
 pub struct Output<
     P: ?Sized + Debug + IceoryxSend + 'static,
-    H: Debug + ZeroCopySend + 'static = (),
+    H: Debug + ZeroCopySend + Counted + 'static = MessageHeader,
     S: Transport = ipc::Service,
 > {
     publisher: Publisher<S, P, H>,
@@ -1099,7 +1101,7 @@ pub struct Output<
     counters: Shared,
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Debug
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport> Debug
     for Output<P, H, S>
 {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -1109,7 +1111,9 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Deb
     }
 }
 
-impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Output<P, H, S> {
+impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend + Counted, S: Transport>
+    Output<P, H, S>
+{
     /// The publisher underneath (to loan and write in place, then [`Output::send`]).
     #[must_use]
     pub fn port(&self) -> &Publisher<S, P, H> {
@@ -1130,7 +1134,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend, S: Transport> Out
     }
 }
 
-impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default, S: Transport>
+impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Counted + Default, S: Transport>
     Output<P, H, S>
 {
     /// Publishes `value` and wakes the receivers.
@@ -1144,7 +1148,7 @@ impl<P: Debug + ZeroCopySend + Default, H: Debug + ZeroCopySend + Default, S: Tr
     }
 }
 
-impl<T: Debug + ZeroCopySend + Copy, H: Debug + ZeroCopySend + Default, S: Transport>
+impl<T: Debug + ZeroCopySend + Copy, H: Debug + ZeroCopySend + Counted + Default, S: Transport>
     Output<[T], H, S>
 {
     /// Copies `values` with `header` into a sample, sends it and wakes the receivers.

@@ -1,4 +1,4 @@
-//! The recorder (issue 18, in progress): the graph's topics into one MCAP file.
+//! The recorder (issue 18): the graph's topics into one MCAP file.
 //!
 //! - One channel per topic. A message is the sample's bytes as they lie in shared memory
 //!   ([`breadcrumb_interfaces::tap`]: every field bit for bit, padding zero; a slice sample its
@@ -7,8 +7,12 @@
 //!   [`SCHEMA_ENCODING`]: the topic's field layouts from the registry (names, types, offsets,
 //!   units), which any reader can decode a message with.
 //! - Log time is the message's own monotonic stamp (its `stamp_ns` or `source_stamp_ns`), or the
-//!   time it was received for a type without one; publish time is when it was received. The
-//!   file's `clock` metadata pairs a monotonic and a wall-clock instant, taken together.
+//!   time it was taken for a type without one; publish time is when it was taken. The file's
+//!   `clock` metadata pairs a monotonic and a wall-clock instant, taken together.
+//! - Out of the loop's way ([`Recording::defer`]): the recorder binary reads the streams on a
+//!   timer, waking no process of the loop, and the camera's frames only once the loop's pose
+//!   has come after them, so copying, compressing and drawing a frame take the CPUs between
+//!   frames.
 //! - zstd chunks, each closed at least once a [`FLUSH_PERIOD`]: a recorder killed mid-run leaves
 //!   a file readable up to its last closed chunk (MCAP keeps the schemas and channels inside the
 //!   chunks, so the summary a killed writer never wrote is not needed).
@@ -18,9 +22,8 @@
 //!
 //! - View channels ([`Recording::add_views`]): what [`breadcrumb_view`] makes of the recorded
 //!   messages, in Foxglove's well-known schemas, so the file opens as a picture in Foxglove.
-//!
-//! Not here yet (issue 18's other points): request traffic through a journal, size caps and
-//! rotation.
+//! - Parts ([`Recording::set_max_bytes`]): a size cap closes a file and goes on in the next,
+//!   each a whole recording. Request traffic arrives as the node runtime's journal, a stream.
 
 pub mod contents;
 pub mod place;
@@ -36,6 +39,7 @@ use std::time::{Duration, Instant, SystemTime};
 use breadcrumb_interfaces::monotonic_now_ns;
 use breadcrumb_interfaces::registry::{TopicInfo, TopicKind};
 use breadcrumb_interfaces::tap::{Tap, Tapped};
+use breadcrumb_interfaces::topics::Origin;
 
 /// How a message's bytes are to be read: the payload as it lies in memory on the recording
 /// machine (little-endian, the compiler's `#[repr(C)]` layout given by the schema).
@@ -100,6 +104,10 @@ pub fn run_when_idle() -> Result<(), String> {
         ))
     }
 }
+
+/// The longest a deferred sample waits for the loop's pose ([`Recording::defer`]): within the
+/// period of a camera up to 25 Hz, so a frame no pose follows is read before the next one.
+pub const DEFER_HOLD: Duration = Duration::from_millis(40);
 
 /// The uncompressed size at which a chunk closes before its time is up.
 const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
@@ -259,6 +267,71 @@ struct Channel {
     latest: Option<(mcap::records::MessageHeader, Vec<u8>)>,
     /// A sequenced topic's numbers, when every message is recorded (not decimated).
     numbers: Option<Sequence>,
+    /// The last count of each of the topic's publishers ([`breadcrumb_interfaces::topics::MessageHeader`]).
+    counts: Counts,
+    /// Whether the topic has one publisher (its messages' MCAP sequence is then its count).
+    one_publisher: bool,
+}
+
+/// The most publishers of one topic whose counts are followed: a hostile peer that makes
+/// publishers without end makes no more memory grow.
+const MAX_COUNTED_PUBLISHERS: usize = 256;
+
+/// The publishers' counts of a value topic ([`breadcrumb_interfaces::topics::MessageHeader`]): the last one of each.
+#[derive(Default)]
+struct Counts {
+    last: std::collections::HashMap<u128, u64>,
+}
+
+impl Counts {
+    /// How many messages its publisher sent before the one from `origin` that were not taken
+    /// (a gap in the publisher's count); 0 for the first one of a publisher.
+    fn missing(&mut self, origin: Origin) -> u64 {
+        let Some(count) = origin.count else {
+            return 0;
+        };
+        if self.last.len() >= MAX_COUNTED_PUBLISHERS && !self.last.contains_key(&origin.publisher) {
+            return 0;
+        }
+        match self.last.insert(origin.publisher, count) {
+            Some(before) if count > before => count - before - 1,
+            _ => 0,
+        }
+    }
+}
+
+/// A bulk topic (the camera's frames) read once the loop is done with its samples
+/// ([`Recording::defer`]).
+struct Deferral {
+    /// The bulk topic's channel.
+    bulk: usize,
+    /// The channel of the loop's last stage (its pose), if it is recorded.
+    pace: Option<usize>,
+    /// When the bulk topic first woke the recorder since its samples were last read (its
+    /// wake-ups are coalesced: how many samples wait is not known before they are read).
+    since: Option<Instant>,
+    /// When the pace topic last wrote a message.
+    paced: Option<Instant>,
+}
+
+impl Deferral {
+    fn woke(&mut self, n: usize) {
+        if n > 0 {
+            self.since.get_or_insert_with(Instant::now);
+        }
+    }
+
+    /// Whether the waiting samples are read now: the loop's pose came after the first of them,
+    /// or they have waited [`DEFER_HOLD`].
+    fn due(&self, now: Instant) -> bool {
+        self.since.is_some_and(|since| {
+            self.paced.is_some_and(|p| p >= since) || now.duration_since(since) >= DEFER_HOLD
+        })
+    }
+
+    fn taken(&mut self) {
+        self.since = None;
+    }
 }
 
 /// The view channels of a recording and what makes them.
@@ -293,6 +366,8 @@ pub struct Recording {
     closing: Vec<std::thread::JoinHandle<Result<(), RecordError>>>,
     /// Stream messages written into the current part after its head.
     since_head: u64,
+    /// The bulk topic read once the loop is done with its samples.
+    deferral: Option<Deferral>,
 }
 
 /// The path of part `n` (from 0) of a recording whose first part is `first`:
@@ -413,6 +488,7 @@ impl Recording {
             attachments: Vec::new(),
             closing: Vec::new(),
             since_head: 0,
+            deferral: None,
         };
         r.head().map_err(|e| RecordError::Create {
             path: path.to_owned(),
@@ -639,8 +715,33 @@ impl Recording {
                 .is_some_and(|q| q.history_size > 0 && q.max_publishers == 1),
             latest: None,
             numbers: if every == 1 { Sequence::of(info) } else { None },
+            counts: Counts::default(),
+            one_publisher: info.qos.is_some_and(|q| q.max_publishers == 1),
         });
         Ok(())
+    }
+
+    /// Reads the added topic `bulk` (the camera's frames) only once the loop is done with its
+    /// samples: after a message on the added topic `pace` (the loop's last stage, the fused
+    /// pose) came later than they did, or after [`DEFER_HOLD`]. Copying, compressing and
+    /// drawing a frame then takes the CPUs between frames, not the ones the loop's stages want
+    /// while a frame goes through them. A sample's publish time (when it was received) is
+    /// then the time it was read. With no pose after them, the frames of a camera faster than
+    /// the topic's buffer holds in a hold and a poll (two frames: above about 30 Hz at a
+    /// 20 ms poll) can be pushed out before they are read, and are counted missing. Whether
+    /// `bulk` is recorded (nothing is deferred otherwise).
+    pub fn defer(&mut self, bulk: &TopicInfo, pace: Option<&str>) -> bool {
+        let find = |name: &str| self.channels.iter().position(|c| c.count.topic == name);
+        let Some(i) = find(bulk.name) else {
+            return false;
+        };
+        self.deferral = Some(Deferral {
+            bulk: i,
+            pace: pace.and_then(find),
+            since: None,
+            paced: None,
+        });
+        true
     }
 
     /// Adds the view channels ([`breadcrumb_view::channels`]): from now on each recorded message
@@ -715,81 +816,51 @@ impl Recording {
         Ok(())
     }
 
-    /// Writes every sample the taps hold (`taps[i]` the tap of the `i`-th channel added), and
-    /// closes the chunk if it is [`FLUSH_PERIOD`] old; how many it wrote. A refused sample is
-    /// counted and logged (the first one of a topic, then every thousandth).
+    /// Writes every sample the taps hold (`taps[i]` the tap of the `i`-th channel added), but
+    /// a deferred topic's before the loop is done with them ([`Self::defer`]), and closes the
+    /// chunk if it is [`FLUSH_PERIOD`] old; how many it wrote. A refused sample is counted and
+    /// logged (the first one of a topic, then every thousandth).
     ///
     /// # Errors
     /// [`RecordError::Write`], [`RecordError::Read`].
     pub fn poll(&mut self, taps: &[Box<dyn Tap>]) -> Result<usize, RecordError> {
+        self.poll_taps(taps, false)
+    }
+
+    /// As [`Self::poll`], a deferred topic's samples too, whether or not the loop is done with
+    /// them: the last poll before [`Self::finish`].
+    ///
+    /// # Errors
+    /// As [`Self::poll`].
+    pub fn poll_all(&mut self, taps: &[Box<dyn Tap>]) -> Result<usize, RecordError> {
+        self.poll_taps(taps, true)
+    }
+
+    fn poll_taps(&mut self, taps: &[Box<dyn Tap>], all: bool) -> Result<usize, RecordError> {
         assert_eq!(taps.len(), self.channels.len(), "one tap per channel");
+        let deferred = self.deferral.as_ref().map(|d| d.bulk);
+        for (i, tap) in taps.iter().enumerate() {
+            // A wake-up that cannot be read is taken as one: a deferred sample is then read
+            // at the latest a hold later.
+            let woke = tap.drain().unwrap_or(1);
+            if Some(i) == deferred
+                && let Some(d) = &mut self.deferral
+            {
+                d.woke(woke);
+            }
+        }
         let mut written = 0;
         for (i, tap) in taps.iter().enumerate() {
-            let _ = tap.drain();
-            // A topic flooded faster than it is written is not let starve the others: the rest
-            // waits for the next poll (the period's timer at the latest).
-            for _ in 0..MAX_PER_POLL {
-                let ch = &mut self.channels[i];
-                // A sample the decimation leaves out is checked and counted, never copied.
-                let keep = ch.taken.is_multiple_of(ch.every);
-                let got = if keep {
-                    tap.next(&mut self.buffer)
-                } else {
-                    tap.skip()
-                };
-                let got = got.map_err(|e| RecordError::Read {
-                    topic: tap.topic().to_owned(),
-                    why: chain(&e),
-                })?;
-                match got {
-                    None => break,
-                    Some(Tapped::Refused(r)) => {
-                        ch.count.refused += 1;
-                        if ch.count.refused % 1000 == 1 {
-                            tracing::warn!(
-                                "{r} (not recorded; {} refused on this topic)",
-                                ch.count.refused
-                            );
-                        }
-                    }
-                    Some(Tapped::Sample { stamp_ns }) => {
-                        ch.taken += 1;
-                        if !keep {
-                            ch.count.decimated += 1;
-                            continue;
-                        }
-                        let received = monotonic_now_ns();
-                        let header = mcap::records::MessageHeader {
-                            channel_id: ch.id,
-                            sequence: ch.sequence,
-                            log_time: stamp_ns.unwrap_or(received),
-                            publish_time: received,
-                        };
-                        self.writer
-                            .write_to_known_channel(&header, &self.buffer)
-                            .map_err(|e| RecordError::Write {
-                                path: self.path.clone(),
-                                why: chain(&e),
-                            })?;
-                        ch.sequence = ch.sequence.wrapping_add(1);
-                        ch.count.recorded += 1;
-                        self.since_head += 1;
-                        if let Some(numbers) = &mut ch.numbers {
-                            ch.count.missing = ch
-                                .count
-                                .missing
-                                .saturating_add(numbers.missing(&self.buffer));
-                        }
-                        if ch.keeps_latest {
-                            let latest = ch.latest.get_or_insert_with(|| (header, Vec::new()));
-                            latest.0 = header;
-                            latest.1.clone_from(&self.buffer);
-                        }
-                        written += 1;
-                        self.offer_view(tap.topic(), received);
-                    }
-                }
+            if Some(i) != deferred {
+                written += self.take(i, tap.as_ref())?;
             }
+        }
+        if let Some(d) = &mut self.deferral
+            && (all || d.due(Instant::now()))
+        {
+            d.taken();
+            let bulk = d.bulk;
+            written += self.take(bulk, taps[bulk].as_ref())?;
         }
         let made = self
             .views
@@ -799,6 +870,95 @@ impl Recording {
         self.write_views(made)?;
         if self.flushed.elapsed() >= FLUSH_PERIOD {
             self.flush()?;
+        }
+        Ok(written)
+    }
+
+    /// Writes the samples channel `i`'s tap holds (at most [`MAX_PER_POLL`]); how many.
+    fn take(&mut self, i: usize, tap: &dyn Tap) -> Result<usize, RecordError> {
+        let mut written = 0;
+        // A topic flooded faster than it is written is not let starve the others: the rest
+        // waits for the next poll (the period's timer at the latest).
+        for _ in 0..MAX_PER_POLL {
+            let ch = &mut self.channels[i];
+            // A sample the decimation leaves out is checked and counted, never copied.
+            let keep = ch.taken.is_multiple_of(ch.every);
+            let got = if keep {
+                tap.next(&mut self.buffer)
+            } else {
+                tap.skip()
+            };
+            let got = got.map_err(|e| RecordError::Read {
+                topic: tap.topic().to_owned(),
+                why: chain(&e),
+            })?;
+            match got {
+                None => break,
+                Some(Tapped::Refused(r)) => {
+                    ch.count.refused += 1;
+                    if ch.count.refused % 1000 == 1 {
+                        tracing::warn!(
+                            "{r} (not recorded; {} refused on this topic)",
+                            ch.count.refused
+                        );
+                    }
+                }
+                Some(Tapped::Sample { stamp_ns, origin }) => {
+                    ch.taken += 1;
+                    // A gap in a publisher's count (a value topic's header), where the
+                    // message carries no number of its own the recorder checks instead.
+                    if ch.numbers.is_none()
+                        && let Some(o) = origin
+                    {
+                        ch.count.missing = ch.count.missing.saturating_add(ch.counts.missing(o));
+                    }
+                    if !keep {
+                        ch.count.decimated += 1;
+                        continue;
+                    }
+                    let received = monotonic_now_ns();
+                    // A topic of one publisher: the message's sequence is that publisher's
+                    // count, so a reader sees what it sent and what the file lacks.
+                    let sequence = match origin.and_then(|o| o.count) {
+                        Some(count) if ch.one_publisher => count as u32,
+                        _ => ch.sequence,
+                    };
+                    let header = mcap::records::MessageHeader {
+                        channel_id: ch.id,
+                        sequence,
+                        log_time: stamp_ns.unwrap_or(received),
+                        publish_time: received,
+                    };
+                    self.writer
+                        .write_to_known_channel(&header, &self.buffer)
+                        .map_err(|e| RecordError::Write {
+                            path: self.path.clone(),
+                            why: chain(&e),
+                        })?;
+                    ch.sequence = ch.sequence.wrapping_add(1);
+                    ch.count.recorded += 1;
+                    self.since_head += 1;
+                    if let Some(numbers) = &mut ch.numbers {
+                        ch.count.missing = ch
+                            .count
+                            .missing
+                            .saturating_add(numbers.missing(&self.buffer));
+                    }
+                    if ch.keeps_latest {
+                        let latest = ch.latest.get_or_insert_with(|| (header, Vec::new()));
+                        latest.0 = header;
+                        latest.1.clone_from(&self.buffer);
+                    }
+                    written += 1;
+                    self.offer_view(tap.topic(), received);
+                }
+            }
+        }
+        if written > 0
+            && let Some(d) = &mut self.deferral
+            && d.pace == Some(i)
+        {
+            d.paced = Some(Instant::now());
         }
         Ok(written)
     }

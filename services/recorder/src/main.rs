@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use breadcrumb_interfaces::files::read_limited;
+use breadcrumb_interfaces::topics::FRAMES;
 use breadcrumb_node::{Node, Wakeable};
 use breadcrumb_recorder::place::{chosen_streams, decimations, output_path};
 use breadcrumb_recorder::{DEFAULT_NICE, FLUSH_PERIOD, Recording, lower_priority};
@@ -54,10 +55,21 @@ struct Args {
     /// Keep at most this many parts on disk, removing the oldest (default: every part).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     keep_parts: Option<u64>,
+    /// Read the streams every 20 ms rather than as each message comes, and the camera's
+    /// frames only once this topic (the loop's last stage) has published after them (or 40 ms
+    /// after they came): copying and compressing a frame then never takes a CPU the loop wants
+    /// for it, and the recorder wakes no process of the loop. `none`: wake on every message and
+    /// read it as it comes.
+    #[arg(long, value_name = "TOPIC|none", default_value = "fusion/pose")]
+    after: String,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
     #[arg(long = "attach", value_name = "FILE")]
     attach: Vec<PathBuf>,
 }
+
+/// How often a paced recorder (`--after`) reads the streams: well within the time the
+/// shallowest buffer (the frames', two deep) takes to fill.
+const PACED_POLL: std::time::Duration = std::time::Duration::from_millis(20);
 
 /// A part's default size cap, MB: under the 4 GiB a FAT32 stick holds.
 const DEFAULT_MAX_MB: u64 = 2000;
@@ -121,10 +133,32 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         let open = info.tap.context("a stream has a tap")?;
         taps.push(open(node.iceoryx(), node.namespace())?);
     }
+    // Paced: read on a timer, the frames once the loop's last stage has answered them.
+    let paced = match args.after.as_str() {
+        "none" => false,
+        pace => {
+            if !chosen.iter().any(|t| t.name == pace) {
+                tracing::warn!(
+                    "--after {pace}: not a recorded stream; frames are read 40 ms after they come"
+                );
+            }
+            if let Some(frames) = chosen.iter().find(|t| t.name == FRAMES.name) {
+                recording.defer(frames, Some(pace));
+            }
+            true
+        }
+    };
     tracing::info!("recording {} topics into {}", taps.len(), out.display());
     node.ready();
-    let wakers: Vec<&dyn Wakeable> = taps.iter().map(|t| t as &dyn Wakeable).collect();
-    let polled = node.run(&wakers, &[FLUSH_PERIOD / 4], |_, _| {
+    let (wakers, period): (Vec<&dyn Wakeable>, _) = if paced {
+        (Vec::new(), PACED_POLL)
+    } else {
+        (
+            taps.iter().map(|t| t as &dyn Wakeable).collect(),
+            FLUSH_PERIOD / 4,
+        )
+    };
+    let polled = node.run(&wakers, &[period], |_, _| {
         recording.poll(&taps)?;
         Ok(())
     });
@@ -141,7 +175,7 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
                 .join(", ")
         );
     }
-    recording.poll(&taps)?;
+    recording.poll_all(&taps)?;
     let parts = recording.parts().to_vec();
     recording.finish_views()?;
     let views = recording.view_counts();

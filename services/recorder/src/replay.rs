@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 use breadcrumb_interfaces::Namespace;
 use breadcrumb_interfaces::inject::{Inject, InjectError};
 use breadcrumb_interfaces::registry::{TopicInfo, registry};
+use breadcrumb_interfaces::tap::{Tap, Tapped};
 use iceoryx2::prelude::ipc;
 use mcap::McapError;
 
@@ -50,12 +51,24 @@ pub fn reader<R: Read>(source: R) -> mcap::io::MessageReader<R> {
     )
 }
 
+/// The longest `--rate max` waits for the loop's answer to a frame ([`Replay::pace`]) before
+/// it sends the next one: a frame the detector refuses has none.
+pub const PACE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Frames in a row left unanswered after which `--rate max` stops waiting for answers (no loop
+/// runs, or it died) and says so.
+pub const PACE_GIVE_UP: u64 = 3;
+
+/// The longest single wait for an answer inside [`Replay::step`]: a stop is seen between.
+const PACE_NAP: Duration = Duration::from_millis(50);
+
 /// How fast a recording is replayed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Rate {
     /// This many times the recorded pace (1: as recorded).
     Times(f64),
-    /// Without waiting: each message as soon as the one before was sent.
+    /// Without waiting: each message as soon as the one before was sent, but a frame not
+    /// before the loop has answered the one before ([`Replay::pace`]).
     Max,
 }
 
@@ -122,6 +135,34 @@ pub struct ReplaySummary {
     pub skipped: Vec<Skipped>,
     /// Set when the file ends early: what was wrong where it stopped being readable.
     pub cut_short: Option<String>,
+    /// At `--rate max`, how the consumers paced the frames ([`Replay::pace`]).
+    pub paced: Option<PaceCount>,
+}
+
+/// How the consumers paced a replay at `--rate max`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PaceCount {
+    /// The topic whose messages answer a frame (the loop's last stage).
+    pub after: String,
+    /// Frames answered before the next one was sent.
+    pub answered: u64,
+    /// Frames the next one followed after [`PACE_TIMEOUT`] without an answer.
+    pub timed_out: u64,
+    /// Set when the replay stopped waiting for answers, and why.
+    pub stopped: Option<String>,
+}
+
+/// The pace of `--rate max` ([`Replay::pace`]).
+struct Pace {
+    /// The topic whose messages wait for an answer (the camera's frames).
+    bulk: String,
+    /// A tap on the topic that answers them.
+    tap: Box<dyn Tap>,
+    buffer: Vec<u8>,
+    /// The stamp of the frame last sent and when it was, while its answer is awaited.
+    awaited: Option<(u64, Instant)>,
+    /// Frames in a row left unanswered.
+    unanswered: u64,
 }
 
 /// What one step of a replay did.
@@ -159,6 +200,7 @@ pub struct Replay<R: Read> {
     /// The publish time of the last message sent.
     last_sent: Option<u64>,
     done: bool,
+    pace: Option<Pace>,
 }
 
 /// How often the publishers hand their history (the marker map) to subscribers that came
@@ -199,6 +241,7 @@ impl<R: Read> Replay<R> {
             refreshed: Instant::now(),
             last_sent: None,
             done: false,
+            pace: None,
         };
         match replay.reader.next() {
             Some(Ok(m)) => replay.pending = Some(m),
@@ -244,10 +287,23 @@ impl<R: Read> Replay<R> {
                     self.pending = Some(message);
                     return Ok(Step::Wait(wait));
                 }
+                let bulk = self
+                    .pace
+                    .as_ref()
+                    .is_some_and(|p| p.bulk == self.summary.replayed[i].topic);
+                if bulk && self.awaiting()? {
+                    self.pending = Some(message);
+                    return Ok(Step::Wait(Duration::ZERO));
+                }
                 self.last_sent = Some(message.publish_time);
                 let count = &mut self.summary.replayed[i];
                 match self.injectors[i].send(&message.data) {
-                    Ok(()) => count.sent += 1,
+                    Ok(()) => {
+                        count.sent += 1;
+                        if bulk && let Some(p) = &mut self.pace {
+                            p.awaited = Some((message.log_time, Instant::now()));
+                        }
+                    }
                     Err(
                         e @ (InjectError::Size { .. }
                         | InjectError::Invalid { .. }
@@ -271,6 +327,102 @@ impl<R: Read> Replay<R> {
         }
         self.read_next();
         Ok(Step::Sent)
+    }
+
+    /// At `--rate max`, sends a message of topic `bulk` (the camera's frames) only once the
+    /// loop has answered the one sent before: a message on `after` (the loop's last stage,
+    /// `fusion/pose`, one per frame the detector takes) stamped at or after it, or
+    /// [`PACE_TIMEOUT`] later. The re-run stages then see every frame, as fast as they take
+    /// them, instead of the newest of a flood. The other topics are sent as they come. After
+    /// [`PACE_GIVE_UP`] frames in a row without an answer, or when the file itself replays
+    /// `after`, the replay stops waiting and says so. Nothing is paced at a recorded pace.
+    ///
+    /// # Errors
+    /// [`ReplayError::Publish`]: `after` cannot be tapped.
+    pub fn pace(
+        &mut self,
+        node: &iceoryx2::node::Node<ipc::Service>,
+        ns: &Namespace,
+        bulk: &str,
+        after: &TopicInfo,
+    ) -> Result<(), ReplayError> {
+        if self.rate != Rate::Max {
+            return Ok(());
+        }
+        let open = after.tap.ok_or_else(|| {
+            ReplayError::Publish(format!(
+                "{}: a request service answers no frame",
+                after.name
+            ))
+        })?;
+        let tap = open(node, ns).map_err(|e| ReplayError::Publish(e.to_string()))?;
+        self.pace = Some(Pace {
+            bulk: bulk.to_owned(),
+            tap,
+            buffer: Vec::new(),
+            awaited: None,
+            unanswered: 0,
+        });
+        self.summary.paced = Some(PaceCount {
+            after: after.name.to_owned(),
+            ..PaceCount::default()
+        });
+        Ok(())
+    }
+
+    /// Whether the frame sent last still awaits its answer; waits for it a while
+    /// ([`PACE_NAP`]) if so.
+    fn awaiting(&mut self) -> Result<bool, ReplayError> {
+        let (Some(p), Some(count)) = (&mut self.pace, &mut self.summary.paced) else {
+            return Ok(false);
+        };
+        let Some((stamp, sent)) = p.awaited else {
+            return Ok(false);
+        };
+        loop {
+            let got = p
+                .tap
+                .next(&mut p.buffer)
+                .map_err(|e| ReplayError::Publish(e.to_string()))?;
+            match got {
+                None => break,
+                Some(Tapped::Refused(_)) => {}
+                Some(Tapped::Sample { stamp_ns, .. }) => {
+                    if stamp_ns.is_some_and(|s| s >= stamp) {
+                        p.awaited = None;
+                        p.unanswered = 0;
+                        count.answered += 1;
+                        return Ok(false);
+                    }
+                }
+            }
+        }
+        let waited = sent.elapsed();
+        if waited < PACE_TIMEOUT {
+            // An answer that comes meanwhile wakes the wait; one that came between the
+            // reads above and the wait left its wake-up pending, which ends it at once.
+            let _ = p
+                .tap
+                .listener()
+                .timed_wait(|_| {}, (PACE_TIMEOUT - waited).min(PACE_NAP));
+            return Ok(true);
+        }
+        p.awaited = None;
+        p.unanswered += 1;
+        count.timed_out += 1;
+        if p.unanswered >= PACE_GIVE_UP {
+            let why = format!(
+                "{} frames in a row without an answer on {} within {} ms: no loop answers; \
+                 the rest is replayed without waiting",
+                p.unanswered,
+                count.after,
+                PACE_TIMEOUT.as_millis()
+            );
+            tracing::warn!("{}: {why}", self.path.display());
+            count.stopped = Some(why);
+            self.pace = None;
+        }
+        Ok(false)
     }
 
     /// How long until a message received at `publish_time` is due; `None`: now. A time that
@@ -358,6 +510,17 @@ impl<R: Read> Replay<R> {
                 Route::Skip(self.summary.skipped.len() - 1)
             }
             Ok(open) => {
+                if let (Some(_), Some(count)) = (&self.pace, &mut self.summary.paced)
+                    && count.after == channel.topic
+                {
+                    let why = format!(
+                        "the file replays {} itself: the frames are not paced by it",
+                        channel.topic
+                    );
+                    tracing::info!("{}: {why}", self.path.display());
+                    count.stopped = Some(why);
+                    self.pace = None;
+                }
                 let injector = open(node, ns).map_err(|e| ReplayError::Publish(e.to_string()))?;
                 self.injectors.push(injector);
                 self.summary.replayed.push(ChannelCount {

@@ -441,3 +441,90 @@ fn a_thread_asked_to_run_when_idle_is_scheduled_so() {
     .join()
     .expect("the thread ran");
 }
+
+#[test]
+fn deferred_frames_wait_for_the_loops_pose_or_the_hold() -> anyhow::Result<()> {
+    let node = breadcrumb_interfaces::process::node("recorder-test")?;
+    let ns = namespace("defer");
+    let registry = registry();
+    let infos: Vec<&TopicInfo> = [POSE.name, FRAMES.name]
+        .iter()
+        .map(|n| registry.iter().find(|t| t.name == *n).expect("registered"))
+        .collect();
+    let taps = infos
+        .iter()
+        .map(|i| (i.tap.expect("a stream"))(&node, &ns))
+        .collect::<Result<Vec<_>, _>>()?;
+    let dir = tempfile::tempdir()?;
+    let mut recording = Recording::create(&dir.path().join("run.mcap"), ns.as_str())?;
+    for info in &infos {
+        recording.add(info)?;
+    }
+    assert!(recording.defer(infos[1], Some(POSE.name)));
+    let poses = POSE.publisher(&node, &ns)?;
+    let frames = FRAMES.publisher(&node, &ns, 12)?;
+    let pixels: Vec<u8> = (0..12).collect();
+    let frame = |k: u64| FrameHeader::mono8(k, 100 + k, 4, 3);
+    let recorded = |r: &Recording| r.counts().iter().map(|c| c.recorded).collect::<Vec<_>>();
+
+    // A frame waits while the loop works on it; its pose releases it.
+    frames.publish_slice(frame(0), &pixels)?;
+    assert_eq!(recording.poll(&taps)?, 0);
+    assert_eq!(recording.poll(&taps)?, 0);
+    poses.publish(pose(0))?;
+    assert_eq!(recording.poll(&taps)?, 2);
+    assert_eq!(recorded(&recording), [1, 1]);
+    // A frame no pose follows is read once the hold is up.
+    frames.publish_slice(frame(1), &pixels)?;
+    assert_eq!(recording.poll(&taps)?, 0);
+    std::thread::sleep(DEFER_HOLD);
+    assert_eq!(recording.poll(&taps)?, 1);
+    // Two frames before their pose: both are read once it comes.
+    frames.publish_slice(frame(2), &pixels)?;
+    assert_eq!(recording.poll(&taps)?, 0);
+    frames.publish_slice(frame(3), &pixels)?;
+    assert_eq!(recording.poll(&taps)?, 0);
+    poses.publish(pose(3))?;
+    assert_eq!(recording.poll(&taps)?, 3);
+    // The last poll takes what still waits.
+    frames.publish_slice(frame(4), &pixels)?;
+    assert_eq!(recording.poll_all(&taps)?, 1);
+    let counts = recording.finish()?;
+    assert_eq!(
+        counts
+            .iter()
+            .map(|c| (c.recorded, c.missing))
+            .collect::<Vec<_>>(),
+        [(2, 0), (5, 0)]
+    );
+    Ok(())
+}
+
+#[test]
+fn a_gap_in_a_publishers_count_is_counted_missing_and_the_sequence_is_its_count()
+-> anyhow::Result<()> {
+    let mut t = one_topic("counts", POSE.name, "run.mcap")?;
+    let poses = POSE.publisher(&t.node, &t.ns)?;
+    poses.publish(pose(0))?;
+    assert_eq!(t.recording.poll(&t.taps)?, 1);
+    // More than the subscriber's buffer holds before the recorder reads: the oldest are
+    // pushed out, and the publisher's count says how many.
+    let depth = POSE.qos.subscriber_max_buffer_size as u64;
+    for k in 1..=depth + 6 {
+        poses.publish(pose(k))?;
+    }
+    assert_eq!(t.recording.poll(&t.taps)?, usize::try_from(depth)?);
+    let counts = t.recording.finish()?;
+    assert_eq!((counts[0].recorded, counts[0].missing), (1 + depth, 6));
+    let bytes = std::fs::read(&t.path)?;
+    let mut sequences = Vec::new();
+    for m in mcap::MessageStream::new(&bytes)? {
+        sequences.push(m?.sequence);
+    }
+    let want: Vec<u32> = std::iter::once(0)
+        .chain((7..=6 + depth).map(|k| u32::try_from(k).unwrap()))
+        .collect();
+    assert_eq!(sequences, want);
+    drop(t.dir);
+    Ok(())
+}

@@ -11,8 +11,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use anyhow::Context as _;
+use breadcrumb_interfaces::registry::registry;
+use breadcrumb_interfaces::topics::FRAMES;
 use breadcrumb_node::Node;
-use breadcrumb_recorder::replay::{Rate, Replay, Step};
+use breadcrumb_recorder::replay::{PACE_TIMEOUT, Rate, Replay, Step};
 
 /// The replay of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -20,9 +23,18 @@ use breadcrumb_recorder::replay::{Rate, Replay, Step};
 struct Args {
     /// The MCAP file a recorder wrote.
     file: PathBuf,
-    /// The pace: a factor of the recorded one (1: as recorded), or `max`.
+    /// The pace: a factor of the recorded one (1: as recorded), or `max`: as fast as the loop
+    /// takes the frames (each one once `--after` has answered the one before).
     #[arg(long, default_value = "1")]
     rate: Rate,
+    /// At `--rate max`, send a frame only once this topic (the loop's last stage) has answered
+    /// the one before, or half a second later; `none`: send every message at once (a stage
+    /// that takes the newest frame then skips frames).
+    #[arg(long, value_name = "TOPIC|none", default_value = "fusion/pose")]
+    after: String,
+    /// Once done, write what was replayed, skipped and paced here (JSON).
+    #[arg(long, value_name = "FILE")]
+    summary: Option<PathBuf>,
     /// Replay only this topic (repeatable; default: every channel the file has).
     #[arg(long = "topic", value_name = "NAME")]
     topics: Vec<String>,
@@ -42,6 +54,14 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         return Ok(()); // its outputs are the file's: declared by the graph
     }
     let mut replay = Replay::open(&args.file, &args.topics, args.rate)?;
+    if args.after != "none" {
+        let registry = registry();
+        let after = registry
+            .iter()
+            .find(|t| t.name == args.after)
+            .with_context(|| format!("--after {}: no such topic", args.after))?;
+        replay.pace(node.iceoryx(), node.namespace(), FRAMES.name, after)?;
+    }
     let go = Arc::new(AtomicBool::new(!args.paused));
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&go))?;
     node.ready();
@@ -72,5 +92,22 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
             .as_ref()
             .map_or(String::new(), |why| format!("; {why}"))
     );
+    if let Some(path) = &args.summary {
+        let text = serde_json::to_string_pretty(&summary).context("the replay's summary")?;
+        std::fs::write(path, text)
+            .with_context(|| format!("--summary {}: cannot write it", path.display()))?;
+    }
+    if let Some(p) = &summary.paced {
+        tracing::info!(
+            "paced by {}: {} frames answered, {} sent after {} ms without an answer{}",
+            p.after,
+            p.answered,
+            p.timed_out,
+            PACE_TIMEOUT.as_millis(),
+            p.stopped
+                .as_ref()
+                .map_or(String::new(), |why| format!("; {why}"))
+        );
+    }
     Ok(())
 }
