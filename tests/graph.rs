@@ -1613,6 +1613,13 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
             "{}: its publisher sent messages the file lacks: {seqs:?}",
             info.name
         );
+        // Its log times (its own stamps, or when they were taken) never go back either.
+        let messages = &per_topic[info.name];
+        assert!(
+            messages.windows(2).all(|w| w[0].0 <= w[1].0),
+            "{}: log times go back",
+            info.name
+        );
         counted += 1;
     }
     assert!(counted >= 6, "{:?}", sequences.keys());

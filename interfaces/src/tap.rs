@@ -36,7 +36,12 @@ pub enum Tapped {
         origin: Option<Origin>,
     },
     /// A sample refused at the boundary (nothing in the buffer).
-    Refused(Refusal),
+    Refused {
+        /// Why.
+        refusal: Refusal,
+        /// Its publisher and the publisher's count, on a value topic.
+        origin: Option<Origin>,
+    },
 }
 
 /// A subscriber that hands out samples as bytes.
@@ -102,7 +107,10 @@ impl<P: Debug + ZeroCopySend + Validate + Layout + 'static> Tap for ValueTap<P> 
                     origin: Some(origin),
                 }
             }
-            Delivery::Refused(r) => Tapped::Refused(r),
+            Delivery::Refused(refusal) => Tapped::Refused {
+                refusal,
+                origin: Some(origin),
+            },
         }))
     }
 
@@ -121,7 +129,7 @@ fn skipped<T>(d: Delivery<T>, origin: Option<Origin>) -> Tapped {
             stamp_ns: None,
             origin,
         },
-        Delivery::Refused(r) => Tapped::Refused(r),
+        Delivery::Refused(refusal) => Tapped::Refused { refusal, origin },
     }
 }
 
@@ -159,7 +167,10 @@ where
                     origin: None,
                 }
             }
-            Delivery::Refused(r) => Tapped::Refused(r),
+            Delivery::Refused(refusal) => Tapped::Refused {
+                refusal,
+                origin: None,
+            },
         }))
     }
 

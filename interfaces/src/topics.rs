@@ -178,10 +178,12 @@ const STATE_QOS: PubSubQos = PubSubQos {
     expected_period: None,
 };
 
-/// The user header of every value topic: how many messages its publisher sent before this one
-/// (from 0), written by [`Publisher::send`]. A receiver that finds a gap in one publisher's
-/// counts knows how many it missed; the recorder counts them, and writes the count as the
-/// message's MCAP `sequence`. A slice topic's header carries its own numbers (a frame's `seq`).
+/// The user header of every value topic: how many messages its publisher sent (or tried to)
+/// before this one (from 0), written by [`Publisher::send`]. A receiver that finds a gap in one
+/// publisher's counts knows how many it missed; the recorder counts them, and on a topic of one
+/// publisher writes the count as the message's MCAP `sequence`. A restarted publisher counts
+/// from 0 again, under a new publisher id. A slice topic's header carries its own numbers (a
+/// frame's `seq`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("breadcrumb.MessageHeader.v1")]
@@ -311,8 +313,15 @@ topics! {
         },
     );
     /// The simulated world's ground truth, published by the simulator as the vehicle moves; a late
-    /// subscriber gets the current state at once.
-    value SIM_WORLD: Topic<SimWorld> = Topic::new("sim/world", STATE_QOS);
+    /// subscriber gets the current state at once. Buffered deeper than other states: it comes at
+    /// the simulator's 100 Hz, and a recorder that reads on a timer keeps every one.
+    value SIM_WORLD: Topic<SimWorld> = Topic::new(
+        "sim/world",
+        PubSubQos {
+            subscriber_max_buffer_size: 16,
+            ..STATE_QOS
+        },
+    );
     /// The assembly plan: `[PlanAction]` with a [`PlanHeader`]. A late subscriber gets the latest;
     /// a subscriber that stops reading loses old plans rather than stalling the planner.
     slice PLAN: Topic<[PlanAction], PlanHeader> = Topic::new(
@@ -679,13 +688,14 @@ impl<
     /// # Errors
     /// [`TransportError::Io`].
     pub fn send(&self, mut sample: SampleMut<S, P, H>) -> Result<(), TransportError> {
-        use core::sync::atomic::Ordering::Relaxed;
-        let count = self.sent.load(Relaxed);
+        // A send that fails still takes its number: its receivers see a message missing.
+        let count = self
+            .sent
+            .fetch_add(1, core::sync::atomic::Ordering::Relaxed);
         sample.user_header_mut().set_count(count);
         sample
             .send()
             .map_err(|e| io_error(&self.topic, "send", e))?;
-        self.sent.store(count.wrapping_add(1), Relaxed);
         self.notifier
             .notify()
             .map_err(|e| io_error(&self.topic, "notify", e))?;

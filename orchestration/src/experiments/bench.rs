@@ -242,8 +242,8 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
     let (loop_ms, memory) = run_loop(flight.path(), &[], loop_s, None)?;
     let (loop_full_ms, _) = run_loop(flight.path(), &["--full-frame-every", "1"], loop_s, None)?;
     // What recording costs the loop (issue 18's budget: 10 % at p50): the same loop without a
-    // recorder, with one writing every stream, every frame, into MCAP as it ships (woken by
-    // the pose, a frame read once the loop is done with it), and with one reading every
+    // recorder, with one writing every stream, every frame, into MCAP as it ships (reading on
+    // a timer, a frame once the loop's pose for it has come), and with one reading every
     // message as it comes (`--after none`, as it did before), in interleaved rounds.
     let recorder_cost = recorder_cost(flight.path(), loop_s, if a.quick { 2 } else { 4 })?;
     // Paced at the camera's 15 Hz, as the loop is timed and as the authors' node runs; and back

@@ -181,6 +181,8 @@ fn rerun(a: &ReplayArgs) -> Result<Value, Failure> {
         .map_err(|e| Failure::Run(e.to_string()))?;
     let running = supervisor::start(&graph, &options).map_err(|e| Failure::Run(e.to_string()))?;
     let run_dir = running.run_dir().to_path_buf();
+    // A summary an earlier run of the namespace left is not this replay's.
+    let _ = std::fs::remove_file(run_dir.join(REPLAY_SUMMARY));
     start_when_up(&running, &cancel)?;
     let mut rerun: BTreeMap<u64, PoseEstimate> = BTreeMap::new();
     let mut refused = 0u64;

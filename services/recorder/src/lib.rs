@@ -58,6 +58,11 @@ pub const PROFILE: &str = "breadcrumb";
 /// The longest a chunk stays open: what a killed recorder can lose.
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 
+/// How old a chunk is when it closes: short of [`FLUSH_PERIOD`] by the time a message can wait
+/// before it is written (a poll, and a frame's hold for its pose) and a poll after, so every
+/// message is in the file within a [`FLUSH_PERIOD`] of when it came.
+const CHUNK_AGE: Duration = Duration::from_millis(900);
+
 /// zstd's fastest positive level: a frame's 1.5 MB compress in about a millisecond, which the
 /// loop it shares two CPUs with does not feel (the default, 3, is about three times slower).
 const ZSTD_LEVEL: u32 = 1;
@@ -105,9 +110,11 @@ pub fn run_when_idle() -> Result<(), String> {
     }
 }
 
-/// The longest a deferred sample waits for the loop's pose ([`Recording::defer`]): within the
-/// period of a camera up to 25 Hz, so a frame no pose follows is read before the next one.
-pub const DEFER_HOLD: Duration = Duration::from_millis(40);
+/// The longest a deferred sample waits for the loop's pose ([`Recording::defer`]), from the
+/// poll that first saw it: with the recorder's 20 ms poll, a frame no pose answers is read at
+/// most 60 ms after it came, before a third frame of a camera up to 30 Hz pushes it out of its
+/// two-deep buffer.
+pub const DEFER_HOLD: Duration = Duration::from_millis(20);
 
 /// The uncompressed size at which a chunk closes before its time is up.
 const CHUNK_BYTES: u64 = 8 * 1024 * 1024;
@@ -167,9 +174,10 @@ pub struct TopicCount {
     pub refused: u64,
     /// Samples left out by the topic's decimation ([`Recording::add_every`]).
     pub decimated: u64,
-    /// On a topic whose messages count what their publisher sent ([`SEQUENCED`]): the numbers
-    /// missing between the messages recorded, i.e. sent and not recorded (or, where a
-    /// publisher skips, never sent). 0 on the other topics.
+    /// The numbers missing between the messages taken (recorded, decimated or refused) of each
+    /// publisher, i.e. sent and not taken: a slice topic's own numbers ([`SEQUENCED`]), a value
+    /// topic's publisher count ([`breadcrumb_interfaces::topics::MessageHeader`]). A jump in a
+    /// count too large to be a loss is not counted.
     pub missing: u64,
 }
 
@@ -277,6 +285,10 @@ struct Channel {
 /// publishers without end makes no more memory grow.
 const MAX_COUNTED_PUBLISHERS: usize = 256;
 
+/// The largest jump in a publisher's count that is counted as missing messages (at 1 kHz,
+/// more than four hours of them).
+const MAX_GAP: u64 = 1 << 24;
+
 /// The publishers' counts of a value topic ([`breadcrumb_interfaces::topics::MessageHeader`]): the last one of each.
 #[derive(Default)]
 struct Counts {
@@ -291,10 +303,14 @@ impl Counts {
             return 0;
         };
         if self.last.len() >= MAX_COUNTED_PUBLISHERS && !self.last.contains_key(&origin.publisher) {
-            return 0;
+            // Publishers that came and went (restarts, or a peer that makes them without end):
+            // start again from the ones that send now.
+            self.last.clear();
         }
         match self.last.insert(origin.publisher, count) {
-            Some(before) if count > before => count - before - 1,
+            // A jump no recorder falls behind by is no loss to count: a peer's count it
+            // cannot trust.
+            Some(before) if count > before && count - before <= MAX_GAP => count - before - 1,
             _ => 0,
         }
     }
@@ -310,8 +326,11 @@ struct Deferral {
     /// When the bulk topic first woke the recorder since its samples were last read (its
     /// wake-ups are coalesced: how many samples wait is not known before they are read).
     since: Option<Instant>,
-    /// When the pace topic last wrote a message.
-    paced: Option<Instant>,
+    /// The stamp of the newest bulk sample read: a pace message stamped after it answers a
+    /// sample that waits (a pose carries its frame's stamp).
+    last_stamp: u64,
+    /// Whether a pace message stamped after `last_stamp` has come.
+    answered: bool,
 }
 
 impl Deferral {
@@ -321,16 +340,23 @@ impl Deferral {
         }
     }
 
-    /// Whether the waiting samples are read now: the loop's pose came after the first of them,
-    /// or they have waited [`DEFER_HOLD`].
+    /// Whether the waiting samples are read now: the loop has answered one of them (a pose
+    /// of a frame newer than the last one read), or they have waited [`DEFER_HOLD`].
     fn due(&self, now: Instant) -> bool {
-        self.since.is_some_and(|since| {
-            self.paced.is_some_and(|p| p >= since) || now.duration_since(since) >= DEFER_HOLD
-        })
+        self.since
+            .is_some_and(|since| self.answered || now.duration_since(since) >= DEFER_HOLD)
+    }
+
+    /// A message of the pace topic, stamped `stamp_ns`, was taken.
+    fn paced(&mut self, stamp_ns: Option<u64>) {
+        if stamp_ns.is_some_and(|s| s > self.last_stamp) {
+            self.answered = true;
+        }
     }
 
     fn taken(&mut self) {
         self.since = None;
+        self.answered = false;
     }
 }
 
@@ -723,13 +749,14 @@ impl Recording {
 
     /// Reads the added topic `bulk` (the camera's frames) only once the loop is done with its
     /// samples: after a message on the added topic `pace` (the loop's last stage, the fused
-    /// pose) came later than they did, or after [`DEFER_HOLD`]. Copying, compressing and
+    /// pose, which carries its frame's stamp) stamped after the newest `bulk` sample read so
+    /// far, or [`DEFER_HOLD`] after the poll that first saw them. Copying, compressing and
     /// drawing a frame then takes the CPUs between frames, not the ones the loop's stages want
-    /// while a frame goes through them. A sample's publish time (when it was received) is
-    /// then the time it was read. With no pose after them, the frames of a camera faster than
-    /// the topic's buffer holds in a hold and a poll (two frames: above about 30 Hz at a
-    /// 20 ms poll) can be pushed out before they are read, and are counted missing. Whether
-    /// `bulk` is recorded (nothing is deferred otherwise).
+    /// while a frame goes through them. A sample's publish time (when it was received) is then
+    /// the time it was read. With no pose after them, the frames of a camera faster than about
+    /// 30 Hz (at a 20 ms poll, with the frames' two-deep buffer) can be pushed out before they
+    /// are read, and are counted missing. Whether `bulk` is recorded (nothing is deferred
+    /// otherwise).
     pub fn defer(&mut self, bulk: &TopicInfo, pace: Option<&str>) -> bool {
         let find = |name: &str| self.channels.iter().position(|c| c.count.topic == name);
         let Some(i) = find(bulk.name) else {
@@ -739,7 +766,8 @@ impl Recording {
             bulk: i,
             pace: pace.and_then(find),
             since: None,
-            paced: None,
+            last_stamp: 0,
+            answered: false,
         });
         true
     }
@@ -868,7 +896,7 @@ impl Recording {
             .map(|v| v.worker.ready())
             .unwrap_or_default();
         self.write_views(made)?;
-        if self.flushed.elapsed() >= FLUSH_PERIOD {
+        if self.flushed.elapsed() >= CHUNK_AGE {
             self.flush()?;
         }
         Ok(written)
@@ -894,7 +922,11 @@ impl Recording {
             })?;
             match got {
                 None => break,
-                Some(Tapped::Refused(r)) => {
+                Some(Tapped::Refused { refusal: r, origin }) => {
+                    // Refused is not missing: its number is taken, so no gap follows it.
+                    if let Some(o) = origin {
+                        let _ = ch.counts.missing(o);
+                    }
                     ch.count.refused += 1;
                     if ch.count.refused % 1000 == 1 {
                         tracing::warn!(
@@ -905,6 +937,15 @@ impl Recording {
                 }
                 Some(Tapped::Sample { stamp_ns, origin }) => {
                     ch.taken += 1;
+                    if let Some(d) = &mut self.deferral {
+                        if d.pace == Some(i) {
+                            d.paced(stamp_ns);
+                        } else if d.bulk == i
+                            && let Some(s) = stamp_ns
+                        {
+                            d.last_stamp = d.last_stamp.max(s);
+                        }
+                    }
                     // A gap in a publisher's count (a value topic's header), where the
                     // message carries no number of its own the recorder checks instead.
                     if ch.numbers.is_none()
@@ -953,12 +994,6 @@ impl Recording {
                     self.offer_view(tap.topic(), received);
                 }
             }
-        }
-        if written > 0
-            && let Some(d) = &mut self.deferral
-            && d.pace == Some(i)
-        {
-            d.paced = Some(Instant::now());
         }
         Ok(written)
     }

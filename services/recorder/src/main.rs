@@ -56,10 +56,10 @@ struct Args {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     keep_parts: Option<u64>,
     /// Read the streams every 20 ms rather than as each message comes, and the camera's
-    /// frames only once this topic (the loop's last stage) has published after them (or 40 ms
-    /// after they came): copying and compressing a frame then never takes a CPU the loop wants
-    /// for it, and the recorder wakes no process of the loop. `none`: wake on every message and
-    /// read it as it comes.
+    /// frames only once this topic (the loop's last stage) has answered them (a message
+    /// stamped after the last frame read), or a poll later: copying and compressing a frame
+    /// then never takes a CPU the loop wants for it, and the recorder wakes no process of the
+    /// loop. `none`: wake on every message and read it as it comes.
     #[arg(long, value_name = "TOPIC|none", default_value = "fusion/pose")]
     after: String,
     /// Keep this file in the recording as an attachment (the graph, a calibration; repeatable).
@@ -188,9 +188,14 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
             100.0 * cost.jpeg_bytes as f64 / cost.raw_bytes.max(1) as f64
         );
     }
-    let recorded: u64 = counts.iter().map(|c| c.recorded).sum();
-    let refused: u64 = counts.iter().map(|c| c.refused).sum();
-    let missing: u64 = counts.iter().map(|c| c.missing).sum();
+    let total = |f: fn(&breadcrumb_recorder::TopicCount) -> u64| {
+        counts.iter().map(f).fold(0u64, u64::saturating_add)
+    };
+    let (recorded, refused, missing) = (
+        total(|c| c.recorded),
+        total(|c| c.refused),
+        total(|c| c.missing),
+    );
     tracing::info!(
         "recorded {recorded} messages on {} topics into {} ({refused} refused, {missing} missing from publishers' sequences)",
         counts.iter().filter(|c| c.recorded > 0).count(),

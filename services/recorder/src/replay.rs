@@ -59,6 +59,10 @@ pub const PACE_TIMEOUT: Duration = Duration::from_millis(500);
 /// runs, or it died) and says so.
 pub const PACE_GIVE_UP: u64 = 3;
 
+/// The most answers read for one frame in one step: a flood on the answering topic does not
+/// hold the replay.
+const PACE_READS: usize = 1024;
+
 /// The longest single wait for an answer inside [`Replay::step`]: a stop is seen between.
 const PACE_NAP: Duration = Duration::from_millis(50);
 
@@ -163,6 +167,9 @@ struct Pace {
     awaited: Option<(u64, Instant)>,
     /// Frames in a row left unanswered.
     unanswered: u64,
+    /// Set after [`PACE_GIVE_UP`] frames in a row without an answer: frames go without
+    /// waiting until an answer comes again.
+    gave_up: bool,
 }
 
 /// What one step of a replay did.
@@ -334,8 +341,11 @@ impl<R: Read> Replay<R> {
     /// `fusion/pose`, one per frame the detector takes) stamped at or after it, or
     /// [`PACE_TIMEOUT`] later. The re-run stages then see every frame, as fast as they take
     /// them, instead of the newest of a flood. The other topics are sent as they come. After
-    /// [`PACE_GIVE_UP`] frames in a row without an answer, or when the file itself replays
-    /// `after`, the replay stops waiting and says so. Nothing is paced at a recorded pace.
+    /// [`PACE_GIVE_UP`] frames in a row without an answer the frames go without waiting (and
+    /// the replay says so) until an answer comes again; when the file itself replays `after`,
+    /// nothing is paced. A frame is matched by its recorded log time (the recorder's, the
+    /// frame's own stamp): a file whose log times are not its frames' stamps is paced by the
+    /// timeout at worst. Nothing is paced at a recorded pace.
     ///
     /// # Errors
     /// [`ReplayError::Publish`]: `after` cannot be tapped.
@@ -362,6 +372,7 @@ impl<R: Read> Replay<R> {
             buffer: Vec::new(),
             awaited: None,
             unanswered: 0,
+            gave_up: false,
         });
         self.summary.paced = Some(PaceCount {
             after: after.name.to_owned(),
@@ -379,23 +390,36 @@ impl<R: Read> Replay<R> {
         let Some((stamp, sent)) = p.awaited else {
             return Ok(false);
         };
-        loop {
+        // Bounded: a peer that floods the answering topic does not keep the replay here.
+        for _ in 0..PACE_READS {
             let got = p
                 .tap
                 .next(&mut p.buffer)
                 .map_err(|e| ReplayError::Publish(e.to_string()))?;
             match got {
                 None => break,
-                Some(Tapped::Refused(_)) => {}
+                Some(Tapped::Refused { .. }) => {}
                 Some(Tapped::Sample { stamp_ns, .. }) => {
                     if stamp_ns.is_some_and(|s| s >= stamp) {
                         p.awaited = None;
                         p.unanswered = 0;
                         count.answered += 1;
+                        if p.gave_up {
+                            p.gave_up = false;
+                            tracing::info!(
+                                "{}: {} answers again; the frames wait for it again",
+                                self.path.display(),
+                                count.after
+                            );
+                        }
                         return Ok(false);
                     }
                 }
             }
+        }
+        if p.gave_up {
+            p.awaited = None;
+            return Ok(false);
         }
         let waited = sent.elapsed();
         if waited < PACE_TIMEOUT {
@@ -413,14 +437,14 @@ impl<R: Read> Replay<R> {
         if p.unanswered >= PACE_GIVE_UP {
             let why = format!(
                 "{} frames in a row without an answer on {} within {} ms: no loop answers; \
-                 the rest is replayed without waiting",
+                 frames go without waiting until one does",
                 p.unanswered,
                 count.after,
                 PACE_TIMEOUT.as_millis()
             );
             tracing::warn!("{}: {why}", self.path.display());
             count.stopped = Some(why);
-            self.pace = None;
+            p.gave_up = true;
         }
         Ok(false)
     }

@@ -464,7 +464,8 @@ fn deferred_frames_wait_for_the_loops_pose_or_the_hold() -> anyhow::Result<()> {
     let poses = POSE.publisher(&node, &ns)?;
     let frames = FRAMES.publisher(&node, &ns, 12)?;
     let pixels: Vec<u8> = (0..12).collect();
-    let frame = |k: u64| FrameHeader::mono8(k, 100 + k, 4, 3);
+    // A pose carries its frame's stamp (`pose(k)` is stamped 1000 + k).
+    let frame = |k: u64| FrameHeader::mono8(k, 1000 + k, 4, 3);
     let recorded = |r: &Recording| r.counts().iter().map(|c| c.recorded).collect::<Vec<_>>();
 
     // A frame waits while the loop works on it; its pose releases it.
@@ -474,9 +475,13 @@ fn deferred_frames_wait_for_the_loops_pose_or_the_hold() -> anyhow::Result<()> {
     poses.publish(pose(0))?;
     assert_eq!(recording.poll(&taps)?, 2);
     assert_eq!(recorded(&recording), [1, 1]);
-    // A frame no pose follows is read once the hold is up.
+    // A frame no pose follows is read once the hold is up; a late pose of the frame before
+    // does not answer it.
     frames.publish_slice(frame(1), &pixels)?;
     assert_eq!(recording.poll(&taps)?, 0);
+    poses.publish(pose(0))?;
+    assert_eq!(recording.poll(&taps)?, 1);
+    assert_eq!(recorded(&recording), [2, 1]);
     std::thread::sleep(DEFER_HOLD);
     assert_eq!(recording.poll(&taps)?, 1);
     // Two frames before their pose: both are read once it comes.
@@ -495,7 +500,7 @@ fn deferred_frames_wait_for_the_loops_pose_or_the_hold() -> anyhow::Result<()> {
             .iter()
             .map(|c| (c.recorded, c.missing))
             .collect::<Vec<_>>(),
-        [(2, 0), (5, 0)]
+        [(3, 0), (5, 0)]
     );
     Ok(())
 }

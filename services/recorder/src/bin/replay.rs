@@ -54,7 +54,7 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
         return Ok(()); // its outputs are the file's: declared by the graph
     }
     let mut replay = Replay::open(&args.file, &args.topics, args.rate)?;
-    if args.after != "none" {
+    if args.after != "none" && args.rate == Rate::Max {
         let registry = registry();
         let after = registry
             .iter()

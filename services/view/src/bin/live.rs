@@ -127,7 +127,9 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
                 };
                 match got {
                     None => break,
-                    Some(Tapped::Refused(r)) => tracing::debug!("{r} (not shown)"),
+                    Some(Tapped::Refused { refusal, .. }) => {
+                        tracing::debug!("{refusal} (not shown)")
+                    }
                     Some(Tapped::Sample { .. }) if skipping => {}
                     Some(Tapped::Sample { .. }) => worker.offer(tap.topic(), &buffer, 0),
                 }
