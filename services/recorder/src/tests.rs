@@ -33,18 +33,28 @@ struct OneTopic {
 }
 
 fn one_topic(test: &str, topic: &str, file: &str) -> anyhow::Result<OneTopic> {
+    topics(test, &[topic], file)
+}
+
+/// As [`one_topic`], the `names` topics in that order.
+fn topics(test: &str, names: &[&str], file: &str) -> anyhow::Result<OneTopic> {
     let node = breadcrumb_interfaces::process::node("recorder-test")?;
     let ns = namespace(test);
     let registry = registry();
-    let info = registry
+    let infos: Vec<&TopicInfo> = names
         .iter()
-        .find(|t| t.name == topic)
-        .expect("registered");
-    let taps = vec![(info.tap.expect("a stream"))(&node, &ns)?];
+        .map(|n| registry.iter().find(|t| t.name == *n).expect("registered"))
+        .collect();
+    let taps = infos
+        .iter()
+        .map(|i| (i.tap.expect("a stream"))(&node, &ns))
+        .collect::<Result<Vec<_>, _>>()?;
     let dir = tempfile::tempdir()?;
     let path = dir.path().join(file);
     let mut recording = Recording::create(&path, ns.as_str())?;
-    recording.add(info)?;
+    for info in &infos {
+        recording.add(info)?;
+    }
     Ok(OneTopic {
         node,
         ns,
@@ -57,23 +67,14 @@ fn one_topic(test: &str, topic: &str, file: &str) -> anyhow::Result<OneTopic> {
 
 #[test]
 fn samples_are_recorded_bit_for_bit_with_their_layouts_and_own_stamps() -> anyhow::Result<()> {
-    let node = breadcrumb_interfaces::process::node("recorder-test")?;
-    let ns = namespace("bits");
+    let t = topics("bits", &[POSE.name, FRAMES.name], "run.mcap")?;
+    let (node, ns, taps, path, mut recording) = (t.node, t.ns, t.taps, t.path, t.recording);
+    let _dir = t.dir;
     let registry = registry();
     let infos: Vec<&TopicInfo> = [POSE.name, FRAMES.name]
         .iter()
         .map(|n| registry.iter().find(|t| t.name == *n).expect("registered"))
         .collect();
-    let taps = infos
-        .iter()
-        .map(|i| (i.tap.expect("a stream"))(&node, &ns))
-        .collect::<Result<Vec<_>, _>>()?;
-    let dir = tempfile::tempdir()?;
-    let path = dir.path().join("run.mcap");
-    let mut recording = Recording::create(&path, ns.as_str())?;
-    for info in &infos {
-        recording.add(info)?;
-    }
     let poses = POSE.publisher(&node, &ns)?;
     let frames = FRAMES.publisher(&node, &ns, 16)?;
     for k in 0..3 {
@@ -444,23 +445,14 @@ fn a_thread_asked_to_run_when_idle_is_scheduled_so() {
 
 #[test]
 fn deferred_frames_wait_for_the_loops_pose_or_the_hold() -> anyhow::Result<()> {
-    let node = breadcrumb_interfaces::process::node("recorder-test")?;
-    let ns = namespace("defer");
+    let t = topics("defer", &[POSE.name, FRAMES.name], "run.mcap")?;
+    let (node, ns, taps, mut recording) = (t.node, t.ns, t.taps, t.recording);
     let registry = registry();
-    let infos: Vec<&TopicInfo> = [POSE.name, FRAMES.name]
+    let frames_info = registry
         .iter()
-        .map(|n| registry.iter().find(|t| t.name == *n).expect("registered"))
-        .collect();
-    let taps = infos
-        .iter()
-        .map(|i| (i.tap.expect("a stream"))(&node, &ns))
-        .collect::<Result<Vec<_>, _>>()?;
-    let dir = tempfile::tempdir()?;
-    let mut recording = Recording::create(&dir.path().join("run.mcap"), ns.as_str())?;
-    for info in &infos {
-        recording.add(info)?;
-    }
-    assert!(recording.defer(infos[1], Some(POSE.name)));
+        .find(|i| i.name == FRAMES.name)
+        .expect("registered");
+    assert!(recording.defer(frames_info, Some(POSE.name)));
     let poses = POSE.publisher(&node, &ns)?;
     let frames = FRAMES.publisher(&node, &ns, 12)?;
     let pixels: Vec<u8> = (0..12).collect();
