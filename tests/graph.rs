@@ -1623,6 +1623,13 @@ fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_orde
         counted += 1;
     }
     assert!(counted >= 6, "{:?}", sequences.keys());
+    // Every stream's log times never go back, a channel of several publishers too.
+    for (topic, messages) in &per_topic {
+        assert!(
+            messages.windows(2).all(|w| w[0].0 <= w[1].0),
+            "{topic}: log times go back"
+        );
+    }
     // Each node's heartbeats, by their own sequence: every one from the first recorded on.
     let mut beats: std::collections::BTreeMap<String, Vec<u64>> = Default::default();
     for (_, data) in &per_topic["node/health"] {

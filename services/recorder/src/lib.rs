@@ -7,7 +7,8 @@
 //!   [`SCHEMA_ENCODING`]: the topic's field layouts from the registry (names, types, offsets,
 //!   units), which any reader can decode a message with.
 //! - Log time is the message's own monotonic stamp (its `stamp_ns` or `source_stamp_ns`), or the
-//!   time it was taken for a type without one; publish time is when it was taken. The file's
+//!   time it was taken for a type without one, never before the channel's latest (messages of
+//!   several publishers come in the transport's order); publish time is when it was taken. The file's
 //!   `clock` metadata pairs a monotonic and a wall-clock instant, taken together.
 //! - Out of the loop's way ([`Recording::defer`]): the recorder binary reads the streams on a
 //!   timer, waking no process of the loop, and the camera's frames only once the loop's pose
@@ -260,6 +261,8 @@ struct Channel {
     id: u16,
     count: TopicCount,
     sequence: u32,
+    /// The latest log time written on the channel.
+    last_log_time: u64,
     /// One sample in this many is written.
     every: u64,
     /// Samples taken so far (written or decimated).
@@ -279,6 +282,17 @@ struct Channel {
     counts: Counts,
     /// Whether the topic has one publisher (its messages' MCAP sequence is then its count).
     one_publisher: bool,
+}
+
+impl Channel {
+    /// The log time of a message stamped `stamp_ns`: its stamp, or the channel's latest log
+    /// time if that is later. Messages of several publishers (heartbeats, the journal) are taken
+    /// in the order the transport hands them out, not in their stamps' order; the message's
+    /// bytes keep its own stamp.
+    fn log_time(&mut self, stamp_ns: u64) -> u64 {
+        self.last_log_time = self.last_log_time.max(stamp_ns);
+        self.last_log_time
+    }
 }
 
 /// The most publishers of one topic whose counts are followed: a hostile peer that makes
@@ -730,6 +744,7 @@ impl Recording {
                 missing: 0,
             },
             sequence: 0,
+            last_log_time: 0,
             every,
             taken: 0,
             schema_name: info.type_name.clone(),
@@ -967,7 +982,7 @@ impl Recording {
                     let header = mcap::records::MessageHeader {
                         channel_id: ch.id,
                         sequence,
-                        log_time: stamp_ns.unwrap_or(received),
+                        log_time: ch.log_time(stamp_ns.unwrap_or(received)),
                         publish_time: received,
                     };
                     self.writer
