@@ -158,8 +158,10 @@ pub struct PaceCount {
 
 /// The pace of `--rate max` ([`Replay::pace`]).
 struct Pace {
-    /// The topic whose messages wait for an answer (the camera's frames).
+    /// The topic whose messages wait for an answer (the camera's frames), and its injector
+    /// once its channel is met.
     bulk: String,
+    bulk_route: Option<usize>,
     /// A tap on the topic that answers them.
     tap: Box<dyn Tap>,
     buffer: Vec<u8>,
@@ -294,10 +296,7 @@ impl<R: Read> Replay<R> {
                     self.pending = Some(message);
                     return Ok(Step::Wait(wait));
                 }
-                let bulk = self
-                    .pace
-                    .as_ref()
-                    .is_some_and(|p| p.bulk == self.summary.replayed[i].topic);
+                let bulk = self.pace.as_ref().is_some_and(|p| p.bulk_route == Some(i));
                 if bulk && self.awaiting()? {
                     self.pending = Some(message);
                     return Ok(Step::Wait(Duration::ZERO));
@@ -368,6 +367,7 @@ impl<R: Read> Replay<R> {
         let tap = open(node, ns).map_err(|e| ReplayError::Publish(e.to_string()))?;
         self.pace = Some(Pace {
             bulk: bulk.to_owned(),
+            bulk_route: self.summary.replayed.iter().position(|c| c.topic == bulk),
             tap,
             buffer: Vec::new(),
             awaited: None,
@@ -547,6 +547,11 @@ impl<R: Read> Replay<R> {
                 }
                 let injector = open(node, ns).map_err(|e| ReplayError::Publish(e.to_string()))?;
                 self.injectors.push(injector);
+                if let Some(p) = &mut self.pace
+                    && p.bulk == channel.topic
+                {
+                    p.bulk_route = Some(self.injectors.len() - 1);
+                }
                 self.summary.replayed.push(ChannelCount {
                     topic: channel.topic.clone(),
                     sent: 0,
