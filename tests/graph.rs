@@ -1445,9 +1445,42 @@ fn offset_in_schema(schema: &Value, type_name: &str, name: &str) -> Option<usize
     usize::try_from(field["offset"].as_u64()?).ok()
 }
 
-/// The localization graph with a recorder (its graph file attached), run for `seconds` once
-/// every service is ready, then stopped: the recording, the graph's text and the run's log.
-fn record_localize(s: &Setup, seconds: u64) -> (PathBuf, String, String) {
+/// Counts the poses on `fusion/pose` in `s`'s namespace (located ones only if `located`) from
+/// frames stamped after `after_ns`: for at least `min`, then on until `poses` have come or
+/// `limit` has passed. A slow machine so runs as many frames as a fast one, and a dead loop
+/// still ends (with the count the test then asserts on).
+fn count_poses(
+    s: &Setup,
+    after_ns: u64,
+    located: bool,
+    (min, poses, limit): (Duration, u64, Duration),
+) -> u64 {
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
+    let subscriber = POSE
+        .subscriber(&node, &Namespace::new(&s.ns).unwrap())
+        .unwrap();
+    let t0 = Instant::now();
+    let mut n = 0;
+    while t0.elapsed() < min || (n < poses && t0.elapsed() < limit) {
+        while let Some(p) = subscriber
+            .receive()
+            .unwrap()
+            .map(|d| d.valid().expect("a valid pose"))
+        {
+            if p.source_stamp_ns > after_ns && (!located || p.status == FusionStatus::Ok) {
+                n += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    n
+}
+
+/// The localization graph with a recorder (its graph file attached), run once every service
+/// is ready for `seconds` and on until `poses` poses have come (two minutes at most), then
+/// stopped: the recording, the graph's text and the run's log.
+fn record_localize(s: &Setup, seconds: u64, poses: u64) -> (PathBuf, String, String) {
     let out = s.path().join("run.mcap");
     let mut text = graph(&[]);
     let attached = s.path().join("localize.toml");
@@ -1462,7 +1495,12 @@ fn record_localize(s: &Setup, seconds: u64) -> (PathBuf, String, String) {
     let path = s.write("localize.toml", &text);
     let up = s.up(&path, &[]);
     wait_all_ready(s, &up);
-    std::thread::sleep(Duration::from_secs(seconds));
+    let run = (
+        Duration::from_secs(seconds),
+        poses,
+        Duration::from_secs(120),
+    );
+    count_poses(s, 0, false, run);
     let log = up.log();
     drop(up); // SIGTERM: the recorder writes its summary
     (out, text, log)
@@ -1485,7 +1523,7 @@ fn wait_all_ready(s: &Setup, up: &Up) {
 fn a_recorded_localize_run_reads_back_with_every_flowing_topic_whole_and_in_order() {
     let _one = one_graph();
     let s = Setup::new("record");
-    let (out, text, log) = record_localize(&s, 6);
+    let (out, text, log) = record_localize(&s, 6, 75);
     let bytes = std::fs::read(&out).unwrap_or_else(|e| panic!("{}: {e}\n{log}", out.display()));
 
     // Read with the mcap crate's reader (not the recorder's code): a summary, a channel per
@@ -1772,22 +1810,8 @@ fn a_recorder_at_a_full_disk_stops_saying_why_and_the_loop_goes_on() {
     assert!(line.contains("recorded before it: "), "{line}");
     // The loop goes on without it: located poses from frames after the failure, no service
     // restarted, the recorder failed and left alone.
-    let node =
-        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
-    let poses = POSE
-        .subscriber(&node, &Namespace::new(&s.ns).unwrap())
-        .unwrap();
-    let failed_ns = monotonic_now_ns();
-    let t0 = Instant::now();
-    let mut located = 0;
-    while located < 15 && t0.elapsed() < Duration::from_secs(10) {
-        while let Some(p) = poses.receive().unwrap().map(|d| d.valid().expect("valid")) {
-            if p.status == FusionStatus::Ok && p.source_stamp_ns > failed_ns {
-                located += 1;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let after = (Duration::ZERO, 15, Duration::from_secs(60));
+    let located = count_poses(&s, monotonic_now_ns(), true, after);
     assert!(
         located >= 15,
         "{located} poses after the recorder failed\n{}",
@@ -1934,11 +1958,51 @@ fn a_websocket_client_subscribes_to_two_live_channels_and_decodes_their_messages
     let _ = ws.close(None);
 }
 
+/// The same binaries on the same bytes: the same poses, to the bit where both have one, but
+/// for the first frames of the recording. Fusion waits for the attitude sample after a frame's
+/// stamp and the detector's full passes fall on frame numbers, so a pose depends on the frames
+/// and samples, not on when they came. What remains: the detector's tracking windows follow the
+/// frames it took, so where one run skipped a frame (a detector that fell behind takes the
+/// newest) the passes differ until the next full one, and its corners agree with a full pass's
+/// to a thousandth of a pixel, not to the bit; and the recording may begin after the attitude
+/// sample before its first frames, which fusion had and the re-run has not. A pose's status may
+/// differ only where the marker map had not reached fusion yet (the first frames too).
+fn assert_rerun_to_the_bit(rerun: &Value) {
+    let frames = rerun["replay"]["replayed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["topic"] == "camera/frames")
+        .unwrap_or_else(|| panic!("no frames replayed: {rerun}"))["sent"]
+        .as_u64()
+        .unwrap();
+    let every_frame_taken = rerun["recorded_poses"] == frames && rerun["rerun_poses"] == frames;
+    if every_frame_taken {
+        let first = rerun["first_recorded_frame"].as_u64().unwrap();
+        let differing = rerun["differing_first_8"].as_array().unwrap();
+        assert!(
+            differing.iter().all(|k| k.as_u64().unwrap() < first + 3),
+            "{rerun}"
+        );
+        assert!(rerun["differing_frames"].as_u64().unwrap() <= 3, "{rerun}");
+    }
+    // And where they differ, by far less than a pose's own uncertainty (half a millimetre).
+    assert!(f(rerun, "max_position_diff_m") <= 1e-4, "{rerun}");
+    assert!(f(rerun, "max_covariance_diff_m2") <= 1e-10, "{rerun}");
+    assert!(f(rerun, "max_certainty_diff") <= 1e-6, "{rerun}");
+    let changes = rerun["status_changes"].as_object().unwrap();
+    assert!(
+        changes.keys().all(|k| k.contains("NoUsableMarkers")),
+        "{rerun}"
+    );
+    assert!(rerun["status_differs"].as_u64().unwrap() <= 3, "{rerun}");
+}
+
 #[test]
 fn a_replayed_recording_runs_detection_noise_and_fusion_again_to_the_recorded_poses() {
     let _one = one_graph();
     let s = Setup::new("replay");
-    let (out, _, log) = record_localize(&s, 8);
+    let (out, _, log) = record_localize(&s, 8, 60);
     let rerun = s.json(&["replay", out.to_str().unwrap(), "--rerun"]);
     let recorded = rerun["recorded_poses"].as_u64().unwrap();
     let matched = rerun["matched_frames"].as_u64().unwrap();
@@ -1949,25 +2013,14 @@ fn a_replayed_recording_runs_detection_noise_and_fusion_again_to_the_recorded_po
     assert_eq!(rerun["restarts"], 0, "{rerun}");
     assert_eq!(rerun["refused_rerun_poses"], 0, "{rerun}");
     assert_eq!(rerun["non_finite_frames"], 0, "{rerun}");
-    // The same binaries on the same bytes: the same poses, to the bit where both have one.
-    // A pose's status may differ only where the marker map had not reached fusion yet, in
-    // the recording or in the re-run (the first frames).
-    assert!(f(&rerun, "max_position_diff_m") <= 1e-9, "{rerun}");
-    assert!(f(&rerun, "max_covariance_diff_m2") <= 1e-12, "{rerun}");
-    assert!(f(&rerun, "max_certainty_diff") <= 1e-9, "{rerun}");
-    let changes = rerun["status_changes"].as_object().unwrap();
-    assert!(
-        changes.keys().all(|k| k.contains("NoUsableMarkers")),
-        "{rerun}"
-    );
-    assert!(rerun["status_differs"].as_u64().unwrap() <= 3, "{rerun}");
+    assert_rerun_to_the_bit(&rerun);
 }
 
 #[test]
 fn a_replay_at_max_rate_waits_for_the_loop_so_every_frame_is_run_again() {
     let _one = one_graph();
     let s = Setup::new("replay-max");
-    let (out, _, log) = record_localize(&s, 6);
+    let (out, _, log) = record_localize(&s, 6, 45);
     let rerun = s.json(&["replay", out.to_str().unwrap(), "--rerun", "--rate", "max"]);
     let recorded = rerun["recorded_poses"].as_u64().unwrap();
     let matched = rerun["matched_frames"].as_u64().unwrap();
@@ -1979,7 +2032,7 @@ fn a_replay_at_max_rate_waits_for_the_loop_so_every_frame_is_run_again() {
         "{rerun}"
     );
     assert!(matched + 3 >= recorded, "{rerun}");
-    assert!(f(&rerun, "max_position_diff_m") <= 1e-9, "{rerun}");
+    assert_rerun_to_the_bit(&rerun);
     let paced = &rerun["replay"]["paced"];
     assert_eq!(paced["after"], "fusion/pose", "{rerun}");
     assert!(paced["timed_out"].as_u64().unwrap() <= 2, "{rerun}");
@@ -2110,15 +2163,17 @@ fn a_recorder_killed_mid_run_leaves_a_file_with_every_message_but_the_last_secon
     let s = Setup::new("record-kill");
     let out = s.path().join("killed.mcap");
     let mut text = graph(&[]);
-    // Not restarted: a new recorder would refuse to write over the file.
+    // Not restarted: a new recorder would refuse to write over the file. At the scheduler's
+    // default priority, as in `record_localize`.
     text.push_str(&format!(
-        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\"]\nrestart = \"never\"\n",
+        "\n[[service]]\nname = \"recorder\"\nbinary = \"breadcrumb-recorder\"\nargs = [\"--out\", \"{}\", \"--nice\", \"0\"]\nrestart = \"never\"\n",
         out.display()
     ));
     let path = s.write("localize.toml", &text);
     let up = s.up(&path, &[]);
     wait_all_ready(&s, &up);
-    std::thread::sleep(Duration::from_secs(5));
+    let run = (Duration::from_secs(5), 60, Duration::from_secs(120));
+    count_poses(&s, 0, false, run);
     let killed_at = breadcrumb_interfaces::monotonic_now_ns();
     sigkill(up.pid("recorder").expect("the recorder runs"));
     std::thread::sleep(Duration::from_millis(500));

@@ -351,6 +351,7 @@ fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEst
     let (mut matched, mut status_differs, mut non_finite) = (0usize, 0usize, 0usize);
     let (mut position, mut covariance, mut certainty) = (0.0f64, 0.0f64, 0.0f64);
     let mut worst_frame = None;
+    let mut differing = Vec::new();
     let mut changed: BTreeMap<String, usize> = BTreeMap::new();
     for (seq, r) in recorded {
         let Some(p) = rerun.get(seq) else { continue };
@@ -392,7 +393,11 @@ fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEst
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         covariance = covariance.max(c);
-        certainty = certainty.max((r.certainty - p.certainty).abs());
+        let k = (r.certainty - p.certainty).abs();
+        certainty = certainty.max(k);
+        if d > 0.0 || c > 0.0 || k > 0.0 || r.marker_ids != p.marker_ids {
+            differing.push(*seq);
+        }
     }
     json!({
         "recorded_poses": recorded.len(),
@@ -405,6 +410,9 @@ fn compare(recorded: &BTreeMap<u64, PoseEstimate>, rerun: &BTreeMap<u64, PoseEst
         "max_covariance_diff_m2": covariance,
         "max_certainty_diff": certainty,
         "worst_frame": worst_frame,
+        "differing_frames": differing.len(),
+        "first_recorded_frame": recorded.keys().next(),
+        "differing_first_8": differing.iter().take(8).collect::<Vec<_>>(),
     })
 }
 

@@ -66,7 +66,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             ctx.warn("frame", format!("{why} (frame skipped)"));
             return Ok(());
         }
-        let found = detector.detect(
+        let found = detector.detect_frame(
+            header.seq,
             frame.payload(),
             header.width as usize,
             header.height as usize,

@@ -223,7 +223,10 @@ pub struct TrackingDetector {
     /// every [`MISSED_HINT_RETRY`] frames (a marker the map puts in view that the library cannot
     /// find there, far or seen edge-on, would cost its window on every frame).
     missed: Vec<u32>,
-    since_full: u32,
+    /// The frame number of the last full pass.
+    last_full: Option<u64>,
+    /// Frames taken by [`TrackingDetector::detect`] (numbered by the call).
+    calls: u64,
 }
 
 /// How often, in frames, a hint that was searched for and not found is searched for again.
@@ -301,7 +304,8 @@ impl TrackingDetector {
             tracks: Vec::new(),
             hints: Vec::new(),
             missed: Vec::new(),
-            since_full: 0,
+            last_full: None,
+            calls: 0,
         })
     }
 
@@ -318,7 +322,8 @@ impl TrackingDetector {
         self.hints = hints;
     }
 
-    /// The tags in a mono8 frame borrowed as is (see [`MarkerDetector::detect`]).
+    /// The tags in a mono8 frame borrowed as is (see [`MarkerDetector::detect`]), the frames
+    /// numbered by the call: [`Self::detect_frame`] for frames that carry their own number.
     ///
     /// # Errors
     /// [`DetectError::Frame`] if `pixels` is too short for the declared size; the tracked tags
@@ -330,10 +335,38 @@ impl TrackingDetector {
         height: usize,
         stride: usize,
     ) -> Result<FrameDetections, DetectError> {
+        let frame = self.calls;
+        self.detect_frame(frame, pixels, width, height, stride)
+    }
+
+    /// The tags of frame number `frame` (the camera's `seq`, one more for each frame it sends):
+    /// the periodic full pass falls on the first frame taken in each run of
+    /// [`TrackingConfig::full_frame_every`] numbers, and a missed hint is searched for again
+    /// every [`MISSED_HINT_RETRY`] numbers from the first after the last full pass.
+    ///
+    /// # Errors
+    /// As [`Self::detect`].
+    pub fn detect_frame(
+        &mut self,
+        frame: u64,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<FrameDetections, DetectError> {
         check_frame(pixels, width, height, stride)?;
-        let periodic = self.since_full.saturating_add(1) >= self.config.full_frame_every;
+        self.calls = self.calls.wrapping_add(1);
+        let every = u64::from(self.config.full_frame_every);
+        // A frame number from another run of numbers (a restarted camera, a replay) is a new
+        // run too.
+        let periodic = self.last_full.is_none_or(|l| frame / every != l / every);
+        // Numbers between the last full pass and this frame: the first frame after a full pass
+        // searches every hint.
+        let since_full = self
+            .last_full
+            .map_or(0, |l| frame.wrapping_sub(l).wrapping_sub(1));
         let mut hints = std::mem::take(&mut self.hints);
-        if !self.since_full.is_multiple_of(MISSED_HINT_RETRY) {
+        if !since_full.is_multiple_of(u64::from(MISSED_HINT_RETRY)) {
             hints.retain(|h| !self.missed.contains(&h.id));
         }
         let mut pass = Pass::Full;
@@ -427,7 +460,6 @@ impl TrackingDetector {
                         self.missed.push(h.id);
                     }
                 }
-                self.since_full = self.since_full.saturating_add(1);
                 self.track(&found);
                 return Ok(FrameDetections {
                     tags: found,
@@ -445,7 +477,7 @@ impl TrackingDetector {
                 .collect();
         }
         let tags = self.full.detect(pixels, width, height, stride)?;
-        self.since_full = 0;
+        self.last_full = Some(frame);
         self.missed.clear();
         self.track(&tags);
         Ok(FrameDetections {

@@ -352,3 +352,47 @@ fn a_hint_that_finds_nothing_is_retried_only_now_and_then() {
     assert_eq!(searched[4], searched[0], "{searched:?}");
     assert_eq!(searched[5], searched[1], "{searched:?}");
 }
+
+#[test]
+fn two_detectors_started_on_different_frames_pass_alike_from_the_first_periodic_pass() {
+    let mut scene = Scene::new();
+    let world = World::marker_field(3, 2, 2);
+    let frames: Vec<(u64, Vec<u8>)> = (1003..1025u64)
+        .map(|seq| {
+            let eye = Point3::new(0.7 + 0.005 * (seq - 1003) as f64, 0.45, 1.1);
+            (seq, scene.frame(&world, eye, seq))
+        })
+        .collect();
+    // One detector ran before the recording began (it has passed frames 1003-1005); the other
+    // is a replay's, starting on frame 1006.
+    let (mut live, _) = detectors(10);
+    let (mut replay, _) = detectors(10);
+    let mut passes = (Vec::new(), Vec::new());
+    for (seq, img) in &frames {
+        let got = live
+            .detect_frame(*seq, img, scene.w, scene.h, scene.w)
+            .expect("tracks");
+        passes.0.push((*seq, got.pass, got.tags));
+        if *seq >= 1006 {
+            let got = replay
+                .detect_frame(*seq, img, scene.w, scene.h, scene.w)
+                .expect("tracks");
+            passes.1.push((*seq, got.pass, got.tags));
+        }
+    }
+    let full = |p: &[(u64, Pass, Vec<TagDetection>)]| -> Vec<u64> {
+        p.iter()
+            .filter(|(_, pass, _)| *pass == Pass::Full)
+            .map(|(s, _, _)| *s)
+            .collect()
+    };
+    // The periodic pass falls on the first frame of each run of ten numbers, whenever the
+    // detector began.
+    assert_eq!(full(&passes.0), vec![1003, 1010, 1020]);
+    assert_eq!(full(&passes.1), vec![1006, 1010, 1020]);
+    // From there the two find the same tags at the same corners, to the bit.
+    let from = |p: &[(u64, Pass, Vec<TagDetection>)]| -> Vec<(u64, Pass, Vec<TagDetection>)> {
+        p.iter().filter(|(s, _, _)| *s >= 1010).cloned().collect()
+    };
+    assert_eq!(from(&passes.0), from(&passes.1));
+}

@@ -113,6 +113,12 @@ impl AttitudeHistory {
         self.samples.push_back((stamp_ns, world_from_vehicle));
     }
 
+    /// The newest sample's stamp, if there is one.
+    #[must_use]
+    pub fn newest_ns(&self) -> Option<u64> {
+        self.samples.back().map(|(t, _)| *t)
+    }
+
     /// The attitude at `stamp_ns`: interpolated (slerp) between the samples around it, or the
     /// nearest sample if it is within `max_gap_ns` of the stamp; `None` otherwise (stale).
     #[must_use]

@@ -6,9 +6,13 @@
 //! `bookkeeping/marker_map` and the attitude (`vehicle/attitude` or a constant). The work is
 //! [`breadcrumb_fusion::service::estimate`].
 
+use std::collections::VecDeque;
+
 use breadcrumb_fusion::service::{Attitude, estimate};
 use breadcrumb_interfaces::topics::{ATTITUDE, COVARIANCES, MARKER_MAP, OBSERVATIONS, POSE};
-use breadcrumb_interfaces::{MarkerMap, MarkerObservations, StageSpan, monotonic_now_ns};
+use breadcrumb_interfaces::{
+    MarkerMap, MarkerObservations, ObservationCovariances, StageSpan, monotonic_now_ns,
+};
 use breadcrumb_node::FrameJoin;
 use breadcrumb_node::{Node, Transport};
 
@@ -27,10 +31,24 @@ struct Args {
     /// Largest gap between a frame's stamp and the attitude samples around it, milliseconds.
     #[arg(long, default_value_t = 100)]
     max_attitude_gap_ms: u64,
+    /// How long a frame waits for an attitude sample stamped at or after it, milliseconds.
+    /// With one, the attitude is interpolated at the frame's stamp, so the pose depends on the
+    /// samples only, not on when they arrived (a replay re-runs it to the bit); without one
+    /// by then, the newest sample within `--max-attitude-gap-ms` is held. 0: never wait.
+    #[arg(long, default_value_t = 50)]
+    attitude_wait_ms: u64,
 }
 
-/// The last frames' observations, waiting for their covariances.
+/// The last frames' observations, waiting for their covariances; and the most frames joined
+/// that wait for their attitude (the oldest goes out on what there is when one more comes).
 const PENDING_FRAMES: usize = 8;
+
+/// A frame joined, waiting for the attitude at its stamp to be settled.
+struct Joined {
+    observations: MarkerObservations,
+    covariances: ObservationCovariances,
+    received_ns: u64,
+}
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("fusion", wiring)
@@ -39,6 +57,9 @@ fn main() -> std::process::ExitCode {
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut attitude = args.attitude;
     let max_gap_ns = args.max_attitude_gap_ms.saturating_mul(1_000_000);
+    let wait_ns = args.attitude_wait_ms.saturating_mul(1_000_000);
+    // A frame's wait ends on the next attitude sample; the timer ends it when none comes.
+    let recheck = std::time::Duration::from_millis((args.attitude_wait_ms / 2).max(5));
     let observations = node.input(&OBSERVATIONS)?;
     let covariances = node.input(&COVARIANCES)?;
     let maps = node.input(&MARKER_MAP)?;
@@ -48,9 +69,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     tracing::info!("alpha {} m, attitude {}", args.alpha, attitude.describe());
     let mut map: Option<MarkerMap> = None;
     let mut pending: FrameJoin<MarkerObservations> = FrameJoin::new(PENDING_FRAMES);
+    let mut joined: VecDeque<Joined> = VecDeque::with_capacity(PENDING_FRAMES);
     let wakers: [&dyn breadcrumb_node::Wakeable<S>; 4] =
         [&maps, &attitudes, &observations, &covariances];
-    node.run(&wakers, &[], |_, _| {
+    node.run(&wakers, &[recheck], |_, _| {
         // The map: the newest version of the newest store wins (history gives it to a late
         // start).
         while let Some(m) = maps.receive()? {
@@ -75,15 +97,40 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         }
         for c in fresh {
             // The span starts as fusion takes the covariances (not at the wake-up: they may
-            // arrive while it handles the other inputs of an earlier one).
+            // arrive while it handles the other inputs of an earlier one), and holds the wait
+            // for the attitude.
             let received_ns = monotonic_now_ns();
             let Some(obs) = pending.take(c.frame_seq) else {
                 covariances.refuse(); // its observations were dropped: a stale frame
                 continue;
             };
-            let mut e = estimate(&obs, &c, map.as_ref(), &attitude, max_gap_ns, args.alpha);
-            e.trace = c.trace;
-            e.trace.fusion = StageSpan::since(received_ns);
+            joined.push_back(Joined {
+                observations: obs,
+                covariances: c,
+                received_ns,
+            });
+        }
+        // In frame order: a frame goes once its attitude is settled, or its wait is over, or
+        // too many wait behind it.
+        while let Some(j) = joined.front() {
+            let waited = monotonic_now_ns().saturating_sub(j.received_ns) >= wait_ns;
+            if !(attitude.settled(j.observations.source_stamp_ns)
+                || waited
+                || joined.len() > PENDING_FRAMES)
+            {
+                break;
+            }
+            let Some(j) = joined.pop_front() else { break };
+            let mut e = estimate(
+                &j.observations,
+                &j.covariances,
+                map.as_ref(),
+                &attitude,
+                max_gap_ns,
+                args.alpha,
+            );
+            e.trace = j.covariances.trace;
+            e.trace.fusion = StageSpan::since(j.received_ns);
             pose.publish(e)?;
         }
         Ok(())

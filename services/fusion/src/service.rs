@@ -59,6 +59,17 @@ impl Attitude {
         }
     }
 
+    /// Whether the attitude at `stamp_ns` is final: a constant one always is; the AHRS's once
+    /// a sample stamped at or after it has come (until then the lookup holds the newest sample,
+    /// and a later lookup of the same stamp would interpolate to another value).
+    #[must_use]
+    pub fn settled(&self, stamp_ns: u64) -> bool {
+        match self {
+            Self::Constant(_) => true,
+            Self::Ahrs(h) => h.newest_ns().is_some_and(|t| t >= stamp_ns),
+        }
+    }
+
     /// Records an AHRS sample (ignored by a constant attitude).
     ///
     /// A sample no AHRS sends is refused (`false`): a quaternion that is not finite or far from

@@ -6,11 +6,11 @@ use std::time::Duration;
 
 use breadcrumb_fusion::service::{Attitude, estimate};
 use breadcrumb_interfaces::topics::{
-    COVARIANCES, Delivery, HEALTH, MARKER_MAP, OBSERVATIONS, POSE,
+    ATTITUDE, COVARIANCES, Delivery, HEALTH, MARKER_MAP, OBSERVATIONS, POSE,
 };
 use breadcrumb_interfaces::{
     FusionStatus, MarkerMap, MarkerMapEntry, MarkerObservation, MarkerObservations, MarkerPose,
-    ObservationCovariances, PredictedCovariance, Usability,
+    ObservationCovariances, PredictedCovariance, Usability, VehicleAttitude,
 };
 use breadcrumb_node::testing::{InProcess, wait_for};
 use iceoryx2_bb_container::vector::Vector as _;
@@ -50,10 +50,22 @@ fn start() -> anyhow::Result<(
     InProcess,
     iceoryx2::node::Node<iceoryx2::prelude::local::Service>,
 )> {
+    start_on(LEVEL, 50)
+}
+
+/// Fusion on `attitude` (`ahrs` or a constant), waiting `wait_ms` for the attitude at a stamp.
+fn start_on(
+    attitude: &str,
+    wait_ms: u64,
+) -> anyhow::Result<(
+    InProcess,
+    iceoryx2::node::Node<iceoryx2::prelude::local::Service>,
+)> {
     let args = Args {
-        attitude: Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?,
+        attitude: Attitude::parse(attitude).map_err(anyhow::Error::msg)?,
         alpha: 0.05,
         max_attitude_gap_ms: 100,
+        attitude_wait_ms: wait_ms,
     };
     let node = InProcess::start("fusion", args, wiring)?;
     let peer = node.peer()?;
@@ -244,5 +256,84 @@ fn a_hostile_frame_is_refused_counted_and_the_next_one_fused() -> anyhow::Result
         why.contains("observations: 33 elements in a vector of capacity 32"),
         "{why}"
     );
+    node.stop()
+}
+
+/// A yaw of `yaw_rad` about the world's vertical, as the AHRS sends it.
+fn yawed(stamp_ns: u64, yaw_rad: f64) -> VehicleAttitude {
+    let half = yaw_rad / 2.0;
+    VehicleAttitude {
+        stamp_ns,
+        world_from_vehicle: [half.cos(), 0.0, 0.0, half.sin()],
+    }
+}
+
+#[test]
+fn a_frame_waits_for_the_attitude_after_its_stamp_so_its_pose_does_not_depend_on_arrival()
+-> anyhow::Result<()> {
+    let (node, peer) = start_on("ahrs", 2_000)?;
+    let ns = node.namespace();
+    let maps = MARKER_MAP.publisher(&peer, ns)?;
+    let attitudes = ATTITUDE.publisher(&peer, ns)?;
+    let observations = OBSERVATIONS.publisher(&peer, ns)?;
+    let covariances = COVARIANCES.publisher(&peer, ns)?;
+    let poses = POSE.subscriber(&peer, ns)?;
+    maps.publish(map(3, 0.5))?;
+
+    // Frame 40 (stamp 1_040) comes after the only sample (stamp 1_000): it waits.
+    attitudes.publish(yawed(1_000, 0.0))?;
+    let (obs, cov) = frame(40);
+    observations.publish(obs.clone())?;
+    covariances.publish(cov.clone())?;
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        poses.receive()?.is_none(),
+        "no pose before the attitude at the frame's stamp is known"
+    );
+    // The sample after it comes: the pose is the one of the interpolated attitude, as if
+    // both samples had been there from the start.
+    attitudes.publish(yawed(1_080, 0.4))?;
+    let got = wait_for("a pose", WITHIN, || {
+        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
+    })?;
+    let mut both = Attitude::parse("ahrs").map_err(anyhow::Error::msg)?;
+    for a in [yawed(1_000, 0.0), yawed(1_080, 0.4)] {
+        assert!(both.push(a.stamp_ns, a.world_from_vehicle));
+    }
+    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &both, 100_000_000, 0.05);
+    want.trace = got.trace;
+    assert_eq!(got, want);
+    assert!(
+        got.trace.fusion.done_ns - got.trace.fusion.received_ns >= 300_000_000,
+        "the fusion span holds the wait: {:?}",
+        got.trace.fusion
+    );
+    node.stop()
+}
+
+#[test]
+fn without_a_later_attitude_a_frame_goes_out_on_the_newest_once_its_wait_is_over()
+-> anyhow::Result<()> {
+    let (node, peer) = start_on("ahrs", 100)?;
+    let ns = node.namespace();
+    let maps = MARKER_MAP.publisher(&peer, ns)?;
+    let attitudes = ATTITUDE.publisher(&peer, ns)?;
+    let observations = OBSERVATIONS.publisher(&peer, ns)?;
+    let covariances = COVARIANCES.publisher(&peer, ns)?;
+    let poses = POSE.subscriber(&peer, ns)?;
+    maps.publish(map(3, 0.5))?;
+    attitudes.publish(yawed(1_000, 0.2))?;
+    let (obs, cov) = frame(40);
+    observations.publish(obs.clone())?;
+    covariances.publish(cov.clone())?;
+    let got = wait_for("a pose", WITHIN, || {
+        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
+    })?;
+    let mut held = Attitude::parse("ahrs").map_err(anyhow::Error::msg)?;
+    assert!(held.push(1_000, yawed(1_000, 0.2).world_from_vehicle));
+    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &held, 100_000_000, 0.05);
+    want.trace = got.trace;
+    assert_eq!(got, want);
+    assert_eq!(got.status, FusionStatus::Ok);
     node.stop()
 }
