@@ -371,6 +371,18 @@ struct_layout!(FrameTruth {
     vehicle,
     world_version
 });
+struct_layout!(VehicleStatus {
+    stamp_ns,
+    link,
+    armed,
+    guided,
+    pilot_override,
+    mode,
+    heartbeat_age_ms,
+    sent,
+    received,
+    reason
+});
 struct_layout!(VehicleSetpoint {
     stamp_ns,
     position_m,

@@ -638,6 +638,51 @@ pub struct VehicleSetpoint {
 }
 
 crate::wire_enum! {
+    /// The link to the vehicle's autopilot ([`VehicleStatus::link`]).
+    #[derive(Default)]
+    pub enum VehicleLink {
+        /// No heartbeat from the autopilot yet.
+        #[default]
+        Waiting = 0,
+        /// The autopilot's heartbeats arrive.
+        Up = 1,
+        /// Its heartbeat stopped: none for longer than the link's limit.
+        Lost = 2,
+        /// The endpoint failed (`reason` names it); the link tries it again.
+        Failed = 3,
+    }
+}
+
+/// The vehicle as its driver sees it (the MAVLink link, `breadcrumb-mavlink`): published on
+/// every change and once a second.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.VehicleStatus.v1")]
+pub struct VehicleStatus {
+    /// ns of `CLOCK_MONOTONIC`.
+    pub stamp_ns: u64,
+    /// The link's state.
+    pub link: Code<VehicleLink>,
+    /// The autopilot is armed.
+    pub armed: Code<bool>,
+    /// The autopilot is in the mode the link drives it in (ArduSub's GUIDED).
+    pub guided: Code<bool>,
+    /// The pilot took over: a mode change the link did not ask for, or an RC override. The
+    /// mission pauses and nothing takes the vehicle back by itself.
+    pub pilot_override: Code<bool>,
+    /// The autopilot's custom mode (ArduSub's mode number).
+    pub mode: u32,
+    /// Age of the autopilot's last heartbeat, ms (`u64::MAX`: none yet).
+    pub heartbeat_age_ms: u64,
+    /// MAVLink messages sent to the autopilot so far.
+    pub sent: u64,
+    /// MAVLink messages received from it so far.
+    pub received: u64,
+    /// What is wrong, empty otherwise.
+    pub reason: StaticString<REASON_CAPACITY>,
+}
+
+crate::wire_enum! {
     /// What the manipulator is asked to do.
     #[derive(Default)]
     pub enum ManipulatorOperation {
@@ -688,13 +733,16 @@ crate::wire_enum! {
         GripperBusy = 6,
         /// Not carrying that marker.
         GripperEmpty = 7,
+        /// The vehicle refused it or did not answer (its driver says why: an autopilot's
+        /// COMMAND_ACK other than accepted, or none).
+        Refused = 8,
     }
 }
 
 /// Reply to a [`ManipulatorCommand`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.ManipulatorReply.v1")]
+#[type_name("breadcrumb.ManipulatorReply.v2")]
 pub struct ManipulatorReply {
     /// The command answered.
     pub command_id: u64,

@@ -29,7 +29,7 @@ use crate::messages::{
     FrameHeader, FrameTruth, JournalHeader, JournalKind, ManipulatorCommand, ManipulatorReply,
     MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionStatus, NodeHealth,
     ObservationCovariances, PlanAction, PlanHeader, PlanReply, PlanRequest, PoseEstimate, SimWorld,
-    VehicleAttitude, VehicleSetpoint,
+    VehicleAttitude, VehicleSetpoint, VehicleStatus,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -335,6 +335,8 @@ topics! {
     value MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
     /// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
     value SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
+    /// The vehicle's link, armed state, mode and pilot override, as its driver sees them.
+    value VEHICLE_STATUS: Topic<VehicleStatus> = Topic::new("vehicle/status", STATE_QOS);
     /// Every node's heartbeat ([`NodeHealth`]), published by the node runtime: one topic, one
     /// publisher per node, read by `breadcrumb status`. A late reader gets each node's last one.
     value HEALTH: Topic<NodeHealth> = Topic::new(
@@ -378,7 +380,7 @@ topics! {
 
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
-pub const ALL_TOPIC_NAMES: [&str; 12] = [
+pub const ALL_TOPIC_NAMES: [&str; 13] = [
     FRAMES.name,
     FRAME_TRUTH.name,
     OBSERVATIONS.name,
@@ -390,6 +392,7 @@ pub const ALL_TOPIC_NAMES: [&str; 12] = [
     PLAN.name,
     MISSION_STATUS.name,
     SETPOINT.name,
+    VEHICLE_STATUS.name,
     JOURNAL.name,
 ];
 

@@ -1,0 +1,502 @@
+//! `breadcrumb-mavlink`: the vehicle over MAVLink (ArduSub on a BlueROV2-class vehicle, or the
+//! simulator's autopilot face).
+//!
+//! - From the autopilot: its heartbeat (armed, mode; `vehicle/status`), its attitude (ATTITUDE or
+//!   ATTITUDE_QUATERNION, turned from NED / FRD into the world and body frames and stamped on this
+//!   machine's clock, [`breadcrumb_mavlink::link::BootClock`]) on `vehicle/attitude`, and its
+//!   COMMAND_ACKs, which become the manipulator's replies.
+//! - To the autopilot: a heartbeat a second; each located pose of `fusion/pose` as
+//!   VISION_POSITION_ESTIMATE (external navigation: the vehicle's origin in local NED, the
+//!   covariance's upper triangle, the attitude with the variance of no information); each
+//!   setpoint of `vehicle/setpoint` as SET_POSITION_TARGET_LOCAL_NED while the link drives the
+//!   vehicle (armed, GUIDED, handed over); each manipulator command of `vehicle/manipulator` as
+//!   MAV_CMD_DO_GRIPPER or MAV_CMD_DO_SET_SERVO.
+//!
+//! The pilot always wins: a mode change or a disarm the link did not ask for ends its driving,
+//! and it never arms or takes GUIDED again by itself (`--engage` does both once, at start).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, Sender, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use breadcrumb_fusion::localize::AttitudeHistory;
+use breadcrumb_interfaces::topics::{ATTITUDE, MANIPULATOR, POSE, SETPOINT, VEHICLE_STATUS};
+use breadcrumb_interfaces::{
+    ManipulatorReply, ManipulatorStatus, VehicleAttitude, VehicleLink, VehicleStatus,
+    monotonic_now_ns, wire_text,
+};
+use breadcrumb_mavlink::frames::{CameraMount, WorldHeading};
+use breadcrumb_mavlink::link::{
+    ARDUSUB_GUIDED, Autopilot, BootClock, Commands, Endpoint, Frames, Gripper, NoFix, Outcome,
+    attitude_of, heartbeat, position_target, vision_fix,
+};
+use breadcrumb_node::{Node, Transport};
+use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
+use mavlink::{MavConnection as _, MavHeader, MavlinkVersion};
+use nalgebra::Vector3;
+
+/// The vehicle link.
+#[derive(Debug, clap::Parser)]
+#[command(name = "breadcrumb-mavlink", version, about)]
+struct Args {
+    /// The autopilot's endpoint: `udpin:HOST:PORT` (BlueOS and mavlink-router send to the
+    /// companion's 14550), `udpout:HOST:PORT`, `tcpin:HOST:PORT`, `tcpout:HOST:PORT` (ArduPilot
+    /// SITL: `tcpout:127.0.0.1:5760`) or `serial:PATH:BAUD`.
+    #[arg(long, default_value = "udpin:0.0.0.0:14550", value_parser = Endpoint::parse)]
+    endpoint: Endpoint,
+    /// This link's MAVLink system id (a companion computer shares the vehicle's).
+    #[arg(long, default_value_t = 1)]
+    system_id: u8,
+    /// This link's component id (197: visual-inertial odometry).
+    #[arg(long, default_value_t = 197)]
+    component_id: u8,
+    /// The autopilot's system id.
+    #[arg(long, default_value_t = 1)]
+    target_system: u8,
+    /// The autopilot's component id.
+    #[arg(long, default_value_t = 1)]
+    target_component: u8,
+    /// Bearing of the world's x axis from north, clockwise, degrees (90: the world is ENU).
+    #[arg(long, default_value_t = 90.0)]
+    world_heading_deg: f64,
+    /// The camera's position on the vehicle, body frame (x forward, y left, z up), metres:
+    /// `X,Y,Z`. The fix is the camera's position; the vehicle's origin is sent.
+    #[arg(long, default_value = "0,0,0", value_parser = parse_offset)]
+    camera_offset: Vector3<f64>,
+    /// How the manipulator's commands go: `gripper` (MAV_CMD_DO_GRIPPER) or
+    /// `servo:OUTPUT:GRAB_US:RELEASE_US` (MAV_CMD_DO_SET_SERVO).
+    #[arg(long, default_value = "gripper", value_parser = Gripper::parse)]
+    gripper: Gripper,
+    /// The autopilot's heartbeat counts lost after this long, ms.
+    #[arg(long, default_value_t = 2000)]
+    heartbeat_timeout_ms: u64,
+    /// A command unanswered this long is sent again, ms.
+    #[arg(long, default_value_t = 1000)]
+    command_timeout_ms: u64,
+    /// Times a command is sent before it counts refused.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(1..))]
+    command_attempts: u8,
+    /// Arm the vehicle and take GUIDED once, at start (otherwise the pilot arms it and selects
+    /// GUIDED, and the link drives from then on).
+    #[arg(long)]
+    engage: bool,
+}
+
+fn parse_offset(spec: &str) -> Result<Vector3<f64>, String> {
+    let v: Vec<f64> = spec
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("{spec:?}: expected X,Y,Z in metres"))?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
+        _ => Err(format!("{spec:?}: expected three finite numbers X,Y,Z")),
+    }
+}
+
+/// What the reader thread hands the node.
+enum Event {
+    /// The endpoint is open.
+    Open,
+    /// A message, received at this machine's monotonic ns.
+    Message(MavHeader, Box<MavMessage>, u64),
+    /// Bytes that are no message of the dialect.
+    Garbage(String),
+    /// The endpoint failed; the reader opens it again a second later.
+    Failed(String),
+}
+
+type Shared = Arc<Mutex<Option<Arc<mavlink::Connection<MavMessage>>>>>;
+
+/// Opens the endpoint, reads it into `events`, and opens it again when it fails.
+fn reader(endpoint: &Endpoint, events: &Sender<Event>, shared: &Shared) {
+    let address = endpoint.address();
+    loop {
+        match mavlink::connect::<MavMessage>(&address) {
+            Ok(mut c) => {
+                c.set_protocol_version(MavlinkVersion::V2);
+                c.set_allow_recv_any_version(true);
+                let c = Arc::new(c);
+                *shared
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(c.clone());
+                if events.send(Event::Open).is_err() {
+                    return;
+                }
+                loop {
+                    let event = match c.recv() {
+                        Ok((h, m)) => Event::Message(h, Box::new(m), monotonic_now_ns()),
+                        Err(mavlink::error::MessageReadError::Parse(e)) => {
+                            Event::Garbage(e.to_string())
+                        }
+                        Err(mavlink::error::MessageReadError::Io(e))
+                            if matches!(
+                                e.kind(),
+                                std::io::ErrorKind::WouldBlock
+                                    | std::io::ErrorKind::TimedOut
+                                    | std::io::ErrorKind::Interrupted
+                            ) =>
+                        {
+                            continue;
+                        }
+                        Err(mavlink::error::MessageReadError::Io(e)) => {
+                            Event::Failed(format!("{address}: {e}"))
+                        }
+                    };
+                    let failed = matches!(event, Event::Failed(_));
+                    if events.send(event).is_err() {
+                        return;
+                    }
+                    if failed {
+                        break;
+                    }
+                }
+                *shared
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner) = None;
+            }
+            Err(e) => {
+                if events
+                    .send(Event::Failed(format!("cannot open {address}: {e}")))
+                    .is_err()
+                {
+                    return;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
+/// How often the node looks at what the reader handed over.
+const POLL: Duration = Duration::from_millis(5);
+
+fn main() -> std::process::ExitCode {
+    breadcrumb_node::main("mavlink", wiring)
+}
+
+#[expect(clippy::too_many_lines)] // the loop reads as one
+#[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
+fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let heading = WorldHeading::from_degrees(args.world_heading_deg)
+        .unwrap_or_else(|e| breadcrumb_node::usage_error("--world-heading-deg", e));
+    let frames = Frames {
+        heading,
+        mount: CameraMount {
+            offset_m: args.camera_offset,
+        },
+    };
+    let poses = node.input(&POSE)?;
+    let setpoints = node.input(&SETPOINT)?;
+    let server = node.server(&MANIPULATOR)?;
+    let attitude_out = node.output(&ATTITUDE)?;
+    let status_out = node.output(&VEHICLE_STATUS)?;
+    if node.describe_now() {
+        return Ok(());
+    }
+    let (tx, rx): (Sender<Event>, Receiver<Event>) = std::sync::mpsc::channel();
+    let shared: Shared = Arc::new(Mutex::new(None));
+    {
+        let (endpoint, shared) = (args.endpoint.clone(), Arc::clone(&shared));
+        std::thread::Builder::new()
+            .name("mavlink-reader".to_owned())
+            .spawn(move || reader(&endpoint, &tx, &shared))?;
+    }
+    node.ready();
+    tracing::info!(
+        "{} as system {} component {}, the autopilot {}/{}; world x at {}° from north",
+        args.endpoint.address(),
+        args.system_id,
+        args.component_id,
+        args.target_system,
+        args.target_component,
+        args.world_heading_deg
+    );
+    let header = MavHeader {
+        system_id: u32::from(args.system_id),
+        component_id: args.component_id,
+        sequence: 0,
+    };
+    let target = (args.target_system, args.target_component);
+    let (sent, received) = (AtomicU64::new(0), AtomicU64::new(0));
+    let send = |m: &MavMessage| -> Result<(), String> {
+        let c = shared
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
+            .ok_or_else(|| "the endpoint is not open".to_owned())?;
+        match c.send(&header, m) {
+            // udpin answers the last sender: nothing is sent before the autopilot spoke.
+            Ok(0) => Err("no autopilot has spoken on the endpoint yet".to_owned()),
+            Ok(_) => {
+                sent.fetch_add(1, Ordering::Relaxed);
+                Ok(())
+            }
+            Err(e) => Err(format!(
+                "cannot send {}: {e}",
+                mavlink::Message::message_name(m)
+            )),
+        }
+    };
+    let started = Instant::now();
+    let boot_ms = || u32::try_from(started.elapsed().as_millis()).unwrap_or(u32::MAX);
+    let mut autopilot = Autopilot::default();
+    let mut clock = BootClock::default();
+    let mut history = AttitudeHistory::new(256);
+    let mut commands: Commands<_> = Commands::default();
+    let mut quaternions = false;
+    let mut engage_asked = false;
+    let mut engage_pending = false;
+    let mut link_reason = String::new();
+    let mut last_beat: Option<Instant> = None;
+    let mut last_status: Option<(Instant, VehicleStatus)> = None;
+    let retry_ns = args.command_timeout_ms.saturating_mul(1_000_000);
+    node.run(&[&poses, &setpoints, &server], &[POLL], |_, ctx| {
+        let now = monotonic_now_ns();
+        // What the reader handed over.
+        loop {
+            let event = match rx.try_recv() {
+                Ok(e) => e,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => anyhow::bail!("the MAVLink reader stopped"),
+            };
+            match event {
+                Event::Open => {
+                    tracing::info!("{} open", args.endpoint.address());
+                    link_reason.clear();
+                }
+                Event::Failed(why) => {
+                    ctx.warn("endpoint", format!("{why}; opening it again in a second"));
+                    link_reason = why;
+                }
+                Event::Garbage(why) => ctx.warn("garbage", format!("a message refused: {why}")),
+                Event::Message(h, m, received_ns) => {
+                    received.fetch_add(1, Ordering::Relaxed);
+                    let from_autopilot = h.system_id == u32::from(args.target_system)
+                        && h.component_id == args.target_component;
+                    if !from_autopilot {
+                        continue;
+                    }
+                    match m.as_ref() {
+                        MavMessage::HEARTBEAT(hb) => {
+                            autopilot.on_heartbeat(hb, received_ns);
+                            if engage_pending && autopilot.armed() && autopilot.mode() == ARDUSUB_GUIDED {
+                                autopilot.engage();
+                                engage_pending = false;
+                                tracing::info!("armed and in GUIDED: the link drives");
+                            } else if !args.engage && autopilot.armed() && autopilot.mode() == ARDUSUB_GUIDED && !autopilot.pilot_override() && !autopilot.drives() && !engage_asked {
+                                // Armed and put in GUIDED by the pilot: the pilot hands over.
+                                autopilot.engage();
+                                engage_asked = true;
+                                tracing::info!("the pilot armed the vehicle and selected GUIDED: the link drives");
+                            }
+                        }
+                        MavMessage::COMMAND_ACK(ack) => {
+                            if matches!(
+                                ack.command,
+                                apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | apm::MavCmd::MAV_CMD_DO_SET_MODE
+                            ) {
+                                if ack.result != apm::MavResult::MAV_RESULT_ACCEPTED {
+                                    engage_pending = false;
+                                    link_reason = format!("the autopilot refused {:?}: {:?}", ack.command, ack.result);
+                                    ctx.warn("engage", &link_reason);
+                                }
+                            } else if let Some(o) = commands.on_ack(ack) {
+                                answer(&server, &o, ctx)?;
+                            }
+                        }
+                        message => {
+                            if let Some((boot, ned_from_frd)) = attitude_of(message) {
+                                let quaternion = matches!(message, MavMessage::ATTITUDE_QUATERNION(_));
+                                quaternions |= quaternion;
+                                if quaternion || !quaternions {
+                                    let stamp_ns = clock.stamp(boot, received_ns);
+                                    let q = heading.attitude_from_ned(&ned_from_frd);
+                                    history.push(stamp_ns, q);
+                                    let c = q.quaternion();
+                                    attitude_out.publish(VehicleAttitude {
+                                        stamp_ns,
+                                        world_from_vehicle: [c.w, c.i, c.j, c.k],
+                                    })?;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Engage once, when asked and the autopilot is there.
+        if args.engage && !engage_asked && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up {
+            engage_asked = true;
+            engage_pending = true;
+            let arm = apm::COMMAND_LONG_DATA {
+                command: apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                param1: 1.0,
+                target_system: target.0,
+                target_component: target.1,
+                ..Default::default()
+            };
+            let mode = apm::COMMAND_LONG_DATA {
+                command: apm::MavCmd::MAV_CMD_DO_SET_MODE,
+                param1: f32::from(apm::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
+                #[expect(clippy::cast_precision_loss)] // a small mode number
+                param2: ARDUSUB_GUIDED as f32,
+                target_system: target.0,
+                target_component: target.1,
+                ..Default::default()
+            };
+            for c in [arm, mode] {
+                if let Err(e) = send(&MavMessage::COMMAND_LONG(c)) {
+                    ctx.warn("engage", e);
+                }
+            }
+        }
+        // The fixes.
+        while let Some(pose) = poses.receive()? {
+            let q = history.at(pose.source_stamp_ns, 100_000_000);
+            match vision_fix(&pose, q.as_ref(), &frames) {
+                Ok(v) => {
+                    if let Err(e) = send(&MavMessage::VISION_POSITION_ESTIMATE(v)) {
+                        ctx.warn("fix", e);
+                    }
+                }
+                Err(NoFix::Unusable(_)) => {} // nothing is sent for an unusable pose
+                Err(NoFix::NoAttitude) => ctx.warn(
+                    "fix",
+                    format!("frame {}: no attitude from the autopilot at its stamp; no fix sent", pose.frame_seq),
+                ),
+                Err(NoFix::NonFinite) => {
+                    poses.reject("a located pose with a number that is not finite");
+                }
+            }
+        }
+        // The setpoints, while the link drives.
+        while let Some(sp) = setpoints.receive()? {
+            if !autopilot.drives() {
+                ctx.warn(
+                    "setpoint",
+                    format!("a setpoint not sent: {}", autopilot.why_not(now, args.heartbeat_timeout_ms)),
+                );
+                continue;
+            }
+            match position_target(&sp, &heading, target, boot_ms()) {
+                Ok(t) => {
+                    if let Err(e) = send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)) {
+                        ctx.warn("setpoint", e);
+                    }
+                }
+                Err(e) => setpoints.reject(&e),
+            }
+        }
+        // The manipulator.
+        while let Some(request) = server.receive()? {
+            let command = *request.payload();
+            if autopilot.link(now, args.heartbeat_timeout_ms) != VehicleLink::Up {
+                let why = autopilot.why_not(now, args.heartbeat_timeout_ms);
+                answer(
+                    &server,
+                    &Outcome {
+                        requests: vec![request],
+                        command_id: command.command_id,
+                        status: ManipulatorStatus::Refused,
+                        why: Some(why),
+                    },
+                    ctx,
+                )?;
+                continue;
+            }
+            let operation = command.operation.get().unwrap_or_default();
+            let message = args.gripper.command(operation, target);
+            if let Some(o) = commands.add(command, message, request) {
+                answer(&server, &o, ctx)?;
+            }
+        }
+        loop {
+            match commands.due(now, retry_ns, args.command_attempts) {
+                Ok(Some(c)) => {
+                    if let Err(e) = send(&MavMessage::COMMAND_LONG(c)) {
+                        ctx.warn("manipulator", e);
+                    }
+                    break;
+                }
+                Ok(None) => break,
+                Err(o) => answer(&server, &o, ctx)?,
+            }
+        }
+        // The link's heartbeat, once a second.
+        if last_beat.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            last_beat = Some(Instant::now());
+            if let Err(e) = send(&heartbeat()) {
+                ctx.warn("heartbeat", e);
+            }
+        }
+        // The vehicle's status, on a change and once a second.
+        let link = if link_reason.is_empty() {
+            autopilot.link(now, args.heartbeat_timeout_ms)
+        } else {
+            VehicleLink::Failed
+        };
+        let reason = if link_reason.is_empty() {
+            autopilot.why_not(now, args.heartbeat_timeout_ms)
+        } else {
+            link_reason.clone()
+        };
+        let status = VehicleStatus {
+            stamp_ns: now,
+            link: link.into(),
+            armed: autopilot.armed().into(),
+            guided: (autopilot.mode() == ARDUSUB_GUIDED).into(),
+            pilot_override: autopilot.pilot_override().into(),
+            mode: autopilot.mode(),
+            heartbeat_age_ms: autopilot.heartbeat_age_ms(now).unwrap_or(u64::MAX),
+            sent: sent.load(Ordering::Relaxed),
+            received: received.load(Ordering::Relaxed),
+            reason: wire_text(&reason),
+        };
+        let changed = last_status.as_ref().is_none_or(|(t, s)| {
+            t.elapsed() >= Duration::from_secs(1)
+                || (s.link, s.armed, s.guided, s.pilot_override, s.mode, &s.reason)
+                    != (status.link, status.armed, status.guided, status.pilot_override, status.mode, &status.reason)
+        });
+        if changed {
+            status_out.publish(status.clone())?;
+            last_status = Some((Instant::now(), status));
+        }
+        Ok(())
+    })
+}
+
+/// Answers every request of `outcome`, saying why a refusal was.
+fn answer<S: Transport>(
+    server: &breadcrumb_interfaces::topics::Server<
+        S,
+        breadcrumb_interfaces::ManipulatorCommand,
+        ManipulatorReply,
+    >,
+    outcome: &Outcome<
+        breadcrumb_interfaces::topics::Request<
+            S,
+            breadcrumb_interfaces::ManipulatorCommand,
+            ManipulatorReply,
+        >,
+    >,
+    ctx: &mut breadcrumb_node::Ctx<'_, S>,
+) -> anyhow::Result<()> {
+    if let Some(why) = &outcome.why {
+        ctx.warn(
+            "manipulator",
+            format!("command {}: {why}", outcome.command_id),
+        );
+    }
+    for r in &outcome.requests {
+        server.reply(
+            r,
+            ManipulatorReply {
+                command_id: outcome.command_id,
+                status: outcome.status.into(),
+            },
+        )?;
+    }
+    Ok(())
+}
