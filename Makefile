@@ -5,11 +5,11 @@ SHELL := /bin/bash
 # A failed command on the left of a pipe (`bench | tee`) fails the recipe.
 .SHELLFLAGS := -o pipefail -c
 CARGO ?= cargo
-APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config
+APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config python3-venv
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 BIN := $(or $(CARGO_TARGET_DIR),target)/release/breadcrumb
 
-.PHONY: demo test deps system-deps toolchain bench bench-python clean
+.PHONY: demo test deps system-deps toolchain test-venv bench bench-python clean
 
 deps: system-deps toolchain
 
@@ -29,7 +29,13 @@ toolchain:
 	@$(CARGO) fmt --version >/dev/null 2>&1 || rustup component add rustfmt
 	@$(CARGO) clippy --version >/dev/null 2>&1 || rustup component add clippy
 
-test: deps
+# The independent implementations the tests check against (a venv, made once): pymavlink plays
+# the autopilot for the MAVLink link's tests. Pinned, so a release on PyPI changes nothing here.
+PYTEST := .venv-test/bin/python
+test-venv:
+	@$(PYTEST) -c "import pymavlink, serial" 2>/dev/null || { python3 -m venv .venv-test && $(PYTEST) -m pip install -q pymavlink==2.4.50 pyserial==3.5; }
+
+test: deps test-venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 	@# The whole-graph tests start the service binaries: build them first (same profile).

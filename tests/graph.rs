@@ -40,8 +40,9 @@ fn one_graph() -> MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-const SERVICES: [&str; 10] = [
+const SERVICES: [&str; 11] = [
     "breadcrumb-sim",
+    "breadcrumb-mavlink",
     "breadcrumb-recorder",
     "breadcrumb-live",
     "breadcrumb-replay",
@@ -990,7 +991,7 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
     let plans = dir.path().join("plans");
     let (store, initial) = (store.to_str().unwrap(), initial.to_str().unwrap());
     let (progress, plans) = (progress.to_str().unwrap(), plans.to_str().unwrap());
-    let cases: [(&str, Vec<&str>); 10] = [
+    let cases: [(&str, Vec<&str>); 11] = [
         ("breadcrumb-noise", vec![]),
         ("breadcrumb-fusion", vec![]),
         // A constant attitude: no attitude topic read.
@@ -1005,6 +1006,10 @@ fn every_service_on_the_runtime_describes_the_ports_it_opens() {
         ),
         ("breadcrumb-planner", vec!["--out-dir", plans]),
         ("breadcrumb-mission", vec!["--progress", progress]),
+        (
+            "breadcrumb-mavlink",
+            vec!["--endpoint", "udpin:127.0.0.1:0"],
+        ),
     ];
     for (binary, args) in cases {
         let ns = format!("test-describe-{}/{binary}", std::process::id());

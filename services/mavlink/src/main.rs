@@ -500,3 +500,7 @@ fn answer<S: Transport>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+#[path = "wiring_tests.rs"]
+mod wiring_tests;
