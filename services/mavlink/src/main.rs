@@ -15,9 +15,6 @@
 //! The pilot always wins: a mode change or a disarm the link did not ask for ends its driving,
 //! and it never arms or takes GUIDED again by itself (`--engage` does both once, at start).
 
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, Sender, TryRecvError};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use breadcrumb_fusion::localize::AttitudeHistory;
@@ -31,9 +28,9 @@ use breadcrumb_mavlink::link::{
     ARDUSUB_GUIDED, Autopilot, BootClock, Commands, Endpoint, Frames, Gripper, NoFix, Outcome,
     attitude_of, heartbeat, position_target, vision_fix,
 };
+use breadcrumb_mavlink::transport::{Event, Transport as Mavlink};
 use breadcrumb_node::{Node, Transport};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
-use mavlink::{MavConnection as _, MavHeader, MavlinkVersion};
 use nalgebra::Vector3;
 
 /// The vehicle link.
@@ -95,80 +92,6 @@ fn parse_offset(spec: &str) -> Result<Vector3<f64>, String> {
     }
 }
 
-/// What the reader thread hands the node.
-enum Event {
-    /// The endpoint is open.
-    Open,
-    /// A message, received at this machine's monotonic ns.
-    Message(MavHeader, Box<MavMessage>, u64),
-    /// Bytes that are no message of the dialect.
-    Garbage(String),
-    /// The endpoint failed; the reader opens it again a second later.
-    Failed(String),
-}
-
-type Shared = Arc<Mutex<Option<Arc<mavlink::Connection<MavMessage>>>>>;
-
-/// Opens the endpoint, reads it into `events`, and opens it again when it fails.
-fn reader(endpoint: &Endpoint, events: &Sender<Event>, shared: &Shared) {
-    let address = endpoint.address();
-    loop {
-        match mavlink::connect::<MavMessage>(&address) {
-            Ok(mut c) => {
-                c.set_protocol_version(MavlinkVersion::V2);
-                c.set_allow_recv_any_version(true);
-                let c = Arc::new(c);
-                *shared
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(c.clone());
-                if events.send(Event::Open).is_err() {
-                    return;
-                }
-                loop {
-                    let event = match c.recv() {
-                        Ok((h, m)) => Event::Message(h, Box::new(m), monotonic_now_ns()),
-                        Err(mavlink::error::MessageReadError::Parse(e)) => {
-                            Event::Garbage(e.to_string())
-                        }
-                        Err(mavlink::error::MessageReadError::Io(e))
-                            if matches!(
-                                e.kind(),
-                                std::io::ErrorKind::WouldBlock
-                                    | std::io::ErrorKind::TimedOut
-                                    | std::io::ErrorKind::Interrupted
-                            ) =>
-                        {
-                            continue;
-                        }
-                        Err(mavlink::error::MessageReadError::Io(e)) => {
-                            Event::Failed(format!("{address}: {e}"))
-                        }
-                    };
-                    let failed = matches!(event, Event::Failed(_));
-                    if events.send(event).is_err() {
-                        return;
-                    }
-                    if failed {
-                        break;
-                    }
-                }
-                *shared
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner) = None;
-            }
-            Err(e) => {
-                if events
-                    .send(Event::Failed(format!("cannot open {address}: {e}")))
-                    .is_err()
-                {
-                    return;
-                }
-            }
-        }
-        std::thread::sleep(Duration::from_secs(1));
-    }
-}
-
 /// How often the node looks at what the reader handed over.
 const POLL: Duration = Duration::from_millis(5);
 
@@ -195,14 +118,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     if node.describe_now() {
         return Ok(());
     }
-    let (tx, rx): (Sender<Event>, Receiver<Event>) = std::sync::mpsc::channel();
-    let shared: Shared = Arc::new(Mutex::new(None));
-    {
-        let (endpoint, shared) = (args.endpoint.clone(), Arc::clone(&shared));
-        std::thread::Builder::new()
-            .name("mavlink-reader".to_owned())
-            .spawn(move || reader(&endpoint, &tx, &shared))?;
-    }
+    let mavlink = Mavlink::start(args.endpoint.clone(), args.system_id, args.component_id)?;
     node.ready();
     tracing::info!(
         "{} as system {} component {}, the autopilot {}/{}; world x at {}° from north",
@@ -213,32 +129,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         args.target_component,
         args.world_heading_deg
     );
-    let header = MavHeader {
-        system_id: u32::from(args.system_id),
-        component_id: args.component_id,
-        sequence: 0,
-    };
     let target = (args.target_system, args.target_component);
-    let (sent, received) = (AtomicU64::new(0), AtomicU64::new(0));
-    let send = |m: &MavMessage| -> Result<(), String> {
-        let c = shared
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .clone()
-            .ok_or_else(|| "the endpoint is not open".to_owned())?;
-        match c.send(&header, m) {
-            // udpin answers the last sender: nothing is sent before the autopilot spoke.
-            Ok(0) => Err("no autopilot has spoken on the endpoint yet".to_owned()),
-            Ok(_) => {
-                sent.fetch_add(1, Ordering::Relaxed);
-                Ok(())
-            }
-            Err(e) => Err(format!(
-                "cannot send {}: {e}",
-                mavlink::Message::message_name(m)
-            )),
-        }
-    };
+    let send = |m: &MavMessage| mavlink.send(m);
     let started = Instant::now();
     let boot_ms = || u32::try_from(started.elapsed().as_millis()).unwrap_or(u32::MAX);
     let mut autopilot = Autopilot::default();
@@ -246,6 +138,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut history = AttitudeHistory::new(256);
     let mut commands: Commands<_> = Commands::default();
     let mut quaternions = false;
+    let mut waiting: Option<breadcrumb_interfaces::VehicleSetpoint> = None;
     let mut engage_asked = false;
     let mut engage_pending = false;
     let mut link_reason = String::new();
@@ -255,12 +148,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     node.run(&[&poses, &setpoints, &server], &[POLL], |_, ctx| {
         let now = monotonic_now_ns();
         // What the reader handed over.
-        loop {
-            let event = match rx.try_recv() {
-                Ok(e) => e,
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => anyhow::bail!("the MAVLink reader stopped"),
-            };
+        while let Some(event) = mavlink.next().map_err(anyhow::Error::msg)? {
             match event {
                 Event::Open => {
                     tracing::info!("{} open", args.endpoint.address());
@@ -272,7 +160,6 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 }
                 Event::Garbage(why) => ctx.warn("garbage", format!("a message refused: {why}")),
                 Event::Message(h, m, received_ns) => {
-                    received.fetch_add(1, Ordering::Relaxed);
                     let from_autopilot = h.system_id == u32::from(args.target_system)
                         && h.component_id == args.target_component;
                     if !from_autopilot {
@@ -372,14 +259,22 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             }
         }
         // The setpoints, while the link drives.
+        // The newest setpoint waits while the link does not drive, and goes once it does.
         while let Some(sp) = setpoints.receive()? {
             if !autopilot.drives() {
                 ctx.warn(
                     "setpoint",
-                    format!("a setpoint not sent: {}", autopilot.why_not(now, args.heartbeat_timeout_ms)),
+                    format!(
+                        "a setpoint held back until the link drives: {}",
+                        autopilot.why_not(now, args.heartbeat_timeout_ms)
+                    ),
                 );
-                continue;
             }
+            waiting = Some(sp);
+        }
+        if autopilot.drives()
+            && let Some(sp) = waiting.take()
+        {
             match position_target(&sp, &heading, target, boot_ms()) {
                 Ok(t) => {
                     if let Err(e) = send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)) {
@@ -450,8 +345,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             pilot_override: autopilot.pilot_override().into(),
             mode: autopilot.mode(),
             heartbeat_age_ms: autopilot.heartbeat_age_ms(now).unwrap_or(u64::MAX),
-            sent: sent.load(Ordering::Relaxed),
-            received: received.load(Ordering::Relaxed),
+            sent: mavlink.sent(),
+            received: mavlink.received(),
             reason: wire_text(&reason),
         };
         let changed = last_status.as_ref().is_none_or(|(t, s)| {
