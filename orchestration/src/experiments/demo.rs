@@ -73,6 +73,52 @@ pub(crate) struct DemoArgs {
     /// the camera with its tags, the 3D scene, the plot values); open `ws://127.0.0.1:PORT`.
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
     live: Option<u16>,
+    /// The vehicle: `sim` (the simulator serves the vehicle's topics) or `mavlink` (the
+    /// simulator speaks MAVLink as ArduSub and `breadcrumb-mavlink` links it to the graph on
+    /// loopback, as it would a real vehicle).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "mavlink"])]
+    vehicle: String,
+}
+
+/// The graph with its vehicle over MAVLink: the simulator as ArduSub on a free loopback UDP
+/// port, and `breadcrumb-mavlink` right after it, listening there (it arms the vehicle and
+/// takes GUIDED once, `--engage`).
+fn over_mavlink(graph: &mut Graph) -> Result<(), Failure> {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map_err(|e| {
+            Failure::Run(format!(
+                "no free loopback UDP port for the MAVLink link: {e}"
+            ))
+        })?
+        .port();
+    let at = graph
+        .services
+        .iter()
+        .position(|s| s.name == "sim")
+        .ok_or_else(|| Failure::Run("the graph has no service named sim".to_owned()))?;
+    let sim = &mut graph.services[at];
+    sim.args
+        .extend(["--autopilot".to_owned(), format!("udpout:127.0.0.1:{port}")]);
+    let binary = crate::run::service_binary("breadcrumb-mavlink")
+        .ok_or_else(|| Failure::Run("breadcrumb-mavlink not found beside breadcrumb".to_owned()))?;
+    let link = breadcrumb_runtime::graph::ServiceSpec {
+        name: "mavlink".to_owned(),
+        binary,
+        binary_as_written: "breadcrumb-mavlink".to_owned(),
+        args: vec![
+            "--endpoint".to_owned(),
+            format!("udpin:127.0.0.1:{port}"),
+            "--engage".to_owned(),
+        ],
+        after: Vec::new(),
+        after_written: false,
+        ports: None,
+        optional_inputs: Vec::new(),
+        ..graph.services[at].clone()
+    };
+    graph.services.insert(at + 1, link);
+    Ok(())
 }
 
 fn world_file(structure: &Structure) -> String {
@@ -229,6 +275,10 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     )
     .map_err(|e| Failure::Run(format!("cannot write the world file: {e}")))?;
     let request = request(&structure, a.radius, a.refine)?;
+    let mavlink = a.vehicle == "mavlink";
+    if mavlink {
+        over_mavlink(&mut graph)?;
+    }
     let recording = if a.no_record {
         None
     } else {
@@ -275,6 +325,8 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         std::thread::spawn(move || flight::record(&ns, &stop))
     };
     let outcome = build(a, &ns, &request, &cancel, started);
+    // The link's counts, from its last status (MAVLink messages each way).
+    let link_counts = mavlink.then(|| link_status(&ns));
     watch_stop.store(true, Ordering::Relaxed);
     let summary = watcher
         .join()
@@ -316,6 +368,10 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         "prediction_vs_flight": prediction,
     });
     let mut report = report;
+    report["vehicle"] = Value::String(a.vehicle.clone());
+    if let Some(counts) = link_counts {
+        report["mavlink"] = counts;
+    }
     if let (Some(path), Value::Object(map)) = (&recording, &mut report) {
         if let Value::Object(lines) = recording::report(path, run_seconds, recorder_cpu_s) {
             map.extend(lines);
@@ -345,6 +401,31 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
     out["report"] = Value::String(a.report.display().to_string());
     out["svg"] = Value::String(svg.display().to_string());
     Ok(out)
+}
+
+/// The MAVLink link's last status: messages sent to the autopilot and received from it.
+fn link_status(ns: &Namespace) -> Value {
+    let status = node(&format!("demo-link-{}", std::process::id())).and_then(|n| {
+        breadcrumb_interfaces::topics::VEHICLE_STATUS
+            .subscriber(&n, ns)
+            .map(|s| (n, s))
+            .map_err(Into::into)
+    });
+    let Ok((_node, status)) = status else {
+        return json!({"error": "cannot read vehicle/status"});
+    };
+    let mut newest = None;
+    let t0 = Instant::now();
+    while newest.is_none() && t0.elapsed() < Duration::from_secs(3) {
+        while let Ok(Some(s)) = status.receive() {
+            newest = s.ok().or(newest);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    newest.map_or_else(
+        || json!({"error": "no vehicle/status within 3 s"}),
+        |s| json!({"sent_to_autopilot": s.sent, "received_from_autopilot": s.received, "link": format!("{:?}", s.link), "mode": s.mode}),
+    )
 }
 
 struct Built {

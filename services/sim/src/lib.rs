@@ -6,6 +6,7 @@
 //! - [`vehicle`]: the paths the simulated vehicle flies.
 //! - [`render`]: the downward fisheye's view, ray cast through the Kannala-Brandt model.
 
+pub mod autopilot;
 pub mod control;
 pub mod manipulator;
 pub mod render;

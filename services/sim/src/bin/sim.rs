@@ -12,6 +12,7 @@ use breadcrumb_interfaces::{VehicleAttitude, monotonic_now_ns};
 use breadcrumb_node::Wake;
 use breadcrumb_node::args::{non_negative, positive};
 use breadcrumb_node::{Node, Transport};
+use breadcrumb_sim::autopilot::Autopilot;
 use breadcrumb_sim::manipulator::Manipulator;
 use breadcrumb_sim::service::{AhrsNoise, Motion, MotionSpec, export_map, world_from_spec};
 use breadcrumb_sim::world::pose_from_nalgebra;
@@ -36,6 +37,17 @@ struct Args {
     /// file before starting, so the marker map starts equal to the truth.
     #[arg(long, value_name = "FILE")]
     export_map: Option<std::path::PathBuf>,
+    /// Speak MAVLink as ArduSub on this endpoint (e.g. `udpout:127.0.0.1:14550`, where
+    /// `breadcrumb-mavlink` listens) instead of serving `vehicle/setpoint`,
+    /// `vehicle/manipulator` and `vehicle/attitude`: the attitude, heartbeat and
+    /// acknowledgements go out as MAVLink, and guided-mode targets and gripper commands come
+    /// in (with `--path setpoint`).
+    #[arg(long, value_name = "ENDPOINT", value_parser = breadcrumb_mavlink::link::Endpoint::parse)]
+    autopilot: Option<breadcrumb_mavlink::link::Endpoint>,
+    /// With `--autopilot`: bearing of the world's x axis from north, clockwise, degrees (as
+    /// the link's `--world-heading-deg`).
+    #[arg(long, default_value_t = 90.0)]
+    world_heading_deg: f64,
 }
 
 fn main() -> std::process::ExitCode {
@@ -50,10 +62,22 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     // The ports first: they depend on the arguments only, so `--describe` needs no world
     // file (the supervisor asks before the run's files exist).
     let truth = node.output(&SIM_WORLD)?;
-    let attitude = node.output(&ATTITUDE)?;
+    // As ArduSub over MAVLink, the simulator opens none of the vehicle's topics.
+    let ports = args.autopilot.is_none();
+    let attitude = ports.then(|| node.output(&ATTITUDE)).transpose()?;
     let follows = args.motion.follows_setpoints();
-    let setpoints = follows.then(|| node.input(&SETPOINT)).transpose()?;
-    let server = node.server(&MANIPULATOR)?;
+    let setpoints = (follows && ports)
+        .then(|| node.input(&SETPOINT))
+        .transpose()?;
+    let server = ports.then(|| node.server(&MANIPULATOR)).transpose()?;
+    let heading = breadcrumb_mavlink::frames::WorldHeading::from_degrees(args.world_heading_deg)
+        .unwrap_or_else(|e| breadcrumb_node::usage_error("--world-heading-deg", e));
+    if args.autopilot.is_some() && !follows {
+        breadcrumb_node::usage_error(
+            "--autopilot",
+            "the autopilot follows targets: add --path setpoint",
+        );
+    }
     if node.describe_now() {
         return Ok(()); // before the world file is read or the map exported
     }
@@ -63,10 +87,16 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         export_map(&w, file)?;
     }
     let mut manipulator = Manipulator::default();
+    let mut autopilot = args
+        .autopilot
+        .clone()
+        .map(|e| Autopilot::start(e, heading, args.motion.max_speed_m_s))
+        .transpose()?;
     let mut noise = AhrsNoise::new(args.motion.seed, args.ahrs_noise_deg.to_radians());
     let (started, mut last_tick) = (Instant::now(), Instant::now());
     let mut tick = |w: &mut breadcrumb_sim::World,
-                    ctx: Option<&mut breadcrumb_node::Ctx<'_, S>>|
+                    manipulator: &mut Manipulator,
+                    mut ctx: Option<&mut breadcrumb_node::Ctx<'_, S>>|
      -> anyhow::Result<()> {
         let dt = last_tick.elapsed().as_secs_f64();
         last_tick = Instant::now();
@@ -75,7 +105,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             && let Err(e) = motion.set_target(&sp)
         {
             setpoints.reject(&e);
-            if let Some(ctx) = ctx {
+            if let Some(ctx) = ctx.as_deref_mut() {
                 ctx.warn("setpoint", e);
             }
         }
@@ -84,13 +114,25 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         let now = monotonic_now_ns();
         truth.publish(w.to_message(now)?)?;
         let world_from_vehicle = noise.measure(&q);
-        attitude.publish(VehicleAttitude {
-            stamp_ns: now,
-            world_from_vehicle,
-        })?;
+        if let Some(attitude) = &attitude {
+            attitude.publish(VehicleAttitude {
+                stamp_ns: now,
+                world_from_vehicle,
+            })?;
+        }
+        if let Some(a) = autopilot.as_mut() {
+            let problems = a
+                .tick(w, &mut motion, manipulator, world_from_vehicle)
+                .map_err(anyhow::Error::msg)?;
+            if let Some(ctx) = ctx {
+                for p in problems {
+                    ctx.warn("autopilot", p);
+                }
+            }
+        }
         Ok(())
     };
-    tick(&mut w, None)?;
+    tick(&mut w, &mut manipulator, None)?;
     node.ready();
     let (markers, blocks) = (w.markers.len(), w.block_count());
     tracing::info!(
@@ -99,10 +141,17 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         args.rate_hz
     );
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
-    node.run(&[&server], &[period], |wake, ctx| {
+    let wakers: Vec<&dyn breadcrumb_node::Wakeable<S>> = match &server {
+        Some(server) => vec![server],
+        None => vec![],
+    };
+    node.run(&wakers, &[period], |wake, ctx| {
         if wake == Wake::Timer(0) {
-            return tick(&mut w, Some(ctx));
+            return tick(&mut w, &mut manipulator, Some(ctx));
         }
+        let Some(server) = &server else {
+            return Ok(());
+        };
         while let Some(active) = server.receive()? {
             let reply = manipulator.respond(&mut w, active.payload());
             if let Err(e) = server.reply(&active, reply) {
