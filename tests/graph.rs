@@ -626,6 +626,11 @@ impl Demo {
 
     /// The demo on `graph` (the built-in build graph if `None`).
     fn start_graph(s: &Setup, structure: &str, graph: Option<&Path>) -> Self {
+        Self::start_with(s, structure, graph, &[])
+    }
+
+    /// The demo on `graph` with `extra` arguments.
+    fn start_with(s: &Setup, structure: &str, graph: Option<&Path>, extra: &[&str]) -> Self {
         let report = s.path().join("report.json");
         let mut args = vec![
             "demo",
@@ -642,6 +647,7 @@ impl Demo {
         if let Some(g) = graph {
             args.extend(["--graph", g.to_str().unwrap()]);
         }
+        args.extend(extra);
         let process = Process::spawn(&mut s.command(&args));
         Self {
             process,
@@ -857,6 +863,51 @@ fn a_small_structure_is_built_to_completion() {
     }
     assert!(f(&report, "recording_mb") > 0.0, "{report}");
     assert_journaled(Path::new(recording), &report);
+}
+
+#[test]
+fn a_small_structure_is_built_through_the_mavlink_link_to_the_simulated_autopilot() {
+    let _one = one_graph();
+    let s = Setup::new("build-mavlink");
+    let demo = Demo::start_with(
+        &s,
+        "pyramid:3,1",
+        None,
+        &["--vehicle", "mavlink", "--no-record"],
+    );
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert_eq!(report["vehicle"], "mavlink", "{report}");
+    assert_eq!(report["restarts"], 0, "{report}");
+    assert!(f(&report, "pose_rmse_m") < 0.01, "{report}");
+    // The messages each way: the link's heartbeats, fixes, targets and commands; the
+    // autopilot's heartbeats, attitude at 100 Hz and acknowledgements.
+    let link = &report["mavlink"];
+    let seconds = f(&report, "build_seconds");
+    assert!(f(link, "sent_to_autopilot") >= seconds, "{report}");
+    assert!(
+        f(link, "received_from_autopilot") >= 50.0 * seconds,
+        "{report}"
+    );
+    assert_eq!(link["mode"], 4, "GUIDED: {report}");
+    // As ArduSub, the simulator opens none of the vehicle's topics: only its truth.
+    let out = Command::new(bin_dir().join("breadcrumb-sim"))
+        .args([
+            "--describe",
+            "--path",
+            "setpoint",
+            "--autopilot",
+            "udpout:127.0.0.1:9",
+        ])
+        .output()
+        .unwrap();
+    let ports: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let topics: Vec<&str> = ["inputs", "outputs", "servers", "clients"]
+        .iter()
+        .flat_map(|k| ports[*k].as_array().unwrap())
+        .filter_map(|p| p["topic"].as_str())
+        .collect();
+    assert_eq!(topics, vec!["sim/world"], "{ports}");
 }
 
 /// The request-response traffic of a build, through the journal its servers publish: the

@@ -409,7 +409,6 @@ fn link_status(ns: &Namespace) -> Value {
         breadcrumb_interfaces::topics::VEHICLE_STATUS
             .subscriber(&n, ns)
             .map(|s| (n, s))
-            .map_err(Into::into)
     });
     let Ok((_node, status)) = status else {
         return json!({"error": "cannot read vehicle/status"});
