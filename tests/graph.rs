@@ -700,7 +700,14 @@ impl Demo {
     }
 
     /// Waits for the end; the report.
-    fn finish(mut self) -> (Value, String) {
+    fn finish(self) -> (Value, String) {
+        let (status, report, log) = self.end();
+        assert!(status.success(), "the demo failed: {status}\n{log}");
+        (report, log)
+    }
+
+    /// Waits for the end, success or not: its exit status, the report and the log.
+    fn end(mut self) -> (std::process::ExitStatus, Value, String) {
         let t0 = Instant::now();
         let status = loop {
             if let Some(st) = self.process.try_wait() {
@@ -716,10 +723,9 @@ impl Demo {
         // Let the stderr reader take the last lines.
         std::thread::sleep(Duration::from_millis(200));
         let log = self.log();
-        assert!(status.success(), "the demo failed: {status}\n{log}");
-        let report: Value =
-            serde_json::from_str(&std::fs::read_to_string(&self.report).unwrap()).unwrap();
-        (report, log)
+        let text = std::fs::read_to_string(&self.report)
+            .unwrap_or_else(|e| panic!("no report ({e}): {status}\n{log}"));
+        (status, serde_json::from_str(&text).unwrap(), log)
     }
 }
 
@@ -908,6 +914,229 @@ fn a_small_structure_is_built_through_the_mavlink_link_to_the_simulated_autopilo
         .filter_map(|p| p["topic"].as_str())
         .collect();
     assert_eq!(topics, vec!["sim/world"], "{ports}");
+}
+
+/// The mission's states (and reasons) as they come, on a thread of the test.
+struct States {
+    seen: std::sync::Arc<Mutex<Vec<(breadcrumb_interfaces::MissionState, String, Instant)>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl States {
+    fn watch(s: &Setup) -> Self {
+        let seen = std::sync::Arc::new(Mutex::new(Vec::new()));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (ns, seen2, stop2) = (s.ns.clone(), seen.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let node =
+                breadcrumb_interfaces::process::node(&format!("states-{}", std::process::id()))
+                    .unwrap();
+            let status = breadcrumb_interfaces::topics::MISSION_STATUS
+                .subscriber(&node, &Namespace::new(&ns).unwrap())
+                .unwrap();
+            while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+                while let Some(m) = status.receive().unwrap().and_then(|d| d.ok()) {
+                    let mut v = seen2.lock().unwrap();
+                    let state = m.state.get().unwrap();
+                    if v.last()
+                        .is_none_or(|(st, r, _)| *st != state || r != m.reason.as_str())
+                    {
+                        v.push((state, m.reason.as_str().to_owned(), Instant::now()));
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        Self { seen, stop }
+    }
+
+    /// The first state `want` after `after` whose reason holds `text`, waiting up to `within`.
+    fn wait(
+        &self,
+        want: breadcrumb_interfaces::MissionState,
+        text: &str,
+        after: Instant,
+        within: Duration,
+    ) -> Option<String> {
+        let t0 = Instant::now();
+        while t0.elapsed() < within {
+            if let Some((_, r, _)) = self
+                .seen
+                .lock()
+                .unwrap()
+                .iter()
+                .find(|(st, r, t)| *st == want && r.contains(text) && *t >= after)
+            {
+                return Some(r.clone());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    fn all(&self) -> String {
+        format!(
+            "{:?}",
+            self.seen
+                .lock()
+                .unwrap()
+                .iter()
+                .map(|(s, r, _)| (s, r))
+                .collect::<Vec<_>>()
+        )
+    }
+}
+
+impl Drop for States {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+fn signal_pid(pid: u32, sig: rustix::process::Signal) {
+    let pid = rustix::process::Pid::from_raw(i32::try_from(pid).unwrap()).unwrap();
+    rustix::process::kill_process(pid, sig).unwrap();
+}
+
+#[test]
+fn over_mavlink_a_lost_heartbeat_and_a_killed_fusion_hold_the_mission_which_then_goes_on() {
+    use breadcrumb_interfaces::MissionState;
+    let _one = one_graph();
+    let s = Setup::new("mavlink-faults");
+    let demo = Demo::start_with(
+        &s,
+        "pyramid:3,1",
+        None,
+        &["--vehicle", "mavlink", "--no-record"],
+    );
+    let states = States::watch(&s);
+    demo.wait_for_action(2);
+    // The autopilot stops for 3 s (its heartbeat with it): the mission holds, saying why.
+    let stopped = Instant::now();
+    signal_pid(demo.pid("sim"), rustix::process::Signal::STOP);
+    let held = states.wait(
+        MissionState::HoldingVehicle,
+        "heartbeat",
+        stopped,
+        Duration::from_secs(3),
+    );
+    signal_pid(demo.pid("sim"), rustix::process::Signal::CONT);
+    let held = held.unwrap_or_else(|| {
+        panic!(
+            "no hold for the heartbeat: {}\n{}",
+            states.all(),
+            demo.log()
+        )
+    });
+    assert!(held.contains("no heartbeat from the autopilot"), "{held}");
+    let resumed = Instant::now();
+    assert!(
+        states
+            .wait(MissionState::Flying, "", resumed, Duration::from_secs(20))
+            .is_some()
+            || states
+                .wait(MissionState::Acting, "", resumed, Duration::from_secs(1))
+                .is_some(),
+        "never went on: {}",
+        states.all()
+    );
+    // Fusion hangs, then dies: no fresh pose, the mission holds; the supervisor restarts it,
+    // and the build goes on. (Killed outright, it is back before a pose is half a second old.)
+    demo.wait_for_action(4);
+    let hung = Instant::now();
+    let fusion = demo.pid("fusion");
+    signal_pid(fusion, rustix::process::Signal::STOP);
+    let stale = states.wait(
+        MissionState::HoldingStalePose,
+        "old",
+        hung,
+        Duration::from_secs(5),
+    );
+    sigkill(fusion);
+    assert!(
+        stale.is_some(),
+        "no hold on the hung fusion: {}",
+        states.all()
+    );
+    let (report, log) = demo.finish();
+    assert_built(&report, &log);
+    assert_eq!(report["vehicle"], "mavlink");
+    assert!(
+        report["restarts"].as_u64().unwrap() >= 1,
+        "fusion restarted: {report}"
+    );
+}
+
+#[test]
+fn pause_resume_and_abort_are_acknowledged_and_after_abort_the_map_names_every_marker() {
+    use breadcrumb_interfaces::MissionState;
+    let _one = one_graph();
+    let s = Setup::new("mavlink-operator");
+    let demo = Demo::start_with(
+        &s,
+        "pyramid:3,1",
+        None,
+        &["--vehicle", "mavlink", "--no-record"],
+    );
+    let states = States::watch(&s);
+    demo.wait_for_action(2);
+    let say = |command: &str| s.json(&["mission", command, "--namespace", &s.ns]);
+    let paused = say("pause");
+    assert_eq!(paused["acknowledged"], true, "{paused}");
+    assert_eq!(paused["state"], "Paused", "{paused}");
+    let at = demo.progress().unwrap().0;
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(
+        demo.progress().unwrap().0 <= at + 1,
+        "it went on while paused"
+    );
+    let resumed = say("resume");
+    assert_eq!(resumed["acknowledged"], true, "{resumed}");
+    assert_ne!(resumed["state"], "Paused", "{resumed}");
+    demo.wait_for_action(at + 2);
+    let aborted = say("abort");
+    assert_eq!(aborted["acknowledged"], true, "{aborted}");
+    assert_eq!(aborted["state"], "Aborted", "{aborted}");
+    assert!(
+        states
+            .wait(
+                MissionState::Aborted,
+                "operator",
+                Instant::now() - Duration::from_secs(10),
+                Duration::from_secs(1)
+            )
+            .is_some(),
+        "{}",
+        states.all()
+    );
+    // The demo ends on the abort, its report saying so, and the marker map matches the world:
+    // every marker where the map says (on the ground, or in the gripper).
+    let (status, report, log) = demo.end();
+    assert!(!status.success(), "{log}");
+    assert!(
+        report["aborted"].as_str().unwrap().contains("operator"),
+        "{report}"
+    );
+    assert_eq!(report["marker_map_matches_truth"], true, "{report}");
+    assert!(log.contains("the mission was aborted"), "{log}");
+    // A command with no mission to answer it is named.
+    let out = s.output(
+        env!("CARGO_BIN_EXE_breadcrumb"),
+        &[
+            "mission",
+            "pause",
+            "--namespace",
+            "nobody-here",
+            "--timeout",
+            "0.5",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not acknowledged") && err.contains("no mission status"),
+        "{err}"
+    );
 }
 
 /// The request-response traffic of a build, through the journal its servers publish: the

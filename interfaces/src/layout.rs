@@ -420,7 +420,13 @@ struct_layout!(MissionStatus {
     markers_moved,
     certainty,
     required_certainty,
-    reason
+    reason,
+    acknowledged
+});
+struct_layout!(MissionControl {
+    command_id,
+    stamp_ns,
+    command
 });
 struct_layout!(PlanRequest {
     request_id,

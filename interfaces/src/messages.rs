@@ -822,13 +822,50 @@ crate::wire_enum! {
         Done = 5,
         /// Stopped on an error named in `reason`.
         Failed = 6,
+        /// Paused by the operator (`breadcrumb mission pause`) or because the pilot took over
+        /// the vehicle; holding position until `resume`.
+        Paused = 7,
+        /// Holding: the vehicle's link is not there (no heartbeat) or does not drive the vehicle
+        /// (`reason` says why).
+        HoldingVehicle = 8,
+        /// Ended by the operator (`breadcrumb mission abort`) or by the safe action after a long
+        /// hold; the marker map says where every marker is.
+        Aborted = 9,
     }
+}
+
+crate::wire_enum! {
+    /// An operator's command to the mission.
+    #[derive(Default)]
+    pub enum MissionCommand {
+        /// Hold position until `Resume`.
+        #[default]
+        Pause = 0,
+        /// Go on (after a pause, or hand the vehicle back to the link after the pilot took it).
+        Resume = 1,
+        /// End the mission where it stands.
+        Abort = 2,
+    }
+}
+
+/// An operator's command (`breadcrumb mission pause|resume|abort`), acknowledged by the
+/// mission's status ([`MissionStatus::acknowledged`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("breadcrumb.MissionControl.v1")]
+pub struct MissionControl {
+    /// Unique per command; the status echoes it once it is carried out.
+    pub command_id: u64,
+    /// ns of `CLOCK_MONOTONIC` when it was given.
+    pub stamp_ns: u64,
+    /// What to do.
+    pub command: Code<MissionCommand>,
 }
 
 /// Progress of the mission, published on every change.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.MissionStatus.v1")]
+#[type_name("breadcrumb.MissionStatus.v2")]
 pub struct MissionStatus {
     /// ns of `CLOCK_MONOTONIC`.
     pub stamp_ns: u64,
@@ -850,6 +887,8 @@ pub struct MissionStatus {
     pub required_certainty: f64,
     /// Why the mission holds or failed, empty otherwise.
     pub reason: StaticString<REASON_CAPACITY>,
+    /// The last operator command carried out ([`MissionControl::command_id`]; 0: none).
+    pub acknowledged: u64,
 }
 
 /// A request to the planner service: a structure (its blocks and the markers' start slots) and

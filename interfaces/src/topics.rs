@@ -27,9 +27,9 @@ use crate::wire::{Invalid, Validate, checked_copy};
 
 use crate::messages::{
     FrameHeader, FrameTruth, JournalHeader, JournalKind, ManipulatorCommand, ManipulatorReply,
-    MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionStatus, NodeHealth,
-    ObservationCovariances, PlanAction, PlanHeader, PlanReply, PlanRequest, PoseEstimate, SimWorld,
-    VehicleAttitude, VehicleSetpoint, VehicleStatus,
+    MarkerMap, MarkerObservations, MarkerReply, MarkerRequest, MissionControl, MissionStatus,
+    NodeHealth, ObservationCovariances, PlanAction, PlanHeader, PlanReply, PlanRequest,
+    PoseEstimate, SimWorld, VehicleAttitude, VehicleSetpoint, VehicleStatus,
 };
 
 /// Failure to open or use a topic; every variant names the topic.
@@ -333,6 +333,9 @@ topics! {
     );
     /// Progress of the mission.
     value MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
+    /// The operator's pause, resume and abort, read by the mission (and the vehicle's link, which
+    /// takes the vehicle back on resume after the pilot had it).
+    value MISSION_CONTROL: Topic<MissionControl> = Topic::new("mission/control", STATE_QOS);
     /// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
     value SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
     /// The vehicle's link, armed state, mode and pilot override, as its driver sees them.
@@ -380,7 +383,7 @@ topics! {
 
 /// Every publish-subscribe topic's name, for tools that watch the whole graph (`breadcrumb
 /// status`).
-pub const ALL_TOPIC_NAMES: [&str; 13] = [
+pub const ALL_TOPIC_NAMES: [&str; 14] = [
     FRAMES.name,
     FRAME_TRUTH.name,
     OBSERVATIONS.name,
@@ -391,6 +394,7 @@ pub const ALL_TOPIC_NAMES: [&str; 13] = [
     SIM_WORLD.name,
     PLAN.name,
     MISSION_STATUS.name,
+    MISSION_CONTROL.name,
     SETPOINT.name,
     VEHICLE_STATUS.name,
     JOURNAL.name,
@@ -1707,6 +1711,7 @@ mod tests {
             certainty: 0.8,
             required_certainty: 0.92,
             reason: StaticString::try_from("certainty 0.80 < 0.92").unwrap(),
+            acknowledged: 17,
         };
         roundtrip(MISSION_STATUS, &value, "mission_status");
     }

@@ -31,7 +31,7 @@ use clap::{Parser, Subcommand};
 use crate::experiments::{bench, demo, localize, replay};
 use crate::failure::Failure;
 use crate::offline::{coverage, noise, plan, structure, walk};
-use crate::run::{graph, live, record, status, topics, up};
+use crate::run::{graph, live, mission, record, status, topics, up};
 
 /// Localization and assembly planning for an underwater vehicle that moves its own fiducial
 /// markers.
@@ -77,6 +77,9 @@ enum Command {
     Graph(graph::GraphCommand),
     /// The services of a running graph and the rate of every topic.
     Status(status::StatusArgs),
+    /// An operator's command to the running mission, `pause`, `resume` or `abort`, and its
+    /// acknowledgement.
+    Mission(mission::MissionArgs),
     /// Every topic of the graph (the registry): a JSON array of `name`, `kind`, `type_name`,
     /// `qos`.
     Topics,
@@ -157,7 +160,7 @@ fn main() -> ExitCode {
             if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
         {
             eprintln!(
-                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph, status, topics, localize, demo, bench, record, live or replay (see --help)"
+                "error: a subcommand is required: walk, coverage, coverage-radius, simulate-noise, calibrate, calibration, structure, plan, check, sweep, up, graph, status, mission, topics, localize, demo, bench, record, live or replay (see --help)"
             );
             return ExitCode::from(2);
         }
@@ -185,6 +188,7 @@ fn main() -> ExitCode {
         Command::Up(a) => up::run(a),
         Command::Graph(c) => graph::run(c),
         Command::Status(a) => status::run(a),
+        Command::Mission(a) => mission::run(a),
         Command::Topics => Ok(topics::run()),
         Command::Localize(a) => localize::run(a),
         Command::Demo(a) => demo::run(a),

@@ -17,7 +17,8 @@
 //! - every port's topic is in the registry ([`breadcrumb_interfaces::registry`]), used as its kind
 //!   says (inputs and outputs publish-subscribe, servers and clients request-response), with the
 //!   registry's type name where the service described it;
-//! - an input that no service publishes, unless the service lists it in `optional_inputs`; a
+//! - an input that no service publishes, unless the service lists it in `optional_inputs` or
+//!   it is fed from outside the graph ([`FROM_OUTSIDE`], the operator's commands); a
 //!   client of a request topic that no service serves;
 //! - more publishers of a topic than its QoS allows (`max_publishers`: one for most, many for
 //!   the health topic), more than [`REQUEST_MAX_SERVERS`] server of a request topic, more
@@ -240,6 +241,10 @@ impl ServicePorts {
         self.topics(kind).any(|t| t == topic)
     }
 }
+
+/// Topics fed from outside the graph by design: the operator's commands (`breadcrumb mission
+/// pause|resume|abort`). An input on one is never unfed.
+pub const FROM_OUTSIDE: [&str; 1] = [breadcrumb_interfaces::topics::MISSION_CONTROL.name];
 
 /// Something wrong with a graph's flow; each names the service or the topic, and both where
 /// there are both.
@@ -604,6 +609,7 @@ impl Flow {
                     PortKind::Input => {
                         self.with(PortKind::Output, &p.topic).is_empty()
                             && !s.optional_inputs.contains(&p.topic)
+                            && !FROM_OUTSIDE.contains(&p.topic.as_str())
                     }
                     PortKind::Client => self.with(PortKind::Server, &p.topic).is_empty(),
                     PortKind::Output | PortKind::Server => false,

@@ -118,6 +118,14 @@ fn over_mavlink(graph: &mut Graph) -> Result<(), Failure> {
         ..graph.services[at].clone()
     };
     graph.services.insert(at + 1, link);
+    let mission = graph
+        .services
+        .iter_mut()
+        .find(|s| s.name == "mission")
+        .ok_or_else(|| Failure::Run("the graph has no service named mission".to_owned()))?;
+    mission
+        .args
+        .extend(["--vehicle".to_owned(), "mavlink".to_owned()]);
     Ok(())
 }
 
@@ -366,6 +374,7 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         "namespace": ns_text,
         "plan_id": built.plan_id,
         "prediction_vs_flight": prediction,
+        "aborted": built.aborted,
     });
     let mut report = report;
     report["vehicle"] = Value::String(a.vehicle.clone());
@@ -389,6 +398,17 @@ pub(crate) fn run(a: &DemoArgs) -> Result<Value, Failure> {
         "demo: {}",
         flight::summary_line(&report["prediction_vs_flight"]["summary"])
     );
+    if let Some(why) = &built.aborted {
+        return Err(Failure::Run(format!(
+            "the mission was aborted ({why}); the marker map {} the world; report in {}",
+            if built.map_matches {
+                "matches"
+            } else {
+                "does not match"
+            },
+            a.report.display()
+        )));
+    }
     if !(built.structure_matches && built.map_matches) {
         return Err(Failure::Run(format!(
             "the build finished but the world disagrees (structure {}, marker map {}); report in {}",
@@ -434,6 +454,8 @@ struct Built {
     map_matches: bool,
     blocks: Vec<Slot>,
     actions: Vec<PlanAction>,
+    /// Why the mission was aborted, if it was.
+    aborted: Option<String>,
 }
 
 fn build(
@@ -483,6 +505,7 @@ fn build(
         }
         std::thread::sleep(Duration::from_millis(50));
     }
+    let mut aborted = None;
     let bar = if a.quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -526,6 +549,11 @@ fn build(
             ));
             if s.state == MissionState::Done {
                 bar.finish();
+                break;
+            }
+            if s.state == MissionState::Aborted {
+                bar.abandon();
+                aborted = Some(s.reason.as_str().to_owned());
                 break;
             }
             if s.state == MissionState::Failed {
@@ -577,6 +605,7 @@ fn build(
         map_matches,
         blocks: built,
         actions,
+        aborted,
     })
 }
 

@@ -3,6 +3,7 @@
 
 pub(crate) mod graph;
 pub(crate) mod live;
+pub(crate) mod mission;
 pub(crate) mod record;
 pub(crate) mod status;
 pub(crate) mod topics;

@@ -144,16 +144,37 @@ impl BootClock {
 }
 
 /// The autopilot as its heartbeats show it, and who drives it.
-#[derive(Debug, Clone, Default)]
+///
+/// The link drives once the autopilot is armed and in GUIDED, unless the pilot took the vehicle
+/// over since: a mode change away from GUIDED or a disarm that the link did not ask for. Then it
+/// lets go, and drives again only once the operator hands the vehicle back
+/// ([`Self::hand_back`], the mission's `resume`) and the pilot has armed it and selected GUIDED.
+#[derive(Debug, Clone)]
 pub struct Autopilot {
     last_heartbeat_ns: Option<u64>,
     armed: bool,
     mode: u32,
-    /// The link drives the vehicle (it engaged guided mode, or found it engaged).
+    /// The link may drive (true at start; false after the pilot took over, until handed back).
+    wanted: bool,
+    /// The link drives.
     engaged: bool,
-    /// The pilot took over: guided mode left without the link asking.
+    /// The pilot took over.
     pilot_override: bool,
     reason: String,
+}
+
+impl Default for Autopilot {
+    fn default() -> Self {
+        Self {
+            last_heartbeat_ns: None,
+            armed: false,
+            mode: 0,
+            wanted: true,
+            engaged: false,
+            pilot_override: false,
+            reason: String::new(),
+        }
+    }
 }
 
 impl Autopilot {
@@ -163,27 +184,32 @@ impl Autopilot {
         self.armed = hb
             .base_mode
             .contains(apm::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        self.mode = hb.custom_mode;
         let guided = hb.custom_mode == ARDUSUB_GUIDED;
         if self.engaged && !guided {
-            self.engaged = false;
-            self.pilot_override = true;
-            self.reason = format!(
+            self.take_over(format!(
                 "the pilot took over: mode {} ({}), not GUIDED; the link does not take it back",
                 hb.custom_mode,
                 mode_name(hb.custom_mode)
-            );
+            ));
+        } else if self.engaged && !self.armed {
+            self.take_over("the vehicle was disarmed; the link does not re-arm it".to_owned());
+        } else if self.wanted && self.armed && guided {
+            self.engaged = true;
         }
-        if self.engaged && !self.armed {
-            self.engaged = false;
-            self.pilot_override = true;
-            self.reason = "the vehicle was disarmed; the link does not re-arm it".to_owned();
-        }
-        self.mode = hb.custom_mode;
     }
 
-    /// The operator hands the vehicle to the link (at start with `--engage`, or on resume):
-    /// the override is cleared; the link drives once the autopilot is armed and in GUIDED.
-    pub fn engage(&mut self) {
+    fn take_over(&mut self, reason: String) {
+        self.engaged = false;
+        self.wanted = false;
+        self.pilot_override = true;
+        self.reason = reason;
+    }
+
+    /// The operator hands the vehicle (back) to the link: it drives from the next heartbeat
+    /// that shows it armed and in GUIDED (it never arms it or selects the mode itself).
+    pub fn hand_back(&mut self) {
+        self.wanted = true;
         self.pilot_override = false;
         self.reason.clear();
         if self.armed && self.mode == ARDUSUB_GUIDED {
@@ -191,18 +217,10 @@ impl Autopilot {
         }
     }
 
-    /// Whether the link drives the vehicle now (armed, GUIDED, engaged, no override).
+    /// Whether the link drives the vehicle now.
     #[must_use]
     pub fn drives(&self) -> bool {
-        self.engaged && !self.pilot_override && self.armed && self.mode == ARDUSUB_GUIDED
-    }
-
-    /// Marks the link engaged once the autopilot reports armed and GUIDED after the link
-    /// asked for them (call after [`Self::on_heartbeat`]).
-    pub fn confirm_engaged(&mut self, asked: bool) {
-        if asked && !self.pilot_override && self.armed && self.mode == ARDUSUB_GUIDED {
-            self.engaged = true;
-        }
+        self.engaged && self.armed && self.mode == ARDUSUB_GUIDED
     }
 
     /// Whether it is armed.
@@ -267,7 +285,7 @@ impl Autopilot {
             );
         }
         if !self.engaged {
-            return "not engaged: the operator has not handed the vehicle to the link".to_owned();
+            return "the operator has not handed the vehicle to the link".to_owned();
         }
         String::new()
     }
@@ -746,26 +764,28 @@ mod tests {
         a.on_heartbeat(&hb(19, false), 1_000_000);
         assert!(!a.drives());
         assert!(a.why_not(1_000_000, 2000).contains("not armed"));
+        // The pilot (or the link's --engage) arms it and selects GUIDED: the link drives.
         a.on_heartbeat(&hb(ARDUSUB_GUIDED, true), 2_000_000);
-        assert!(!a.drives(), "not engaged yet");
-        a.engage();
         assert!(a.drives());
         // The pilot selects MANUAL: the link lets go and says so.
         a.on_heartbeat(&hb(19, true), 3_000_000);
         assert!(!a.drives() && a.pilot_override());
-        assert!(
-            a.why_not(3_000_000, 2000).contains("pilot took over"),
-            "{}",
-            a.why_not(3_000_000, 2000)
-        );
-        // Back in GUIDED by the pilot: still not driven until the operator hands it over.
+        let why = a.why_not(3_000_000, 2000);
+        assert!(why.contains("pilot took over"), "{why}");
+        // Back in GUIDED by the pilot: still not driven until the operator hands it back.
         a.on_heartbeat(&hb(ARDUSUB_GUIDED, true), 4_000_000);
-        a.confirm_engaged(true);
         assert!(!a.drives());
-        a.engage();
+        a.hand_back();
+        assert!(a.drives());
+        // A disarm it did not ask for is a take-over too; handed back, it waits to be armed.
+        a.on_heartbeat(&hb(ARDUSUB_GUIDED, false), 5_000_000);
+        assert!(!a.drives() && a.pilot_override());
+        a.hand_back();
+        assert!(!a.drives() && !a.pilot_override());
+        a.on_heartbeat(&hb(ARDUSUB_GUIDED, true), 6_000_000);
         assert!(a.drives());
         // Heartbeats stop.
-        assert_eq!(a.link(4_000_000 + 2_500_000_000, 2000), VehicleLink::Lost);
+        assert_eq!(a.link(6_000_000 + 2_500_000_000, 2000), VehicleLink::Lost);
     }
 
     #[test]

@@ -18,7 +18,9 @@
 use std::time::{Duration, Instant};
 
 use breadcrumb_fusion::localize::AttitudeHistory;
-use breadcrumb_interfaces::topics::{ATTITUDE, MANIPULATOR, POSE, SETPOINT, VEHICLE_STATUS};
+use breadcrumb_interfaces::topics::{
+    ATTITUDE, MANIPULATOR, MISSION_CONTROL, POSE, SETPOINT, VEHICLE_STATUS,
+};
 use breadcrumb_interfaces::{
     ManipulatorReply, ManipulatorStatus, VehicleAttitude, VehicleLink, VehicleStatus,
     monotonic_now_ns, wire_text,
@@ -113,6 +115,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let poses = node.input(&POSE)?;
     let setpoints = node.input(&SETPOINT)?;
     let server = node.server(&MANIPULATOR)?;
+    // The operator's resume hands the vehicle back to the link after the pilot had it.
+    let control = node.input(&MISSION_CONTROL)?;
     let attitude_out = node.output(&ATTITUDE)?;
     let status_out = node.output(&VEHICLE_STATUS)?;
     if node.describe_now() {
@@ -138,10 +142,11 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut history = AttitudeHistory::new(256);
     let mut commands: Commands<_> = Commands::default();
     let mut quaternions = false;
+    let mut resumed = 0u64;
     let mut waiting: Option<breadcrumb_interfaces::VehicleSetpoint> = None;
     let mut engage_asked = false;
-    let mut engage_pending = false;
     let mut link_reason = String::new();
+    let mut refused: Option<String> = None;
     let mut last_beat: Option<Instant> = None;
     let mut last_status: Option<(Instant, VehicleStatus)> = None;
     let retry_ns = args.command_timeout_ms.saturating_mul(1_000_000);
@@ -167,27 +172,25 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                     }
                     match m.as_ref() {
                         MavMessage::HEARTBEAT(hb) => {
+                            let drove = autopilot.drives();
                             autopilot.on_heartbeat(hb, received_ns);
-                            if engage_pending && autopilot.armed() && autopilot.mode() == ARDUSUB_GUIDED {
-                                autopilot.engage();
-                                engage_pending = false;
+                            if autopilot.drives() && !drove {
                                 tracing::info!("armed and in GUIDED: the link drives");
-                            } else if !args.engage && autopilot.armed() && autopilot.mode() == ARDUSUB_GUIDED && !autopilot.pilot_override() && !autopilot.drives() && !engage_asked {
-                                // Armed and put in GUIDED by the pilot: the pilot hands over.
-                                autopilot.engage();
-                                engage_asked = true;
-                                tracing::info!("the pilot armed the vehicle and selected GUIDED: the link drives");
                             }
                         }
                         MavMessage::COMMAND_ACK(ack) => {
                             if matches!(
                                 ack.command,
-                                apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | apm::MavCmd::MAV_CMD_DO_SET_MODE
+                                apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                                    | apm::MavCmd::MAV_CMD_DO_SET_MODE
                             ) {
                                 if ack.result != apm::MavResult::MAV_RESULT_ACCEPTED {
-                                    engage_pending = false;
-                                    link_reason = format!("the autopilot refused {:?}: {:?}", ack.command, ack.result);
-                                    ctx.warn("engage", &link_reason);
+                                    let why = format!(
+                                        "the autopilot refused {:?}: {:?}",
+                                        ack.command, ack.result
+                                    );
+                                    ctx.warn("engage", &why);
+                                    refused = Some(why);
                                 }
                             } else if let Some(o) = commands.on_ack(ack) {
                                 answer(&server, &o, ctx)?;
@@ -195,7 +198,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                         }
                         message => {
                             if let Some((boot, ned_from_frd)) = attitude_of(message) {
-                                let quaternion = matches!(message, MavMessage::ATTITUDE_QUATERNION(_));
+                                let quaternion =
+                                    matches!(message, MavMessage::ATTITUDE_QUATERNION(_));
                                 quaternions |= quaternion;
                                 if quaternion || !quaternions {
                                     let stamp_ns = clock.stamp(boot, received_ns);
@@ -213,10 +217,22 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 }
             }
         }
+        while let Some(c) = control.receive()? {
+            if c.command == breadcrumb_interfaces::MissionCommand::Resume && c.command_id != resumed
+            {
+                resumed = c.command_id;
+                if autopilot.pilot_override() {
+                    tracing::info!("the operator hands the vehicle back to the link");
+                }
+                autopilot.hand_back();
+            }
+        }
         // Engage once, when asked and the autopilot is there.
-        if args.engage && !engage_asked && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up {
+        if args.engage
+            && !engage_asked
+            && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up
+        {
             engage_asked = true;
-            engage_pending = true;
             let arm = apm::COMMAND_LONG_DATA {
                 command: apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 param1: 1.0,
@@ -251,7 +267,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 Err(NoFix::Unusable(_)) => {} // nothing is sent for an unusable pose
                 Err(NoFix::NoAttitude) => ctx.warn(
                     "fix",
-                    format!("frame {}: no attitude from the autopilot at its stamp; no fix sent", pose.frame_seq),
+                    format!(
+                        "frame {}: no attitude from the autopilot at its stamp; no fix sent",
+                        pose.frame_seq
+                    ),
                 ),
                 Err(NoFix::NonFinite) => {
                     poses.reject("a located pose with a number that is not finite");
@@ -332,10 +351,15 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         } else {
             VehicleLink::Failed
         };
-        let reason = if link_reason.is_empty() {
-            autopilot.why_not(now, args.heartbeat_timeout_ms)
-        } else {
+        if autopilot.drives() {
+            refused = None;
+        }
+        let reason = if !link_reason.is_empty() {
             link_reason.clone()
+        } else if let Some(why) = &refused {
+            why.clone()
+        } else {
+            autopilot.why_not(now, args.heartbeat_timeout_ms)
         };
         let status = VehicleStatus {
             stamp_ns: now,
@@ -351,8 +375,21 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         };
         let changed = last_status.as_ref().is_none_or(|(t, s)| {
             t.elapsed() >= Duration::from_secs(1)
-                || (s.link, s.armed, s.guided, s.pilot_override, s.mode, &s.reason)
-                    != (status.link, status.armed, status.guided, status.pilot_override, status.mode, &status.reason)
+                || (
+                    s.link,
+                    s.armed,
+                    s.guided,
+                    s.pilot_override,
+                    s.mode,
+                    &s.reason,
+                ) != (
+                    status.link,
+                    status.armed,
+                    status.guided,
+                    status.pilot_override,
+                    status.mode,
+                    &status.reason,
+                )
         });
         if changed {
             status_out.publish(status.clone())?;

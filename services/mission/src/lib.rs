@@ -133,6 +133,10 @@ pub enum MissionError {
     /// Asked to stop (SIGINT / SIGTERM).
     #[error("stopped on request")]
     Stopped,
+    /// Ended by the operator or the safe action; progress is saved, every marker's place is in
+    /// the marker map (acts and their bookkeeping are never split by an abort).
+    #[error("aborted: {0}")]
+    Aborted(String),
 }
 
 /// The mission's settings.
@@ -150,6 +154,35 @@ pub struct MissionConfig {
     pub arrive_tolerance_m: f64,
     /// Flying speed, m/s.
     pub speed_m_s: f64,
+    /// A hold (no certain pose, no vehicle link) longer than this ends in [`Self::safe_action`],
+    /// seconds.
+    pub safe_after_s: f64,
+    /// What a hold longer than [`Self::safe_after_s`] ends in.
+    pub safe_action: SafeAction,
+}
+
+/// What a long hold ends in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SafeAction {
+    /// Go on holding (and say so): the operator decides.
+    #[default]
+    Hold,
+    /// End the mission where it stands ([`MissionState::Aborted`]).
+    Abort,
+}
+
+impl SafeAction {
+    /// Parses `hold` or `abort`.
+    ///
+    /// # Errors
+    /// Anything else, named.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "hold" => Ok(Self::Hold),
+            "abort" => Ok(Self::Abort),
+            _ => Err(format!("{s:?}: expected hold or abort")),
+        }
+    }
 }
 
 impl Default for MissionConfig {
@@ -161,8 +194,27 @@ impl Default for MissionConfig {
             max_pose_age_ms: 500,
             arrive_tolerance_m: 0.05,
             speed_m_s: 0.5,
+            safe_after_s: 60.0,
+            safe_action: SafeAction::Hold,
         }
     }
+}
+
+/// What the mission's guard says before each of its steps: the operator's commands and the
+/// vehicle's link, which the mission does not see through its own ports.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Guard {
+    /// Fly on.
+    Go,
+    /// Hold position (at the last good pose) in `state`, saying `reason`.
+    Hold {
+        /// [`MissionState::Paused`] or [`MissionState::HoldingVehicle`].
+        state: MissionState,
+        /// Why.
+        reason: String,
+    },
+    /// End the mission where it stands.
+    Abort(String),
 }
 
 /// How far ahead of now a pose's source stamp may be: further, and it would pass for fresh
@@ -553,6 +605,8 @@ pub struct Mission<'a, V: Vehicle, L: Localization, B: Bookkeeping> {
     pub report: &'a mut dyn FnMut(&Report),
     /// Polled often: true asks the mission to stop.
     pub stop: &'a dyn Fn() -> bool,
+    /// Polled before every step of a flight ([`Guard`]).
+    pub guard: &'a mut dyn FnMut() -> Result<Guard, MissionError>,
 }
 
 impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
@@ -645,12 +699,45 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         let mut holding_since: Option<Instant> = None;
         let mut target = site;
         self.vehicle.go_to(&target, self.config.speed_m_s)?;
+        let safe_after = Duration::from_secs_f64(self.config.safe_after_s.max(0.0));
+        let mut guarded_since: Option<Instant> = None;
         loop {
             if (self.stop)() {
                 return Err(MissionError::Stopped);
             }
             if let Some(p) = self.localization.next_pose(Duration::from_millis(100))? {
                 *last = Some(p);
+            }
+            match (self.guard)()? {
+                Guard::Go => guarded_since = None,
+                Guard::Abort(reason) => {
+                    let c = last.as_ref().map_or(0.0, |p| p.certainty);
+                    self.say(progress, MissionState::Aborted, c, reason.clone());
+                    return Err(MissionError::Aborted(reason));
+                }
+                Guard::Hold { state, reason } => {
+                    let since = *guarded_since.get_or_insert_with(Instant::now);
+                    if state == MissionState::HoldingVehicle && since.elapsed() > safe_after {
+                        if let Some(r) = self.safe_action(progress, since, &reason)? {
+                            self.say(progress, state, 0.0, r);
+                        }
+                        continue;
+                    }
+                    // Hold where the last good pose put the vehicle.
+                    if let Some(p) = last.as_ref().filter(|p| p.status == FusionStatus::Ok) {
+                        let hold = Site {
+                            position_m: p.position_world_m,
+                            yaw_rad: site.yaw_rad,
+                        };
+                        if hold != target {
+                            target = hold;
+                            self.vehicle.go_to(&target, self.config.speed_m_s)?;
+                        }
+                    }
+                    let c = last.as_ref().map_or(0.0, |p| p.certainty);
+                    self.say(progress, state, c, reason);
+                    continue;
+                }
             }
             let now = monotonic_now_ns();
             let (state, certainty, reason) = match last.as_ref() {
@@ -710,7 +797,13 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             };
             match state {
                 MissionState::HoldingStalePose | MissionState::HoldingLowCertainty => {
-                    holding_since.get_or_insert_with(Instant::now);
+                    let since = *holding_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() > safe_after
+                        && let Some(r) = self.safe_action(progress, since, &reason)?
+                    {
+                        self.say(progress, state, certainty, r);
+                        continue;
+                    }
                     // Hold where the last good pose put the vehicle, rather than fly on blind.
                     if state == MissionState::HoldingStalePose
                         && let Some(p) = last.as_ref().filter(|p| p.status == FusionStatus::Ok)
@@ -739,6 +832,31 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                 }
             }
             self.say(progress, state, certainty, reason);
+        }
+    }
+
+    /// A hold since `since` for `reason` that went on too long: the configured safe action.
+    /// Holding on: the reason to say; aborting: the error.
+    fn safe_action(
+        &mut self,
+        progress: &Progress,
+        since: Instant,
+        reason: &str,
+    ) -> Result<Option<String>, MissionError> {
+        let held = since.elapsed().as_secs_f64();
+        match self.config.safe_action {
+            SafeAction::Hold => Ok(Some(format!(
+                "{reason}; held {held:.0} s (over {} s: the safe action holds on)",
+                self.config.safe_after_s
+            ))),
+            SafeAction::Abort => {
+                let why = format!(
+                    "{reason} for {held:.0} s (over {} s): the safe action aborts",
+                    self.config.safe_after_s
+                );
+                self.say(progress, MissionState::Aborted, 0.0, why.clone());
+                Err(MissionError::Aborted(why))
+            }
         }
     }
 
@@ -949,6 +1067,7 @@ mod tests {
         let mut reports = Vec::new();
         let mut report = |r: &Report| reports.push(r.clone());
         let stop = || false;
+        let mut go = || Ok(Guard::Go);
         let mut m = Mission {
             vehicle: FakeVehicle(Rc::clone(w)),
             localization: FakeLocalization(Rc::clone(w)),
@@ -957,6 +1076,7 @@ mod tests {
             store: store.clone(),
             report: &mut report,
             stop: &stop,
+            guard: &mut go,
         };
         m.run(progress).expect("runs");
         reports

@@ -9,12 +9,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use breadcrumb_interfaces::topics::{
-    MANIPULATOR, MARKER_MAP, MARKER_REQUESTS, MISSION_STATUS, PLAN, POSE, SETPOINT,
+    MANIPULATOR, MARKER_MAP, MARKER_REQUESTS, MISSION_CONTROL, MISSION_STATUS, PLAN, POSE,
+    SETPOINT, VEHICLE_STATUS,
 };
+use breadcrumb_mission::ports::Watch;
 use breadcrumb_mission::ports::{
     FlightPorts, fly, on_change_or_every, status_message, wait_for_map, wait_for_plan,
 };
-use breadcrumb_mission::{MissionConfig, MissionError, ProgressStore, Report};
+use breadcrumb_mission::{MissionConfig, MissionError, ProgressStore, Report, SafeAction};
 use breadcrumb_node::args;
 use breadcrumb_node::{Node, Transport};
 
@@ -46,6 +48,18 @@ struct Args {
     /// Go on with a marker store other than the one the progress was made against.
     #[arg(long)]
     accept_store_reset: bool,
+    /// The vehicle: `sim` (its topics, nothing more to watch) or `mavlink` (also its link's
+    /// `vehicle/status`: the mission holds while the link has no heartbeat or does not drive
+    /// the vehicle, and pauses when the pilot takes it over).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "mavlink"])]
+    vehicle: String,
+    /// A hold (no certain pose, or no vehicle link) longer than this ends in `--safe-action`,
+    /// seconds.
+    #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
+    safe_after_s: f64,
+    /// What a long hold ends in: `hold` (hold on, saying so) or `abort` (end the mission).
+    #[arg(long, default_value = "hold", value_parser = SafeAction::parse)]
+    safe_action: SafeAction,
 }
 
 fn main() -> std::process::ExitCode {
@@ -57,14 +71,19 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let (setpoints, manipulator) = (node.output(&SETPOINT)?, node.client(&MANIPULATOR)?);
     let (poses, book) = (node.input(&POSE)?, node.client(&MARKER_REQUESTS)?);
     let (plans, maps) = (node.input_slice(&PLAN)?, node.input(&MARKER_MAP)?);
+    let control = node.input(&MISSION_CONTROL)?;
+    let vehicle = (args.vehicle == "mavlink")
+        .then(|| node.input(&VEHICLE_STATUS))
+        .transpose()?;
     if node.describe_now() {
         return Ok(()); // before the progress file is read
     }
     let store = ProgressStore::new(args.progress);
     let saved = store.load()?;
     node.ready();
+    let acknowledged = std::rc::Rc::new(std::cell::Cell::new(0u64));
     let say = |r: &Report, plan_id| {
-        let message = status_message(r, plan_id, args.required_certainty);
+        let message = status_message(r, plan_id, args.required_certainty, acknowledged.get());
         if let Err(e) = status.publish(message) {
             tracing::warn!("status not published: {e}");
         }
@@ -94,6 +113,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         max_pose_age_ms: args.max_pose_age_ms,
         arrive_tolerance_m: args.tolerance,
         speed_m_s: args.speed,
+        safe_after_s: args.safe_after_s,
+        safe_action: args.safe_action,
     };
     let plan_id = progress.plan_id;
     let timeout = Duration::from_millis(args.reply_timeout_ms);
@@ -105,6 +126,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         poses,
         book,
         timeout,
+        watch: Watch::new(control, vehicle, std::rc::Rc::clone(&acknowledged)),
     };
     let flown = fly(node, ports, config, store, &mut report, &mut progress);
     match flown {
@@ -113,6 +135,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             tracing::info!("done: {b} blocks placed, {m} markers moved");
         }
         Err(MissionError::Stopped) => return Ok(()),
+        // Ended where it stood, its status said: it stays up, idle (a restart would resume).
+        Err(MissionError::Aborted(why)) => tracing::warn!("aborted: {why}"),
         Err(e) => return Err(e.into()),
     }
     node.run(&[], &[], |_, _| Ok(()))

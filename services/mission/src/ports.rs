@@ -7,20 +7,22 @@
 //! as done without acting again) until it is answered or the service is asked to stop.
 
 use std::cell::RefCell;
+
+use iceoryx2_bb_container::string::String as _;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{Client, MessageHeader, TransportError};
 use breadcrumb_interfaces::{
     ManipulatorCommand, ManipulatorReply, ManipulatorStatus, MarkerMap, MarkerReply, MarkerRequest,
-    MissionState, MissionStatus, PlanAction, PlanHeader, PoseEstimate, VehicleSetpoint,
-    monotonic_now_ns, wire_text,
+    MissionCommand, MissionControl, MissionState, MissionStatus, PlanAction, PlanHeader,
+    PoseEstimate, VehicleLink, VehicleSetpoint, VehicleStatus, monotonic_now_ns, wire_text,
 };
 use breadcrumb_node::{Input, Node, Output, Transport};
 use iceoryx2::prelude::{ZeroCopySend, ipc};
 
 use crate::{
-    Bookkeeping, Localization, Mission, MissionConfig, MissionError, Progress, ProgressStore,
-    Report, Site, Vehicle, pose_fault,
+    Bookkeeping, Guard, Localization, Mission, MissionConfig, MissionError, Progress,
+    ProgressStore, Report, Site, Vehicle, pose_fault,
 };
 
 /// Polled between attempts: true asks to give up ([`MissionError::Stopped`]).
@@ -287,6 +289,108 @@ pub struct FlightPorts<S: Transport = ipc::Service> {
     pub book: Client<S, MarkerRequest, MarkerReply>,
     /// How long a peer may take to answer before a request is sent again.
     pub timeout: Duration,
+    /// The operator's commands and the vehicle's link.
+    pub watch: Watch<S>,
+}
+
+/// How long the vehicle's link may be silent (it publishes its status once a second).
+pub const VEHICLE_STATUS_SILENCE: Duration = Duration::from_secs(3);
+
+/// The operator's commands (`mission/control`) and, with a vehicle over MAVLink, its link's
+/// status (`vehicle/status`): the mission's [`Guard`].
+pub struct Watch<S: Transport = ipc::Service> {
+    /// The operator's commands.
+    pub control: Input<MissionControl, MessageHeader, S>,
+    /// The vehicle link's status, when the vehicle has one (`--vehicle mavlink`).
+    pub vehicle: Option<Input<VehicleStatus, MessageHeader, S>>,
+    /// Paused by the operator.
+    pub paused: bool,
+    /// The last operator command carried out (echoed in the status).
+    pub acknowledged: std::rc::Rc<std::cell::Cell<u64>>,
+    /// The newest status of the link, and when it came.
+    pub last_vehicle: Option<(Instant, VehicleStatus)>,
+    /// Since when the watch runs (a link that never spoke is silent since then).
+    pub started: Instant,
+}
+
+impl<S: Transport> Watch<S> {
+    /// A watch on `control` and `vehicle`.
+    pub fn new(
+        control: Input<MissionControl, MessageHeader, S>,
+        vehicle: Option<Input<VehicleStatus, MessageHeader, S>>,
+        acknowledged: std::rc::Rc<std::cell::Cell<u64>>,
+    ) -> Self {
+        Self {
+            control,
+            vehicle,
+            paused: false,
+            acknowledged,
+            last_vehicle: None,
+            started: Instant::now(),
+        }
+    }
+
+    /// What the operator and the vehicle's link say now.
+    ///
+    /// # Errors
+    /// A transport failure.
+    pub fn guard(&mut self) -> Result<Guard, MissionError> {
+        let e = |e: TransportError| MissionError::Vehicle(e.to_string());
+        let mut abort = None;
+        while let Some(c) = self.control.receive().map_err(e)? {
+            if c.command_id == self.acknowledged.get() {
+                continue; // the one already carried out (history hands it again)
+            }
+            match c.command.get() {
+                Ok(MissionCommand::Pause) => self.paused = true,
+                Ok(MissionCommand::Resume) => self.paused = false,
+                Ok(MissionCommand::Abort) => abort = Some("aborted by the operator".to_owned()),
+                Err(_) => continue, // refused at the boundary already
+            }
+            tracing::info!("operator: {:?} (command {})", c.command, c.command_id);
+            self.acknowledged.set(c.command_id);
+        }
+        if let Some(why) = abort {
+            return Ok(Guard::Abort(why));
+        }
+        if self.paused {
+            return Ok(Guard::Hold {
+                state: MissionState::Paused,
+                reason: "paused by the operator (breadcrumb mission resume goes on)".to_owned(),
+            });
+        }
+        let Some(vehicle) = &self.vehicle else {
+            return Ok(Guard::Go);
+        };
+        while let Some(v) = vehicle.receive().map_err(e)? {
+            self.last_vehicle = Some((Instant::now(), v));
+        }
+        let hold = |reason: String| Guard::Hold {
+            state: MissionState::HoldingVehicle,
+            reason,
+        };
+        Ok(match &self.last_vehicle {
+            None => hold(format!(
+                "no status from the vehicle's link for {:.1} s",
+                self.started.elapsed().as_secs_f64()
+            )),
+            Some((t, _)) if t.elapsed() > VEHICLE_STATUS_SILENCE => hold(format!(
+                "the vehicle's link has been silent for {:.1} s",
+                t.elapsed().as_secs_f64()
+            )),
+            Some((_, v)) if v.pilot_override == true => Guard::Hold {
+                state: MissionState::Paused,
+                reason: format!(
+                    "{} (the pilot has it; breadcrumb mission resume hands it back)",
+                    v.reason.as_str()
+                ),
+            },
+            Some((_, v)) if v.link != VehicleLink::Up || !v.reason.is_empty() => {
+                hold(format!("the vehicle: {}", v.reason.as_str()))
+            }
+            Some(_) => Guard::Go,
+        })
+    }
 }
 
 /// Flies `progress` to its end ([`Mission::run`]) on `ports`, in `node`'s blocking mode: every
@@ -306,6 +410,8 @@ pub fn fly<S: Transport>(
     let node = RefCell::new(node);
     let stop = || !node.borrow_mut().keep_going();
     let timeout = ports.timeout;
+    let mut watch = ports.watch;
+    let mut guard = || watch.guard();
     let mut mission = Mission {
         vehicle: PortVehicle {
             setpoints: ports.setpoints,
@@ -326,6 +432,7 @@ pub fn fly<S: Transport>(
         store,
         report,
         stop: &stop,
+        guard: &mut guard,
     };
     mission.run(progress)
 }
@@ -344,7 +451,12 @@ pub fn on_change_or_every(period: Duration, say: impl Fn(&Report)) -> impl FnMut
 
 /// The status message of `report` for plan `plan_id` under the requirement `required`.
 #[must_use]
-pub fn status_message(report: &Report, plan_id: u64, required: f64) -> MissionStatus {
+pub fn status_message(
+    report: &Report,
+    plan_id: u64,
+    required: f64,
+    acknowledged: u64,
+) -> MissionStatus {
     MissionStatus {
         stamp_ns: monotonic_now_ns(),
         plan_id,
@@ -356,6 +468,7 @@ pub fn status_message(report: &Report, plan_id: u64, required: f64) -> MissionSt
         certainty: report.certainty,
         required_certainty: required,
         reason: wire_text(&report.reason),
+        acknowledged,
     }
 }
 
@@ -375,7 +488,7 @@ mod tests {
             certainty: 0.8,
             reason: format!("C* 0.80 ≤ 0.92 {}", "x".repeat(2 * REASON_CAPACITY)),
         };
-        let m = status_message(&report, 77, 0.92);
+        let m = status_message(&report, 77, 0.92, 5);
         assert_eq!(
             (m.plan_id, m.state, m.next_action),
             (77, report.state.into(), 4)
