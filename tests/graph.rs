@@ -629,6 +629,16 @@ impl Demo {
         Self::start_with(s, structure, graph, &[])
     }
 
+    /// `pyramid:3,1` built through the MAVLink link to the simulated autopilot, not recorded.
+    fn over_mavlink(s: &Setup) -> Self {
+        Self::start_with(
+            s,
+            "pyramid:3,1",
+            None,
+            &["--vehicle", "mavlink", "--no-record"],
+        )
+    }
+
     /// The demo on `graph` with `extra` arguments.
     fn start_with(s: &Setup, structure: &str, graph: Option<&Path>, extra: &[&str]) -> Self {
         let report = s.path().join("report.json");
@@ -875,12 +885,7 @@ fn a_small_structure_is_built_to_completion() {
 fn a_small_structure_is_built_through_the_mavlink_link_to_the_simulated_autopilot() {
     let _one = one_graph();
     let s = Setup::new("build-mavlink");
-    let demo = Demo::start_with(
-        &s,
-        "pyramid:3,1",
-        None,
-        &["--vehicle", "mavlink", "--no-record"],
-    );
+    let demo = Demo::over_mavlink(&s);
     let (report, log) = demo.finish();
     assert_built(&report, &log);
     assert_eq!(report["vehicle"], "mavlink", "{report}");
@@ -1003,12 +1008,7 @@ fn over_mavlink_a_lost_heartbeat_and_a_killed_fusion_hold_the_mission_which_then
     use breadcrumb_interfaces::MissionState;
     let _one = one_graph();
     let s = Setup::new("mavlink-faults");
-    let demo = Demo::start_with(
-        &s,
-        "pyramid:3,1",
-        None,
-        &["--vehicle", "mavlink", "--no-record"],
-    );
+    let demo = Demo::over_mavlink(&s);
     let states = States::watch(&s);
     demo.wait_for_action(2);
     // The autopilot stops for 3 s (its heartbeat with it): the mission holds, saying why.
@@ -1072,12 +1072,7 @@ fn pause_resume_and_abort_are_acknowledged_and_after_abort_the_map_names_every_m
     use breadcrumb_interfaces::MissionState;
     let _one = one_graph();
     let s = Setup::new("mavlink-operator");
-    let demo = Demo::start_with(
-        &s,
-        "pyramid:3,1",
-        None,
-        &["--vehicle", "mavlink", "--no-record"],
-    );
+    let demo = Demo::over_mavlink(&s);
     let states = States::watch(&s);
     demo.wait_for_action(2);
     let say = |command: &str| s.json(&["mission", command, "--namespace", &s.ns]);

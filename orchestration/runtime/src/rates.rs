@@ -5,8 +5,9 @@ use core::fmt::Debug;
 use std::time::{Duration, Instant};
 
 use breadcrumb_interfaces::topics::{
-    ATTITUDE, COVARIANCES, Delivery, FRAME_TRUTH, FRAMES, JOURNAL, MARKER_MAP, MISSION_STATUS,
-    OBSERVATIONS, PLAN, POSE, SETPOINT, SIM_WORLD, SliceHeader, Topic,
+    ATTITUDE, COVARIANCES, Delivery, FRAME_TRUTH, FRAMES, JOURNAL, MARKER_MAP, MISSION_CONTROL,
+    MISSION_STATUS, OBSERVATIONS, PLAN, POSE, SETPOINT, SIM_WORLD, SliceHeader, Topic,
+    VEHICLE_STATUS,
 };
 use breadcrumb_interfaces::wire::Validate;
 use breadcrumb_interfaces::{Namespace, TransportError, monotonic_now_ns};
@@ -173,7 +174,9 @@ impl RateCounter {
             sized_probe(SIM_WORLD, node, ns, since, |p| p.stamp_ns),
             slice_probe(PLAN, node, ns, since, |h| h.stamp_ns),
             sized_probe(MISSION_STATUS, node, ns, since, |p| p.stamp_ns),
+            sized_probe(MISSION_CONTROL, node, ns, since, |p| p.stamp_ns),
             sized_probe(SETPOINT, node, ns, since, |p| p.stamp_ns),
+            sized_probe(VEHICLE_STATUS, node, ns, since, |p| p.stamp_ns),
             slice_probe(JOURNAL, node, ns, since, |h| h.stamp_ns),
         ];
         Self { probes }

@@ -268,72 +268,101 @@ fn yawed(stamp_ns: u64, yaw_rad: f64) -> VehicleAttitude {
     }
 }
 
+/// Fusion on the AHRS waiting `wait_ms`, with the map, one attitude sample `first` and frame 40
+/// (stamp 1_040) sent: the ports to go on with, and the frame.
+struct OnAhrs {
+    node: InProcess,
+    attitudes: breadcrumb_interfaces::topics::Publisher<
+        iceoryx2::prelude::local::Service,
+        VehicleAttitude,
+        breadcrumb_interfaces::topics::MessageHeader,
+    >,
+    poses: breadcrumb_interfaces::topics::Subscriber<
+        iceoryx2::prelude::local::Service,
+        breadcrumb_interfaces::PoseEstimate,
+        breadcrumb_interfaces::topics::MessageHeader,
+    >,
+    frame: (MarkerObservations, ObservationCovariances),
+    /// The other publishers, kept: a publisher's samples go with it.
+    _kept: Vec<Box<dyn std::any::Any>>,
+    _peer: iceoryx2::node::Node<iceoryx2::prelude::local::Service>,
+}
+
+impl OnAhrs {
+    fn start(wait_ms: u64, first: VehicleAttitude) -> anyhow::Result<Self> {
+        let (node, peer) = start_on("ahrs", wait_ms)?;
+        let ns = node.namespace();
+        let maps = MARKER_MAP.publisher(&peer, ns)?;
+        maps.publish(map(3, 0.5))?;
+        let attitudes = ATTITUDE.publisher(&peer, ns)?;
+        let poses = POSE.subscriber(&peer, ns)?;
+        attitudes.publish(first)?;
+        let frame = frame(40);
+        let observations = OBSERVATIONS.publisher(&peer, ns)?;
+        observations.publish(frame.0.clone())?;
+        let covariances = COVARIANCES.publisher(&peer, ns)?;
+        covariances.publish(frame.1.clone())?;
+        Ok(Self {
+            node,
+            attitudes,
+            poses,
+            frame,
+            _kept: vec![
+                Box::new(maps),
+                Box::new(observations),
+                Box::new(covariances),
+            ],
+            _peer: peer,
+        })
+    }
+
+    /// The pose, checked against the frame fused on an AHRS that had `samples`.
+    fn expect(
+        &self,
+        samples: &[VehicleAttitude],
+    ) -> anyhow::Result<breadcrumb_interfaces::PoseEstimate> {
+        let got = wait_for("a pose", WITHIN, || {
+            Ok(self.poses.receive()?.map(Delivery::valid).transpose()?)
+        })?;
+        let mut ahrs = Attitude::parse("ahrs").map_err(anyhow::Error::msg)?;
+        for a in samples {
+            assert!(ahrs.push(a.stamp_ns, a.world_from_vehicle));
+        }
+        let (obs, cov) = &self.frame;
+        let mut want = estimate(obs, cov, Some(&map(3, 0.5)), &ahrs, 100_000_000, 0.05);
+        want.trace = got.trace;
+        assert_eq!(got, want);
+        assert_eq!(got.status, FusionStatus::Ok);
+        Ok(got)
+    }
+}
+
 #[test]
 fn a_frame_waits_for_the_attitude_after_its_stamp_so_its_pose_does_not_depend_on_arrival()
 -> anyhow::Result<()> {
-    let (node, peer) = start_on("ahrs", 2_000)?;
-    let ns = node.namespace();
-    let maps = MARKER_MAP.publisher(&peer, ns)?;
-    let attitudes = ATTITUDE.publisher(&peer, ns)?;
-    let observations = OBSERVATIONS.publisher(&peer, ns)?;
-    let covariances = COVARIANCES.publisher(&peer, ns)?;
-    let poses = POSE.subscriber(&peer, ns)?;
-    maps.publish(map(3, 0.5))?;
-
     // Frame 40 (stamp 1_040) comes after the only sample (stamp 1_000): it waits.
-    attitudes.publish(yawed(1_000, 0.0))?;
-    let (obs, cov) = frame(40);
-    observations.publish(obs.clone())?;
-    covariances.publish(cov.clone())?;
+    let f = OnAhrs::start(2_000, yawed(1_000, 0.0))?;
     std::thread::sleep(Duration::from_millis(300));
     assert!(
-        poses.receive()?.is_none(),
+        f.poses.receive()?.is_none(),
         "no pose before the attitude at the frame's stamp is known"
     );
     // The sample after it comes: the pose is the one of the interpolated attitude, as if
     // both samples had been there from the start.
-    attitudes.publish(yawed(1_080, 0.4))?;
-    let got = wait_for("a pose", WITHIN, || {
-        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
-    })?;
-    let mut both = Attitude::parse("ahrs").map_err(anyhow::Error::msg)?;
-    for a in [yawed(1_000, 0.0), yawed(1_080, 0.4)] {
-        assert!(both.push(a.stamp_ns, a.world_from_vehicle));
-    }
-    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &both, 100_000_000, 0.05);
-    want.trace = got.trace;
-    assert_eq!(got, want);
+    f.attitudes.publish(yawed(1_080, 0.4))?;
+    let got = f.expect(&[yawed(1_000, 0.0), yawed(1_080, 0.4)])?;
     assert!(
         got.trace.fusion.done_ns - got.trace.fusion.received_ns >= 300_000_000,
         "the fusion span holds the wait: {:?}",
         got.trace.fusion
     );
-    node.stop()
+    f.node.stop()
 }
 
 #[test]
 fn without_a_later_attitude_a_frame_goes_out_on_the_newest_once_its_wait_is_over()
 -> anyhow::Result<()> {
-    let (node, peer) = start_on("ahrs", 100)?;
-    let ns = node.namespace();
-    let maps = MARKER_MAP.publisher(&peer, ns)?;
-    let attitudes = ATTITUDE.publisher(&peer, ns)?;
-    let observations = OBSERVATIONS.publisher(&peer, ns)?;
-    let covariances = COVARIANCES.publisher(&peer, ns)?;
-    let poses = POSE.subscriber(&peer, ns)?;
-    maps.publish(map(3, 0.5))?;
-    attitudes.publish(yawed(1_000, 0.2))?;
-    let (obs, cov) = frame(40);
-    observations.publish(obs.clone())?;
-    covariances.publish(cov.clone())?;
-    let got = wait_for("a pose", WITHIN, || {
-        Ok(poses.receive()?.map(Delivery::valid).transpose()?)
-    })?;
-    let mut held = Attitude::parse("ahrs").map_err(anyhow::Error::msg)?;
-    assert!(held.push(1_000, yawed(1_000, 0.2).world_from_vehicle));
-    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &held, 100_000_000, 0.05);
-    want.trace = got.trace;
-    assert_eq!(got, want);
-    assert_eq!(got.status, FusionStatus::Ok);
-    node.stop()
+    let f = OnAhrs::start(100, yawed(1_000, 0.2))?;
+    f.expect(&[yawed(1_000, 0.2)])?;
+    f.node.stop()
 }

@@ -76,10 +76,25 @@ struct Args {
     /// Times a command is sent before it counts refused.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(1..))]
     command_attempts: u8,
+    /// Set the EKF's origin once the autopilot is there (SET_GPS_GLOBAL_ORIGIN, which
+    /// ArduPilot needs before it uses external navigation without a GPS): `LAT,LON,ALT_M`,
+    /// degrees and metres. Left out: the operator's ground station sets it.
+    #[arg(long, value_name = "LAT,LON,ALT_M", value_parser = parse_origin)]
+    ekf_origin: Option<[f64; 3]>,
     /// Arm the vehicle and take GUIDED once, at start (otherwise the pilot arms it and selects
     /// GUIDED, and the link drives from then on).
     #[arg(long)]
     engage: bool,
+}
+
+fn parse_origin(spec: &str) -> Result<[f64; 3], String> {
+    let v = parse_offset(spec).map_err(|_| format!("{spec:?}: expected LAT,LON,ALT_M"))?;
+    if v.x.abs() > 90.0 || v.y.abs() > 180.0 {
+        return Err(format!(
+            "{spec:?}: a latitude within ±90° and a longitude within ±180°"
+        ));
+    }
+    Ok([v.x, v.y, v.z])
 }
 
 fn parse_offset(spec: &str) -> Result<Vector3<f64>, String> {
@@ -143,6 +158,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut commands: Commands<_> = Commands::default();
     let mut quaternions = false;
     let mut resumed = 0u64;
+    let mut origin_sent = false;
     let mut waiting: Option<breadcrumb_interfaces::VehicleSetpoint> = None;
     let mut engage_asked = false;
     let mut link_reason = String::new();
@@ -225,6 +241,27 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                     tracing::info!("the operator hands the vehicle back to the link");
                 }
                 autopilot.hand_back();
+            }
+        }
+        // The EKF's origin, once the autopilot is there. SET_GPS_GLOBAL_ORIGIN is marked
+        // superseded (2025) by MAV_CMD_DO_SET_GLOBAL_ORIGIN, but the ArduSub releases in the
+        // field take the message, not all of them the command.
+        #[expect(deprecated)]
+        if let Some([lat, lon, alt]) = args.ekf_origin
+            && !origin_sent
+            && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up
+        {
+            origin_sent = true;
+            #[expect(clippy::cast_possible_truncation)] // degrees e7 and mm fit i32
+            let origin = apm::SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (lat * 1e7).round() as i32,
+                longitude: (lon * 1e7).round() as i32,
+                altitude: (alt * 1e3).round() as i32,
+                target_system: target.0,
+                time_usec: 0,
+            };
+            if let Err(e) = send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(origin)) {
+                ctx.warn("origin", e);
             }
         }
         // Engage once, when asked and the autopilot is there.

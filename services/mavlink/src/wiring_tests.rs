@@ -21,6 +21,7 @@ use breadcrumb_interfaces::{
 };
 use breadcrumb_mavlink::link::{Endpoint, Gripper};
 use breadcrumb_node::testing::{InProcess, wait_for};
+use iceoryx2_bb_container::string::String as _;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde_json::Value;
 
@@ -103,6 +104,7 @@ fn args(endpoint: &str) -> Args {
         heartbeat_timeout_ms: 2000,
         command_timeout_ms: 500,
         command_attempts: 3,
+        ekf_origin: Some([47.5, 8.25, -0.5]),
         engage: true,
     }
 }
@@ -320,6 +322,19 @@ fn exchange(endpoint: &str, mut autopilot: Option<Autopilot>) -> anyhow::Result<
         assert!((f(&t[axis]) - v).abs() < 1e-6, "{axis}: {t}");
     }
 
+    // The EKF's origin, once, in degrees e7 and millimetres.
+    let origins = report["kept"]["SET_GPS_GLOBAL_ORIGIN"].as_array().unwrap();
+    assert_eq!(origins.len(), 1, "{origins:?}");
+    let o = &origins[0];
+    assert_eq!(
+        (
+            o["latitude"].as_i64(),
+            o["longitude"].as_i64(),
+            o["altitude"].as_i64()
+        ),
+        (Some(475_000_000), Some(82_500_000), Some(-500)),
+        "{o}"
+    );
     // The commands: arm, GUIDED, grab, release (the repeated grab answered by the link).
     let commands: Vec<u64> = report["kept"]["COMMAND_LONG"]
         .as_array()
@@ -360,11 +375,64 @@ fn over_udp_the_fake_ardusub_gets_fixes_targets_and_gripper_commands_in_its_fram
 
 #[test]
 fn over_a_serial_pseudo_terminal_the_same_exchange_holds() -> anyhow::Result<()> {
-    let mut autopilot = Autopilot::start(&["--pty"], &["--deny-gripper-after", "1"]);
+    // With line noise on it: random bytes and a frame of no dialect between the messages.
+    let mut autopilot = Autopilot::start(&["--pty"], &["--deny-gripper-after", "1", "--garbage"]);
     let line = autopilot.line();
     let path = line
         .strip_prefix("PTY ")
         .unwrap_or_else(|| panic!("no pty: {line:?}"))
         .to_owned();
     exchange(&format!("serial:{path}:115200"), Some(autopilot))
+}
+
+#[test]
+fn an_unreachable_endpoint_is_named_and_tried_again() -> anyhow::Result<()> {
+    // A TCP port nobody listens on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcpout:127.0.0.1:{port}");
+    let node = InProcess::start("mavlink", args(&endpoint), wiring)?;
+    let peer = node.peer()?;
+    let status = VEHICLE_STATUS.subscriber(&peer, node.namespace())?;
+    let failed = wait_for("a failed link", WITHIN, || {
+        while let Some(s) = status.receive()? {
+            let s = Delivery::valid(s)?;
+            if s.link == VehicleLink::Failed {
+                return Ok(Some(s));
+            }
+        }
+        Ok(None)
+    })?;
+    let why = failed.reason.as_str().to_owned();
+    assert!(why.contains(&format!("cannot open {endpoint}")), "{why}");
+    assert!(node.is_running(), "the link goes on trying");
+    node.stop()
+}
+
+#[test]
+fn a_refused_arm_is_named_and_the_link_does_not_drive() -> anyhow::Result<()> {
+    let port = free_udp_port();
+    let autopilot = Autopilot::start(&["--udp", &port.to_string()], &["--deny-arm"]);
+    let node = InProcess::start("mavlink", args(&format!("udpin:127.0.0.1:{port}")), wiring)?;
+    let peer = node.peer()?;
+    let status = VEHICLE_STATUS.subscriber(&peer, node.namespace())?;
+    let refused = wait_for("the refusal in the status", WITHIN, || {
+        while let Some(s) = status.receive()? {
+            let s = Delivery::valid(s)?;
+            if s.reason.as_str().to_owned().contains("refused") {
+                return Ok(Some(s));
+            }
+        }
+        Ok(None)
+    })?;
+    let why = refused.reason.as_str().to_owned();
+    assert!(
+        why.contains("MAV_CMD_COMPONENT_ARM_DISARM") && why.contains("DENIED"),
+        "{why}"
+    );
+    assert_eq!(refused.link, VehicleLink::Up);
+    assert_eq!(refused.armed.get(), Ok(false));
+    drop(autopilot);
+    node.stop()
 }

@@ -81,6 +81,10 @@ def main():
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--deny-gripper-after", type=int, default=1 << 30,
                     help="answer DENIED to the gripper commands after this many")
+    ap.add_argument("--deny-arm", action="store_true", help="answer DENIED to arming")
+    ap.add_argument("--garbage", action="store_true",
+                    help="line noise: random bytes, and a frame of a message no dialect has, "
+                         "between the messages, every 100 ms")
     args = ap.parse_args()
     port = Pty() if args.pty else Udp(args.udp)
     if args.pty:
@@ -92,7 +96,7 @@ def main():
     state = {"armed": False, "mode": MANUAL, "grips": 0}
     seen = {}
     kept = {"VISION_POSITION_ESTIMATE": [], "SET_POSITION_TARGET_LOCAL_NED": [],
-            "COMMAND_LONG": [], "HEARTBEAT": []}
+            "COMMAND_LONG": [], "HEARTBEAT": [], "SET_GPS_GLOBAL_ORIGIN": []}
     next_hb, next_att = 0.0, 0.0
     stdin_open = True
     while time.monotonic() - start < args.seconds:
@@ -107,6 +111,10 @@ def main():
         if now >= next_att:
             next_att += 0.02
             mav.attitude_send(boot_ms(), ROLL, PITCH, YAW, 0.0, 0.0, 0.0)
+            if args.garbage and int(now * 50) % 5 == 0:
+                port.write(os.urandom(37))
+                # A MAVLink 2 frame of message 42424 (no dialect's), its checksum made up.
+                port.write(bytes([0xFD, 4, 0, 0, 7, 1, 1, 0xB8, 0xA5, 0x00, 1, 2, 3, 4, 0x12, 0x34]))
         fds = [port] + ([sys.stdin] if stdin_open else [])
         ready, _, _ = select.select(fds, [], [], 0.005)
         if sys.stdin in ready:
@@ -130,7 +138,10 @@ def main():
             if kind == "COMMAND_LONG":
                 result = mavlink2.MAV_RESULT_ACCEPTED
                 if m.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-                    state["armed"] = m.param1 == 1.0
+                    if args.deny_arm:
+                        result = mavlink2.MAV_RESULT_DENIED
+                    else:
+                        state["armed"] = m.param1 == 1.0
                 elif m.command == mavlink2.MAV_CMD_DO_SET_MODE:
                     state["mode"] = int(m.param2)
                 elif m.command == mavlink2.MAV_CMD_DO_GRIPPER:

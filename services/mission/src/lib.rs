@@ -723,17 +723,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                         }
                         continue;
                     }
-                    // Hold where the last good pose put the vehicle.
-                    if let Some(p) = last.as_ref().filter(|p| p.status == FusionStatus::Ok) {
-                        let hold = Site {
-                            position_m: p.position_world_m,
-                            yaw_rad: site.yaw_rad,
-                        };
-                        if hold != target {
-                            target = hold;
-                            self.vehicle.go_to(&target, self.config.speed_m_s)?;
-                        }
-                    }
+                    self.hold_at_last_good(last.as_ref(), site.yaw_rad, &mut target)?;
                     let c = last.as_ref().map_or(0.0, |p| p.certainty);
                     self.say(progress, state, c, reason);
                     continue;
@@ -805,18 +795,9 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                         continue;
                     }
                     // Hold where the last good pose put the vehicle, rather than fly on blind.
-                    if state == MissionState::HoldingStalePose
-                        && let Some(p) = last.as_ref().filter(|p| p.status == FusionStatus::Ok)
-                    {
-                        let hold = Site {
-                            position_m: p.position_world_m,
-                            yaw_rad: site.yaw_rad,
-                        };
-                        if hold != target {
-                            target = hold;
-                            self.vehicle.go_to(&target, self.config.speed_m_s)?;
-                        }
-                    } else if target != site {
+                    let held = state == MissionState::HoldingStalePose
+                        && self.hold_at_last_good(last.as_ref(), site.yaw_rad, &mut target)?;
+                    if !held && target != site {
                         target = site;
                         self.vehicle.go_to(&target, self.config.speed_m_s)?;
                     }
@@ -833,6 +814,28 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             }
             self.say(progress, state, certainty, reason);
         }
+    }
+
+    /// Sends the vehicle to where the last good pose of `last` put it (heading `yaw_rad`), if
+    /// there is one and it is not the `target` already; whether there was one.
+    fn hold_at_last_good(
+        &mut self,
+        last: Option<&PoseEstimate>,
+        yaw_rad: f64,
+        target: &mut Site,
+    ) -> Result<bool, MissionError> {
+        let Some(p) = last.filter(|p| p.status == FusionStatus::Ok) else {
+            return Ok(false);
+        };
+        let hold = Site {
+            position_m: p.position_world_m,
+            yaw_rad,
+        };
+        if hold != *target {
+            *target = hold;
+            self.vehicle.go_to(target, self.config.speed_m_s)?;
+        }
+        Ok(true)
     }
 
     /// A hold since `since` for `reason` that went on too long: the configured safe action.
