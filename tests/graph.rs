@@ -1079,12 +1079,32 @@ fn pause_resume_and_abort_are_acknowledged_and_after_abort_the_map_names_every_m
     let paused = say("pause");
     assert_eq!(paused["acknowledged"], true, "{paused}");
     assert_eq!(paused["state"], "Paused", "{paused}");
+    // Acknowledged, the mission is between steps: nothing more is done, and the vehicle holds
+    // where it was (the simulator's truth; its control noise is a few millimetres).
     let at = demo.progress().unwrap().0;
+    let node =
+        breadcrumb_interfaces::process::node(&format!("test-{}", std::process::id())).unwrap();
+    let worlds = breadcrumb_interfaces::topics::SIM_WORLD
+        .subscriber(&node, &Namespace::new(&s.ns).unwrap())
+        .unwrap();
+    let vehicle_at = || {
+        std::thread::sleep(Duration::from_millis(100));
+        let mut newest = None;
+        while let Some(w) = worlds.receive().unwrap().and_then(|d| d.ok()) {
+            newest = Some(w.vehicle.position_m);
+        }
+        newest.expect("the simulator's world")
+    };
+    std::thread::sleep(Duration::from_millis(1500));
+    let first = vehicle_at();
     std::thread::sleep(Duration::from_secs(2));
-    assert!(
-        demo.progress().unwrap().0 <= at + 1,
-        "it went on while paused"
-    );
+    let then = vehicle_at();
+    let moved = (0..3)
+        .map(|k| (then[k] - first[k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(moved < 0.03, "the vehicle moved {moved} m while paused");
+    assert_eq!(demo.progress().unwrap().0, at, "it went on while paused");
     let resumed = say("resume");
     assert_eq!(resumed["acknowledged"], true, "{resumed}");
     assert_ne!(resumed["state"], "Paused", "{resumed}");

@@ -335,7 +335,14 @@ topics! {
     value MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status", STATE_QOS);
     /// The operator's pause, resume and abort, read by the mission (and the vehicle's link, which
     /// takes the vehicle back on resume after the pilot had it).
-    value MISSION_CONTROL: Topic<MissionControl> = Topic::new("mission/control", STATE_QOS);
+    value MISSION_CONTROL: Topic<MissionControl> = Topic::new(
+        "mission/control",
+        PubSubQos {
+            // Operators' commands may overlap (an abort typed while a pause waits).
+            max_publishers: 8,
+            ..STATE_QOS
+        },
+    );
     /// Setpoints for the vehicle's position controller (the mission commands, the vehicle follows).
     value SETPOINT: Topic<VehicleSetpoint> = Topic::new("vehicle/setpoint", STATE_QOS);
     /// The vehicle's link, armed state, mode and pilot override, as its driver sees them.

@@ -101,7 +101,8 @@ impl Endpoint {
 /// Maps the autopilot's `time_boot_ms` to this machine's `CLOCK_MONOTONIC`: a message is
 /// stamped at its own boot time plus the least (receive time − boot time) of the last ten
 /// seconds, i.e. at the measurement's instant shifted by the link's smallest delay. An
-/// autopilot that rebooted (its time went back by more than a second) starts the mapping again.
+/// autopilot that rebooted (its time went back by more than a second, or its offset jumped by
+/// more than one) starts the mapping again.
 #[derive(Debug, Clone, Default)]
 pub struct BootClock {
     /// Per second of receive time: the least offset seen in it, ns.
@@ -125,6 +126,18 @@ impl BootClock {
         }
         self.last_boot_ns = Some(boot_ns);
         let offset = i128::from(received_ns) - i128::from(boot_ns);
+        // An offset a second above the least: the autopilot's time went back against ours (it
+        // rebooted soon after an earlier boot), or the link stalled for a second; either way
+        // the old least no longer holds.
+        if self
+            .buckets
+            .iter()
+            .map(|(_, o)| *o)
+            .min()
+            .is_some_and(|least| offset > least + 1_000_000_000)
+        {
+            self.buckets.clear();
+        }
         let second = received_ns / 1_000_000_000;
         match self.buckets.back_mut() {
             Some((s, least)) if *s == second => *least = (*least).min(offset),
@@ -426,14 +439,14 @@ pub fn position_and_yaw_mask() -> apm::PositionTargetTypemask {
         | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 }
 
-/// The mission's setpoint as a guided-mode position target in local NED, for `target`
-/// (system, component).
+/// The mission's setpoint (where the camera goes) as a guided-mode position target of the
+/// vehicle's origin in local NED, for `target` (system, component).
 ///
 /// # Errors
 /// A setpoint with a number that is not finite, named.
 pub fn position_target(
     setpoint: &VehicleSetpoint,
-    heading: &WorldHeading,
+    frames: &Frames,
     target: (u8, u8),
     boot_ms: u32,
 ) -> Result<apm::SET_POSITION_TARGET_LOCAL_NED_DATA, String> {
@@ -444,7 +457,13 @@ pub fn position_target(
             setpoint.position_m, setpoint.yaw_rad
         ));
     }
-    let ned = heading.position_to_ned(&p);
+    // The mission's site is where the camera goes (its poses are the camera's); the autopilot
+    // flies the vehicle's origin there less the camera's offset, the vehicle level at the
+    // setpoint's heading.
+    let level = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), setpoint.yaw_rad);
+    let origin = frames.mount.vehicle_from_camera_position(&p, &level);
+    let heading = &frames.heading;
+    let ned = heading.position_to_ned(&origin);
     #[expect(clippy::cast_possible_truncation)] // MAVLink carries f32
     Ok(apm::SET_POSITION_TARGET_LOCAL_NED_DATA {
         time_boot_ms: boot_ms,
@@ -566,13 +585,18 @@ pub struct Pending<R> {
 pub struct Commands<R> {
     queue: VecDeque<Pending<R>>,
     done: BTreeMap<u64, ManipulatorStatus>,
+    /// This link's (system, component): acknowledgements addressed elsewhere are not ours.
+    me: (u8, u8),
 }
 
-impl<R> Default for Commands<R> {
-    fn default() -> Self {
+impl<R> Commands<R> {
+    /// No command yet, for the link `me` (system, component).
+    #[must_use]
+    pub fn new(me: (u8, u8)) -> Self {
         Self {
             queue: VecDeque::new(),
             done: BTreeMap::new(),
+            me,
         }
     }
 }
@@ -668,6 +692,12 @@ impl<R> Commands<R> {
         if p.attempts == 0 || p.message.command != ack.command {
             return None;
         }
+        // Addressed to someone else (a ground station's command of the same kind).
+        if (ack.target_system != 0 && ack.target_system != self.me.0)
+            || (ack.target_component != 0 && ack.target_component != self.me.1)
+        {
+            return None;
+        }
         let (status, why) = match ack.result {
             apm::MavResult::MAV_RESULT_ACCEPTED => (ManipulatorStatus::Done, None),
             apm::MavResult::MAV_RESULT_IN_PROGRESS => return None,
@@ -737,8 +767,9 @@ mod tests {
         assert_eq!(c.stamp(110, at(110, 1)), at(110, 1));
         // A late message is stamped by the least delay, not its own.
         assert_eq!(c.stamp(120, at(120, 7)), at(120, 1));
-        // Rebooted: its time starts again at 0, now 20 s later.
-        let reboot = |ms: u32| 25_000_000_000 + u64::from(ms) * 1_000_000 + 2_000_000;
+        // Rebooted: its time starts again at 0, 3 s later (within the window, so only the
+        // reboot's detection forgets the old offset).
+        let reboot = |ms: u32| 8_000_000_000 + u64::from(ms) * 1_000_000 + 2_000_000;
         assert_eq!(c.stamp(50, reboot(50)), reboot(50));
     }
 

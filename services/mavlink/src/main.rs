@@ -155,8 +155,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut autopilot = Autopilot::default();
     let mut clock = BootClock::default();
     let mut history = AttitudeHistory::new(256);
-    let mut commands: Commands<_> = Commands::default();
-    let mut quaternions = false;
+    let mut commands: Commands<_> = Commands::new((args.system_id, args.component_id));
+    let mut last_quaternion_ns = 0u64;
+    let mut last_target: Option<(breadcrumb_interfaces::VehicleSetpoint, Option<Instant>)> = None;
+    let mut drove = false;
     let mut resumed = 0u64;
     let mut origin_sent = false;
     let mut waiting: Option<breadcrumb_interfaces::VehicleSetpoint> = None;
@@ -214,10 +216,16 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                         }
                         message => {
                             if let Some((boot, ned_from_frd)) = attitude_of(message) {
+                                // ATTITUDE_QUATERNION is preferred while it comes (half a
+                                // second); ATTITUDE stands in when its stream stops.
                                 let quaternion =
                                     matches!(message, MavMessage::ATTITUDE_QUATERNION(_));
-                                quaternions |= quaternion;
-                                if quaternion || !quaternions {
+                                if quaternion {
+                                    last_quaternion_ns = received_ns;
+                                }
+                                let fresh =
+                                    received_ns.saturating_sub(last_quaternion_ns) < 500_000_000;
+                                if quaternion || !fresh {
                                     let stamp_ns = clock.stamp(boot, received_ns);
                                     let q = heading.attitude_from_ned(&ned_from_frd);
                                     history.push(stamp_ns, q);
@@ -314,8 +322,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 }
             }
         }
-        // The setpoints, while the link drives.
-        // The newest setpoint waits while the link does not drive, and goes once it does.
+        // The setpoints, while the link drives. The newest waits while it does not, and goes
+        // once it does; the target is sent again once a second and on every (re-)engagement
+        // (ArduSub's guided mode starts from where the vehicle is, and a datagram can be lost).
+        // A take-over by the pilot forgets them: nothing old goes out after a hand-back.
         while let Some(sp) = setpoints.receive()? {
             if !autopilot.drives() {
                 ctx.warn(
@@ -328,22 +338,40 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             }
             waiting = Some(sp);
         }
-        if autopilot.drives()
-            && let Some(sp) = waiting.take()
-        {
-            match position_target(&sp, &heading, target, boot_ms()) {
-                Ok(t) => {
-                    if let Err(e) = send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)) {
-                        ctx.warn("setpoint", e);
+        if autopilot.pilot_override() {
+            waiting = None;
+            last_target = None;
+        }
+        let drives = autopilot.drives();
+        if drives {
+            if let Some(sp) = waiting.take() {
+                last_target = Some((sp, None));
+            }
+            if let Some((sp, sent)) = last_target.as_mut()
+                && (!drove || sent.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)))
+            {
+                *sent = Some(Instant::now());
+                match position_target(sp, &frames, target, boot_ms()) {
+                    Ok(t) => {
+                        if let Err(e) = send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)) {
+                            ctx.warn("setpoint", e);
+                        }
+                    }
+                    Err(e) => {
+                        setpoints.reject(&e);
+                        last_target = None;
                     }
                 }
-                Err(e) => setpoints.reject(&e),
             }
         }
+        drove = drives;
         // The manipulator.
         while let Some(request) = server.receive()? {
             let command = *request.payload();
-            if autopilot.link(now, args.heartbeat_timeout_ms) != VehicleLink::Up {
+            // Nothing is actuated while the autopilot is not there or the pilot has it.
+            if autopilot.link(now, args.heartbeat_timeout_ms) != VehicleLink::Up
+                || autopilot.pilot_override()
+            {
                 let why = autopilot.why_not(now, args.heartbeat_timeout_ms);
                 answer(
                     &server,

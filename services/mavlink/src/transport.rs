@@ -147,8 +147,21 @@ impl Transport {
 
 fn read(endpoint: &Endpoint, events: &Sender<Event>, shared: &Shared) {
     let address = endpoint.address();
+    // A serial port is read with a timeout: the crate's blocking read retries every error but
+    // the end of the file, so an unplugged device (broken pipe) would be retried forever and
+    // the port never opened again.
+    let serial = matches!(endpoint, Endpoint::Serial { .. });
     loop {
-        match mavlink::connect::<MavMessage>(&address) {
+        let opened = match endpoint {
+            Endpoint::Serial { path, baud } => {
+                use mavlink::Connectable as _;
+                mavlink::SerialConfig::new(path.clone(), *baud)
+                    .timeout(Duration::from_millis(100))
+                    .connect::<MavMessage>()
+            }
+            _ => mavlink::connect::<MavMessage>(&address),
+        };
+        match opened {
             Ok(mut c) => {
                 c.set_protocol_version(MavlinkVersion::V2);
                 c.set_allow_recv_any_version(true);
@@ -158,7 +171,8 @@ fn read(endpoint: &Endpoint, events: &Sender<Event>, shared: &Shared) {
                     return;
                 }
                 loop {
-                    let event = match c.recv() {
+                    let read = if serial { c.try_recv() } else { c.recv() };
+                    let event = match read {
                         Ok((h, m)) => Event::Message(h, Box::new(m), monotonic_now_ns()),
                         Err(MessageReadError::Parse(e)) => Event::Garbage(e.to_string()),
                         Err(MessageReadError::Io(e))

@@ -303,10 +303,22 @@ fn exchange(endpoint: &str, mut autopilot: Option<Autopilot>) -> anyhow::Result<
 
     // The setpoint: SET_POSITION_TARGET_LOCAL_NED (id 84) in MAV_FRAME_LOCAL_NED, position and
     // yaw only (type mask 2552), to the autopilot.
+    // Sent again once a second while the link drives (a datagram may be lost; ArduSub's
+    // guided mode starts from where the vehicle is), each the same.
     let targets = report["kept"]["SET_POSITION_TARGET_LOCAL_NED"]
         .as_array()
         .unwrap();
-    assert_eq!(targets.len(), 1, "{targets:?}");
+    assert!(targets.len() >= 2, "{targets:?}");
+    for w in targets.windows(2) {
+        let gap = f(&w[1]["at_s"]) - f(&w[0]["at_s"]);
+        assert!(
+            (0.8..1.5).contains(&gap),
+            "{gap} s between targets: {targets:?}"
+        );
+        for k in ["x", "y", "z", "yaw"] {
+            assert_eq!(w[0][k], w[1][k], "{targets:?}");
+        }
+    }
     let t = &targets[0];
     assert_eq!(seen["SET_POSITION_TARGET_LOCAL_NED"]["id"], 84);
     assert_eq!(

@@ -698,9 +698,14 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         let limit_ns = self.config.max_pose_age_ms.saturating_mul(1_000_000);
         let mut holding_since: Option<Instant> = None;
         let mut target = site;
-        self.vehicle.go_to(&target, self.config.speed_m_s)?;
+        // The guard first: a pause or an abort that came during the last act sends the vehicle
+        // nowhere new.
+        let mut started = false;
         let safe_after = Duration::from_secs_f64(self.config.safe_after_s.max(0.0));
-        let mut guarded_since: Option<Instant> = None;
+        // The guard's hold: its state, since when, and whether its point is latched (the last
+        // good pose when it began, not every pose since: a hold that followed the estimate
+        // would drift with it).
+        let mut guarded: Option<(MissionState, Instant, bool)> = None;
         loop {
             if (self.stop)() {
                 return Err(MissionError::Stopped);
@@ -709,21 +714,45 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                 *last = Some(p);
             }
             match (self.guard)()? {
-                Guard::Go => guarded_since = None,
+                Guard::Go => {
+                    guarded = None;
+                    if !started {
+                        started = true;
+                        target = site;
+                        self.vehicle.go_to(&target, self.config.speed_m_s)?;
+                    }
+                }
                 Guard::Abort(reason) => {
+                    // Stop where the last good pose put the vehicle.
+                    self.hold_at_last_good(last.as_ref(), site.yaw_rad, &mut target)?;
                     let c = last.as_ref().map_or(0.0, |p| p.certainty);
                     self.say(progress, MissionState::Aborted, c, reason.clone());
                     return Err(MissionError::Aborted(reason));
                 }
                 Guard::Hold { state, reason } => {
-                    let since = *guarded_since.get_or_insert_with(Instant::now);
+                    // A hold for the guard is not one for certainty.
+                    if let Some(t) = holding_since.take() {
+                        progress.held_for_certainty_s += t.elapsed().as_secs_f64();
+                    }
+                    if guarded.is_none_or(|(s, _, _)| s != state) {
+                        guarded = Some((state, Instant::now(), false));
+                    }
+                    let Some((_, since, latched)) = guarded.as_mut() else {
+                        continue;
+                    };
+                    if !*latched {
+                        *latched =
+                            self.hold_at_last_good(last.as_ref(), site.yaw_rad, &mut target)?;
+                        // Flying on after a hold, the site is sent again.
+                        started = false;
+                    }
                     if state == MissionState::HoldingVehicle && since.elapsed() > safe_after {
+                        let since = *since;
                         if let Some(r) = self.safe_action(progress, since, &reason)? {
                             self.say(progress, state, 0.0, r);
                         }
                         continue;
                     }
-                    self.hold_at_last_good(last.as_ref(), site.yaw_rad, &mut target)?;
                     let c = last.as_ref().map_or(0.0, |p| p.certainty);
                     self.say(progress, state, c, reason);
                     continue;
