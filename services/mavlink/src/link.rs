@@ -219,6 +219,15 @@ impl Autopilot {
         self.reason = reason;
     }
 
+    /// The pilot has the vehicle (found armed in another mode at the link's start): the link
+    /// drives only once handed the vehicle ([`Self::hand_back`]).
+    pub fn pilot_has_it(&mut self) {
+        self.take_over(format!(
+            "the vehicle was armed in {} when the link started: the pilot has it",
+            mode_name(self.mode)
+        ));
+    }
+
     /// The operator hands the vehicle (back) to the link: it drives from the next heartbeat
     /// that shows it armed and in GUIDED (it never arms it or selects the mode itself).
     pub fn hand_back(&mut self) {
@@ -817,6 +826,17 @@ mod tests {
         assert!(a.drives());
         // Heartbeats stop.
         assert_eq!(a.link(6_000_000 + 2_500_000_000, 2000), VehicleLink::Lost);
+        // A link that starts (or restarts) on a vehicle the pilot flies leaves it to the pilot,
+        // even once it is put in GUIDED, until handed the vehicle.
+        let mut b = Autopilot::default();
+        b.on_heartbeat(&hb(19, true), 1_000_000);
+        b.pilot_has_it();
+        assert!(b.pilot_override());
+        assert!(b.why_not(1_000_000, 2000).contains("the pilot has it"));
+        b.on_heartbeat(&hb(ARDUSUB_GUIDED, true), 2_000_000);
+        assert!(!b.drives());
+        b.hand_back();
+        assert!(b.drives());
     }
 
     #[test]

@@ -272,32 +272,21 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 ctx.warn("origin", e);
             }
         }
-        // Engage once, when asked and the autopilot is there.
+        // Engage once, when asked and the autopilot is there, and only a vehicle nobody flies:
+        // one already armed in another mode is the pilot's (a restarted link must not take it).
         if args.engage
             && !engage_asked
             && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up
         {
             engage_asked = true;
-            let arm = apm::COMMAND_LONG_DATA {
-                command: apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                param1: 1.0,
-                target_system: target.0,
-                target_component: target.1,
-                ..Default::default()
-            };
-            let mode = apm::COMMAND_LONG_DATA {
-                command: apm::MavCmd::MAV_CMD_DO_SET_MODE,
-                param1: f32::from(apm::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
-                #[expect(clippy::cast_precision_loss)] // a small mode number
-                param2: ARDUSUB_GUIDED as f32,
-                target_system: target.0,
-                target_component: target.1,
-                ..Default::default()
-            };
-            for c in [arm, mode] {
-                if let Err(e) = send(&MavMessage::COMMAND_LONG(c)) {
-                    ctx.warn("engage", e);
-                }
+            if autopilot.armed() && autopilot.mode() != ARDUSUB_GUIDED {
+                autopilot.pilot_has_it();
+                ctx.warn(
+                    "engage",
+                    "the vehicle is armed in another mode: the pilot has it; --engage does nothing",
+                );
+            } else {
+                engage(&send, target, ctx);
             }
         }
         // The fixes.
@@ -462,6 +451,35 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         }
         Ok(())
     })
+}
+
+/// Arms the vehicle and selects GUIDED (`--engage`, once).
+fn engage<S: Transport>(
+    send: &impl Fn(&MavMessage) -> Result<(), String>,
+    target: (u8, u8),
+    ctx: &mut breadcrumb_node::Ctx<'_, S>,
+) {
+    let arm = apm::COMMAND_LONG_DATA {
+        command: apm::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: target.0,
+        target_component: target.1,
+        ..Default::default()
+    };
+    let mode = apm::COMMAND_LONG_DATA {
+        command: apm::MavCmd::MAV_CMD_DO_SET_MODE,
+        param1: f32::from(apm::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
+        #[expect(clippy::cast_precision_loss)] // a small mode number
+        param2: ARDUSUB_GUIDED as f32,
+        target_system: target.0,
+        target_component: target.1,
+        ..Default::default()
+    };
+    for c in [arm, mode] {
+        if let Err(e) = send(&MavMessage::COMMAND_LONG(c)) {
+            ctx.warn("engage", e);
+        }
+    }
 }
 
 /// Answers every request of `outcome`, saying why a refusal was.

@@ -83,8 +83,8 @@ def main():
                     help="answer DENIED to the gripper commands after this many")
     ap.add_argument("--deny-arm", action="store_true", help="answer DENIED to arming")
     ap.add_argument("--garbage", action="store_true",
-                    help="line noise: random bytes, and a frame of a message no dialect has, "
-                         "between the messages, every 100 ms")
+                    help="line noise: random bytes (no start-of-frame byte), and a frame of a "
+                         "message no dialect has, between the messages, every 100 ms")
     args = ap.parse_args()
     port = Pty() if args.pty else Udp(args.udp)
     if args.pty:
@@ -112,7 +112,10 @@ def main():
             next_att += 0.02
             mav.attitude_send(boot_ms(), ROLL, PITCH, YAW, 0.0, 0.0, 0.0)
             if args.garbage and int(now * 50) % 5 == 0:
-                port.write(os.urandom(37))
+                # No start-of-frame byte among them: a noise byte that looks like one makes
+                # any parser take the next bytes as a frame, and the real frame they hold is
+                # lost (as on a real line); that loss is not what this checks.
+                port.write(bytes(b for b in os.urandom(37) if b not in (0xFD, 0xFE)))
                 # A MAVLink 2 frame of message 42424 (no dialect's), its checksum made up.
                 port.write(bytes([0xFD, 4, 0, 0, 7, 1, 1, 0xB8, 0xA5, 0x00, 1, 2, 3, 4, 0x12, 0x34]))
         fds = [port] + ([sys.stdin] if stdin_open else [])
