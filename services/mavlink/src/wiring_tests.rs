@@ -387,8 +387,12 @@ fn over_udp_the_fake_ardusub_gets_fixes_targets_and_gripper_commands_in_its_fram
 
 #[test]
 fn over_a_serial_pseudo_terminal_the_same_exchange_holds() -> anyhow::Result<()> {
-    // With line noise on it: random bytes and a frame of no dialect between the messages.
-    let mut autopilot = Autopilot::start(&["--pty"], &["--deny-gripper-after", "1", "--garbage"]);
+    // With line noise on it: random bytes and a frame of no dialect between the messages; the
+    // attitude as a quaternion the script makes itself from the angles.
+    let mut autopilot = Autopilot::start(
+        &["--pty"],
+        &["--deny-gripper-after", "1", "--garbage", "--quaternion"],
+    );
     let line = autopilot.line();
     let path = line
         .strip_prefix("PTY ")

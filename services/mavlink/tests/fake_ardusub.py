@@ -27,6 +27,17 @@ ROLL, PITCH, YAW = math.radians(5.0), math.radians(-3.0), math.radians(30.0)
 GUIDED, MANUAL = 4, 19
 
 
+def quaternion(roll, pitch, yaw):
+    """`ned_from_frd` of roll, pitch and yaw applied z-y-x, as w, x, y, z."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
 class Udp:
     def __init__(self, port):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -82,6 +93,9 @@ def main():
     ap.add_argument("--deny-gripper-after", type=int, default=1 << 30,
                     help="answer DENIED to the gripper commands after this many")
     ap.add_argument("--deny-arm", action="store_true", help="answer DENIED to arming")
+    ap.add_argument("--quaternion", action="store_true",
+                    help="send the attitude as ATTITUDE_QUATERNION (made here from the angles, "
+                         "z-y-x, the aerospace convention) instead of ATTITUDE")
     ap.add_argument("--garbage", action="store_true",
                     help="line noise: random bytes (no start-of-frame byte), and a frame of a "
                          "message no dialect has, between the messages, every 100 ms")
@@ -110,7 +124,10 @@ def main():
                                base, state["mode"], mavlink2.MAV_STATE_ACTIVE)
         if now >= next_att:
             next_att += 0.02
-            mav.attitude_send(boot_ms(), ROLL, PITCH, YAW, 0.0, 0.0, 0.0)
+            if args.quaternion:
+                mav.attitude_quaternion_send(boot_ms(), *quaternion(ROLL, PITCH, YAW), 0.0, 0.0, 0.0)
+            else:
+                mav.attitude_send(boot_ms(), ROLL, PITCH, YAW, 0.0, 0.0, 0.0)
             if args.garbage and int(now * 50) % 5 == 0:
                 # No start-of-frame byte among them: a noise byte that looks like one makes
                 # any parser take the next bytes as a frame, and the real frame they hold is
