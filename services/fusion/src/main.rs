@@ -58,8 +58,11 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut attitude = args.attitude;
     let max_gap_ns = args.max_attitude_gap_ms.saturating_mul(1_000_000);
     let wait_ns = args.attitude_wait_ms.saturating_mul(1_000_000);
-    // A frame's wait ends on the next attitude sample; the timer ends it when none comes.
+    // A frame's wait ends on the next attitude sample; the timer ends it when none comes (no
+    // timer where nothing ever waits: a constant attitude, or no wait).
+    let waits = wait_ns > 0 && matches!(attitude, Attitude::Ahrs(_));
     let recheck = std::time::Duration::from_millis((args.attitude_wait_ms / 2).max(5));
+    let timers: &[std::time::Duration] = if waits { &[recheck] } else { &[] };
     let observations = node.input(&OBSERVATIONS)?;
     let covariances = node.input(&COVARIANCES)?;
     let maps = node.input(&MARKER_MAP)?;
@@ -72,7 +75,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut joined: VecDeque<Joined> = VecDeque::with_capacity(PENDING_FRAMES);
     let wakers: [&dyn breadcrumb_node::Wakeable<S>; 4] =
         [&maps, &attitudes, &observations, &covariances];
-    node.run(&wakers, &[recheck], |_, _| {
+    node.run(&wakers, timers, |_, _| {
         // The map: the newest version of the newest store wins (history gives it to a late
         // start).
         while let Some(m) = maps.receive()? {

@@ -98,6 +98,13 @@ impl WorldHeading {
     pub fn yaw_to_ned(&self, yaw_world_rad: f64) -> f64 {
         wrap_pi(self.x_bearing_rad - yaw_world_rad)
     }
+
+    /// A NED yaw (clockwise from north) as a world heading (counter-clockwise from world x):
+    /// the inverse of [`Self::yaw_to_ned`].
+    #[must_use]
+    pub fn yaw_from_ned(&self, yaw_ned_rad: f64) -> f64 {
+        wrap_pi(self.x_bearing_rad - yaw_ned_rad)
+    }
 }
 
 /// An angle in (−π, π].
@@ -250,6 +257,9 @@ mod tests {
         assert!((h.yaw_to_ned(0.0) - FRAC_PI_2).abs() < 1e-12);
         assert!((h.yaw_to_ned(FRAC_PI_2)).abs() < 1e-12, "world y is north");
         assert!((h.yaw_to_ned(-FRAC_PI_2) - PI).abs() < 1e-12);
+        for yaw in [0.0, 1.0, -2.5, 3.0] {
+            assert!((h.yaw_from_ned(h.yaw_to_ned(yaw)) - yaw).abs() < 1e-12);
+        }
     }
 
     #[test]

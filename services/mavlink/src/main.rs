@@ -190,9 +190,9 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                     }
                     match m.as_ref() {
                         MavMessage::HEARTBEAT(hb) => {
-                            let drove = autopilot.drives();
+                            let before = autopilot.drives();
                             autopilot.on_heartbeat(hb, received_ns);
-                            if autopilot.drives() && !drove {
+                            if autopilot.drives() && !before {
                                 tracing::info!("armed and in GUIDED: the link drives");
                             }
                         }

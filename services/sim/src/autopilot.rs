@@ -21,7 +21,7 @@ use breadcrumb_mavlink::transport::{Event, Transport};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::manipulator::{Manipulator, rest_point};
+use crate::manipulator::{Manipulator, resting_at};
 use crate::service::Motion;
 use crate::world::World;
 
@@ -166,7 +166,7 @@ impl Autopilot {
                 }
                 let ned = Vector3::new(f64::from(t.x), f64::from(t.y), f64::from(t.z));
                 let p = self.heading.position_from_ned(&ned);
-                let yaw = self.heading.x_bearing_rad - f64::from(t.yaw);
+                let yaw = self.heading.yaw_from_ned(f64::from(t.yaw));
                 motion.set_target(&VehicleSetpoint {
                     stamp_ns: breadcrumb_interfaces::monotonic_now_ns(),
                     position_m: p.into(),
@@ -220,20 +220,12 @@ impl Autopilot {
         world: &mut World,
         manipulator: &mut Manipulator,
     ) -> apm::MavResult {
-        let cell = world.cell_size_m;
         let v = world.vehicle.position_m;
-        #[expect(clippy::cast_possible_truncation)] // a grid index
-        let (i, j) = ((v[0] / cell).floor() as i32, (v[1] / cell).floor() as i32);
+        let (i, j) = world.cell_of(v[0], v[1]);
         let slot = [i, j, world.column_height(i, j)];
         let (operation, marker_id) = if grab {
-            let at = rest_point(slot, cell);
-            let resting = world.markers.iter().find(|m| {
-                !m.in_gripper
-                    && (m.pose.x_m - at[0]).hypot(m.pose.y_m - at[1]) < 0.25 * cell
-                    && (m.pose.z_m - at[2]).abs() < 0.25 * cell
-            });
-            match resting {
-                Some(m) => (ManipulatorOperation::PickUpMarker, m.id),
+            match resting_at(world, slot) {
+                Some(k) => (ManipulatorOperation::PickUpMarker, world.markers[k].id),
                 None => {
                     tracing::warn!("gripper grab over slot {slot:?}: no marker there");
                     return apm::MavResult::MAV_RESULT_FAILED;

@@ -31,6 +31,19 @@ pub fn rest_point(slot: Slot, cell: f64) -> [f64; 3] {
     ]
 }
 
+/// The index in `world.markers` of the marker resting at `slot` (not carried, within a quarter
+/// cell of the slot's rest point), if one is.
+#[must_use]
+pub fn resting_at(world: &World, slot: Slot) -> Option<usize> {
+    let cell = world.cell_size_m;
+    let at = rest_point(slot, cell);
+    world.markers.iter().position(|m| {
+        !m.in_gripper
+            && (m.pose.x_m - at[0]).hypot(m.pose.y_m - at[1]) < 0.25 * cell
+            && (m.pose.z_m - at[2]).abs() < 0.25 * cell
+    })
+}
+
 impl Manipulator {
     /// The marker carried, if any.
     #[must_use]
@@ -93,13 +106,7 @@ impl Manipulator {
         if reach > 0.5 * cell || vehicle_m[2] <= at[2] {
             return ManipulatorStatus::OutOfReach;
         }
-        let resting_at = |w: &World| {
-            w.markers.iter().position(|m| {
-                !m.in_gripper
-                    && (m.pose.x_m - at[0]).hypot(m.pose.y_m - at[1]) < 0.25 * cell
-                    && (m.pose.z_m - at[2]).abs() < 0.25 * cell
-            })
-        };
+        let resting_at = |w: &World| resting_at(w, cmd.slot);
         let supported = world.column_height(cmd.slot[0], cmd.slot[1]) == cmd.slot[2];
         // A command reaching here passed the boundary's check, so its code names an operation;
         // one that did not would be answered as if the slot held nothing for it.
