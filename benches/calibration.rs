@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, FisheyeCamera};
+use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, Camera};
 use breadcrumb_noise::{DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX};
 use breadcrumb_noise_calibration::calibrate::{Settings, calibrate};
 
@@ -21,7 +21,7 @@ fn main() {
         return;
     }
     let settings = Settings::new(
-        FisheyeCamera::default_camera(),
+        Camera::default_camera(),
         DEFAULT_CAMERA_NAME,
         DEFAULT_MARKER_SIDE_M,
         DEFAULT_PIXEL_NOISE_PX,

@@ -6,7 +6,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_noise::{DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX};
 use breadcrumb_noise_calibration::Simulator;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 
 fn simulate_noise(c: &mut Criterion) {
     let sim = Simulator::new(
-        FisheyeCamera::default_camera(),
+        Camera::default_camera(),
         DEFAULT_MARKER_SIDE_M,
         DEFAULT_PIXEL_NOISE_PX,
     )

@@ -6,7 +6,7 @@
 
 use std::hint::black_box;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_fusion::{Reading, fuse};
 use breadcrumb_noise::{
     Calibration, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX, NoiseModel,
@@ -18,7 +18,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use nalgebra::{Matrix3, Vector3};
 
 fn undistort_pnp(c: &mut Criterion) {
-    let camera = FisheyeCamera::default_camera();
+    let camera = Camera::default_camera();
     let sim = Simulator::new(
         camera.clone(),
         DEFAULT_MARKER_SIDE_M,

@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use breadcrumb_camera_model::FisheyeCamera as CameraModel;
+use breadcrumb_camera_model::Camera as CameraModel;
 use breadcrumb_noise::calibration::Calibration;
 use breadcrumb_planner::assemble::{PlanOptions, plan};
 use breadcrumb_planner::plan::Plan;

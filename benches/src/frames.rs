@@ -1,7 +1,7 @@
 //! Frames for the detection benchmark: the simulator's render of the tank camera 1 m above the
 //! foundation with a chosen number of markers in view.
 
-use breadcrumb_camera_model::{FisheyeCamera, vehicle_from_downward_camera};
+use breadcrumb_camera_model::{Camera, CameraMount};
 use breadcrumb_sim::{RenderOptions, Renderer, World};
 use nalgebra::Point3;
 
@@ -12,7 +12,7 @@ use nalgebra::Point3;
 /// Never for `markers` in 1..=8 (the render of a valid world into a buffer of its size).
 #[must_use]
 pub fn frame_with_markers(markers: u32) -> (Vec<u8>, usize, usize) {
-    let camera = FisheyeCamera::default_camera();
+    let camera = Camera::default_camera();
     let (w, h) = (camera.width as usize, camera.height as usize);
     let n = markers.clamp(1, 8);
     let (nx, ny) = if n <= 4 { (n, 1) } else { (4, 2) };
@@ -29,7 +29,7 @@ pub fn frame_with_markers(markers: u32) -> (Vec<u8>, usize, usize) {
         .render(
             &world,
             &Point3::new(cx, cy, 1.0),
-            &vehicle_from_downward_camera(),
+            &CameraMount::downward().vehicle_from_camera,
             0,
             &mut out,
             w,

@@ -194,7 +194,7 @@ pub(crate) fn run(a: &BenchArgs) -> Result<Value, Failure> {
             );
         }
     }
-    let camera = breadcrumb_camera_model::FisheyeCamera::default_camera();
+    let camera = breadcrumb_camera_model::Camera::default_camera();
     let (frame, w, h) = frame_with_markers(1);
     let mut d =
         MarkerDetector::new(&DetectorConfig::default()).map_err(|e| Failure::Run(e.to_string()))?;
@@ -415,7 +415,7 @@ fn record_flight(dir: &Path, seconds: f64) -> Result<(), Failure> {
 /// full pass on every frame (milliseconds, median and p99), and the tags found.
 fn sequence_detection(dir: &Path) -> Result<Value, Failure> {
     let map = loop_map()?;
-    let camera = breadcrumb_camera_model::FisheyeCamera::default_camera();
+    let camera = breadcrumb_camera_model::Camera::default_camera();
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut source = breadcrumb_camera::ImagesSource::open(dir)
         .map_err(|e| Failure::Run(format!("the recorded flight: {e}")))?;

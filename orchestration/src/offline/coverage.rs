@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_fusion::{PlacedMarker, downward_camera, flat_marker_in_image, predict_view};
 use breadcrumb_noise::{
     CoverageLimit, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX,
@@ -45,7 +45,7 @@ pub(crate) struct ModelArgs {
 
 /// The loaded model and what it was made for.
 pub(crate) struct LoadedModel {
-    pub(crate) camera: FisheyeCamera,
+    pub(crate) camera: Camera,
     pub(crate) marker_side_m: f64,
     pub(crate) model: NoiseModel<Box<dyn NoisePredictor>>,
 }
@@ -54,12 +54,12 @@ impl ModelArgs {
     pub(crate) fn load(&self) -> Result<LoadedModel, Failure> {
         let camera = match &self.camera {
             Some(path) => {
-                Some(FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?)
+                Some(Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?)
             }
             None => None,
         };
         if self.first_principles {
-            let camera = camera.unwrap_or_else(FisheyeCamera::default_camera);
+            let camera = camera.unwrap_or_else(Camera::default_camera);
             let side = self.marker_size.unwrap_or(DEFAULT_MARKER_SIDE_M);
             let sigma = self.pixel_noise.unwrap_or(DEFAULT_PIXEL_NOISE_PX);
             let predictor = FirstPrinciples::new(camera.focal_px(), side, sigma).map_err(|e| {

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, FisheyeCamera};
+use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, Camera};
 use breadcrumb_noise::calibration::{SHIPPED_NAME, Validation};
 use breadcrumb_noise::{Calibration, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M};
 use breadcrumb_noise_calibration::calibrate::{self, DEFAULT_SAMPLES, Settings, Stage};
@@ -37,11 +37,11 @@ pub(crate) struct SimArgs {
 }
 
 impl SimArgs {
-    fn camera(&self) -> Result<(FisheyeCamera, String), Failure> {
+    fn camera(&self) -> Result<(Camera, String), Failure> {
         match &self.camera {
             Some(path) => {
                 let cam =
-                    FisheyeCamera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
+                    Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
                 let name = path.file_name().map_or_else(
                     || path.display().to_string(),
                     |n| n.to_string_lossy().into_owned(),
@@ -49,7 +49,7 @@ impl SimArgs {
                 Ok((cam, name))
             }
             None => Ok((
-                FisheyeCamera::default_camera(),
+                Camera::default_camera(),
                 DEFAULT_CAMERA_NAME.to_owned(),
             )),
         }

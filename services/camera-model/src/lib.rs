@@ -1,19 +1,30 @@
-//! The Kannala-Brandt fisheye camera (OpenCV's `cv::fisheye` model) of the vehicle.
+//! The vehicle's camera: pinhole intrinsics with a Kannala-Brandt fisheye lens (OpenCV's
+//! `cv::fisheye`, ROS `equidistant`) or a radial-tangential one (OpenCV's default model, ROS
+//! `plumb_bob`), and where it sits on the vehicle ([`CameraMount`]).
 //!
-//! Loads the authors' calibration format (`cameras/*.yaml`: `intrinsic_coeffs` is K row-major,
+//! Loads ROS `camera_info` / OpenCV `FileStorage` YAML, and the authors' calibration format (`cameras/*.yaml`: `intrinsic_coeffs` is K row-major,
 //! `distortion_coeffs` holds k1..k4; the `plumb_bob` label in those files is a mislabel, the
 //! authors ran them through `cv2.fisheye`). The default camera, the FLIR Blackfly with a Senko
-//! fisheye calibrated in the test tank, ships inside this crate.
+//! fisheye calibrated in the test tank, ships inside this crate, as does the stock BlueROV2
+//! camera's 1080p calibration.
 
 use std::path::Path;
 
-use nalgebra::{Matrix3, Rotation3, Vector3};
+mod mount;
+pub use mount::CameraMount;
+
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// The authors' tank calibration of the FLIR Blackfly + Senko fisheye (1440 x 1080).
 pub const DEFAULT_CAMERA_YAML: &str = include_str!("../cameras/flir_senko_tank.yaml");
 /// Name of the default camera, for reports.
 pub const DEFAULT_CAMERA_NAME: &str = "flir_senko_tank.yaml";
+/// The stock BlueROV2 camera's 1080p stream (a rectilinear lens, `plumb_bob`), ROS
+/// `camera_info` format.
+pub const BLUEROV2_CAMERA_YAML: &str = include_str!("../cameras/bluerov2_1080p.yaml");
+/// Name of the BlueROV2 camera, for reports.
+pub const BLUEROV2_CAMERA_NAME: &str = "bluerov2_1080p.yaml";
 
 /// Why a camera file was refused. Each variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -96,11 +107,14 @@ fn yaml_nesting_beyond(text: &str, max: usize) -> Option<usize> {
     None
 }
 
-/// Kannala-Brandt intrinsics: `θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`,
-/// `u = fx x' + skew y' + cx`, `v = fy y' + cy` with `(x', y') = θd / r (x, y) / z`-direction.
+/// A calibrated camera: pinhole intrinsics `K` and a lens model.
+///
+/// `u = fx x' + skew y' + cx`, `v = fy y' + cy`, where `(x', y')` is the ray's distorted
+/// position on the plane z = 1 given by [`Lens`]. Serialized (in noise calibration files) with
+/// the lens as `k` (fisheye k1..k4) or `plumb_bob` (k1, k2, p1, p2, k3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FisheyeCamera {
+#[serde(try_from = "CameraRecord", into = "CameraRecord")]
+pub struct Camera {
     /// Image width, pixels.
     pub width: u32,
     /// Image height, pixels.
@@ -113,10 +127,111 @@ pub struct FisheyeCamera {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
-    /// K\[0\]\[1\], pixels (OpenCV's `alpha` times `fx`).
+    /// K\[0\]\[1\], pixels (OpenCV's fisheye `alpha` times `fx`; OpenCV's pinhole calls
+    /// ignore it, so pixels are deskewed before them).
     pub skew: f64,
-    /// Distortion k1..k4.
-    pub k: [f64; 4],
+    /// The lens's distortion.
+    pub lens: Lens,
+}
+
+/// A lens model: how a ray's direction becomes a point `(x', y')` before `K`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Lens {
+    /// Kannala-Brandt (OpenCV `cv::fisheye`, ROS `equidistant`): `θd = θ (1 + k1 θ² + k2 θ⁴ +
+    /// k3 θ⁶ + k4 θ⁸)`, `(x', y') = θd (x, y) / r`. Holds k1..k4.
+    Fisheye([f64; 4]),
+    /// Radial-tangential (OpenCV's default model, ROS `plumb_bob`) of the point `(x, y) / z`:
+    /// `x' = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)`,
+    /// `y' = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y`. Holds k1, k2, p1, p2,
+    /// k3 in OpenCV's order.
+    PlumbBob([f64; 5]),
+}
+
+impl Lens {
+    /// The model's name as ROS `camera_info` spells it.
+    #[must_use]
+    pub fn ros_name(&self) -> &'static str {
+        match self {
+            Self::Fisheye(_) => "equidistant",
+            Self::PlumbBob(_) => "plumb_bob",
+        }
+    }
+
+    /// The coefficients, in OpenCV's order.
+    #[must_use]
+    pub fn coefficients(&self) -> &[f64] {
+        match self {
+            Self::Fisheye(k) => k,
+            Self::PlumbBob(d) => d,
+        }
+    }
+}
+
+/// The serialized form of [`Camera`]: the lens as `k` (fisheye, the form of the files written
+/// before pinhole cameras existed) or `plumb_bob`.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraRecord {
+    width: u32,
+    height: u32,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    skew: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    k: Option<[f64; 4]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    plumb_bob: Option<[f64; 5]>,
+}
+
+impl TryFrom<CameraRecord> for Camera {
+    type Error = String;
+
+    fn try_from(r: CameraRecord) -> Result<Self, String> {
+        let lens = match (r.k, r.plumb_bob) {
+            (Some(k), None) => Lens::Fisheye(k),
+            (None, Some(d)) => Lens::PlumbBob(d),
+            (Some(_), Some(_)) => {
+                return Err("camera has both `k` (fisheye) and `plumb_bob`".to_owned());
+            }
+            (None, None) => {
+                return Err("camera has no lens: `k` (fisheye) or `plumb_bob`".to_owned());
+            }
+        };
+        let camera = Self {
+            width: r.width,
+            height: r.height,
+            fx: r.fx,
+            fy: r.fy,
+            cx: r.cx,
+            cy: r.cy,
+            skew: r.skew,
+            lens,
+        };
+        camera.validate()?;
+        Ok(camera)
+    }
+}
+
+impl From<Camera> for CameraRecord {
+    fn from(c: Camera) -> Self {
+        let (k, plumb_bob) = match c.lens {
+            Lens::Fisheye(k) => (Some(k), None),
+            Lens::PlumbBob(d) => (None, Some(d)),
+        };
+        Self {
+            width: c.width,
+            height: c.height,
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            skew: c.skew,
+            k,
+            plumb_bob,
+        }
+    }
 }
 
 /// The calibration file layouts understood (extra keys are ignored): the authors' own
@@ -131,6 +246,8 @@ struct CameraFile {
     camera_matrix: Option<MatrixField>,
     distortion_coefficients: Option<MatrixField>,
     distortion_model: Option<String>,
+    /// breadcrumb's own key: the mount, `[x, y, z, roll, pitch, yaw]` (see [`CameraMount`]).
+    camera_mount: Option<Vec<f64>>,
 }
 
 /// A ROS / OpenCV matrix: `{rows, cols, data}` (OpenCV adds `dt`).
@@ -142,7 +259,17 @@ struct MatrixField {
 /// Distortion model names, in ROS and OpenCV files, that mean the Kannala-Brandt fisheye.
 const FISHEYE_MODEL_NAMES: [&str; 4] = ["equidistant", "fisheye", "kannala_brandt", "kb4"];
 
-impl FisheyeCamera {
+/// Distortion model names that mean the radial-tangential (pinhole) model.
+const PINHOLE_MODEL_NAMES: [&str; 3] = ["plumb_bob", "radtan", "pinhole"];
+
+/// Which model a file's `distortion_model` names.
+#[derive(Clone, Copy)]
+enum ModelName {
+    Fisheye,
+    PlumbBob,
+}
+
+impl Camera {
     /// The default camera (the authors' tank calibration).
     #[must_use]
     pub fn default_camera() -> Self {
@@ -155,6 +282,15 @@ impl FisheyeCamera {
     /// # Errors
     /// [`CameraError`] naming the file and, where one is at fault, the field.
     pub fn from_file(path: &Path) -> Result<Self, CameraError> {
+        Self::with_mount_from_file(path).map(|(camera, _)| camera)
+    }
+
+    /// [`Self::from_file`], with the mount the file gives, if any (see
+    /// [`Self::with_mount_from_yaml_str`]).
+    ///
+    /// # Errors
+    /// [`CameraError`] naming the file and, where one is at fault, the field.
+    pub fn with_mount_from_file(path: &Path) -> Result<(Self, Option<CameraMount>), CameraError> {
         use std::io::Read as _;
         let io = |source| CameraError::Io {
             path: path.display().to_string(),
@@ -174,7 +310,7 @@ impl FisheyeCamera {
         file.take(MAX_CAMERA_FILE_BYTES)
             .read_to_string(&mut text)
             .map_err(io)?;
-        Self::from_yaml_str(&text, &path.display().to_string())
+        Self::with_mount_from_yaml_str(&text, &path.display().to_string())
     }
 
     /// Parses a calibration file; `origin` names the source in errors.
@@ -188,6 +324,19 @@ impl FisheyeCamera {
     /// # Errors
     /// [`CameraError`] naming `origin` and the field at fault.
     pub fn from_yaml_str(text: &str, origin: &str) -> Result<Self, CameraError> {
+        Self::with_mount_from_yaml_str(text, origin).map(|(camera, _)| camera)
+    }
+
+    /// [`Self::from_yaml_str`], with the mount the file gives, if any: breadcrumb's own key
+    /// `camera_mount: [x, y, z, roll, pitch, yaw]` (metres, degrees; see [`CameraMount`]),
+    /// which ROS and OpenCV readers ignore.
+    ///
+    /// # Errors
+    /// [`CameraError`] naming `origin` and the field at fault.
+    pub fn with_mount_from_yaml_str(
+        text: &str,
+        origin: &str,
+    ) -> Result<(Self, Option<CameraMount>), CameraError> {
         // OpenCV's FileStorage writes a YAML 1.0 directive and a custom tag that YAML 1.2
         // parsers refuse; neither carries information.
         let cleaned;
@@ -239,18 +388,24 @@ impl FisheyeCamera {
                 format!("gives an empty image ({width} x {height})"),
             ));
         }
-        let (k, d, k_name, d_name) = if let Some(camera_matrix) = file.camera_matrix {
-            if let Some(model) = &file.distortion_model
-                && !FISHEYE_MODEL_NAMES.contains(&model.to_ascii_lowercase().as_str())
-            {
-                return Err(field(
-                    "distortion_model",
-                    format!(
-                        "is `{model}`, not a fisheye model (expected one of {})",
-                        FISHEYE_MODEL_NAMES.join(", ")
-                    ),
-                ));
-            }
+        let (k, d, k_name, d_name, model) = if let Some(camera_matrix) = file.camera_matrix {
+            let model = match file.distortion_model.as_deref().map(str::to_ascii_lowercase) {
+                None => ModelName::Fisheye,
+                Some(m) if FISHEYE_MODEL_NAMES.contains(&m.as_str()) => ModelName::Fisheye,
+                Some(m) if PINHOLE_MODEL_NAMES.contains(&m.as_str()) => ModelName::PlumbBob,
+                Some(_) => {
+                    let model = file.distortion_model.unwrap_or_default();
+                    return Err(field(
+                        "distortion_model",
+                        format!(
+                            "is `{model}`, a model breadcrumb does not have (expected a fisheye \
+                             model, {}, or a pinhole one, {})",
+                            FISHEYE_MODEL_NAMES.join(", "),
+                            PINHOLE_MODEL_NAMES.join(", ")
+                        ),
+                    ));
+                }
+            };
             let d = file
                 .distortion_coefficients
                 .ok_or_else(|| missing("distortion_coefficients"))?;
@@ -259,6 +414,7 @@ impl FisheyeCamera {
                 d.data,
                 "camera_matrix",
                 "distortion_coefficients",
+                model,
             )
         } else {
             let k_rows = file
@@ -271,11 +427,13 @@ impl FisheyeCamera {
                 Ok([row]) => row,
                 Err(_) => Vec::new(),
             };
+            // The authors' `plumb_bob` label is a mislabel: they ran these through cv2.fisheye.
             (
                 one_row(k_rows),
                 one_row(d_rows),
                 "intrinsic_coeffs",
                 "distortion_coeffs",
+                ModelName::Fisheye,
             )
         };
         if k.len() != 9 {
@@ -284,13 +442,32 @@ impl FisheyeCamera {
                 "must be one row of 9 numbers (K row-major)".to_owned(),
             ));
         }
-        // Five coefficients appear in the authors' in-air file; they used the first four.
-        if d.len() != 4 && d.len() != 5 {
-            return Err(field(
-                d_name,
-                "must be one row of 4 (or 5) numbers, k1..k4".to_owned(),
-            ));
-        }
+        let lens = match model {
+            // Five coefficients appear in the authors' in-air file; they used the first four.
+            ModelName::Fisheye => match d.as_slice() {
+                [k1, k2, k3, k4] | [k1, k2, k3, k4, _] => Lens::Fisheye([*k1, *k2, *k3, *k4]),
+                _ => {
+                    return Err(field(
+                        d_name,
+                        "must be one row of 4 (or 5) numbers, k1..k4".to_owned(),
+                    ));
+                }
+            },
+            // OpenCV reads four as k1, k2, p1, p2 with k3 = 0.
+            ModelName::PlumbBob => match d.as_slice() {
+                [k1, k2, p1, p2] => Lens::PlumbBob([*k1, *k2, *p1, *p2, 0.0]),
+                [k1, k2, p1, p2, k3] => Lens::PlumbBob([*k1, *k2, *p1, *p2, *k3]),
+                _ => {
+                    return Err(field(
+                        d_name,
+                        format!(
+                            "must be 5 numbers (k1, k2, p1, p2, k3) for plumb_bob, not {}",
+                            d.len()
+                        ),
+                    ));
+                }
+            },
+        };
         if let Some(bad) = k.iter().find(|v| !v.is_finite()) {
             return Err(field(k_name, format!("holds {bad}")));
         }
@@ -312,12 +489,25 @@ impl FisheyeCamera {
             cx: k[2],
             cy: k[5],
             skew: k[1],
-            k: [d[0], d[1], d[2], d[3]],
+            lens,
         };
         camera
             .validate()
             .map_err(|problem| field(k_name, problem))?;
-        Ok(camera)
+        let mount = file
+            .camera_mount
+            .map(|v| {
+                let v: [f64; 6] = v.try_into().map_err(|_| {
+                    field(
+                        "camera_mount",
+                        "must be six numbers [x, y, z, roll, pitch, yaw] (metres, degrees)"
+                            .to_owned(),
+                    )
+                })?;
+                CameraMount::from_xyz_rpy(v).map_err(|problem| field("camera_mount", problem))
+            })
+            .transpose()?;
+        Ok((camera, mount))
     }
 
     /// Checks the intrinsics of a camera however it was built (a file, a calibration, code): a
@@ -332,7 +522,7 @@ impl FisheyeCamera {
             return Err(format!("gives an empty image ({width} x {height})"));
         }
         let values = [self.fx, self.fy, self.cx, self.cy, self.skew];
-        if let Some(bad) = values.iter().chain(self.k.iter()).find(|v| !v.is_finite()) {
+        if let Some(bad) = values.iter().chain(self.lens.coefficients()).find(|v| !v.is_finite()) {
             return Err(format!("holds {bad}"));
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
@@ -352,20 +542,26 @@ impl FisheyeCamera {
         Ok(())
     }
 
-    /// The first angle off axis (radians, below π) where `θd(θ)` stops increasing, if any: past
-    /// it the lens model folds back and pixels have no unique ray. Scans in 1 mrad steps, then
-    /// bisects; callers that need it often should keep it.
+    /// The first angle off axis (radians) where the lens model stops increasing, if any: past
+    /// it the model folds back and pixels have no unique ray. For the fisheye, where `θd(θ)`
+    /// stops increasing (below π); for the pinhole, where the radial part `r (1 + k1 r² + k2 r⁴
+    /// + k3 r⁶)` of `r = tan θ` does (below π/2). Scans in 1 mrad steps, then bisects; callers
+    /// that need it often should keep it.
     #[must_use]
     pub fn fold_angle_rad(&self) -> Option<f64> {
         const STEP: f64 = 1e-3;
+        let end = match self.lens {
+            Lens::Fisheye(_) => core::f64::consts::PI,
+            Lens::PlumbBob(_) => core::f64::consts::FRAC_PI_2,
+        };
         let mut lo = 0.0;
-        while lo + STEP < core::f64::consts::PI {
+        while lo + STEP < end {
             let hi = lo + STEP;
-            if self.theta_d_derivative(hi) <= 0.0 {
+            if self.radial_slope(hi) <= 0.0 {
                 let (mut a, mut b) = (lo, hi);
                 for _ in 0..60 {
                     let m = 0.5 * (a + b);
-                    if self.theta_d_derivative(m) <= 0.0 {
+                    if self.radial_slope(m) <= 0.0 {
                         b = m;
                     } else {
                         a = m;
@@ -378,18 +574,47 @@ impl FisheyeCamera {
         None
     }
 
-    /// `θd(θ) = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`, the distorted angle of a ray `θ` off axis.
-    #[must_use]
-    pub fn theta_d(&self, theta: f64) -> f64 {
-        let t2 = theta * theta;
-        let [k1, k2, k3, k4] = self.k;
-        theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    /// The slope of the lens's radial mapping at angle `theta` off axis: `dθd/dθ` for the
+    /// fisheye, `d(r_d)/dr` at `r = tan θ` for the pinhole. Positive short of the fold.
+    fn radial_slope(&self, theta: f64) -> f64 {
+        match self.lens {
+            Lens::Fisheye([k1, k2, k3, k4]) => {
+                let t2 = theta * theta;
+                1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+            }
+            Lens::PlumbBob([k1, k2, _, _, k3]) => {
+                let r2 = theta.tan().powi(2);
+                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
+            }
+        }
     }
 
-    fn theta_d_derivative(&self, theta: f64) -> f64 {
-        let t2 = theta * theta;
-        let [k1, k2, k3, k4] = self.k;
-        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+    /// The largest angle off axis (radians) at which a ray is usable: short of the fold; for
+    /// the fisheye also short of `θd = π/2`, which OpenCV's fisheye undistortion clamps; for the
+    /// pinhole at most 85° (its image plane holds nothing at 90°).
+    #[must_use]
+    pub fn usable_angle_rad(&self) -> f64 {
+        let fold = self.fold_angle_rad();
+        match self.lens {
+            Lens::Fisheye(k) => {
+                let fold = fold.unwrap_or(core::f64::consts::PI);
+                if fisheye_theta_d(k, fold) <= core::f64::consts::FRAC_PI_2 {
+                    return fold;
+                }
+                // θd(θ) is increasing up to the fold, so θd < π/2 is an angle bound below it.
+                let (mut lo, mut hi) = (0.0, fold);
+                for _ in 0..80 {
+                    let m = 0.5 * (lo + hi);
+                    if fisheye_theta_d(k, m) < core::f64::consts::FRAC_PI_2 {
+                        lo = m;
+                    } else {
+                        hi = m;
+                    }
+                }
+                lo
+            }
+            Lens::PlumbBob(_) => fold.unwrap_or(f64::INFINITY).min(85_f64.to_radians()),
+        }
     }
 
     /// Mean focal length `(fx + fy) / 2`, pixels: the image scale near the optical axis.
@@ -398,66 +623,77 @@ impl FisheyeCamera {
         0.5 * (self.fx + self.fy)
     }
 
+    /// The pixel of a distorted point `(x', y')` on the plane z = 1.
+    fn pixel_of(&self, xd: f64, yd: f64) -> [f64; 2] {
+        [
+            self.fx * xd + self.skew * yd + self.cx,
+            self.fy * yd + self.cy,
+        ]
+    }
+
+    /// The distorted point `(x', y')` of a pixel: `K⁻¹` with the skew.
+    fn distorted_of(&self, px: [f64; 2]) -> (f64, f64) {
+        let yd = (px[1] - self.cy) / self.fy;
+        let xd = (px[0] - self.cx - self.skew * yd) / self.fx;
+        (xd, yd)
+    }
+
     /// Distorted pixel of a point in the camera frame (z along the optical axis), or `None` for
-    /// a point at the centre or not in front of the lens (z <= 0).
+    /// a point that is not finite, or not in front of the lens (z <= 0).
     #[must_use]
     pub fn project(&self, p_camera: &Vector3<f64>) -> Option<[f64; 2]> {
         if !p_camera.iter().all(|v| v.is_finite()) || p_camera.z <= 0.0 {
             return None;
         }
-        let r = p_camera.x.hypot(p_camera.y);
-        let theta = r.atan2(p_camera.z);
-        let theta_d = self.theta_d(theta);
-        // On the axis θd / r tends to 1 / z.
-        let scale = if r > 1e-12 {
-            theta_d / r
-        } else {
-            1.0 / p_camera.z
-        };
-        let (xd, yd) = (scale * p_camera.x, scale * p_camera.y);
-        Some([
-            self.fx * xd + self.skew * yd + self.cx,
-            self.fy * yd + self.cy,
-        ])
+        match self.lens {
+            Lens::Fisheye(k) => {
+                let r = p_camera.x.hypot(p_camera.y);
+                let theta = r.atan2(p_camera.z);
+                let theta_d = fisheye_theta_d(k, theta);
+                // On the axis θd / r tends to 1 / z.
+                let scale = if r > 1e-12 {
+                    theta_d / r
+                } else {
+                    1.0 / p_camera.z
+                };
+                Some(self.pixel_of(scale * p_camera.x, scale * p_camera.y))
+            }
+            Lens::PlumbBob(d) => {
+                let (x, y) = (p_camera.x / p_camera.z, p_camera.y / p_camera.z);
+                let (xd, yd) = plumb_bob(d, x, y);
+                Some(self.pixel_of(xd, yd))
+            }
+        }
     }
 
-    /// The unit ray (camera frame) seen at a distorted pixel: the inverse of [`Self::project`],
-    /// also for rays 90° or more off axis. `None` for a non-finite pixel or one past the angle
-    /// where the lens model folds back (`dθd/dθ <= 0`), where no unique ray exists.
+    /// The unit ray (camera frame) seen at a distorted pixel: the inverse of [`Self::project`]
+    /// (for the fisheye also for rays 90° or more off axis). `None` for a non-finite pixel or
+    /// one past the angle where the lens model folds back, where no unique ray exists.
     ///
-    /// Solves `θd(θ) = |(x', y')|` by Newton's method from `θ = θd`, to machine precision.
+    /// The fisheye solves `θd(θ) = |(x', y')|` by Newton's method from `θ = θd`; the pinhole
+    /// solves the two equations of its distortion by Newton's method from `(x', y')`; both to
+    /// machine precision.
     #[must_use]
     pub fn unproject(&self, px: [f64; 2]) -> Option<Vector3<f64>> {
         if !px.iter().all(|v| v.is_finite()) {
             return None;
         }
-        let yd = (px[1] - self.cy) / self.fy;
-        let xd = (px[0] - self.cx - self.skew * yd) / self.fx;
-        let theta_d = xd.hypot(yd);
-        if theta_d < 1e-15 {
-            return Some(Vector3::z());
-        }
-        let mut theta = theta_d.min(core::f64::consts::PI);
-        for _ in 0..50 {
-            let step = (self.theta_d(theta) - theta_d) / self.theta_d_derivative(theta);
-            theta = (theta - step).clamp(0.0, core::f64::consts::PI);
-            if step.abs() < 1e-15 {
-                break;
+        let (xd, yd) = self.distorted_of(px);
+        match self.lens {
+            Lens::Fisheye(k) => fisheye_unproject(k, xd, yd),
+            Lens::PlumbBob(d) => {
+                let (x, y) = plumb_bob_inverse(d, xd, yd)?;
+                if x.hypot(y).atan() >= self.fold_angle_rad().unwrap_or(f64::INFINITY) {
+                    return None;
+                }
+                Some(Vector3::new(x, y, 1.0).normalize())
             }
         }
-        // Past the angle where θd(θ) stops increasing the lens model folds back: such a pixel
-        // has no unique ray.
-        let solved = (self.theta_d(theta) - theta_d).abs() <= 1e-12 * theta_d.max(1.0);
-        if !solved || self.theta_d_derivative(theta) <= 0.0 || theta >= core::f64::consts::PI {
-            return None;
-        }
-        let (sin, cos) = theta.sin_cos();
-        Some(Vector3::new(sin * xd / theta_d, sin * yd / theta_d, cos))
     }
 
     /// Undistorted normalized coordinates `(x / z, y / z)` of a distorted pixel: what OpenCV's
-    /// `fisheye::undistortPoints` returns. `None` where the ray is 90° or more off axis (it has
-    /// no point on the plane z = 1) or [`Self::unproject`] fails.
+    /// `fisheye::undistortPoints` or `undistortPoints` returns. `None` where the ray is 90° or
+    /// more off axis (it has no point on the plane z = 1) or [`Self::unproject`] fails.
     #[must_use]
     pub fn undistort(&self, px: [f64; 2]) -> Option<[f64; 2]> {
         let ray = self.unproject(px)?;
@@ -465,7 +701,8 @@ impl FisheyeCamera {
     }
 
     /// The pixel with the skew term taken out: `u − skew (v − cy) / fy`. OpenCV's
-    /// `fisheye::undistortPoints` ignores `K[0][1]`, so pixels go through this before it.
+    /// `fisheye::undistortPoints`, `projectPoints` and `undistortPoints` ignore `K[0][1]`, so
+    /// pixels go through this before and after them.
     #[must_use]
     pub fn deskew(&self, px: [f64; 2]) -> [f64; 2] {
         [px[0] - self.skew * (px[1] - self.cy) / self.fy, px[1]]
@@ -479,12 +716,90 @@ impl FisheyeCamera {
     }
 }
 
-/// `vehicle_from_camera` of the vehicle's downward camera (the authors' mount): camera z along
-/// the vehicle's −z (down), camera x along the vehicle's x (forward), camera y along its −y;
-/// the camera sits at the vehicle's origin, so the vehicle's position is the camera's.
+/// `θd(θ) = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`, the distorted angle of a ray `θ` off axis.
 #[must_use]
-pub fn vehicle_from_downward_camera() -> Rotation3<f64> {
-    Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0))
+pub fn fisheye_theta_d(k: [f64; 4], theta: f64) -> f64 {
+    let t2 = theta * theta;
+    let [k1, k2, k3, k4] = k;
+    theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+}
+
+fn fisheye_unproject(k: [f64; 4], xd: f64, yd: f64) -> Option<Vector3<f64>> {
+    let slope = |theta: f64| {
+        let t2 = theta * theta;
+        let [k1, k2, k3, k4] = k;
+        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+    };
+    let theta_d = xd.hypot(yd);
+    if theta_d < 1e-15 {
+        return Some(Vector3::z());
+    }
+    let mut theta = theta_d.min(core::f64::consts::PI);
+    for _ in 0..50 {
+        let step = (fisheye_theta_d(k, theta) - theta_d) / slope(theta);
+        theta = (theta - step).clamp(0.0, core::f64::consts::PI);
+        if step.abs() < 1e-15 {
+            break;
+        }
+    }
+    // Past the angle where θd(θ) stops increasing the lens model folds back: such a pixel
+    // has no unique ray.
+    let solved = (fisheye_theta_d(k, theta) - theta_d).abs() <= 1e-12 * theta_d.max(1.0);
+    if !solved || slope(theta) <= 0.0 || theta >= core::f64::consts::PI {
+        return None;
+    }
+    let (sin, cos) = theta.sin_cos();
+    Some(Vector3::new(sin * xd / theta_d, sin * yd / theta_d, cos))
+}
+
+/// The radial-tangential distortion of the normalized point `(x, y)`: `(x', y')`.
+#[must_use]
+pub fn plumb_bob(d: [f64; 5], x: f64, y: f64) -> (f64, f64) {
+    let [k1, k2, p1, p2, k3] = d;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    (
+        x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+    )
+}
+
+/// The normalized point whose radial-tangential distortion is `(xd, yd)`: Newton's method on
+/// both equations from `(xd, yd)`, to machine precision. `None` where it does not converge or
+/// the distortion's Jacobian is not positive (the model folds there).
+fn plumb_bob_inverse(d: [f64; 5], xd: f64, yd: f64) -> Option<(f64, f64)> {
+    let [k1, k2, p1, p2, k3] = d;
+    let (mut x, mut y) = (xd, yd);
+    let jacobian = |x: f64, y: f64| {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let dr = 2.0 * k1 + r2 * (4.0 * k2 + r2 * 6.0 * k3);
+        (
+            radial + dr * x * x + 2.0 * p1 * y + 6.0 * p2 * x,
+            dr * x * y + 2.0 * p1 * x + 2.0 * p2 * y,
+            dr * x * y + 2.0 * p1 * x + 2.0 * p2 * y,
+            radial + dr * y * y + 6.0 * p1 * y + 2.0 * p2 * x,
+        )
+    };
+    for _ in 0..50 {
+        let (fx, fy) = plumb_bob(d, x, y);
+        let (ex, ey) = (fx - xd, fy - yd);
+        let (a, b, c, e) = jacobian(x, y);
+        let det = a * e - b * c;
+        if !(det.is_finite() && det > 0.0) {
+            return None;
+        }
+        let (sx, sy) = ((e * ex - b * ey) / det, (a * ey - c * ex) / det);
+        x -= sx;
+        y -= sy;
+        if sx.hypot(sy) < 1e-16 * (1.0 + x.hypot(y)) {
+            break;
+        }
+    }
+    let (fx, fy) = plumb_bob(d, x, y);
+    let (a, b, c, e) = jacobian(x, y);
+    let solved = (fx - xd).hypot(fy - yd) <= 1e-13 * (1.0 + xd.hypot(yd));
+    (solved && a * e - b * c > 0.0 && x.is_finite() && y.is_finite()).then_some((x, y))
 }
 
 /// The smallest side, in pixels, at which a square marker counts as seen: below about ten pixels
@@ -545,7 +860,7 @@ impl core::fmt::Display for ViewProblem {
 /// image, short of the usable angle, and the marker big enough to detect.
 #[derive(Debug, Clone)]
 pub struct MarkerView {
-    camera: FisheyeCamera,
+    camera: Camera,
     max_angle_rad: f64,
     min_side_px: f64,
 }
@@ -554,32 +869,17 @@ impl MarkerView {
     /// The gate for `camera`, refusing markers whose shortest image side is below
     /// `min_side_px`.
     #[must_use]
-    pub fn new(camera: FisheyeCamera, min_side_px: f64) -> Self {
-        // θd(θ) is increasing up to the fold, so θd < π/2 is an angle bound below it.
-        let fold = camera.fold_angle_rad().unwrap_or(core::f64::consts::PI);
-        let (mut lo, mut hi) = (0.0, fold);
-        if camera.theta_d(fold) > core::f64::consts::FRAC_PI_2 {
-            for _ in 0..80 {
-                let m = 0.5 * (lo + hi);
-                if camera.theta_d(m) < core::f64::consts::FRAC_PI_2 {
-                    lo = m;
-                } else {
-                    hi = m;
-                }
-            }
-        } else {
-            lo = fold;
-        }
+    pub fn new(camera: Camera, min_side_px: f64) -> Self {
         Self {
+            max_angle_rad: camera.usable_angle_rad(),
             camera,
-            max_angle_rad: lo,
             min_side_px,
         }
     }
 
     /// The camera.
     #[must_use]
-    pub fn camera(&self) -> &FisheyeCamera {
+    pub fn camera(&self) -> &Camera {
         &self.camera
     }
 
@@ -635,25 +935,32 @@ impl MarkerView {
 mod tests {
     use super::*;
 
+    fn fisheye_k(cam: &Camera) -> [f64; 4] {
+        match cam.lens {
+            Lens::Fisheye(k) => k,
+            Lens::PlumbBob(_) => panic!("not a fisheye"),
+        }
+    }
+
     #[test]
     fn default_camera_is_the_tank_calibration() {
-        let cam = FisheyeCamera::default_camera();
+        let cam = Camera::default_camera();
         assert_eq!((cam.width, cam.height), (1440, 1080));
         assert!((cam.fx - 443.461445).abs() < 1e-9);
         assert!((cam.cy - 536.589714).abs() < 1e-9);
-        assert!((cam.k[3] + 0.0016422394287517912).abs() < 1e-15);
+        assert!((fisheye_k(&cam)[3] + 0.0016422394287517912).abs() < 1e-15);
     }
 
     #[test]
     fn in_air_file_uses_first_four_coefficients() {
         let text = include_str!("../cameras/flir_senko_land.yaml");
-        let cam = FisheyeCamera::from_yaml_str(text, "land").unwrap();
-        assert_eq!(cam.k, [-0.000133, 0.007506, -0.000986, -0.000111]);
+        let cam = Camera::from_yaml_str(text, "land").unwrap();
+        assert_eq!(fisheye_k(&cam), [-0.000133, 0.007506, -0.000986, -0.000111]);
     }
 
     #[test]
     fn optical_axis_projects_to_principal_point() {
-        let cam = FisheyeCamera::default_camera();
+        let cam = Camera::default_camera();
         let px = cam.project(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
         assert!((px[0] - cam.cx).abs() < 1e-12 && (px[1] - cam.cy).abs() < 1e-12);
         assert!(cam.project(&Vector3::new(0.1, 0.0, -1.0)).is_none());
@@ -661,14 +968,14 @@ mod tests {
 
     #[test]
     fn small_angle_projection_matches_pinhole() {
-        let cam = FisheyeCamera::default_camera();
+        let cam = Camera::default_camera();
         let px = cam.project(&Vector3::new(0.001, 0.0, 1.0)).unwrap();
         assert!((px[0] - (cam.cx + cam.fx * 0.001)).abs() < 1e-6);
     }
 
     #[test]
     fn unproject_inverts_project_beyond_ninety_degrees() {
-        let cam = FisheyeCamera::default_camera();
+        let cam = Camera::default_camera();
         for theta_deg in [0.0_f64, 1.0, 30.0, 60.0, 89.0, 95.0, 110.0] {
             for phi_deg in [0.0_f64, 37.0, 145.0, 260.0] {
                 let (t, f) = (theta_deg.to_radians(), phi_deg.to_radians());
@@ -677,7 +984,7 @@ mod tests {
                 let px = if ray.z > 0.0 {
                     cam.project(&ray).unwrap()
                 } else {
-                    let (xd, yd) = (cam.theta_d(t) * f.cos(), cam.theta_d(t) * f.sin());
+                    let (xd, yd) = (fisheye_theta_d(fisheye_k(&cam), t) * f.cos(), fisheye_theta_d(fisheye_k(&cam), t) * f.sin());
                     [cam.fx * xd + cam.skew * yd + cam.cx, cam.fy * yd + cam.cy]
                 };
                 let back = cam.unproject(px).unwrap();
@@ -696,7 +1003,7 @@ mod tests {
 
     #[test]
     fn marker_view_names_what_is_wrong() {
-        let view = MarkerView::new(FisheyeCamera::default_camera(), MIN_MARKER_SIDE_PX);
+        let view = MarkerView::new(Camera::default_camera(), MIN_MARKER_SIDE_PX);
         let side = 0.1143;
         assert!(
             view.flat_marker_px(&Vector3::new(0.0, 0.0, 1.0), side, 0.3)
@@ -716,8 +1023,8 @@ mod tests {
             Err(ViewProblem::TooSmall(s)) if s < 10.0
         ));
         // A lens that folds at 47°: a marker at 55° is past the usable angle, though in the image.
-        let mut folding = FisheyeCamera::default_camera();
-        folding.k = [-0.5, 0.0, 0.0, 0.0];
+        let mut folding = Camera::default_camera();
+        folding.lens = Lens::Fisheye([-0.5, 0.0, 0.0, 0.0]);
         let view = MarkerView::new(folding, MIN_MARKER_SIDE_PX);
         assert!(view.max_angle_rad() < 0.83);
         assert!(matches!(
@@ -734,8 +1041,8 @@ mod tests {
 
     #[test]
     fn folded_lens_pixels_have_no_ray() {
-        let mut cam = FisheyeCamera::default_camera();
-        cam.k = [0.0, 0.0, 0.0, -0.05]; // dθd/dθ = 1 - 0.45 θ⁸ folds at θ ≈ 1.1 rad
+        let mut cam = Camera::default_camera();
+        cam.lens = Lens::Fisheye([0.0, 0.0, 0.0, -0.05]); // dθd/dθ = 1 - 0.45 θ⁸ folds at θ ≈ 1.1 rad
         assert!(cam.unproject([cam.cx + 0.9 * cam.fx, cam.cy]).is_some());
         assert!(cam.unproject([cam.cx + 1.2 * cam.fx, cam.cy]).is_none());
         let fold = cam.fold_angle_rad().unwrap();
@@ -743,7 +1050,7 @@ mod tests {
             (fold - (1.0_f64 / 0.45).powf(1.0 / 8.0)).abs() < 1e-9,
             "{fold}"
         );
-        assert!(FisheyeCamera::default_camera().fold_angle_rad().unwrap() > 1.9);
+        assert!(Camera::default_camera().fold_angle_rad().unwrap() > 1.9);
     }
 
     #[test]
@@ -752,26 +1059,41 @@ mod tests {
             camera_matrix:\n  rows: 3\n  cols: 3\n  data: [443.4, 0, 730.0, 0, 442.9, 536.6, 0, 0, 1]\n\
             distortion_model: equidistant\n\
             distortion_coefficients:\n  rows: 1\n  cols: 4\n  data: [0.019, -0.005, 0.0067, -0.0016]\n";
-        let cam = FisheyeCamera::from_yaml_str(ros, "ros.yaml").unwrap();
+        let cam = Camera::from_yaml_str(ros, "ros.yaml").unwrap();
         assert_eq!((cam.width, cam.fx, cam.cy), (1440, 443.4, 536.6));
-        assert_eq!(cam.k, [0.019, -0.005, 0.0067, -0.0016]);
+        assert_eq!(fisheye_k(&cam), [0.019, -0.005, 0.0067, -0.0016]);
 
         let opencv = "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n\
             camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 300., 0., 320., 0., 301., 240., 0., 0., 1. ]\n\
             distortion_coefficients: !!opencv-matrix\n   rows: 4\n   cols: 1\n   dt: d\n   data: [ 0.1, 0.01, 0.001, 0.0001 ]\n";
-        let cam = FisheyeCamera::from_yaml_str(opencv, "cv.yaml").unwrap();
-        assert_eq!((cam.width, cam.fy, cam.k[3]), (640, 301.0, 0.0001));
+        let cam = Camera::from_yaml_str(opencv, "cv.yaml").unwrap();
+        assert_eq!((cam.width, cam.fy, fisheye_k(&cam)[3]), (640, 301.0, 0.0001));
 
-        let pinhole = ros.replace("equidistant", "plumb_bob");
-        let e = FisheyeCamera::from_yaml_str(&pinhole, "ros.yaml")
+        let pinhole = ros.replace("equidistant", "plumb_bob").replace(
+            "[0.019, -0.005, 0.0067, -0.0016]",
+            "[0.019, -0.005, 0.0067, -0.0016, 0.001]",
+        );
+        let cam = Camera::from_yaml_str(&pinhole, "ros.yaml").unwrap();
+        assert_eq!(
+            cam.lens,
+            Lens::PlumbBob([0.019, -0.005, 0.0067, -0.0016, 0.001])
+        );
+        let e = Camera::from_yaml_str(&ros.replace("equidistant", "rational_polynomial"), "r.yaml")
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("ros.yaml") && e.contains("distortion_model") && e.contains("plumb_bob"),
+            e.contains("r.yaml") && e.contains("distortion_model") && e.contains("rational"),
             "{e}"
         );
+        let e = Camera::from_yaml_str(&ros.replace("equidistant", "plumb_bob").replace(
+            "[0.019, -0.005, 0.0067, -0.0016]",
+            "[0.019, -0.005, 0.0067]",
+        ), "p.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("distortion_coefficients") && e.contains("plumb_bob"), "{e}");
         let short = ros.replace("[0.019, -0.005, 0.0067, -0.0016]", "[0.1, 0.2]");
-        let e = FisheyeCamera::from_yaml_str(&short, "ros.yaml")
+        let e = Camera::from_yaml_str(&short, "ros.yaml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("distortion_coefficients"), "{e}");
@@ -780,7 +1102,7 @@ mod tests {
     #[test]
     fn bad_files_name_the_field() {
         let no_k = "image_width: 10\nimage_height: 10\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(no_k, "f.yaml")
+        let e = Camera::from_yaml_str(no_k, "f.yaml")
             .unwrap_err()
             .to_string();
         assert!(
@@ -789,25 +1111,81 @@ mod tests {
         );
 
         let short_k = "image_width: 10\nimage_height: 10\nintrinsic_coeffs:\n- [1,2,3]\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(short_k, "f.yaml")
+        let e = Camera::from_yaml_str(short_k, "f.yaml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("9 numbers"), "{e}");
 
         let neg_f = "image_width: 10\nimage_height: 10\nintrinsic_coeffs:\n- [-1,0,5,0,1,5,0,0,1]\ndistortion_coeffs:\n- [0,0,0,0]\n";
-        let e = FisheyeCamera::from_yaml_str(neg_f, "f.yaml")
+        let e = Camera::from_yaml_str(neg_f, "f.yaml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("focal"), "{e}");
 
-        let e = FisheyeCamera::from_yaml_str("[not, a, map", "f.yaml")
+        let e = Camera::from_yaml_str("[not, a, map", "f.yaml")
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("f.yaml: not a camera calibration"), "{e}");
 
-        let e = FisheyeCamera::from_file(Path::new("/nonexistent/cam.yaml"))
+        let e = Camera::from_file(Path::new("/nonexistent/cam.yaml"))
             .unwrap_err()
             .to_string();
         assert!(e.contains("/nonexistent/cam.yaml"), "{e}");
+    }
+
+    #[test]
+    fn the_bluerov2_camera_is_a_pinhole() {
+        let cam = Camera::from_yaml_str(BLUEROV2_CAMERA_YAML, BLUEROV2_CAMERA_NAME).unwrap();
+        assert_eq!((cam.width, cam.height), (1920, 1080));
+        assert_eq!(
+            cam.lens,
+            Lens::PlumbBob([0.019645, 0.007271, -0.004324, -0.001628, 0.0])
+        );
+        assert_eq!(cam.lens.ros_name(), "plumb_bob");
+        // Its radial mapping never folds; the usable angle is the pinhole's cap.
+        assert!(cam.fold_angle_rad().is_none());
+        assert!((cam.usable_angle_rad() - 85_f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn pinhole_unproject_inverts_project() {
+        let mut cam = Camera::from_yaml_str(BLUEROV2_CAMERA_YAML, BLUEROV2_CAMERA_NAME).unwrap();
+        for skew in [0.0, 2.5] {
+            cam.skew = skew;
+            for theta_deg in [0.0_f64, 0.5, 10.0, 30.0, 45.0, 60.0] {
+                for phi_deg in [0.0_f64, 37.0, 145.0, 260.0] {
+                    let (t, f) = (theta_deg.to_radians(), phi_deg.to_radians());
+                    let ray = Vector3::new(t.sin() * f.cos(), t.sin() * f.sin(), t.cos());
+                    let px = cam.project(&ray).unwrap();
+                    let back = cam.unproject(px).unwrap();
+                    assert!(
+                        (back - ray).norm() < 1e-12,
+                        "θ {theta_deg}°, φ {phi_deg}°: {back:?} vs {ray:?}"
+                    );
+                }
+            }
+        }
+        assert!(cam.project(&Vector3::new(0.1, 0.0, 0.0)).is_none());
+        // A lens whose radial part folds at r = 1 (θ = 45°): no ray past it.
+        cam.lens = Lens::PlumbBob([-1.0 / 3.0, 0.0, 0.0, 0.0, 0.0]);
+        let fold = cam.fold_angle_rad().unwrap();
+        assert!((fold - core::f64::consts::FRAC_PI_4).abs() < 1e-9, "{fold}");
+        assert!(cam.unproject([cam.cx + 0.5 * cam.fx, cam.cy]).is_some());
+        assert!(cam.unproject([cam.cx + 0.7 * cam.fx, cam.cy]).is_none());
+    }
+
+    #[test]
+    fn cameras_serialize_with_their_lens() {
+        let fisheye = Camera::default_camera();
+        let json = serde_json::to_string(&fisheye).unwrap();
+        assert!(json.contains("\"k\":[") && !json.contains("plumb_bob"), "{json}");
+        assert_eq!(serde_json::from_str::<Camera>(&json).unwrap(), fisheye);
+        let pinhole = Camera::from_yaml_str(BLUEROV2_CAMERA_YAML, BLUEROV2_CAMERA_NAME).unwrap();
+        let json = serde_json::to_string(&pinhole).unwrap();
+        assert!(json.contains("\"plumb_bob\":["), "{json}");
+        assert_eq!(serde_json::from_str::<Camera>(&json).unwrap(), pinhole);
+        let both = json.replace("\"plumb_bob\"", "\"k\":[0,0,0,0],\"plumb_bob\"");
+        let e = serde_json::from_str::<Camera>(&both).unwrap_err().to_string();
+        assert!(e.contains("both"), "{e}");
     }
 }

@@ -10,8 +10,8 @@
 
 use std::path::{Path, PathBuf};
 
-use breadcrumb_camera_model::FisheyeCamera;
-use breadcrumb_camera_model::vehicle_from_downward_camera;
+use breadcrumb_camera_model::Camera;
+use breadcrumb_camera_model::CameraMount;
 use breadcrumb_interfaces::{FrameTruth, SimWorld, WorldPose};
 use breadcrumb_sim::world::{pose_from_nalgebra, pose_to_nalgebra};
 use breadcrumb_sim::{RenderOptions, Renderer, World};
@@ -71,6 +71,7 @@ pub enum SourceError {
 #[derive(Debug)]
 pub struct SimSource {
     renderer: Renderer,
+    mount: CameraMount,
     world: Option<World>,
     world_version: u64,
     stamp_ns: u64,
@@ -78,11 +79,12 @@ pub struct SimSource {
 }
 
 impl SimSource {
-    /// A source rendering through `camera`.
+    /// A source rendering through `camera`, mounted on the vehicle at `mount`.
     #[must_use]
-    pub fn new(camera: FisheyeCamera, options: RenderOptions) -> Self {
+    pub fn new(camera: Camera, mount: CameraMount, options: RenderOptions) -> Self {
         Self {
             renderer: Renderer::new(camera, options),
+            mount,
             world: None,
             world_version: u64::MAX,
             stamp_ns: 0,
@@ -137,8 +139,9 @@ impl SimSource {
             .world
             .as_ref()
             .ok_or_else(|| SourceError::World("no world received yet".to_owned()))?;
-        let (p, q) = pose_to_nalgebra(&world.vehicle);
-        let world_from_camera = q.to_rotation_matrix() * vehicle_from_downward_camera();
+        let (vehicle, q) = pose_to_nalgebra(&world.vehicle);
+        let world_from_camera = self.mount.world_from_camera(&q);
+        let p = nalgebra::Point3::from(self.mount.camera_position(&vehicle.coords, &q));
         self.renderer
             .render(world, &p, &world_from_camera, seq, out, stride)?;
         let camera = pose_from_nalgebra(
@@ -485,13 +488,14 @@ impl Source {
     /// [`SourceError`] naming the spec, device or folder.
     pub fn open(
         spec: &str,
-        camera: FisheyeCamera,
+        camera: Camera,
+        mount: CameraMount,
         render: RenderOptions,
         publish_stamp: bool,
     ) -> Result<Self, SourceError> {
         let (width, height) = (camera.width, camera.height);
         let kind = if Self::spec_needs_world(spec) {
-            SourceKind::Sim(Box::new(SimSource::new(camera, render)))
+            SourceKind::Sim(Box::new(SimSource::new(camera, mount, render)))
         } else if let Some(device) = spec.strip_prefix("opencv:") {
             SourceKind::Opencv(OpencvSource::open(device)?)
         } else if let Some(dir) = spec.strip_prefix("images:") {

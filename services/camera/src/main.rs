@@ -68,7 +68,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         return Ok(()); // before any device, folder or recording is opened
     }
     let publish = args.stamp == "publish";
-    let mut source = Source::open(&args.source, camera, render, publish)?;
+    let mut source = Source::open(&args.source, camera, args.camera.mount(), render, publish)?;
     let (width, height) = (source.width, source.height);
     let recorder = args.record.as_deref().map(Recorder::create).transpose();
     let mut recorder = recorder.map_err(anyhow::Error::msg).context("--record")?;

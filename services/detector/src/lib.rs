@@ -11,7 +11,7 @@ use core::ptr::NonNull;
 
 use apriltag::{DetectorBuilder, Family};
 use apriltag_sys as sys;
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_interfaces::MarkerObservation;
 
 pub use pose::{CvCamera, CvError, SquareSolver};
@@ -352,7 +352,7 @@ impl PoseStage {
     ///
     /// # Errors
     /// [`CvError`] if OpenCV cannot build its matrices.
-    pub fn new(camera: &FisheyeCamera, marker_side_m: f64) -> Result<Self, CvError> {
+    pub fn new(camera: &Camera, marker_side_m: f64) -> Result<Self, CvError> {
         Ok(Self {
             camera: CvCamera::new(camera)?,
             solver: SquareSolver::new(marker_side_m)?,

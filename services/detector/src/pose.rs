@@ -1,14 +1,15 @@
-//! The OpenCV calls of marker pose estimation: `cv::fisheye` projection and undistortion, and
+//! The OpenCV calls of marker pose estimation: projection and undistortion (`cv::fisheye` for
+//! a fisheye lens; `projectPoints` and `undistortPointsIter` for a `plumb_bob` one), and
 //! `solvePnP` with `SOLVEPNP_IPPE_SQUARE`. The detector service runs them on detected corners;
 //! the noise calibration runs the same calls on simulated corners, so the calibrated noise is
 //! the noise of this pipeline.
 //!
-//! OpenCV's `fisheye::undistortPoints` ignores the skew entry `K[0][1]` (its `projectPoints`
-//! takes skew as a separate `alpha`), so pixels are deskewed in Rust first
-//! ([`FisheyeCamera::deskew`], exact) and OpenCV gets `K` without skew. Both directions are
+//! OpenCV's `fisheye::undistortPoints`, `projectPoints` and `undistortPoints` ignore the skew
+//! entry `K[0][1]` (`fisheye::projectPoints` takes it as a separate `alpha`), so pixels are
+//! deskewed in Rust first ([`Camera::deskew`], exact) and OpenCV gets `K` without skew. Both directions are
 //! checked against the pure-Rust model in this crate's tests.
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::{Camera, Lens};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use opencv::calib3d;
 use opencv::core::{Mat, Point2d, Point3d, TermCriteria, TermCriteria_Type, Vec3d, Vector};
@@ -37,7 +38,7 @@ pub struct CvCamera {
     d: Mat,
     alpha: f64,
     criteria: TermCriteria,
-    camera: FisheyeCamera,
+    camera: Camera,
 }
 
 impl CvCamera {
@@ -45,23 +46,33 @@ impl CvCamera {
     ///
     /// # Errors
     /// [`CvError`] if OpenCV cannot allocate the matrices.
-    pub fn new(camera: &FisheyeCamera) -> Result<Self, CvError> {
+    pub fn new(camera: &Camera) -> Result<Self, CvError> {
         let k = Mat::from_slice_2d(&[
             [camera.fx, 0.0, camera.cx],
             [0.0, camera.fy, camera.cy],
             [0.0, 0.0, 1.0],
         ])
         .map_err(cv_err("Mat"))?;
-        let d = Mat::from_slice(&camera.k)
+        let d = Mat::from_slice(camera.lens.coefficients())
             .and_then(|m| m.try_clone())
             .map_err(cv_err("Mat"))?;
-        // Newton's method converges quadratically: stop when the step is below 1e-14 rad, which
-        // leaves the angle exact to double precision (OpenCV's default stops at 1e-8).
-        let criteria = TermCriteria::new(
-            TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
-            30,
-            1e-14,
-        )
+        let criteria = match camera.lens {
+            // Newton's method converges quadratically: stop when the step is below 1e-14 rad,
+            // which leaves the angle exact to double precision (OpenCV's default stops at 1e-8).
+            Lens::Fisheye(_) => TermCriteria::new(
+                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                30,
+                1e-14,
+            ),
+            // `undistortPointsIter`'s fixed-point iteration converges linearly; it stops when
+            // the point reprojects within 1e-12 px (the default `undistortPoints`, 5
+            // iterations, stops near 1e-5 px).
+            Lens::PlumbBob(_) => TermCriteria::new(
+                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                100,
+                1e-12,
+            ),
+        }
         .map_err(cv_err("TermCriteria"))?;
         Ok(Self {
             k,
@@ -72,7 +83,8 @@ impl CvCamera {
         })
     }
 
-    /// `cv::fisheye::projectPoints` of camera-frame points (skew passed as OpenCV's `alpha`).
+    /// OpenCV's projection of camera-frame points: `cv::fisheye::projectPoints` (skew passed as
+    /// its `alpha`), or `projectPoints` (skew added back after it).
     ///
     /// # Errors
     /// [`CvError`].
@@ -80,22 +92,44 @@ impl CvCamera {
         let object: Vector<Point3d> = points.iter().map(|p| Point3d::new(p.x, p.y, p.z)).collect();
         let mut image = Vector::<Point2d>::new();
         let zero = Vec3d::from([0.0; 3]);
-        calib3d::fisheye_project_points_vec(
-            &object,
-            &mut image,
-            &zero,
-            &zero,
-            &self.k,
-            &self.d,
-            self.alpha,
-            &mut opencv::core::no_array(),
-        )
-        .map_err(cv_err("fisheye::projectPoints"))?;
-        Ok(image.iter().map(|p| [p.x, p.y]).collect())
+        match self.camera.lens {
+            Lens::Fisheye(_) => {
+                calib3d::fisheye_project_points_vec(
+                    &object,
+                    &mut image,
+                    &zero,
+                    &zero,
+                    &self.k,
+                    &self.d,
+                    self.alpha,
+                    &mut opencv::core::no_array(),
+                )
+                .map_err(cv_err("fisheye::projectPoints"))?;
+                Ok(image.iter().map(|p| [p.x, p.y]).collect())
+            }
+            Lens::PlumbBob(_) => {
+                calib3d::project_points(
+                    &object,
+                    &zero,
+                    &zero,
+                    &self.k,
+                    &self.d,
+                    &mut image,
+                    &mut opencv::core::no_array(),
+                    0.0,
+                )
+                .map_err(cv_err("projectPoints"))?;
+                let c = &self.camera;
+                Ok(image
+                    .iter()
+                    .map(|p| [p.x + c.skew * (p.y - c.cy) / c.fy, p.y])
+                    .collect())
+            }
+        }
     }
 
-    /// `cv::fisheye::undistortPoints` of distorted pixels (deskewed first), giving normalized
-    /// coordinates `(x / z, y / z)`.
+    /// OpenCV's undistortion of distorted pixels (deskewed first): `cv::fisheye::undistortPoints`
+    /// or `undistortPointsIter`, giving normalized coordinates `(x / z, y / z)`.
     ///
     /// # Errors
     /// [`CvError`].
@@ -117,16 +151,28 @@ impl CvCamera {
         distorted: &Vector<Point2d>,
         undistorted: &mut Vector<Point2d>,
     ) -> Result<(), CvError> {
-        calib3d::fisheye_undistort_points(
-            distorted,
-            undistorted,
-            &self.k,
-            &self.d,
-            &opencv::core::no_array(),
-            &opencv::core::no_array(),
-            self.criteria,
-        )
-        .map_err(cv_err("fisheye::undistortPoints"))
+        match self.camera.lens {
+            Lens::Fisheye(_) => calib3d::fisheye_undistort_points(
+                distorted,
+                undistorted,
+                &self.k,
+                &self.d,
+                &opencv::core::no_array(),
+                &opencv::core::no_array(),
+                self.criteria,
+            )
+            .map_err(cv_err("fisheye::undistortPoints")),
+            Lens::PlumbBob(_) => calib3d::undistort_points_iter(
+                distorted,
+                undistorted,
+                &self.k,
+                &self.d,
+                &opencv::core::no_array(),
+                &opencv::core::no_array(),
+                self.criteria,
+            )
+            .map_err(cv_err("undistortPointsIter")),
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 //! transport: refusing a frame that is not what the camera file promises, and turning a frame's
 //! tags into its observations.
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_interfaces::{FrameHeader, MarkerObservations, PixelFormat};
 use iceoryx2_bb_container::vector::Vector as _;
 
@@ -72,7 +72,7 @@ impl DetectorOptions {
 pub fn check_frame(
     header: &FrameHeader,
     payload_len: usize,
-    camera: &FisheyeCamera,
+    camera: &Camera,
 ) -> Result<(), String> {
     header
         .validate(payload_len)
@@ -121,7 +121,7 @@ mod tests {
 
     #[test]
     fn frames_that_break_the_camera_file_are_named() {
-        let camera = FisheyeCamera::default_camera();
+        let camera = Camera::default_camera();
         let (w, h) = (camera.width, camera.height);
         let header = FrameHeader {
             seq: 5,

@@ -28,7 +28,7 @@
 //! ([`MarkerDetector::window_alignment`]), so a window finds a tag's corners where the full
 //! frame does (the tests check they agree to a thousandth of a pixel).
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_interfaces::{MarkerMap, MarkerObservation, MarkerPose};
 use breadcrumb_node::cpu::{allowed_cpus, current_cpu, pin_current_thread};
 use iceoryx2_bb_container::vector::Vector;
@@ -49,7 +49,7 @@ pub struct Hint {
 /// largest of `seen` (this frame's observations) that is a landmark gives; none without one.
 #[must_use]
 pub fn hints_from_map(
-    camera: &FisheyeCamera,
+    camera: &Camera,
     side_m: f64,
     map: &MarkerMap,
     seen: &[MarkerObservation],
@@ -78,7 +78,7 @@ pub fn hints_from_map(
 /// `side_m`) project inside the frame, `min_side_px` or more apart, is a hint.
 #[must_use]
 pub fn predict_hints(
-    camera: &FisheyeCamera,
+    camera: &Camera,
     side_m: f64,
     min_side_px: f64,
     anchor: &MarkerObservation,

@@ -1,6 +1,6 @@
 //! The detector on frames the simulator renders: ids, corner order and pose against the truth.
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_detector::{DetectorConfig, MarkerDetector, PoseStage};
 use breadcrumb_sim::{RenderOptions, Renderer, World};
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
@@ -12,7 +12,7 @@ fn down(yaw: f64) -> Rotation3<f64> {
 
 #[test]
 fn rendered_markers_are_found_with_their_pose() {
-    let camera = FisheyeCamera::default_camera();
+    let camera = Camera::default_camera();
     let mut renderer = Renderer::new(camera.clone(), RenderOptions::default());
     let world = World::marker_field(3, 2, 2);
     let eye = Point3::new(0.9, 0.5, 1.1);

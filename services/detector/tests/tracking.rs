@@ -2,7 +2,7 @@
 //! same corners, while searching a fraction of the frame; it recovers a tag that leaves its
 //! window on the same frame; it picks up a tag that came into view at the next full pass.
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_detector::{
     DetectorConfig, MarkerDetector, Pass, PoseStage, TagDetection, TrackingConfig,
     TrackingDetector, predict_hints,
@@ -22,7 +22,7 @@ struct Scene {
 
 impl Scene {
     fn new() -> Self {
-        let camera = FisheyeCamera::default_camera();
+        let camera = Camera::default_camera();
         let (w, h) = (camera.width as usize, camera.height as usize);
         Self {
             renderer: Renderer::new(camera, RenderOptions::default()),
@@ -241,7 +241,7 @@ fn a_marker_the_map_predicts_in_view_is_found_on_the_next_frame() {
         .expect("tracks");
     assert_eq!(first.tags.len(), 5);
     // The map knows every marker; one observation gives the camera pose.
-    let camera = FisheyeCamera::default_camera();
+    let camera = Camera::default_camera();
     let mut stage = PoseStage::new(&camera, world.marker_side_m).expect("opencv");
     let anchor_tag = first.tags.iter().find(|t| t.id == 0).expect("marker 0");
     let anchor = stage.observe(anchor_tag).expect("opencv").expect("a pose");
@@ -311,7 +311,7 @@ fn a_hint_that_finds_nothing_is_retried_only_now_and_then() {
     let mut scene = Scene::new();
     let world = World::marker_field(3, 2, 2);
     let eye = Point3::new(0.9, 0.45, 1.1);
-    let camera = FisheyeCamera::default_camera();
+    let camera = Camera::default_camera();
     let mut gone = world.clone();
     gone.markers.retain(|m| m.id != 5);
     let (mut tracker, _) = detectors(100);

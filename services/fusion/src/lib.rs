@@ -15,7 +15,7 @@
 pub mod localize;
 pub mod service;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_noise::{NoiseError, NoiseModel, NoisePredictor, certainty, lambda_max};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -203,7 +203,7 @@ pub fn downward_camera(yaw_rad: f64) -> Rotation3<f64> {
 const CORNERS: [(f64, f64); 4] = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
 
 /// True when every point (camera frame) projects inside the image.
-fn in_image(camera: &FisheyeCamera, points: &[Vector3<f64>]) -> bool {
+fn in_image(camera: &Camera, points: &[Vector3<f64>]) -> bool {
     points
         .iter()
         .all(|p| camera.project(p).is_some_and(|px| camera.contains(px)))
@@ -213,7 +213,7 @@ fn in_image(camera: &FisheyeCamera, points: &[Vector3<f64>]) -> bool {
 /// image plane (a flat marker under a downward camera), is wholly in the image.
 #[must_use]
 pub fn flat_marker_in_image(
-    camera: &FisheyeCamera,
+    camera: &Camera,
     p_camera_m: &Vector3<f64>,
     side_m: f64,
 ) -> bool {
@@ -284,7 +284,7 @@ pub struct View {
 /// [`FusionError`] only if the fusion of the predicted covariances fails (a broken noise model).
 pub fn predict_view<P: NoisePredictor>(
     model: &NoiseModel<P>,
-    camera: &FisheyeCamera,
+    camera: &Camera,
     camera_world_m: &Vector3<f64>,
     world_from_camera: &Rotation3<f64>,
     markers: &[PlacedMarker],
@@ -502,7 +502,7 @@ mod tests {
     #[test]
     fn predicted_view_is_in_the_world_frame() {
         use breadcrumb_noise::{DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M};
-        let camera = FisheyeCamera::default_camera();
+        let camera = Camera::default_camera();
         let model =
             NoiseModel::first_principles(camera.focal_px(), DEFAULT_MARKER_SIDE_M, 0.15).unwrap();
         let at = Vector3::new(0.3, -0.2, 1.0);

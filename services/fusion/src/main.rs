@@ -37,6 +37,11 @@ struct Args {
     /// by then, the newest sample within `--max-attitude-gap-ms` is held. 0: never wait.
     #[arg(long, default_value_t = 50)]
     attitude_wait_ms: u64,
+    /// The camera's mount on the vehicle (the calibration itself is not used here): the pose
+    /// is the vehicle's origin, the camera's offset taken out with the attitude at each
+    /// frame's stamp.
+    #[command(flatten)]
+    camera: breadcrumb_node::args::CameraArg,
 }
 
 /// The last frames' observations, waiting for their covariances; and the most frames joined
@@ -57,6 +62,7 @@ fn main() -> std::process::ExitCode {
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut attitude = args.attitude;
     let max_gap_ns = args.max_attitude_gap_ms.saturating_mul(1_000_000);
+    let mount = args.camera.mount();
     let wait_ns = args.attitude_wait_ms.saturating_mul(1_000_000);
     // A frame's wait ends on the next attitude sample; the timer ends it when none comes (no
     // timer where nothing ever waits: a constant attitude, or no wait).
@@ -129,6 +135,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 &j.covariances,
                 map.as_ref(),
                 &attitude,
+                &mount,
                 max_gap_ns,
                 args.alpha,
             );

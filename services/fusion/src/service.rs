@@ -1,7 +1,7 @@
 //! The fusion service's work (`breadcrumb-fusion`): one frame's observations, their predicted
 //! covariances, the marker map and the attitude in, one [`PoseEstimate`] out.
 
-use breadcrumb_camera_model::vehicle_from_downward_camera;
+use breadcrumb_camera_model::CameraMount;
 use breadcrumb_interfaces::{
     FusionStatus, MarkerMap, MarkerObservations, ObservationCovariances, PoseEstimate, Usability,
 };
@@ -93,7 +93,10 @@ impl Attitude {
 }
 
 /// The pose of one frame: every usable observation whose covariance entry matches it (same id,
-/// in order) and whose marker is a landmark of `map`, fused in the world frame. An id seen twice
+/// in order) and whose marker is a landmark of `map`, fused in the world frame. The position is
+/// the vehicle's origin: each reading is carried from the camera into the body frame through
+/// `mount` (its offset turned by the attitude at the frame's stamp), so the camera's offset
+/// never reaches a consumer of the pose. An id seen twice
 /// in one frame (a duplicate tag or a false decode) is not trusted at all. A frame with no
 /// attitude within `max_gap_ns` of its stamp, no usable marker or a degenerate fusion gets the
 /// status that says so and no position.
@@ -103,6 +106,7 @@ pub fn estimate(
     cov: &ObservationCovariances,
     map: Option<&MarkerMap>,
     attitude: &Attitude,
+    mount: &CameraMount,
     max_gap_ns: u64,
     alpha: f64,
 ) -> PoseEstimate {
@@ -119,8 +123,7 @@ pub fn estimate(
         out.status = FusionStatus::NoAttitude.into();
         return out;
     };
-    let world_from_camera =
-        world_from_vehicle.to_rotation_matrix() * vehicle_from_downward_camera();
+    let world_from_vehicle = world_from_vehicle.to_rotation_matrix();
     let observed = obs.observations.as_slice();
     let twice = |id: u32| observed.iter().filter(|o| o.id == id).count() > 1;
     let readings: Vec<CameraReading> = cov
@@ -131,10 +134,16 @@ pub fn estimate(
         .filter(|(e, o)| e.usability == Usability::Usable && e.id == o.id && !twice(e.id))
         .map(|(e, o)| {
             let c = e.covariance_camera_m2;
+            let (p, sigma) = mount.to_vehicle(
+                &Vector3::from(o.position_camera_m),
+                &Matrix3::from_fn(|r, k| c[r][k]),
+            );
+            // Readings in the body frame: `localize` then fuses them with `world_from_vehicle`
+            // and locates the vehicle's origin.
             CameraReading {
                 id: e.id,
-                p_camera_m: Vector3::from(o.position_camera_m),
-                sigma_camera_m2: Matrix3::from_fn(|r, k| c[r][k]),
+                p_camera_m: p,
+                sigma_camera_m2: sigma,
             }
         })
         .collect();
@@ -142,7 +151,7 @@ pub fn estimate(
         map.and_then(|m| m.landmark(id))
             .map(|e| Vector3::from(e.pose.position_m()))
     };
-    match localize(&readings, landmark, &world_from_camera, alpha) {
+    match localize(&readings, landmark, &world_from_vehicle, alpha) {
         Ok(l) => {
             out.status = FusionStatus::Ok.into();
             out.position_world_m = l.position_m.into();
@@ -164,6 +173,7 @@ pub fn estimate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use breadcrumb_camera_model::CameraMount;
     use breadcrumb_interfaces::{MarkerObservation, PredictedCovariance};
 
     #[test]
@@ -217,19 +227,82 @@ mod tests {
         // An AHRS with no sample near the frame: no attitude.
         let ahrs = Attitude::parse("ahrs").unwrap();
         assert_eq!(
-            estimate(&obs, &cov, None, &ahrs, 1, 0.02).status,
+            estimate(&obs, &cov, None, &ahrs, &CameraMount::downward(), 1, 0.02).status,
             FusionStatus::NoAttitude
         );
         // Level, but no map: no usable marker.
         let level = Attitude::parse("constant:1,0,0,0").unwrap();
-        let e = estimate(&obs, &cov, None, &level, 1, 0.02);
+        let e = estimate(&obs, &cov, None, &level, &CameraMount::downward(), 1, 0.02);
         assert_eq!(e.status, FusionStatus::NoUsableMarkers);
         assert_eq!((e.frame_seq, e.source_stamp_ns), (7, 1_000));
         // A duplicated id is not trusted, even with a map.
         let (obs, cov) = frame(&[3, 3]);
         assert_eq!(
-            estimate(&obs, &cov, None, &level, 1, 0.02).status,
+            estimate(&obs, &cov, None, &level, &CameraMount::downward(), 1, 0.02).status,
             FusionStatus::NoUsableMarkers
         );
+    }
+
+    /// A camera 25 cm ahead of and 10 cm below the vehicle's origin, tilted 20° forward, on a
+    /// vehicle rolled, pitched and turned: the readings the camera would make of three
+    /// markers give back the vehicle's origin, not the camera's position, and the covariance
+    /// turns with the mount.
+    #[test]
+    fn the_pose_is_the_vehicle_origin_whatever_the_mount() {
+        use breadcrumb_interfaces::{MarkerMapEntry, MarkerPose};
+        let mount = CameraMount::parse("0.25,0.05,-0.1,180,-20,0").unwrap();
+        let world_from_vehicle = UnitQuaternion::from_euler_angles(0.05, -0.08, 1.2);
+        let vehicle = Vector3::new(0.7, -0.3, 1.1);
+        let camera = mount.camera_position(&vehicle, &world_from_vehicle);
+        let world_from_camera = mount.world_from_camera(&world_from_vehicle);
+        let markers = [
+            Vector3::new(0.9, -0.2, 0.0),
+            Vector3::new(0.5, -0.6, 0.0),
+            Vector3::new(1.2, 0.1, 0.0),
+        ];
+        let mut map = MarkerMap::default();
+        let (mut obs, mut cov) = frame(&[]);
+        let sigma_camera = Matrix3::new(1e-6, 0.0, 0.0, 0.0, 2e-6, 0.0, 0.0, 0.0, 9e-6);
+        for (id, m) in (0_u32..).zip(&markers) {
+            let _ = map.markers.push(MarkerMapEntry {
+                id,
+                in_gripper: false.into(),
+                pose: MarkerPose {
+                    x_m: m.x,
+                    y_m: m.y,
+                    z_m: m.z,
+                    yaw_rad: 0.0,
+                },
+            });
+            let seen = world_from_camera.inverse() * (m - camera);
+            let _ = obs.observations.push(MarkerObservation {
+                id,
+                position_camera_m: seen.into(),
+                ..MarkerObservation::default()
+            });
+            let _ = cov.entries.push(PredictedCovariance {
+                id,
+                usability: Usability::Usable.into(),
+                covariance_camera_m2: sigma_camera.transpose().into(),
+                ..PredictedCovariance::default()
+            });
+        }
+        let q = world_from_vehicle.quaternion();
+        let attitude =
+            Attitude::parse(&format!("constant:{},{},{},{}", q.w, q.i, q.j, q.k)).unwrap();
+        let e = estimate(&obs, &cov, Some(&map), &attitude, &mount, 100, 0.02);
+        assert_eq!(e.status, FusionStatus::Ok);
+        let got = Vector3::from(e.position_world_m);
+        assert!((got - vehicle).norm() < 1e-9, "{got} vs the vehicle's {vehicle}");
+        assert!((got - camera).norm() > 0.2, "not the camera's position");
+        // Each reading's covariance in the world is the camera's turned by world_from_camera;
+        // three equal ones fuse to a third of it.
+        let r = world_from_camera.matrix();
+        let want = r * sigma_camera * r.transpose() / 3.0;
+        let c = Matrix3::from_fn(|i, k| e.covariance_world_m2[i][k]);
+        assert!((c - want).norm() < 1e-12 * want.norm().max(1.0), "{c} vs {want}");
+        // The downward mount at the origin locates the camera itself: another answer.
+        let e = estimate(&obs, &cov, Some(&map), &attitude, &CameraMount::downward(), 100, 0.02);
+        assert!((Vector3::from(e.position_world_m) - vehicle).norm() > 0.1);
     }
 }

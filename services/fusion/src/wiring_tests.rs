@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use breadcrumb_camera_model::CameraMount;
 use breadcrumb_fusion::service::{Attitude, estimate};
 use breadcrumb_interfaces::topics::{
     ATTITUDE, COVARIANCES, Delivery, HEALTH, MARKER_MAP, OBSERVATIONS, POSE,
@@ -66,6 +67,10 @@ fn start_on(
         alpha: 0.05,
         max_attitude_gap_ms: 100,
         attitude_wait_ms: wait_ms,
+        camera: breadcrumb_node::args::CameraArg {
+            file: None,
+            mount: None,
+        },
     };
     let node = InProcess::start("fusion", args, wiring)?;
     let peer = node.peer()?;
@@ -124,7 +129,7 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
     })?;
 
     let level = Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?;
-    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &level, 100_000_000, 0.05);
+    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &level, &CameraMount::downward(), 100_000_000, 0.05);
     assert_eq!(got.status, FusionStatus::Ok);
     assert!(
         got.trace.fusion.received_ns > 0,
@@ -173,7 +178,7 @@ fn a_reset_store_is_followed_at_its_new_epoch_whatever_its_version() -> anyhow::
         let got = wait_for("a pose", WITHIN, || {
             Ok(poses.receive()?.map(Delivery::valid).transpose()?)
         })?;
-        let mut want = estimate(&obs, &cov, Some(held), &level, 100_000_000, 0.05);
+        let mut want = estimate(&obs, &cov, Some(held), &level, &CameraMount::downward(), 100_000_000, 0.05);
         want.trace = got.trace;
         assert_eq!(got, want, "frame {frame_seq}");
         Ok(())
@@ -329,7 +334,7 @@ impl OnAhrs {
             assert!(ahrs.push(a.stamp_ns, a.world_from_vehicle));
         }
         let (obs, cov) = &self.frame;
-        let mut want = estimate(obs, cov, Some(&map(3, 0.5)), &ahrs, 100_000_000, 0.05);
+        let mut want = estimate(obs, cov, Some(&map(3, 0.5)), &ahrs, &CameraMount::downward(), 100_000_000, 0.05);
         want.trace = got.trace;
         assert_eq!(got, want);
         assert_eq!(got.status, FusionStatus::Ok);

@@ -8,9 +8,8 @@
 //!   forward, y right, z down); attitude as the rotation `ned_from_frd` (its quaternion, or
 //!   roll, pitch, yaw applied z-y-x).
 //!
-//! The camera sits at [`CameraMount::offset_m`] in the body frame: the fix locates the camera,
-//! and the vehicle's origin is the camera less the offset turned by the attitude at the frame's
-//! stamp.
+//! The poses on `fusion/pose` are already the vehicle's origin: the fusion takes the camera's
+//! mount (`--camera-mount`) out of each reading with the attitude at the frame's stamp.
 
 use nalgebra::{Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector3};
 
@@ -113,27 +112,6 @@ pub fn wrap_pi(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
     let r = a.rem_euclid(t);
     if r > std::f64::consts::PI { r - t } else { r }
-}
-
-/// Where the camera sits on the vehicle: its offset from the vehicle's origin in the body
-/// frame (FLU), metres.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CameraMount {
-    /// The camera's position in the body frame, metres.
-    pub offset_m: Vector3<f64>,
-}
-
-impl CameraMount {
-    /// The vehicle's origin in the world, from the camera's world position and the vehicle's
-    /// attitude at the same instant.
-    #[must_use]
-    pub fn vehicle_from_camera_position(
-        &self,
-        camera_world_m: &Vector3<f64>,
-        world_from_vehicle: &UnitQuaternion<f64>,
-    ) -> Vector3<f64> {
-        camera_world_m - world_from_vehicle * self.offset_m
-    }
 }
 
 /// The variance given to the attitude of a fix that carries no attitude information of its
@@ -260,16 +238,5 @@ mod tests {
         for yaw in [0.0, 1.0, -2.5, 3.0] {
             assert!((h.yaw_from_ned(h.yaw_to_ned(yaw)) - yaw).abs() < 1e-12);
         }
-    }
-
-    #[test]
-    fn the_camera_offset_is_removed_with_the_attitude() {
-        let mount = CameraMount {
-            offset_m: Vector3::new(0.2, 0.0, -0.1), // 20 cm forward, 10 cm below the origin
-        };
-        // Heading along world y (yaw 90°): forward is +y.
-        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, FRAC_PI_2);
-        let v = mount.vehicle_from_camera_position(&Vector3::new(1.0, 2.0, 1.0), &q);
-        assert!(close(&v, &Vector3::new(1.0, 1.8, 1.1)), "{v}");
     }
 }

@@ -11,7 +11,7 @@ use breadcrumb_interfaces::{
 use mavlink::dialects::ardupilotmega as apm;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use crate::frames::{CameraMount, WorldHeading, fix_covariance, upper_triangle};
+use crate::frames::{WorldHeading, fix_covariance, upper_triangle};
 
 /// ArduSub's GUIDED mode number (`custom_mode`).
 pub const ARDUSUB_GUIDED: u32 = 4;
@@ -378,8 +378,6 @@ pub fn attitude_of(message: &apm::MavMessage) -> Option<(u32, UnitQuaternion<f64
 pub struct Frames {
     /// The world's heading.
     pub heading: WorldHeading,
-    /// The camera's mount.
-    pub mount: CameraMount,
 }
 
 /// Why a pose is not sent as a fix.
@@ -387,14 +385,14 @@ pub struct Frames {
 pub enum NoFix {
     /// The loop marked it unusable (its status).
     Unusable(String),
-    /// No attitude at its stamp to remove the camera's offset with.
+    /// No attitude at its stamp for the message's attitude fields.
     NoAttitude,
     /// A number in it is not finite.
     NonFinite,
 }
 
-/// The fix of a located pose as VISION_POSITION_ESTIMATE: the vehicle's origin (the camera's
-/// position less its offset, turned by the attitude at the frame's stamp) in local NED, the
+/// The fix of a located pose as VISION_POSITION_ESTIMATE: the vehicle's origin (the fusion
+/// took the camera's offset out with the attitude at the frame's stamp) in local NED, the
 /// attitude at the stamp in NED / FRD with [`crate::frames::NO_ATTITUDE_VARIANCE_RAD2`], and
 /// the position covariance turned into NED.
 ///
@@ -416,8 +414,7 @@ pub fn vision_fix(
     if !(p.iter().all(|v| v.is_finite()) && c.iter().all(|v| v.is_finite())) {
         return Err(NoFix::NonFinite);
     }
-    let vehicle = frames.mount.vehicle_from_camera_position(&p, q);
-    let ned = frames.heading.position_to_ned(&vehicle);
+    let ned = frames.heading.position_to_ned(&p);
     let cov = frames.heading.covariance_to_ned(&c);
     let (roll, pitch, yaw) = frames.heading.attitude_to_ned(q).euler_angles();
     #[expect(clippy::cast_possible_truncation)] // MAVLink carries f32
@@ -448,8 +445,8 @@ pub fn position_and_yaw_mask() -> apm::PositionTargetTypemask {
         | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 }
 
-/// The mission's setpoint (where the camera goes) as a guided-mode position target of the
-/// vehicle's origin in local NED, for `target` (system, component).
+/// The mission's setpoint (where the vehicle's origin goes, as its poses are) as a guided-mode
+/// position target in local NED, for `target` (system, component).
 ///
 /// # Errors
 /// A setpoint with a number that is not finite, named.
@@ -466,13 +463,8 @@ pub fn position_target(
             setpoint.position_m, setpoint.yaw_rad
         ));
     }
-    // The mission's site is where the camera goes (its poses are the camera's); the autopilot
-    // flies the vehicle's origin there less the camera's offset, the vehicle level at the
-    // setpoint's heading.
-    let level = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), setpoint.yaw_rad);
-    let origin = frames.mount.vehicle_from_camera_position(&p, &level);
     let heading = &frames.heading;
-    let ned = heading.position_to_ned(&origin);
+    let ned = heading.position_to_ned(&p);
     #[expect(clippy::cast_possible_truncation)] // MAVLink carries f32
     Ok(apm::SET_POSITION_TARGET_LOCAL_NED_DATA {
         time_boot_ms: boot_ms,

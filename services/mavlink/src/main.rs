@@ -25,7 +25,7 @@ use breadcrumb_interfaces::{
     ManipulatorReply, ManipulatorStatus, VehicleAttitude, VehicleLink, VehicleStatus,
     monotonic_now_ns, wire_text,
 };
-use breadcrumb_mavlink::frames::{CameraMount, WorldHeading};
+use breadcrumb_mavlink::frames::WorldHeading;
 use breadcrumb_mavlink::link::{
     ARDUSUB_GUIDED, Autopilot, BootClock, Commands, Endpoint, Frames, Gripper, NoFix, Outcome,
     attitude_of, heartbeat, position_target, vision_fix,
@@ -33,7 +33,6 @@ use breadcrumb_mavlink::link::{
 use breadcrumb_mavlink::transport::{Event, Transport as Mavlink};
 use breadcrumb_node::{Node, Transport};
 use mavlink::dialects::ardupilotmega::{self as apm, MavMessage};
-use nalgebra::Vector3;
 
 /// The vehicle link.
 #[derive(Debug, clap::Parser)]
@@ -59,10 +58,6 @@ struct Args {
     /// Bearing of the world's x axis from north, clockwise, degrees (90: the world is ENU).
     #[arg(long, default_value_t = 90.0)]
     world_heading_deg: f64,
-    /// The camera's position on the vehicle, body frame (x forward, y left, z up), metres:
-    /// `X,Y,Z`. The fix is the camera's position; the vehicle's origin is sent.
-    #[arg(long, default_value = "0,0,0", value_parser = parse_offset)]
-    camera_offset: Vector3<f64>,
     /// How the manipulator's commands go: `gripper` (MAV_CMD_DO_GRIPPER) or
     /// `servo:OUTPUT:GRAB_US:RELEASE_US` (MAV_CMD_DO_SET_SERVO).
     #[arg(long, default_value = "gripper", value_parser = Gripper::parse)]
@@ -88,25 +83,20 @@ struct Args {
 }
 
 fn parse_origin(spec: &str) -> Result<[f64; 3], String> {
-    let v = parse_offset(spec).map_err(|_| format!("{spec:?}: expected LAT,LON,ALT_M"))?;
-    if v.x.abs() > 90.0 || v.y.abs() > 180.0 {
-        return Err(format!(
-            "{spec:?}: a latitude within ±90° and a longitude within ±180°"
-        ));
-    }
-    Ok([v.x, v.y, v.z])
-}
-
-fn parse_offset(spec: &str) -> Result<Vector3<f64>, String> {
     let v: Vec<f64> = spec
         .split(',')
         .map(|x| x.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|_| format!("{spec:?}: expected X,Y,Z in metres"))?;
-    match v.as_slice() {
-        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
-        _ => Err(format!("{spec:?}: expected three finite numbers X,Y,Z")),
+        .map_err(|_| format!("{spec:?}: expected LAT,LON,ALT_M"))?;
+    let [lat, lon, alt] = v.as_slice() else {
+        return Err(format!("{spec:?}: expected three numbers LAT,LON,ALT_M"));
+    };
+    if !v.iter().all(|c| c.is_finite()) || lat.abs() > 90.0 || lon.abs() > 180.0 {
+        return Err(format!(
+            "{spec:?}: a latitude within ±90° and a longitude within ±180°"
+        ));
     }
+    Ok([*lat, *lon, *alt])
 }
 
 /// How often the node looks at what the reader handed over.
@@ -121,12 +111,7 @@ fn main() -> std::process::ExitCode {
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let heading = WorldHeading::from_degrees(args.world_heading_deg)
         .unwrap_or_else(|e| breadcrumb_node::usage_error("--world-heading-deg", e));
-    let frames = Frames {
-        heading,
-        mount: CameraMount {
-            offset_m: args.camera_offset,
-        },
-    };
+    let frames = Frames { heading };
     let poses = node.input(&POSE)?;
     let setpoints = node.input(&SETPOINT)?;
     let server = node.server(&MANIPULATOR)?;

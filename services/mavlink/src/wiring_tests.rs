@@ -99,7 +99,6 @@ fn args(endpoint: &str) -> Args {
         target_system: 1,
         target_component: 1,
         world_heading_deg: 90.0,
-        camera_offset: Vector3::zeros(),
         gripper: Gripper::Gripper,
         heartbeat_timeout_ms: 2000,
         command_timeout_ms: 500,

@@ -88,43 +88,77 @@ mod tests {
     }
 }
 
-/// `--camera FILE`: the camera calibration (Kannala-Brandt YAML), read and checked while the
-/// arguments are parsed; without it, the shipped tank camera. Flatten it into a service's
-/// arguments (`#[command(flatten)] camera: CameraArg`).
+/// `--camera FILE|NAME` and `--camera-mount X,Y,Z,ROLL,PITCH,YAW`: the camera calibration (ROS
+/// `camera_info` YAML, fisheye or `plumb_bob`; or the name of a shipped camera,
+/// `flir_senko_tank` or `bluerov2_1080p`), read and checked while the arguments are parsed, and
+/// where it sits on the vehicle. Without a file, the shipped tank camera; the mount is the
+/// argument's, else the file's `camera_mount`, else the authors' (looking down, at the
+/// vehicle's origin). Flatten it into a service's arguments (`#[command(flatten)] camera:
+/// CameraArg`); give every service of a graph the same two.
 #[derive(Debug, Clone, clap::Args)]
 pub struct CameraArg {
-    /// The camera calibration [default: the shipped one of the tank camera].
-    #[arg(long = "camera", value_name = "FILE", value_parser = camera_file)]
+    /// The camera calibration: a ROS camera_info YAML file, or a shipped camera's name
+    /// (flir_senko_tank, bluerov2_1080p) [default: flir_senko_tank].
+    #[arg(long = "camera", value_name = "FILE|NAME", value_parser = camera_file)]
     pub file: Option<CameraFile>,
+    /// The camera's mount on the vehicle: its optical frame's position (metres) and fixed-axis
+    /// roll, pitch, yaw (degrees) in the body frame (x forward, y left, z up), as a URDF joint
+    /// [default: the file's camera_mount, else 0,0,0,180,0,0: looking down, at the origin].
+    #[arg(long = "camera-mount", value_name = "X,Y,Z,ROLL,PITCH,YAW",
+          value_parser = breadcrumb_camera_model::CameraMount::parse)]
+    pub mount: Option<breadcrumb_camera_model::CameraMount>,
 }
 
 impl CameraArg {
     /// The camera: the file's, or the shipped one.
     #[must_use]
-    pub fn camera(&self) -> breadcrumb_camera_model::FisheyeCamera {
+    pub fn camera(&self) -> breadcrumb_camera_model::Camera {
         self.file.as_ref().map_or_else(
-            breadcrumb_camera_model::FisheyeCamera::default_camera,
+            breadcrumb_camera_model::Camera::default_camera,
             |f| f.camera.clone(),
         )
+    }
+
+    /// The mount: the argument's, else the file's, else the authors' downward one.
+    #[must_use]
+    pub fn mount(&self) -> breadcrumb_camera_model::CameraMount {
+        self.mount
+            .or_else(|| self.file.as_ref().and_then(|f| f.mount))
+            .unwrap_or_default()
     }
 }
 
 /// A camera file, read.
 #[derive(Debug, Clone)]
 pub struct CameraFile {
-    /// Where it was read from.
+    /// Where it was read from (a shipped camera's name for one of those).
     pub path: std::path::PathBuf,
     /// What it holds.
-    pub camera: breadcrumb_camera_model::FisheyeCamera,
+    pub camera: breadcrumb_camera_model::Camera,
+    /// The mount it gives, if any.
+    pub mount: Option<breadcrumb_camera_model::CameraMount>,
 }
 
-/// Reads a camera file (the value parser of [`CameraArg`]).
+/// Reads a camera file, or names a shipped camera (the value parser of [`CameraArg`]).
 ///
 /// # Errors
 /// Why the file cannot be read or is not a camera.
 pub fn camera_file(text: &str) -> Result<CameraFile, String> {
+    use breadcrumb_camera_model as cm;
     let path = std::path::PathBuf::from(text);
-    let camera =
-        breadcrumb_camera_model::FisheyeCamera::from_file(&path).map_err(|e| e.to_string())?;
-    Ok(CameraFile { path, camera })
+    let shipped = match text {
+        "flir_senko_tank" => Some((cm::DEFAULT_CAMERA_YAML, cm::DEFAULT_CAMERA_NAME)),
+        "bluerov2_1080p" => Some((cm::BLUEROV2_CAMERA_YAML, cm::BLUEROV2_CAMERA_NAME)),
+        _ => None,
+    };
+    let (camera, mount) = match shipped {
+        Some((yaml, name)) => cm::Camera::with_mount_from_yaml_str(yaml, name),
+        None => cm::Camera::with_mount_from_file(&path),
+    }
+    .map_err(|e| e.to_string())?;
+    Ok(CameraFile {
+        path,
+        camera,
+        mount,
+    })
 }

@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_fusion::fuse_covariances;
 use breadcrumb_noise::calibration::{
     AxisRefinement, Calibration, DirectionError, Excluded, FittedEigenvalue, Grid, SCHEMA,
@@ -39,7 +39,7 @@ pub enum CalibrateError {
 #[derive(Debug, Clone)]
 pub struct Settings {
     /// The camera.
-    pub camera: FisheyeCamera,
+    pub camera: Camera,
     /// Where it came from, for the file.
     pub camera_name: String,
     /// Marker side, metres.
@@ -72,7 +72,7 @@ impl Settings {
     /// The paper's grids and this crate's fitted defaults for a camera, marker side and σ.
     #[must_use]
     pub fn new(
-        camera: FisheyeCamera,
+        camera: Camera,
         camera_name: &str,
         marker_side_m: f64,
         pixel_noise_px: f64,

@@ -2,7 +2,7 @@
 //! scatters when its corners carry pixel noise.
 
 use breadcrumb_camera_model::{
-    FisheyeCamera, MIN_MARKER_SIDE_PX, MarkerView, ViewProblem, flat_marker_corners,
+    Camera, MIN_MARKER_SIDE_PX, MarkerView, ViewProblem, flat_marker_corners,
 };
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rand::SeedableRng;
@@ -41,7 +41,7 @@ pub enum SimError {
 /// The simulated scene: camera, marker and noise.
 #[derive(Debug, Clone)]
 pub struct Simulator {
-    camera: FisheyeCamera,
+    camera: Camera,
     view: MarkerView,
     marker_side_m: f64,
     pixel_noise_px: f64,
@@ -172,7 +172,7 @@ impl Simulator {
     /// # Errors
     /// [`SimError::InvalidParameter`] for a side or σ that is not positive and finite.
     pub fn new(
-        camera: FisheyeCamera,
+        camera: Camera,
         marker_side_m: f64,
         pixel_noise_px: f64,
     ) -> Result<Self, SimError> {
@@ -198,7 +198,7 @@ impl Simulator {
 
     /// The camera.
     #[must_use]
-    pub fn camera(&self) -> &FisheyeCamera {
+    pub fn camera(&self) -> &Camera {
         &self.camera
     }
 
@@ -421,7 +421,7 @@ mod tests {
     use crate::cv::CvCamera;
 
     fn sim() -> Simulator {
-        Simulator::new(FisheyeCamera::default_camera(), 0.1143, 0.15).unwrap()
+        Simulator::new(Camera::default_camera(), 0.1143, 0.15).unwrap()
     }
 
     #[test]
@@ -505,10 +505,10 @@ mod tests {
             s.simulate(&Vector3::new(0.0, 0.0, 1.0), 0.0, 1, 1, 0)
                 .is_err()
         );
-        assert!(Simulator::new(FisheyeCamera::default_camera(), 0.1143, 0.0).is_err());
-        assert!(Simulator::new(FisheyeCamera::default_camera(), f64::NAN, 0.1).is_err());
+        assert!(Simulator::new(Camera::default_camera(), 0.1143, 0.0).is_err());
+        assert!(Simulator::new(Camera::default_camera(), f64::NAN, 0.1).is_err());
         // A corner past OpenCV's θd = π/2 limit: a camera whose image reaches that far.
-        let mut wide = FisheyeCamera::default_camera();
+        let mut wide = Camera::default_camera();
         wide.fx = 300.0;
         wide.fy = 300.0;
         let w = Simulator::new(wide, 0.1143, 0.15).unwrap();
@@ -517,8 +517,8 @@ mod tests {
             .unwrap();
         assert!(matches!(out, Outcome::PastUsableAngle { .. }), "{out:?}");
         // A lens that folds inside the image: past the fold, refused.
-        let mut folding = FisheyeCamera::default_camera();
-        folding.k = [-0.5, 0.0, 0.0, 0.0];
+        let mut folding = Camera::default_camera();
+        folding.lens = breadcrumb_camera_model::Lens::Fisheye([-0.5, 0.0, 0.0, 0.0]);
         let f = Simulator::new(folding, 0.1143, 0.15).unwrap();
         let out = f
             .simulate(&Vector3::new(1.7, 0.0, 1.0), 0.0, 100, 1, 0)
@@ -529,7 +529,7 @@ mod tests {
             .simulate(&Vector3::new(0.0, 0.0, 500.0), 0.0, 100, 1, 0)
             .unwrap();
         assert!(matches!(out, Outcome::TooSmall { .. }), "{out:?}");
-        let noisy = Simulator::new(FisheyeCamera::default_camera(), 0.1143, 100.0).unwrap();
+        let noisy = Simulator::new(Camera::default_camera(), 0.1143, 100.0).unwrap();
         let out = noisy
             .simulate(&Vector3::new(0.0, 0.0, 1.0), 0.0, 100, 1, 0)
             .unwrap();

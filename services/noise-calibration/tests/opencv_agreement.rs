@@ -2,21 +2,21 @@
 //! `cv::fisheye`, over the whole image.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_noise_calibration::cv::CvCamera;
 use nalgebra::Vector3;
 
-fn cameras() -> Vec<FisheyeCamera> {
-    let land = FisheyeCamera::from_yaml_str(
+fn cameras() -> Vec<Camera> {
+    let land = Camera::from_yaml_str(
         include_str!("../../camera-model/cameras/flir_senko_land.yaml"),
         "land",
     )
     .unwrap();
-    vec![FisheyeCamera::default_camera(), land]
+    vec![Camera::default_camera(), land]
 }
 
 /// Every 8th pixel of the image, both ways, plus the last row and column.
-fn pixel_grid(cam: &FisheyeCamera) -> Vec<[f64; 2]> {
+fn pixel_grid(cam: &Camera) -> Vec<[f64; 2]> {
     let xs: Vec<f64> = (0..cam.width)
         .step_by(8)
         .chain([cam.width - 1])

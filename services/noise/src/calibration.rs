@@ -19,7 +19,7 @@
 
 use std::path::Path;
 
-use breadcrumb_camera_model::{FisheyeCamera, MIN_MARKER_SIDE_PX, MarkerView};
+use breadcrumb_camera_model::{Camera, MIN_MARKER_SIDE_PX, MarkerView};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -487,7 +487,7 @@ pub struct Calibration {
     /// Where the camera came from (file name).
     pub camera_name: String,
     /// The camera.
-    pub camera: FisheyeCamera,
+    pub camera: Camera,
     /// Marker side, metres.
     pub marker_side_m: f64,
     /// Corner noise simulated, pixels.
@@ -530,7 +530,7 @@ impl Calibration {
     ///
     /// # Errors
     /// The mismatch, as one sentence.
-    pub fn check_camera(&self, camera: &FisheyeCamera) -> Result<(), String> {
+    pub fn check_camera(&self, camera: &Camera) -> Result<(), String> {
         if *camera == self.camera {
             return Ok(());
         }
@@ -827,7 +827,7 @@ mod tests {
     fn shipped_calibration_loads_and_predicts() {
         let c = Calibration::shipped();
         assert_eq!(c.schema, SCHEMA);
-        assert_eq!(c.camera, FisheyeCamera::default_camera());
+        assert_eq!(c.camera, Camera::default_camera());
         assert_eq!((c.marker_side_m, c.pixel_noise_px), (0.1143, 0.15));
         assert_eq!(c.training_grid, Grid::TRAINING);
         assert_eq!(c.test_grid.len(), 5184);

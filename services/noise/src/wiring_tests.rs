@@ -27,7 +27,10 @@ fn observation(id: u32, position_camera_m: [f64; 3]) -> MarkerObservation {
 fn each_frame_gets_the_models_covariances_with_its_stamp_and_a_noise_span() -> anyhow::Result<()> {
     let args = Args {
         calibration: None,
-        camera: CameraArg { file: None },
+        camera: CameraArg {
+            file: None,
+            mount: None,
+        },
     };
     let node = InProcess::start("noise", args, wiring)?;
     let peer = node.peer()?;

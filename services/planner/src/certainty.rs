@@ -14,7 +14,7 @@
 //! Fusing the visible readings is a sum of information matrices; `λmax(Σ) = 1 / λmin(Σ⁻¹)`;
 //! `C* = erf(α / (√(λmax) √2))³`. The result agrees with the checker's to rounding (a test).
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
 use breadcrumb_noise::{NoiseModel, NoisePredictor, certainty};
 use nalgebra::{Matrix3, Vector3};
@@ -51,7 +51,7 @@ impl StepCertainty {
     #[must_use]
     pub fn new<P: NoisePredictor>(
         model: &NoiseModel<P>,
-        camera: &FisheyeCamera,
+        camera: &Camera,
         options: CheckOptions,
         cell: f64,
     ) -> Self {

@@ -15,7 +15,7 @@
 //! violations (a block into a marker's slot, say) are not steps of a plan at all: the check
 //! fails with the action named.
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
 use breadcrumb_noise::{NoiseModel, NoisePredictor};
 use nalgebra::Vector3;
@@ -116,7 +116,7 @@ struct Vantage {
 
 struct Checker<'a, P> {
     model: &'a NoiseModel<P>,
-    camera: &'a FisheyeCamera,
+    camera: &'a Camera,
     options: CheckOptions,
     cell: f64,
 }
@@ -209,7 +209,7 @@ fn no_marker_why(slot: Slot, what: &str, v: &Vantage) -> String {
 pub fn check<P: NoisePredictor>(
     plan: &Plan,
     model: &NoiseModel<P>,
-    camera: &FisheyeCamera,
+    camera: &Camera,
     options: CheckOptions,
 ) -> Result<CheckReport, PlanError> {
     let checker = Checker {

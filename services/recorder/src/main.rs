@@ -48,6 +48,9 @@ struct Args {
     /// exact frames are recorded as `camera/frames` whatever this is).
     #[arg(long, default_value_t = 5.0, value_parser = breadcrumb_node::args::positive)]
     view_image_hz: f64,
+    /// The camera and its mount on the vehicle (the views' vehicle-to-camera transform).
+    #[command(flatten)]
+    camera: breadcrumb_node::args::CameraArg,
     /// Close a file once it holds this many megabytes (10^6 bytes) and go on in a new part,
     /// `NAME.part-1.mcap`, `NAME.part-2.mcap`..., each a whole recording (0: no cap).
     #[arg(long, value_name = "MB", default_value_t = DEFAULT_MAX_MB)]
@@ -120,6 +123,7 @@ fn wiring(args: Args, node: &mut Node) -> anyhow::Result<()> {
     if !args.no_views {
         recording.add_views(breadcrumb_view::Settings {
             image_period_ns: (1e9 / args.view_image_hz) as u64,
+            mount: args.camera.mount(),
             ..breadcrumb_view::Settings::default()
         })?;
     }

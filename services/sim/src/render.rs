@@ -10,7 +10,7 @@
 
 use std::collections::HashMap;
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rayon::prelude::*;
 
@@ -114,7 +114,7 @@ pub struct RenderStats {
 /// The renderer of one camera.
 #[derive(Debug)]
 pub struct Renderer {
-    camera: FisheyeCamera,
+    camera: Camera,
     /// Unit ray (camera frame) per pixel centre, row-major; NaN where the lens model has none.
     rays: Vec<[f32; 3]>,
     tags: HashMap<u32, TagImage>,
@@ -310,7 +310,7 @@ impl Scene<'_> {
 impl Renderer {
     /// A renderer for `camera` (computes every pixel's ray once).
     #[must_use]
-    pub fn new(camera: FisheyeCamera, options: RenderOptions) -> Self {
+    pub fn new(camera: Camera, options: RenderOptions) -> Self {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut rays = vec![[f32::NAN; 3]; w * h];
         rays.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
@@ -330,7 +330,7 @@ impl Renderer {
 
     /// The camera.
     #[must_use]
-    pub fn camera(&self) -> &FisheyeCamera {
+    pub fn camera(&self) -> &Camera {
         &self.camera
     }
 
@@ -696,7 +696,7 @@ mod tests {
 
     #[test]
     fn a_marker_below_the_camera_appears_where_the_model_projects_it() {
-        let camera = FisheyeCamera::default_camera();
+        let camera = Camera::default_camera();
         let mut r = Renderer::new(
             camera.clone(),
             RenderOptions {
@@ -743,7 +743,7 @@ mod tests {
 
     #[test]
     fn blocks_occlude_and_show_their_tops() {
-        let camera = FisheyeCamera::default_camera();
+        let camera = Camera::default_camera();
         let mut r = Renderer::new(
             camera.clone(),
             RenderOptions {

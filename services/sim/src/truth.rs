@@ -1,7 +1,7 @@
 //! Observations from the ground truth, for `breadcrumb-detector-truth` (the detector's stand-in
 //! that reads the simulator instead of the pixels).
 
-use breadcrumb_camera_model::FisheyeCamera;
+use breadcrumb_camera_model::Camera;
 use breadcrumb_interfaces::{FrameTruth, MarkerObservation};
 use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
 
@@ -14,7 +14,7 @@ use crate::world::pose_to_nalgebra;
 pub fn observe(
     world: &World,
     truth: &FrameTruth,
-    camera: &FisheyeCamera,
+    camera: &Camera,
 ) -> Vec<MarkerObservation> {
     let (eye, q) = pose_to_nalgebra(&truth.camera);
     let camera_from_world = q.inverse();

@@ -172,15 +172,18 @@ pub struct Settings {
     /// At most one [`SCENE`] in this long, ns: a change within it is drawn when it is up (a
     /// scene holds up to thousands of blocks).
     pub scene_period_ns: u64,
+    /// Where the camera sits on the vehicle (the `vehicle` to `camera` transform).
+    pub mount: breadcrumb_camera_model::CameraMount,
 }
 
 impl Default for Settings {
-    /// Five images a second at quality 80, ten scenes.
+    /// Five images a second at quality 80, ten scenes, the downward mount.
     fn default() -> Self {
         Self {
             image_period_ns: 200_000_000,
             jpeg_quality: image::JPEG_QUALITY,
             scene_period_ns: 100_000_000,
+            mount: breadcrumb_camera_model::CameraMount::downward(),
         }
     }
 }
@@ -490,10 +493,8 @@ impl Views {
             log_time_ns: stamp,
             data: encoded(&scene::vehicle(stamp, pose, attitude)),
         });
-        // The camera sits at the vehicle's origin (the mount of the camera model).
-        let mount = nalgebra::UnitQuaternion::from_rotation_matrix(
-            &breadcrumb_camera_model::vehicle_from_downward_camera(),
-        );
+        let mount = &self.settings.mount;
+        let rotation = nalgebra::UnitQuaternion::from_rotation_matrix(&mount.vehicle_from_camera);
         out.push(transforms(
             stamp,
             vec![
@@ -508,8 +509,8 @@ impl Views {
                     stamp,
                     "vehicle",
                     "camera",
-                    [0.0; 3],
-                    [mount.w, mount.i, mount.j, mount.k],
+                    mount.position_m.into(),
+                    [rotation.w, rotation.i, rotation.j, rotation.k],
                 ),
             ],
         ));

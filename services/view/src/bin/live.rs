@@ -40,6 +40,9 @@ struct Args {
     /// At most this many camera images a second (each one a JPEG to encode).
     #[arg(long, default_value_t = 5.0, value_parser = breadcrumb_node::args::positive)]
     image_hz: f64,
+    /// The camera and its mount on the vehicle (the vehicle-to-camera transform).
+    #[command(flatten)]
+    camera: breadcrumb_node::args::CameraArg,
 }
 
 /// The most samples of one topic a wake-up takes.
@@ -95,6 +98,7 @@ fn serve(args: Args, node: &mut Node) -> anyhow::Result<()> {
     // The views are made on a thread of their own: a JPEG never holds up the taps.
     let mut worker = ViewWorker::start(Settings {
         image_period_ns: (1e9 / args.image_hz) as u64,
+        mount: args.camera.mount(),
         ..Settings::default()
     })
     .context("cannot start the views' thread")?;
