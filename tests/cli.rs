@@ -379,12 +379,19 @@ fn calibration_show_prints_the_shipped_summary() {
             "seconds"
         ]
     );
-    // The targets, on the shipped calibration.
-    assert!(f(&json["conservative_fraction"]) >= 0.99);
-    assert!(f(&json["worst_shortfall"]) <= 0.034);
-    assert!(f(&json["direction_error_deg"]["p95"]) <= 4.0);
-    assert!(f(&json["tightness_median"]) <= 1.5);
-    assert!(f(&json["tightness_median"]) >= 1.0);
+    // The targets, on the shipped calibration, and on the BlueROV2 camera's.
+    let bluerov = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../services/noise/calibrations/bluerov2_1080p.json"
+    );
+    let (bluerov, _) = ok_json(&["calibration", "show", bluerov]);
+    for json in [json, bluerov] {
+        assert!(f(&json["conservative_fraction"]) >= 0.99, "{json}");
+        assert!(f(&json["worst_shortfall"]) <= 0.034, "{json}");
+        assert!(f(&json["direction_error_deg"]["p95"]) <= 4.0, "{json}");
+        assert!(f(&json["tightness_median"]) <= 1.5, "{json}");
+        assert!(f(&json["tightness_median"]) >= 1.0, "{json}");
+    }
 }
 
 #[test]
@@ -777,14 +784,38 @@ fn pretty_output_is_the_same_json() {
 /// would move λ* by 0.19.)
 #[test]
 fn calibrate_regenerates_the_shipped_calibration() {
+    regenerates(None, breadcrumb_noise::Calibration::shipped(), 4000);
+}
+
+/// The same for the BlueROV2 camera's (a pinhole lens: most of the box is outside its view, so
+/// fewer cases).
+#[test]
+fn calibrate_regenerates_the_shipped_bluerov2_calibration() {
+    let camera = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../services/camera-model/cameras/bluerov2_1080p.yaml"
+    );
+    let bluerov = breadcrumb_camera_model::Camera::from_file(std::path::Path::new(camera)).unwrap();
+    let shipped = breadcrumb_noise::Calibration::shipped_for(&bluerov).unwrap();
+    assert_eq!(shipped.camera_name, "bluerov2_1080p.yaml");
+    regenerates(Some(camera), shipped, 1000);
+}
+
+/// `calibrate` (at 40 samples, with `camera` if given) against `shipped`: same settings, fits
+/// that agree within the small run's noise, a report of more than `cases` test cases.
+fn regenerates(camera: Option<&str>, shipped: breadcrumb_noise::Calibration, cases: usize) {
     use breadcrumb_noise::Calibration;
     use nalgebra::Vector3;
 
-    let dir = std::env::temp_dir().join(format!("breadcrumb-calibrate-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "breadcrumb-calibrate-{}-{}",
+        std::process::id(),
+        shipped.camera_name
+    ));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("small.json");
     let report = dir.join("report");
-    let (json, _) = ok_json(&[
+    let mut args = vec![
         "calibrate",
         "--pixel-noise",
         "0.15",
@@ -794,13 +825,16 @@ fn calibrate_regenerates_the_shipped_calibration() {
         out.to_str().unwrap(),
         "--report-dir",
         report.to_str().unwrap(),
-    ]);
+    ];
+    if let Some(c) = camera {
+        args.extend(["--camera", c]);
+    }
+    let (json, _) = ok_json(&args);
     assert!(
         json["conservative_fraction"].as_f64().unwrap() > 0.9,
         "{json}"
     );
     let small = Calibration::from_file(&out).unwrap();
-    let shipped = Calibration::shipped();
     assert_eq!(small.schema, shipped.schema);
     assert_eq!(small.camera, shipped.camera);
     assert_eq!(
@@ -820,7 +854,10 @@ fn calibrate_regenerates_the_shipped_calibration() {
     assert!(
         shipped
             .command_line
-            .starts_with("breadcrumb calibrate --pixel-noise 0.15 ")
+            .starts_with("breadcrumb calibrate ")
+            && shipped.command_line.contains("--pixel-noise 0.15 "),
+        "{}",
+        shipped.command_line
     );
     assert!(small.command_line.contains("--samples 40"));
 
@@ -868,7 +905,7 @@ fn calibrate_regenerates_the_shipped_calibration() {
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("validation.json")).unwrap())
             .unwrap();
-    assert!(summary["cases"].as_array().unwrap().len() > 4000);
+    assert!(summary["cases"].as_array().unwrap().len() > cases);
     for svg in ["lambda_depth.svg", "lambda_lateral.svg", "directions.svg"] {
         let text = std::fs::read_to_string(report.join(svg)).unwrap();
         assert!(

@@ -213,12 +213,39 @@ fn to_gray(frame: &Mat, what: &str) -> Result<Mat, SourceError> {
     }
 }
 
-/// An OpenCV `VideoCapture`: a V4L2 device (`opencv:0` or `opencv:/dev/video0`), a video file or
-/// a GStreamer pipeline.
+/// An OpenCV `VideoCapture` (a V4L2 device, `opencv:0` or `opencv:/dev/video0`; a video file; a
+/// GStreamer pipeline, any spec holding a `!`), read on a thread of its own that blocks on the
+/// device, so a frame is taken as soon as the driver has it, whatever the node's loop does.
+///
+/// **Stamps.** A device's frame is stamped with the driver's timestamp (`CAP_PROP_POS_MSEC`,
+/// which V4L2 fills from the buffer's `CLOCK_MONOTONIC` capture time, the clock of every stamp
+/// on the bus) when that reads as a time of this machine's monotonic clock in the last second;
+/// otherwise (a backend that gives stream time, as GStreamer does, or none) with the moment
+/// `read` returned, and the log says which, once. A file has no capture clock: its frames are
+/// read at `--rate-hz` and stamped when read.
+///
+/// **Backlog.** The thread hands over at most [`OPENCV_QUEUE`] frames; one more than that is
+/// dropped and counted ([`Self::dropped`]), so a stalled loop never gets frames that are
+/// seconds old.
 pub struct OpencvSource {
-    capture: videoio::VideoCapture,
-    frame: Mat,
+    frames: std::sync::mpsc::Receiver<Result<Captured, SourceError>>,
+    waiting: Option<Captured>,
     what: String,
+    ended: Option<String>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    driver_stamps: Option<bool>,
+}
+
+/// Frames the capture thread holds for the loop before it drops one.
+pub const OPENCV_QUEUE: usize = 2;
+
+/// A frame the capture thread read.
+struct Captured {
+    pixels: Vec<u8>,
+    stamp_ns: u64,
+    driver_stamp: bool,
 }
 
 impl core::fmt::Debug for OpencvSource {
@@ -229,52 +256,275 @@ impl core::fmt::Debug for OpencvSource {
     }
 }
 
+/// What an `opencv:` spec names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Capture {
+    Device,
+    File,
+    Pipeline,
+}
+
+impl Capture {
+    fn of(spec: &str) -> Self {
+        if spec.parse::<i32>().is_ok() || spec.starts_with("/dev/") {
+            Self::Device
+        } else if spec.contains('!') {
+            Self::Pipeline
+        } else {
+            Self::File
+        }
+    }
+}
+
 impl OpencvSource {
-    /// Opens `spec` (a device index, a path or a pipeline).
+    /// Opens `spec` (a device index or path, a file, a pipeline) for frames of `width` x
+    /// `height`; a file is read at `rate_hz`.
     ///
     /// # Errors
     /// [`SourceError::Capture`] if OpenCV cannot open it.
-    pub fn open(spec: &str) -> Result<Self, SourceError> {
+    pub fn open(spec: &str, width: u32, height: u32, rate_hz: f64) -> Result<Self, SourceError> {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, AtomicU64};
         let what = format!("opencv:{spec}");
-        let capture = if let Ok(index) = spec.parse::<i32>() {
-            videoio::VideoCapture::new(index, videoio::CAP_ANY)
-        } else {
-            videoio::VideoCapture::from_file(spec, videoio::CAP_ANY)
-        }
-        .map_err(cv(&what))?;
-        if !capture.is_opened().map_err(cv(&what))? {
-            return Err(SourceError::Capture {
-                what,
-                detail: "cannot be opened".to_owned(),
-            });
+        let kind = Capture::of(spec);
+        let (opened_tx, opened_rx) = std::sync::mpsc::sync_channel(1);
+        let (frames_tx, frames) = std::sync::mpsc::sync_channel(OPENCV_QUEUE);
+        let stop = Arc::new(AtomicBool::new(false));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let reader = CaptureThread {
+            spec: spec.to_owned(),
+            what: what.clone(),
+            kind,
+            width,
+            height,
+            period: (kind == Capture::File)
+                .then(|| std::time::Duration::from_secs_f64(1.0 / rate_hz.max(1e-3))),
+            stop: Arc::clone(&stop),
+            dropped: Arc::clone(&dropped),
+        };
+        let thread = std::thread::Builder::new()
+            .name("opencv-capture".to_owned())
+            .spawn(move || reader.run(&opened_tx, &frames_tx))
+            .map_err(|e| SourceError::Capture {
+                what: what.clone(),
+                detail: format!("cannot start the capture thread: {e}"),
+            })?;
+        match opened_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => {
+                return Err(SourceError::Capture {
+                    what,
+                    detail: "the capture thread ended while opening".to_owned(),
+                });
+            }
         }
         Ok(Self {
-            capture,
-            frame: Mat::default(),
+            frames,
+            waiting: None,
             what,
+            ended: None,
+            stop,
+            dropped,
+            thread: Some(thread),
+            driver_stamps: None,
         })
     }
 
-    /// Reads the next frame into `out`.
+    /// Whether a frame is waiting; an error the thread reported (a frame of the wrong size, the
+    /// end of the stream) comes out once here. After the end, never true again.
     ///
     /// # Errors
-    /// [`SourceError`] if the stream ended or failed, or the frame has the wrong size.
-    pub fn read(
-        &mut self,
-        width: u32,
-        height: u32,
-        out: &mut [u8],
-        stride: usize,
-    ) -> Result<(), SourceError> {
-        if !self.capture.read(&mut self.frame).map_err(cv(&self.what))? || self.frame.empty() {
+    /// [`SourceError`] the capture thread reported.
+    pub fn poll(&mut self) -> Result<bool, SourceError> {
+        if self.waiting.is_some() {
+            return Ok(true);
+        }
+        if self.ended.is_some() {
+            return Ok(false);
+        }
+        match self.frames.try_recv() {
+            Ok(Ok(frame)) => {
+                self.waiting = Some(frame);
+                Ok(true)
+            }
+            Ok(Err(e)) => Err(e),
+            Err(std::sync::mpsc::TryRecvError::Empty) => Ok(false),
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                let why = "no frame (end of stream or device gone)".to_owned();
+                self.ended = Some(why.clone());
+                Err(SourceError::Capture {
+                    what: self.what.clone(),
+                    detail: why,
+                })
+            }
+        }
+    }
+
+    /// Frames the capture thread dropped because the loop had not taken the ones before.
+    #[must_use]
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Whether frames carry the driver's timestamps (`None` before the first frame).
+    #[must_use]
+    pub fn driver_stamps(&self) -> Option<bool> {
+        self.driver_stamps
+    }
+
+    /// Takes the waiting frame into `out` (its rows packed, as the thread checked them against
+    /// the camera's size); its stamp.
+    ///
+    /// # Errors
+    /// [`SourceError`] if no frame is waiting or the thread reported one.
+    pub fn read(&mut self, out: &mut [u8]) -> Result<u64, SourceError> {
+        if !self.poll()? {
             return Err(SourceError::Capture {
                 what: self.what.clone(),
-                detail: "no frame (end of stream or device gone)".to_owned(),
+                detail: "no frame waiting".to_owned(),
             });
         }
-        let gray = to_gray(&self.frame, &self.what)?;
-        mat_into(&gray, &self.what, width, height, out, stride)
+        let Some(frame) = self.waiting.take() else {
+            unreachable!("poll said a frame waits")
+        };
+        if frame.pixels.len() != out.len() {
+            return Err(SourceError::Capture {
+                what: self.what.clone(),
+                detail: format!(
+                    "a frame of {} bytes for a buffer of {}",
+                    frame.pixels.len(),
+                    out.len()
+                ),
+            });
+        }
+        out.copy_from_slice(&frame.pixels);
+        if self.driver_stamps.is_none() {
+            tracing::info!(
+                "{}: frames stamped {}",
+                self.what,
+                if frame.driver_stamp {
+                    "with the driver's timestamps"
+                } else {
+                    "when read (no driver timestamp on this machine's clock)"
+                }
+            );
+        }
+        self.driver_stamps = Some(frame.driver_stamp);
+        Ok(frame.stamp_ns)
     }
+}
+
+impl Drop for OpencvSource {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        // The thread may be blocked on the device until its next frame; it ends by itself.
+        drop(self.thread.take());
+    }
+}
+
+/// The capture thread's settings.
+struct CaptureThread {
+    spec: String,
+    what: String,
+    kind: Capture,
+    width: u32,
+    height: u32,
+    period: Option<std::time::Duration>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+type FrameSender = std::sync::mpsc::SyncSender<Result<Captured, SourceError>>;
+
+impl CaptureThread {
+    fn open(&self) -> Result<videoio::VideoCapture, SourceError> {
+        let what = &self.what;
+        let capture = match (self.kind, self.spec.parse::<i32>()) {
+            (Capture::Device, Ok(index)) => videoio::VideoCapture::new(index, videoio::CAP_ANY),
+            _ => videoio::VideoCapture::from_file(&self.spec, videoio::CAP_ANY),
+        }
+        .map_err(cv(what))?;
+        if !capture.is_opened().map_err(cv(what))? {
+            return Err(SourceError::Capture {
+                what: what.clone(),
+                detail: "cannot be opened".to_owned(),
+            });
+        }
+        Ok(capture)
+    }
+
+    fn run(self, opened: &std::sync::mpsc::SyncSender<Result<(), SourceError>>, frames: &FrameSender) {
+        use std::sync::atomic::Ordering;
+        let mut capture = match self.open() {
+            Ok(c) => {
+                let _ = opened.send(Ok(()));
+                c
+            }
+            Err(e) => {
+                let _ = opened.send(Err(e));
+                return;
+            }
+        };
+        let mut frame = Mat::default();
+        let mut next = std::time::Instant::now();
+        while !self.stop.load(Ordering::Relaxed) {
+            if let Some(period) = self.period {
+                std::thread::sleep(next.saturating_duration_since(std::time::Instant::now()));
+                next += period;
+            }
+            // Blocks until the device (or decoder) has a frame.
+            let got = capture.read(&mut frame).map_err(cv(&self.what));
+            let read_ns = breadcrumb_interfaces::monotonic_now_ns();
+            let result = match got {
+                Ok(true) if !frame.empty() => self.convert(&capture, &frame, read_ns),
+                Ok(_) => return, // the end: the loop sees the channel close
+                Err(e) => Err(e),
+            };
+            match frames.try_send(result) {
+                Ok(()) => {}
+                Err(std::sync::mpsc::TrySendError::Full(_)) => {
+                    self.dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => return,
+            }
+        }
+    }
+
+    /// A read frame as mono8 pixels with its stamp.
+    fn convert(
+        &self,
+        capture: &videoio::VideoCapture,
+        frame: &Mat,
+        read_ns: u64,
+    ) -> Result<Captured, SourceError> {
+        let gray = to_gray(frame, &self.what)?;
+        let (w, h) = (self.width, self.height);
+        let mut pixels = vec![0_u8; w as usize * h as usize];
+        mat_into(&gray, &self.what, w, h, &mut pixels, w as usize)?;
+        let driver = (self.kind == Capture::Device)
+            .then(|| capture.get(videoio::CAP_PROP_POS_MSEC).ok())
+            .flatten()
+            .and_then(|ms| driver_stamp_ns(ms, read_ns));
+        Ok(Captured {
+            pixels,
+            stamp_ns: driver.unwrap_or(read_ns),
+            driver_stamp: driver.is_some(),
+        })
+    }
+}
+
+/// A driver's timestamp, `ms` milliseconds on `CLOCK_MONOTONIC`, as nanoseconds: `None` unless
+/// it lies in the second before `read_ns` (a backend's stream time, or 0, is not a capture
+/// time on this machine's clock).
+#[must_use]
+pub fn driver_stamp_ns(ms: f64, read_ns: u64) -> Option<u64> {
+    if !(ms.is_finite() && ms > 0.0) {
+        return None;
+    }
+    #[expect(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // checked positive
+    let ns = (ms * 1e6) as u64;
+    (ns <= read_ns && read_ns - ns <= 1_000_000_000).then_some(ns)
 }
 
 /// One line of `truth.jsonl`: the ground truth of a recorded frame.
@@ -482,7 +732,7 @@ pub struct Source {
 impl Source {
     /// Opens `spec` (`sim`, `opencv:...`, `images:DIR`) for `camera`. With `publish_stamp` a
     /// frame is stamped with the moment it is sent (for latency benchmarks of the graph), else
-    /// with its exposure.
+    /// with its exposure. A video file is read at `rate_hz`; a device at its own rate.
     ///
     /// # Errors
     /// [`SourceError`] naming the spec, device or folder.
@@ -491,13 +741,14 @@ impl Source {
         camera: Camera,
         mount: CameraMount,
         render: RenderOptions,
+        rate_hz: f64,
         publish_stamp: bool,
     ) -> Result<Self, SourceError> {
         let (width, height) = (camera.width, camera.height);
         let kind = if Self::spec_needs_world(spec) {
             SourceKind::Sim(Box::new(SimSource::new(camera, mount, render)))
         } else if let Some(device) = spec.strip_prefix("opencv:") {
-            SourceKind::Opencv(OpencvSource::open(device)?)
+            SourceKind::Opencv(OpencvSource::open(device, width, height, rate_hz)?)
         } else if let Some(dir) = spec.strip_prefix("images:") {
             SourceKind::Images(ImagesSource::open(Path::new(dir))?)
         } else {
@@ -547,11 +798,11 @@ impl Source {
         taken_ns: u64,
         out: &mut [u8],
     ) -> Result<(u64, Option<FrameTruth>), SourceError> {
-        let truth = self.produce(world, seq, out)?;
+        let (truth, read_stamp) = self.produce(world, seq, out)?;
         let stamp_ns = match (&truth, self.needs_world()) {
             _ if self.publish_stamp => breadcrumb_interfaces::monotonic_now_ns(),
             (Some(t), true) => t.source_stamp_ns,
-            _ => taken_ns,
+            _ => read_stamp.unwrap_or(taken_ns),
         };
         let truth = truth.map(|mut t| {
             t.frame_seq = seq;
@@ -561,12 +812,32 @@ impl Source {
         Ok((stamp_ns, truth))
     }
 
+    /// Whether a frame can be filled now: always for the simulator and a folder (the node's
+    /// timer paces them); for an OpenCV capture, when its thread has read one.
+    ///
+    /// # Errors
+    /// [`SourceError`] the capture thread reported (once each).
+    pub fn frame_waiting(&mut self) -> Result<bool, SourceError> {
+        match &mut self.kind {
+            SourceKind::Opencv(c) => c.poll(),
+            _ => Ok(true),
+        }
+    }
+
+    /// Whether the source paces itself (an OpenCV capture: the device's rate, or a file's
+    /// `--rate-hz` on its thread), so the node only looks for frames.
+    #[must_use]
+    pub fn paces_itself(&self) -> bool {
+        matches!(self.kind, SourceKind::Opencv(_))
+    }
+
+    /// The frame, its truth when the source has one, and its stamp when the source gives one.
     fn produce(
         &mut self,
         world: Option<&SimWorld>,
         seq: u64,
         out: &mut [u8],
-    ) -> Result<Option<FrameTruth>, SourceError> {
+    ) -> Result<(Option<FrameTruth>, Option<u64>), SourceError> {
         let (width, height, stride) = (self.width, self.height, self.width as usize);
         match &mut self.kind {
             SourceKind::Sim(sim) => {
@@ -584,13 +855,102 @@ impl Source {
                 }
                 let t = sim.render(self.rendered, out, stride)?;
                 self.rendered += 1;
-                Ok(Some(t))
+                Ok((Some(t), None))
             }
-            SourceKind::Opencv(cap) => cap.read(width, height, out, stride).map(|()| None),
-            SourceKind::Images(images) => Ok(images
-                .read(width, height, out, stride)?
-                .map(|t| t.frame_truth(seq))),
+            SourceKind::Opencv(cap) => cap.read(out).map(|stamp| (None, Some(stamp))),
+            SourceKind::Images(images) => Ok((
+                images
+                    .read(width, height, out, stride)?
+                    .map(|t| t.frame_truth(seq)),
+                None,
+            )),
         }
+    }
+}
+
+/// `--record-video FILE`: every frame sent is also written into a Motion-JPEG AVI (OpenCV's own
+/// encoder, so no codec has to be installed), at the camera's rate: what `opencv:FILE` plays
+/// back. JPEG loses a little (quality 95); `--record DIR` keeps the exact pixels.
+pub struct VideoRecorder {
+    writer: videoio::VideoWriter,
+    bgr: Mat,
+    path: String,
+    recorded: u64,
+}
+
+impl core::fmt::Debug for VideoRecorder {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("VideoRecorder")
+            .field("path", &self.path)
+            .field("recorded", &self.recorded)
+            .finish_non_exhaustive()
+    }
+}
+
+impl VideoRecorder {
+    /// Creates `path` for frames of `width` x `height` at `rate_hz`.
+    ///
+    /// # Errors
+    /// Why OpenCV cannot write it, naming the path.
+    pub fn create(path: &Path, width: u32, height: u32, rate_hz: f64) -> Result<Self, String> {
+        let name = path.display().to_string();
+        let fail = |e: opencv::Error| format!("{name}: {}", e.message);
+        let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').map_err(fail)?;
+        let size = opencv::core::Size::new(
+            i32::try_from(width).map_err(|e| format!("{name}: {e}"))?,
+            i32::try_from(height).map_err(|e| format!("{name}: {e}"))?,
+        );
+        let writer = videoio::VideoWriter::new_with_backend(
+            &name,
+            videoio::CAP_OPENCV_MJPEG,
+            fourcc,
+            rate_hz,
+            size,
+            true,
+        )
+        .map_err(fail)?;
+        if !writer.is_opened().map_err(fail)? {
+            return Err(format!("{name}: OpenCV cannot write a Motion-JPEG AVI there"));
+        }
+        Ok(Self {
+            writer,
+            bgr: Mat::default(),
+            path: name,
+            recorded: 0,
+        })
+    }
+
+    /// Appends one mono8 frame (rows of `stride` bytes).
+    ///
+    /// # Errors
+    /// OpenCV's message, naming the file.
+    pub fn record(
+        &mut self,
+        frame: &[u8],
+        width: u32,
+        height: u32,
+        stride: usize,
+    ) -> Result<(), String> {
+        let path = &self.path;
+        let fail = |e: opencv::Error| format!("{path}: {}", e.message);
+        if frame.len() < (height as usize).saturating_sub(1) * stride + width as usize {
+            return Err(format!("{path}: a frame shorter than {width} x {height}"));
+        }
+        let mut rows = Vec::with_capacity(width as usize * height as usize);
+        for r in 0..height as usize {
+            rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
+        }
+        let gray = Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(fail)?;
+        imgproc::cvt_color_def(&gray, &mut self.bgr, imgproc::COLOR_GRAY2BGR).map_err(fail)?;
+        self.writer.write(&self.bgr).map_err(fail)?;
+        self.recorded += 1;
+        Ok(())
+    }
+
+    /// Frames written.
+    #[must_use]
+    pub fn recorded(&self) -> u64 {
+        self.recorded
     }
 }
 

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context as _;
-use breadcrumb_camera::{Recorder, Source};
+use breadcrumb_camera::{Recorder, Source, VideoRecorder};
 use breadcrumb_interfaces::topics::{FRAME_TRUTH, FRAMES, SIM_WORLD};
 use breadcrumb_interfaces::{FrameHeader, monotonic_now_ns};
 use breadcrumb_node::args::{CameraArg, non_negative, positive};
@@ -43,7 +43,14 @@ struct Args {
     /// Also write every frame as a PNG (and its truth to truth.jsonl) into this folder.
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
+    /// Also write every frame into this Motion-JPEG AVI at `--rate-hz` (what
+    /// `--source opencv:FILE` plays back; JPEG at quality 95, so not bit-exact).
+    #[arg(long, value_name = "FILE")]
+    record_video: Option<PathBuf>,
 }
+
+/// How often the node looks for a frame a self-paced source has read.
+const CAPTURE_POLL: Duration = Duration::from_millis(2);
 
 fn main() -> std::process::ExitCode {
     breadcrumb_node::main("camera", wiring)
@@ -68,10 +75,23 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         return Ok(()); // before any device, folder or recording is opened
     }
     let publish = args.stamp == "publish";
-    let mut source = Source::open(&args.source, camera, args.camera.mount(), render, publish)?;
+    let mut source = Source::open(
+        &args.source,
+        camera,
+        args.camera.mount(),
+        render,
+        args.rate_hz,
+        publish,
+    )?;
     let (width, height) = (source.width, source.height);
     let recorder = args.record.as_deref().map(Recorder::create).transpose();
     let mut recorder = recorder.map_err(anyhow::Error::msg).context("--record")?;
+    let video = args
+        .record_video
+        .as_deref()
+        .map(|p| VideoRecorder::create(p, width, height, args.rate_hz))
+        .transpose();
+    let mut video = video.map_err(anyhow::Error::msg).context("--record-video")?;
     node.ready();
     tracing::info!(
         "{} at {} Hz, {width} x {height} mono8",
@@ -81,8 +101,22 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     // Sequence numbers start at the start's monotonic microseconds, so a restarted camera
     // never reuses one (consumers pair messages by frame).
     let mut seq: u64 = monotonic_now_ns() / 1_000;
-    let tick = Duration::from_secs_f64(1.0 / args.rate_hz);
+    // A source that paces itself (an OpenCV capture's thread) is looked at every 2 ms: a frame
+    // waits at most that long between the driver and the bus (its stamp is the driver's).
+    let tick = if source.paces_itself() {
+        CAPTURE_POLL
+    } else {
+        Duration::from_secs_f64(1.0 / args.rate_hz)
+    };
     node.run(&[], &[tick], |_, ctx| {
+        match source.frame_waiting() {
+            Ok(true) => {}
+            Ok(false) => return Ok(()),
+            Err(e) => {
+                ctx.warn("frame", format!("frame skipped: {e}"));
+                return Ok(());
+            }
+        }
         let taken_ns = monotonic_now_ns();
         let newest = match &world {
             Some(w) => w.latest()?,
@@ -102,16 +136,21 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 }
             };
         // Recording copies the frame (it is a replay tool): the frame goes out first.
-        let copy = recorder.as_ref().map(|_| sample.payload().to_vec());
+        let copy = (recorder.is_some() || video.is_some()).then(|| sample.payload().to_vec());
         *sample.user_header_mut() = FrameHeader::mono8(seq, stamp_ns, width, height);
         frames.send(sample)?;
         if let Some(t) = frame_truth {
             truth.publish(t)?;
         }
-        if let (Some(r), Some(copy)) = (&mut recorder, copy)
-            && let Err(e) = r.record(&copy, width, height, width as usize, frame_truth.as_ref())
+        if let (Some(r), Some(copy)) = (&mut recorder, &copy)
+            && let Err(e) = r.record(copy, width, height, width as usize, frame_truth.as_ref())
         {
             ctx.warn("record", format!("frame {seq} sent but not recorded: {e}"));
+        }
+        if let (Some(v), Some(copy)) = (&mut video, &copy)
+            && let Err(e) = v.record(copy, width, height, width as usize)
+        {
+            ctx.warn("record", format!("frame {seq} sent but not in the video: {e}"));
         }
         seq += 1;
         Ok(())

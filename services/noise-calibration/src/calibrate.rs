@@ -382,7 +382,7 @@ fn empty_validation() -> Validation {
             conservative_fraction: f64::NAN,
             lambda_conservative_fraction: f64::NAN,
             worst_lambda_shortfall: f64::NAN,
-            worst_position: [f64::NAN; 3],
+            worst_position: None,
             tightness_median: f64::NAN,
         },
         test_positions: 0,
@@ -397,7 +397,7 @@ pub fn whole_domain_check(calibration: &Calibration, outcomes: &[Outcome]) -> Wh
     let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
     let mut ratios = Vec::new();
     let (mut conservative, mut lambda_conservative, mut out_of_view) = (0, 0, 0);
-    let (mut worst, mut worst_position) = (0.0_f64, [f64::NAN; 3]);
+    let (mut worst, mut worst_position) = (0.0_f64, None);
     for o in outcomes {
         let Some(s) = o.stats().filter(|s| s.failed_samples == 0) else {
             out_of_view += 1;
@@ -420,7 +420,7 @@ pub fn whole_domain_check(calibration: &Calibration, outcomes: &[Outcome]) -> Wh
             lambda_conservative += 1;
         } else if 1.0 - ratio > worst {
             worst = 1.0 - ratio;
-            worst_position = s.position;
+            worst_position = Some(s.position);
         }
     }
     let n = ratios.len().max(1) as f64;

@@ -32,6 +32,10 @@ pub const SCHEMA: &str = "breadcrumb.noise-calibration.v1";
 pub const SHIPPED_JSON: &str = include_str!("../calibrations/flir_senko_tank.json");
 /// Name of the shipped calibration, for messages.
 pub const SHIPPED_NAME: &str = "flir_senko_tank.json (shipped)";
+/// The calibration shipped for the stock BlueROV2 camera's 1080p stream at σ = 0.15 px.
+pub const SHIPPED_BLUEROV2_JSON: &str = include_str!("../calibrations/bluerov2_1080p.json");
+/// Name of the BlueROV2 camera's shipped calibration, for messages.
+pub const SHIPPED_BLUEROV2_NAME: &str = "bluerov2_1080p.json (shipped)";
 
 /// Why a calibration file was refused. Each message names the file.
 #[derive(Debug, thiserror::Error)]
@@ -458,8 +462,8 @@ pub struct WholeDomain {
     pub lambda_conservative_fraction: f64,
     /// Largest `1 − λmax(Σ*) / λmax(M)`: how far the bound falls short where it does.
     pub worst_lambda_shortfall: f64,
-    /// Where that is, camera frame, metres.
-    pub worst_position: [f64; 3],
+    /// Where that is, camera frame, metres (`None` where the bound never falls short).
+    pub worst_position: Option<[f64; 3]>,
     /// Median of `λmax(Σ*) / λmax(M)`.
     pub tightness_median: f64,
 }
@@ -551,6 +555,22 @@ impl Calibration {
     pub fn shipped() -> Self {
         Self::from_json_str(SHIPPED_JSON, SHIPPED_NAME)
             .expect("the shipped calibration is valid (checked by a unit test)")
+    }
+
+    /// The shipped calibration made for `camera`, if one was (the tank camera's and the
+    /// BlueROV2 camera's ship, both at σ = 0.15 px).
+    #[must_use]
+    pub fn shipped_for(camera: &Camera) -> Option<Self> {
+        [
+            (SHIPPED_JSON, SHIPPED_NAME),
+            (SHIPPED_BLUEROV2_JSON, SHIPPED_BLUEROV2_NAME),
+        ]
+        .into_iter()
+        .map(|(json, name)| {
+            Self::from_json_str(json, name)
+                .expect("the shipped calibrations are valid (checked by a unit test)")
+        })
+        .find(|c| c.camera == *camera)
     }
 
     /// Reads a calibration file.
@@ -828,6 +848,20 @@ mod tests {
         let c = Calibration::shipped();
         assert_eq!(c.schema, SCHEMA);
         assert_eq!(c.camera, Camera::default_camera());
+        let bluerov = Camera::from_yaml_str(
+            breadcrumb_camera_model::BLUEROV2_CAMERA_YAML,
+            breadcrumb_camera_model::BLUEROV2_CAMERA_NAME,
+        )
+        .unwrap();
+        let shipped = Calibration::shipped_for(&bluerov).unwrap();
+        assert_eq!(shipped.camera_name, "bluerov2_1080p.yaml");
+        assert_eq!(
+            Calibration::shipped_for(&Camera::default_camera()).map(|s| s.camera_name),
+            Some(c.camera_name.clone())
+        );
+        let mut other = bluerov;
+        other.fx += 1.0;
+        assert!(Calibration::shipped_for(&other).is_none());
         assert_eq!((c.marker_side_m, c.pixel_noise_px), (0.1143, 0.15));
         assert_eq!(c.training_grid, Grid::TRAINING);
         assert_eq!(c.test_grid.len(), 5184);

@@ -16,7 +16,8 @@ use breadcrumb_noise::{Calibration, NoiseModel, covariances_of};
 #[derive(Debug, clap::Parser)]
 #[command(name = "breadcrumb-noise", version, about)]
 struct Args {
-    /// Noise calibration [default: the shipped calibration of the tank camera].
+    /// Noise calibration [default: the shipped calibration of the camera: the tank camera's
+    /// or the BlueROV2 camera's].
     #[arg(long, value_name = "FILE")]
     calibration: Option<PathBuf>,
     /// The camera the frames come from; refused if the calibration was made for another one.
@@ -30,10 +31,20 @@ fn main() -> std::process::ExitCode {
 
 #[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
+    let camera = args.camera.camera();
     let calibration = match &args.calibration {
         Some(path) => Calibration::from_file(path)
             .with_context(|| format!("--calibration {}", path.display()))?,
-        None => Calibration::shipped(),
+        None => Calibration::shipped_for(&camera).ok_or_else(|| {
+            anyhow::anyhow!(
+                "no calibration ships for this camera ({} x {}, fx {}): make one with \
+                 `breadcrumb calibrate --camera FILE --pixel-noise SIGMA --out OUT.json` and \
+                 pass --calibration OUT.json",
+                camera.width,
+                camera.height,
+                camera.fx
+            )
+        })?,
     };
     if let Some(file) = &args.camera.file
         && let Err(why) = calibration.check_camera(&file.camera)
