@@ -198,6 +198,23 @@ fn the_loop_localizes_within_a_centimetre_with_an_honest_covariance() {
     }
 }
 
+/// The shipped BlueROV2 graph: a pinhole camera 20 cm ahead of the vehicle's origin and 10 cm
+/// below it, its own shipped noise calibration; the poses are the vehicle's origin.
+#[test]
+fn the_bluerov2_camera_on_its_mount_localizes_the_vehicle_with_an_honest_covariance() {
+    let _one = one_graph();
+    let s = Setup::new("bluerov2");
+    let g = Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs/bluerov2.toml");
+    let summary = s.localize(&g, 200, &s.ns);
+    let frames = f(&summary, "frames");
+    assert!(frames >= 200.0, "{summary}");
+    assert!(f(&summary, "frames_localized") >= 0.95 * frames, "{summary}");
+    assert!(f(&summary, "pose_rmse_m") <= 0.01, "{summary}");
+    assert!(f(&summary, "within_3_sigma") >= 0.99, "{summary}");
+    assert!(f(&summary, "nees_mean") > 0.5, "{summary}");
+    assert_eq!(summary["restarts"], 0, "{summary}");
+}
+
 #[test]
 fn the_camera_swaps_for_a_replay_of_recorded_frames() {
     let _one = one_graph();
@@ -244,6 +261,55 @@ fn the_camera_swaps_for_a_replay_of_recorded_frames() {
     assert!(f(&summary, "frames") >= 20.0, "{summary}");
     assert!(f(&summary, "frames_localized") >= 20.0, "{summary}");
     assert!(f(&summary, "pose_rmse_m") < 0.01, "{summary}");
+}
+
+/// The camera's OpenCV source on a video file OpenCV wrote (`--record-video`, Motion-JPEG):
+/// the loop runs on it, every pose is located from two markers or more, and the frames'
+/// stamps are on this machine's clock (the latency from them is real and small).
+#[test]
+fn the_camera_swaps_for_a_video_file_read_through_opencv() {
+    let _one = one_graph();
+    let s = Setup::new("video");
+    let video = s.dir.path().join("flight.avi");
+    let hover = (
+        "\"--path\", \"lawnmower\"",
+        "\"--path\", \"hover:1.6,1.0,1.0\"",
+    );
+    let sim_camera = "args = [\"--source\", \"sim\", \"--rate-hz\", \"15\"]";
+    let record = graph(&[
+        hover,
+        (
+            sim_camera,
+            &format!(
+                "args = [\"--source\", \"sim\", \"--rate-hz\", \"5\", \"--record-video\", \"{}\"]",
+                video.display()
+            ),
+        ),
+    ]);
+    let g = s.write("record.toml", &record);
+    s.localize(&g, 40, &format!("{}-rec", s.ns));
+    assert!(
+        std::fs::metadata(&video).is_ok_and(|m| m.len() > 100_000),
+        "{} was written",
+        video.display()
+    );
+    let replay = graph(&[
+        hover,
+        (
+            sim_camera,
+            &format!(
+                "args = [\"--source\", \"opencv:{}\", \"--rate-hz\", \"10\"]",
+                video.display()
+            ),
+        ),
+    ]);
+    let g = s.write("replay.toml", &replay);
+    let summary = s.localize(&g, 30, &format!("{}-play", s.ns));
+    assert!(f(&summary, "frames") >= 30.0, "{summary}");
+    assert!(f(&summary, "frames_with_two_markers") >= 0.95, "{summary}");
+    assert_eq!(summary["loop_stages_ms"]["out_of_order"], 0, "{summary}");
+    let latency = f(&summary["loop_latency_ms"], "p50");
+    assert!(latency > 0.0 && latency < 1000.0, "{summary}");
 }
 
 #[test]

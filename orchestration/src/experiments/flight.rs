@@ -137,7 +137,7 @@ pub(crate) fn record(ns: &Namespace, stop: &AtomicBool) -> Result<Flight, String
         }
         while let Some(t) = truths.receive().map_err(err)? {
             let Some(t) = t.ok() else { continue };
-            truth_by_seq.insert(t.frame_seq, t.camera.position_m);
+            truth_by_seq.insert(t.frame_seq, t.vehicle.position_m);
             truth_order.push_back(t.frame_seq);
             if truth_order.len() > TRUTHS_KEPT
                 && let Some(old) = truth_order.pop_front()

@@ -266,7 +266,7 @@ pub(crate) fn watch(
                         continue;
                     };
                     let e =
-                        Vector3::from(p.position_world_m) - Vector3::from(truth.camera.position_m);
+                        Vector3::from(p.position_world_m) - Vector3::from(truth.vehicle.position_m);
                     let c = p.covariance_world_m2;
                     let cov = Matrix3::from_fn(|r, k| c[r][k]);
                     let e2 = e.norm_squared();

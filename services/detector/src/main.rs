@@ -83,7 +83,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         );
         let tags = found.tags;
         drop(frame);
-        let (mut out, skipped) = observe_frame(&mut pose, &header, &tags);
+        let (mut out, skipped) = observe_frame(&mut pose, &header, &tags, o.edge_margin_px);
         for (id, why) in skipped {
             ctx.warn(
                 "tag",

@@ -31,6 +31,11 @@ pub struct DetectorOptions {
     /// sensor noise a candidate everywhere).
     #[arg(long, default_value_t = 15)]
     pub min_white_black_diff: u8,
+    /// A tag with a corner closer than this to the frame's edge is not observed, pixels (its
+    /// corners refine worse there: on rendered frames of the BlueROV2 camera, 0.2 to 0.8 px RMS
+    /// within 100 px of the edge against 0.065 px further in). 0: every tag.
+    #[arg(long, default_value_t = 0.0, value_parser = breadcrumb_node::args::non_negative)]
+    pub edge_margin_px: f64,
     /// A full-frame pass every this many frames; in between only windows around the last
     /// frame's tags are searched, and a tag lost from its window brings the full pass forward
     /// to that frame. 1: a full pass on every frame.
@@ -89,11 +94,13 @@ pub fn check_frame(
 
 /// The observations of one frame's `tags` (at most what a message carries, the first ones
 /// kept), with the frame's sequence and stamp; tags whose pose fails are returned beside them
-/// with the reason.
+/// with the reason. A tag with a corner within `edge_margin_px` of the frame's edge is left
+/// out (not an error: it is counted by the caller as a tag at the edge).
 pub fn observe_frame(
     pose: &mut PoseStage,
     header: &FrameHeader,
     tags: &[TagDetection],
+    edge_margin_px: f64,
 ) -> (MarkerObservations, Vec<(u32, String)>) {
     let mut out = MarkerObservations {
         frame_seq: header.seq,
@@ -101,7 +108,16 @@ pub fn observe_frame(
         ..MarkerObservations::default()
     };
     let mut skipped = Vec::new();
-    for tag in tags {
+    let (w, h) = (f64::from(header.width), f64::from(header.height));
+    let inside = |tag: &TagDetection| {
+        tag.corners_px.iter().all(|&[u, v]| {
+            u >= edge_margin_px
+                && v >= edge_margin_px
+                && u <= w - 1.0 - edge_margin_px
+                && v <= h - 1.0 - edge_margin_px
+        })
+    };
+    for tag in tags.iter().filter(|t| edge_margin_px <= 0.0 || inside(t)) {
         match pose.observe(tag) {
             Ok(Some(obs)) => {
                 if out.observations.push(obs).is_err() {
