@@ -271,6 +271,16 @@ pub fn step_id(plan_id: u64, index: u32, phase: u8) -> u64 {
         ^ (u64::from(index) << 4 | u64::from(phase))
 }
 
+/// The id of attempt `attempt` of a step (0: the step's own id, as before retries existed):
+/// the attempt in the bits above the index's.
+#[must_use]
+pub fn attempt_id(step: u64, attempt: u32) -> u64 {
+    step ^ (u64::from(attempt) << 40)
+}
+
+/// How long a refused act waits before it is asked again.
+pub const REFUSAL_RETRY: Duration = Duration::from_secs(1);
+
 /// Where the mission stands; persisted after every completed step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -287,6 +297,9 @@ pub struct Progress {
     pub next_action: u32,
     /// For a marker move: the pick-up is done, the put-down is next.
     pub picked_up: bool,
+    /// Refused attempts of the current step so far (each attempt's ids differ).
+    #[serde(default)]
+    pub attempt: u32,
     /// Blocks placed so far.
     pub blocks_placed: u32,
     /// Marker moves completed so far.
@@ -455,6 +468,7 @@ impl Progress {
             actions: actions.iter().map(StoredAction::from_plan).collect(),
             next_action: 0,
             picked_up: false,
+            attempt: 0,
             blocks_placed: 0,
             markers_moved: 0,
             held_for_certainty_s: 0.0,
@@ -621,46 +635,73 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             let index = progress.next_action;
             let a = progress.actions[index as usize].clone();
             let plan_id = progress.plan_id;
+            let mut refused_since = None;
             if a.kind == StoredKind::PlaceBlock {
-                let c = self.wait_at(a.to, progress, &mut last_pose, "place the block")?;
-                self.act(index, ManipulatorOperation::PlaceBlock, 0, a.to, plan_id, 2)?;
+                let c = loop {
+                    let c = self.wait_at(a.to, progress, &mut last_pose, "place the block")?;
+                    let id = attempt_id(step_id(plan_id, index, 2), progress.attempt);
+                    match self.act(index, ManipulatorOperation::PlaceBlock, 0, a.to, id) {
+                        Ok(()) => break c,
+                        Err(e) => self.after_refusal(progress, &mut refused_since, e)?,
+                    }
+                };
                 progress.blocks_placed += 1;
                 note_certainty(progress, c);
                 progress.next_action += 1;
+                progress.attempt = 0;
                 self.store.save(progress)?;
             } else {
                 if !progress.picked_up {
-                    let c = self.wait_at(a.from, progress, &mut last_pose, "pick up the marker")?;
-                    // The map first: the marker stops being a landmark before it moves, so no
-                    // frame fuses a carried marker at the place it left (a wrong pose, not a
-                    // missing one). A pick-up that then fails leaves a marker the map ignores.
-                    self.book(index, MarkerOperation::PickUp, a.marker, a.from, plan_id, 4)?;
-                    self.act(
-                        index,
-                        ManipulatorOperation::PickUpMarker,
-                        a.marker,
-                        a.from,
-                        plan_id,
-                        0,
-                    )?;
+                    let c = loop {
+                        let c =
+                            self.wait_at(a.from, progress, &mut last_pose, "pick up the marker")?;
+                        // The map first: the marker stops being a landmark before it moves, so
+                        // no frame fuses a carried marker at the place it left (a wrong pose,
+                        // not a missing one). A pick-up that then fails puts it back in the map
+                        // where it still is, before anything else.
+                        let id = |phase| attempt_id(step_id(plan_id, index, phase), progress.attempt);
+                        let (book, act, undo) = (id(4), id(0), id(6));
+                        self.book(index, MarkerOperation::PickUp, a.marker, a.from, book)?;
+                        match self.act(
+                            index,
+                            ManipulatorOperation::PickUpMarker,
+                            a.marker,
+                            a.from,
+                            act,
+                        ) {
+                            Ok(()) => break c,
+                            Err(e) => {
+                                self.book(index, MarkerOperation::PutDown, a.marker, a.from, undo)?;
+                                self.after_refusal(progress, &mut refused_since, e)?;
+                            }
+                        }
+                    };
                     note_certainty(progress, c);
                     progress.picked_up = true;
+                    progress.attempt = 0;
                     self.store.save(progress)?;
                 }
-                let c = self.wait_at(a.to, progress, &mut last_pose, "put the marker down")?;
-                self.act(
-                    index,
-                    ManipulatorOperation::PutDownMarker,
-                    a.marker,
-                    a.to,
-                    plan_id,
-                    1,
-                )?;
-                self.book(index, MarkerOperation::PutDown, a.marker, a.to, plan_id, 5)?;
+                let c = loop {
+                    let c = self.wait_at(a.to, progress, &mut last_pose, "put the marker down")?;
+                    let id = attempt_id(step_id(plan_id, index, 1), progress.attempt);
+                    match self.act(
+                        index,
+                        ManipulatorOperation::PutDownMarker,
+                        a.marker,
+                        a.to,
+                        id,
+                    ) {
+                        Ok(()) => break c,
+                        Err(e) => self.after_refusal(progress, &mut refused_since, e)?,
+                    }
+                };
+                let id = attempt_id(step_id(plan_id, index, 5), progress.attempt);
+                self.book(index, MarkerOperation::PutDown, a.marker, a.to, id)?;
                 note_certainty(progress, c);
                 progress.picked_up = false;
                 progress.markers_moved += 1;
                 progress.next_action += 1;
+                progress.attempt = 0;
                 self.store.save(progress)?;
             }
         }
@@ -892,17 +933,52 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         }
     }
 
+    /// After a refused act (`e`): a manipulator that said `Refused` (the autopilot denied the
+    /// gripper, or the pilot has the vehicle) is asked again in a second, the attempt counted
+    /// and saved (each attempt has its own ids, so no answer of an earlier one is taken for
+    /// it), the mission holding and saying why; past `--safe-after-s` the safe action. Any
+    /// other answer is the mission's error.
+    fn after_refusal(
+        &mut self,
+        progress: &mut Progress,
+        since: &mut Option<Instant>,
+        e: MissionError,
+    ) -> Result<(), MissionError> {
+        if !matches!(
+            e,
+            MissionError::Refused {
+                status: ManipulatorStatus::Refused,
+                ..
+            }
+        ) {
+            return Err(e);
+        }
+        let since = *since.get_or_insert_with(Instant::now);
+        progress.attempt = progress.attempt.saturating_add(1);
+        self.store.save(progress)?;
+        let reason = format!("{e}; asking again (attempt {})", progress.attempt + 1);
+        let reason = self.safe_action(progress, since, &reason)?.unwrap_or(reason);
+        self.say(progress, MissionState::HoldingVehicle, 0.0, reason);
+        let until = Instant::now() + REFUSAL_RETRY;
+        while Instant::now() < until {
+            if (self.stop)() {
+                return Err(MissionError::Stopped);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(())
+    }
+
     fn act(
         &mut self,
         index: u32,
         operation: ManipulatorOperation,
         marker: u32,
         slot: Slot,
-        plan_id: u64,
-        phase: u8,
+        command_id: u64,
     ) -> Result<(), MissionError> {
         let command = ManipulatorCommand {
-            command_id: step_id(plan_id, index, phase),
+            command_id,
             operation: operation.into(),
             marker_id: marker,
             slot,
@@ -923,8 +999,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         operation: MarkerOperation,
         marker: u32,
         slot: Slot,
-        plan_id: u64,
-        phase: u8,
+        request_id: u64,
     ) -> Result<(), MissionError> {
         let c = self.config.cell_size_m;
         let pose = MarkerPose {
@@ -934,7 +1009,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             yaw_rad: 0.0,
         };
         let reply = self.bookkeeping.request(MarkerRequest {
-            request_id: step_id(plan_id, index, phase),
+            request_id,
             operation: operation.into(),
             marker_id: marker,
             pose,
@@ -1019,6 +1094,9 @@ mod tests {
         stale_polls: usize,
         /// Acts and bookings in the order they came.
         order: Vec<String>,
+        /// The first this many manipulator commands are answered `Refused` (an autopilot
+        /// that denies the gripper).
+        refuse: usize,
     }
 
     struct FakeVehicle(Rc<RefCell<World>>);
@@ -1032,6 +1110,11 @@ mod tests {
         }
         fn manipulate(&mut self, c: ManipulatorCommand) -> Result<ManipulatorStatus, MissionError> {
             let mut w = self.0.borrow_mut();
+            if w.refuse > 0 {
+                w.refuse -= 1;
+                w.order.push(format!("refused {:?}", c.operation));
+                return Ok(ManipulatorStatus::Refused);
+            }
             if !w.done.insert(c.command_id) {
                 return Ok(ManipulatorStatus::AlreadyDone);
             }
@@ -1154,6 +1237,45 @@ mod tests {
         let saved = store.load().expect("loads").expect("saved");
         assert_eq!(saved, p);
         assert!(saved.done() && saved.blocks_placed == 1 && saved.markers_moved == 1);
+    }
+
+    /// The autopilot denies the gripper twice: the mission puts the marker back in the map
+    /// where it still is each time, holds saying why, asks again with new ids, and the build
+    /// goes on; the map's last word on the marker is where it was put down.
+    #[test]
+    fn a_refused_pick_up_is_undone_in_the_map_and_asked_again() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = ProgressStore::new(dir.path().join("progress.json"));
+        let w = Rc::new(RefCell::new(World {
+            refuse: 2,
+            ..World::default()
+        }));
+        let mut p = Progress::start(42, 0.4, &plan());
+        let reports = run(&w, &store, &mut p);
+        assert_eq!(
+            w.borrow().order[..8],
+            [
+                "book PickUp",
+                "refused PickUpMarker",
+                "book PutDown",
+                "book PickUp",
+                "refused PickUpMarker",
+                "book PutDown",
+                "book PickUp",
+                "PickUpMarker",
+            ],
+        );
+        // Every booking has its own id: none is taken for a repeat of an earlier one.
+        let ids: HashSet<u64> = w.borrow().book.iter().map(|(id, _)| *id).collect();
+        assert_eq!(ids.len(), w.borrow().book.len());
+        assert_eq!(w.borrow().book.last().map(|b| b.1), Some(MarkerOperation::PutDown));
+        let held: Vec<&Report> = reports
+            .iter()
+            .filter(|r| r.state == MissionState::HoldingVehicle)
+            .collect();
+        assert_eq!(held.len(), 2, "{reports:?}");
+        assert!(held[0].reason.contains("Refused") && held[0].reason.contains("attempt 2"));
+        assert!(p.done() && p.attempt == 0 && p.markers_moved == 1);
     }
 
     #[test]
