@@ -670,10 +670,14 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                             act,
                         ) {
                             Ok(()) => break c,
-                            Err(e) => {
+                            // The manipulator answered that it did not pick the marker up:
+                            // it is still there. (No answer at all says nothing of where it
+                            // is: the map keeps it out until a restart asks again.)
+                            Err(e @ MissionError::Refused { .. }) => {
                                 self.book(index, MarkerOperation::PutDown, a.marker, a.from, undo)?;
                                 self.after_refusal(progress, &mut refused_since, e)?;
                             }
+                            Err(e) => return Err(e),
                         }
                     };
                     note_certainty(progress, c);
