@@ -381,6 +381,8 @@ struct_layout!(VehicleStatus {
     heartbeat_age_ms,
     sent,
     received,
+    lost,
+    depth_m,
     reason
 });
 struct_layout!(VehicleSetpoint {

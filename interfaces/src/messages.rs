@@ -657,7 +657,7 @@ crate::wire_enum! {
 /// every change and once a second.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.VehicleStatus.v1")]
+#[type_name("breadcrumb.VehicleStatus.v2")]
 pub struct VehicleStatus {
     /// ns of `CLOCK_MONOTONIC`.
     pub stamp_ns: u64,
@@ -678,6 +678,12 @@ pub struct VehicleStatus {
     pub sent: u64,
     /// MAVLink messages received from it so far.
     pub received: u64,
+    /// Frames from the autopilot lost so far: missing from its sequence numbers (a checksum
+    /// that failed on a noisy line, a saturated link) or refused by the parser.
+    pub lost: u64,
+    /// The vehicle's depth below the surface the autopilot reports, metres, positive down
+    /// (ArduSub's `VFR_HUD.alt`, negated); NaN before the first report.
+    pub depth_m: f64,
     /// What is wrong, empty otherwise.
     pub reason: StaticString<REASON_CAPACITY>,
 }

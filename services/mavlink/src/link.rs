@@ -174,6 +174,9 @@ pub struct Autopilot {
     /// The pilot took over.
     pilot_override: bool,
     reason: String,
+    /// The peer's heartbeat says it is not ArduSub (its modes and commands mean other things):
+    /// what it is.
+    foreign: Option<String>,
 }
 
 impl Default for Autopilot {
@@ -186,6 +189,7 @@ impl Default for Autopilot {
             engaged: false,
             pilot_override: false,
             reason: String::new(),
+            foreign: None,
         }
     }
 }
@@ -194,6 +198,21 @@ impl Autopilot {
     /// An autopilot's heartbeat, received at `now_ns`.
     pub fn on_heartbeat(&mut self, hb: &apm::HEARTBEAT_DATA, now_ns: u64) {
         self.last_heartbeat_ns = Some(now_ns);
+        // Every dialect has HEARTBEAT: a peer of another firmware (PX4, ArduCopter) speaks it
+        // too, and its mode numbers and commands mean other things there.
+        let ardusub = hb.autopilot == apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+            && hb.mavtype == apm::MavType::MAV_TYPE_SUBMARINE;
+        self.foreign = (!ardusub).then(|| {
+            format!(
+                "the peer is {:?} on a {:?}, not ArduSub: its modes and commands are not \
+                 ArduSub's, so the link neither drives it nor sends it commands",
+                hb.autopilot, hb.mavtype
+            )
+        });
+        if self.foreign.is_some() {
+            self.engaged = false;
+            return;
+        }
         self.armed = hb
             .base_mode
             .contains(apm::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
@@ -242,7 +261,13 @@ impl Autopilot {
     /// Whether the link drives the vehicle now.
     #[must_use]
     pub fn drives(&self) -> bool {
-        self.engaged && self.armed && self.mode == ARDUSUB_GUIDED
+        self.foreign.is_none() && self.engaged && self.armed && self.mode == ARDUSUB_GUIDED
+    }
+
+    /// Whether the peer's last heartbeat says it is ArduSub (true before any heartbeat).
+    #[must_use]
+    pub fn is_ardusub(&self) -> bool {
+        self.foreign.is_none()
     }
 
     /// Whether it is armed.
@@ -283,6 +308,9 @@ impl Autopilot {
     /// Why the link does not drive, empty when it does.
     #[must_use]
     pub fn why_not(&self, now_ns: u64, timeout_ms: u64) -> String {
+        if let Some(foreign) = &self.foreign {
+            return foreign.clone();
+        }
         if !self.reason.is_empty() {
             return self.reason.clone();
         }

@@ -152,6 +152,12 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let mut refused: Option<String> = None;
     let mut last_beat: Option<Instant> = None;
     let mut last_status: Option<(Instant, VehicleStatus)> = None;
+    // Frames from the autopilot that did not arrive whole: refused by the parser, or missing
+    // from its sequence numbers (MAVLink numbers every frame a sender sends; the crate drops a
+    // frame whose checksum fails, as line noise makes it, without a word).
+    let mut lost_frames: u64 = 0;
+    let mut last_sequence: Option<u8> = None;
+    let mut depth_m = f64::NAN;
     let retry_ns = args.command_timeout_ms.saturating_mul(1_000_000);
     node.run(&[&poses, &setpoints, &server], &[POLL], |_, ctx| {
         let now = monotonic_now_ns();
@@ -166,14 +172,42 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                     ctx.warn("endpoint", format!("{why}; opening it again in a second"));
                     link_reason = why;
                 }
-                Event::Garbage(why) => ctx.warn("garbage", format!("a message refused: {why}")),
+                Event::Garbage(why) => {
+                    lost_frames += 1;
+                    ctx.warn(
+                        "garbage",
+                        format!(
+                            "a frame refused ({lost_frames} lost so far): {why} (line noise, or \
+                             a peer speaking another dialect than ardupilotmega)"
+                        ),
+                    );
+                }
                 Event::Message(h, m, received_ns) => {
                     let from_autopilot = h.system_id == u32::from(args.target_system)
                         && h.component_id == args.target_component;
                     if !from_autopilot {
                         continue;
                     }
+                    // A gap in the autopilot's numbers: frames lost on the way (a step back, or
+                    // one of more than half the range, is a restarted autopilot).
+                    let gap = last_sequence.map_or(0, |l| h.sequence.wrapping_sub(l).wrapping_sub(1));
+                    last_sequence = Some(h.sequence);
+                    if (1..128).contains(&gap) {
+                        lost_frames += u64::from(gap);
+                        ctx.warn(
+                            "lost",
+                            format!(
+                                "{gap} frame(s) from the autopilot missing from its sequence \
+                                 ({lost_frames} lost so far): line noise, or a saturated link"
+                            ),
+                        );
+                    }
                     match m.as_ref() {
+                        // ArduSub reports its depth (the pressure sensor's) as a negative
+                        // altitude.
+                        MavMessage::VFR_HUD(v) if v.alt.is_finite() => {
+                            depth_m = -f64::from(v.alt);
+                        }
                         MavMessage::HEARTBEAT(hb) => {
                             let before = autopilot.drives();
                             autopilot.on_heartbeat(hb, received_ns);
@@ -262,6 +296,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         if args.engage
             && !engage_asked
             && autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Up
+            && autopilot.is_ardusub()
         {
             engage_asked = true;
             if autopilot.armed() && autopilot.mode() != ARDUSUB_GUIDED {
@@ -412,6 +447,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
             heartbeat_age_ms: autopilot.heartbeat_age_ms(now).unwrap_or(u64::MAX),
             sent: mavlink.sent(),
             received: mavlink.received(),
+            lost: lost_frames,
+            depth_m,
             reason: wire_text(&reason),
         };
         let changed = last_status.as_ref().is_none_or(|(t, s)| {

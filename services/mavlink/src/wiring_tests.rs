@@ -139,6 +139,18 @@ fn exchange(endpoint: &str, mut autopilot: Option<Autopilot>) -> anyhow::Result<
     })?;
     assert_eq!(driving.mode, 4);
     assert!(driving.received > 0 && driving.sent > 0, "{driving:?}");
+    // The depth ArduSub reports (VFR_HUD's altitude, −2.5 m), and the frames the noise on the
+    // line cost (both transports carry it): counted as lost, the exchange unharmed.
+    let depth = wait_for("the depth and a lost frame", WITHIN, || {
+        while let Some(s) = status.receive()? {
+            let s = Delivery::valid(s)?;
+            if s.depth_m.is_finite() && s.lost > 0 {
+                return Ok(Some(s));
+            }
+        }
+        Ok(None)
+    })?;
+    assert!((depth.depth_m - 2.5).abs() < 1e-6, "{depth:?}");
 
     // The autopilot's attitude (roll 5°, pitch −3°, yaw 30° in NED / FRD) in the world (ENU)
     // and body (FLU) frames: the nose 30° east of north, so 60° from world x; the left side
@@ -374,12 +386,13 @@ fn free_udp_port() -> u16 {
 }
 
 #[test]
-fn over_udp_the_fake_ardusub_gets_fixes_targets_and_gripper_commands_in_its_frames()
+fn over_udp_the_fake_ardusub_gets_fixes_targets_and_gripper_commands_through_line_noise()
 -> anyhow::Result<()> {
     let port = free_udp_port();
+    // With line noise and a frame of no dialect between the messages, as on the serial line.
     let autopilot = Autopilot::start(
         &["--udp", &port.to_string()],
-        &["--deny-gripper-after", "1"],
+        &["--deny-gripper-after", "1", "--garbage"],
     );
     exchange(&format!("udpin:127.0.0.1:{port}"), Some(autopilot))
 }
@@ -449,5 +462,38 @@ fn a_refused_arm_is_named_and_the_link_does_not_drive() -> anyhow::Result<()> {
     assert_eq!(refused.link, VehicleLink::Up);
     assert_eq!(refused.armed.get(), Ok(false));
     drop(autopilot);
+    node.stop()
+}
+
+#[test]
+fn a_peer_that_is_not_ardusub_is_named_and_never_engaged() -> anyhow::Result<()> {
+    let port = free_udp_port();
+    let mut autopilot = Some(Autopilot::start(
+        &["--udp", &port.to_string()],
+        &["--foreign"],
+    ));
+    let node = InProcess::start("mavlink", args(&format!("udpin:127.0.0.1:{port}")), wiring)?;
+    let peer = node.peer()?;
+    let status = VEHICLE_STATUS.subscriber(&peer, node.namespace())?;
+    let named = wait_for("the foreign peer named", WITHIN, || {
+        while let Some(s) = status.receive()? {
+            let s = Delivery::valid(s)?;
+            if s.reason.as_str().to_owned().contains("not ArduSub") {
+                return Ok(Some(s));
+            }
+        }
+        Ok(None)
+    })?;
+    let why = named.reason.as_str().to_owned();
+    assert!(why.contains("MAV_AUTOPILOT_PX4") && why.contains("MAV_TYPE_QUADROTOR"), "{why}");
+    assert_eq!(named.link, VehicleLink::Up);
+    std::thread::sleep(Duration::from_secs(2));
+    // --engage asked nothing of it: no arming, no mode.
+    let report = autopilot_finish(&mut autopilot);
+    let kept = &report["kept"];
+    let commands = kept["COMMAND_LONG"].as_array().expect("the commands list").len();
+    assert_eq!(commands, 0, "{report}");
+    let heartbeats = kept["HEARTBEAT"].as_array().expect("the heartbeats list").len();
+    assert!(heartbeats >= 2, "the link spoke: {report}");
     node.stop()
 }

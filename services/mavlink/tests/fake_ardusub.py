@@ -5,6 +5,7 @@ It plays the autopilot (system 1, component 1) over UDP (`--udp PORT`: datagrams
 127.0.0.1:PORT, where the link listens) or a serial pseudo-terminal (`--pty`: it opens one and
 prints `PTY <path>` for the link to open). It sends a heartbeat a second (a submarine, disarmed
 in MANUAL at first) and ATTITUDE at 50 Hz (a constant roll, pitch and yaw), answers
+VFR_HUD at about 4 Hz (a depth of 2.5 m), answers
 COMMAND_LONG (arming, the mode, the gripper) with COMMAND_ACK, and records what the link sends.
 On a `quit` line on standard input (or after `--seconds`) it prints `REPORT <json>` and exits.
 """
@@ -25,6 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 ROLL, PITCH, YAW = math.radians(5.0), math.radians(-3.0), math.radians(30.0)
 GUIDED, MANUAL = 4, 19
+DEPTH = 2.5  # metres below the surface
 
 
 def quaternion(roll, pitch, yaw):
@@ -96,6 +98,8 @@ def main():
     ap.add_argument("--quaternion", action="store_true",
                     help="send the attitude as ATTITUDE_QUATERNION (made here from the angles, "
                          "z-y-x, the aerospace convention) instead of ATTITUDE")
+    ap.add_argument("--foreign", action="store_true",
+                    help="a heartbeat of PX4 on a quadrotor, not of ArduSub")
     ap.add_argument("--garbage", action="store_true",
                     help="line noise: random bytes (no start-of-frame byte), and a frame of a "
                          "message no dialect has, between the messages, every 100 ms")
@@ -120,10 +124,17 @@ def main():
             base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if state["armed"]:
                 base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-            mav.heartbeat_send(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                               base, state["mode"], mavlink2.MAV_STATE_ACTIVE)
+            if args.foreign:
+                mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                   base, state["mode"], mavlink2.MAV_STATE_ACTIVE)
+            else:
+                mav.heartbeat_send(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                   base, state["mode"], mavlink2.MAV_STATE_ACTIVE)
         if now >= next_att:
             next_att += 0.02
+            if int(now * 50) % 12 == 0:
+                # ArduSub's depth: the pressure sensor's, as a negative altitude (about 4 Hz).
+                mav.vfr_hud_send(0.0, 0.0, 30, 0, -DEPTH, 0.0)
             if args.quaternion:
                 mav.attitude_quaternion_send(boot_ms(), *quaternion(ROLL, PITCH, YAW), 0.0, 0.0, 0.0)
             else:
@@ -135,6 +146,8 @@ def main():
                 port.write(bytes(b for b in os.urandom(37) if b not in (0xFD, 0xFE)))
                 # A MAVLink 2 frame of message 42424 (no dialect's), its checksum made up.
                 port.write(bytes([0xFD, 4, 0, 0, 7, 1, 1, 0xB8, 0xA5, 0x00, 1, 2, 3, 4, 0x12, 0x34]))
+                # And a frame the noise destroyed: its sequence number is used, nothing arrives.
+                mav.seq = (mav.seq + 1) % 256
         fds = [port] + ([sys.stdin] if stdin_open else [])
         ready, _, _ = select.select(fds, [], [], 0.005)
         if sys.stdin in ready:
