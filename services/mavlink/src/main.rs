@@ -377,11 +377,13 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         // The manipulator.
         while let Some(request) = server.receive()? {
             let command = *request.payload();
-            // Nothing is actuated before the autopilot was ever there or while the pilot has
-            // it. A heartbeat lost for a moment is not a refusal: the command waits in line and
-            // is sent --command-attempts times, and only then counts refused.
+            // Nothing is actuated before the autopilot was ever there, while the pilot has it,
+            // or on a peer that is not ArduSub. A heartbeat lost for a moment is not a refusal:
+            // the command waits in line and is sent --command-attempts times, and only then
+            // counts refused.
             if autopilot.link(now, args.heartbeat_timeout_ms) == VehicleLink::Waiting
                 || autopilot.pilot_override()
+                || !autopilot.is_ardusub()
             {
                 let why = autopilot.why_not(now, args.heartbeat_timeout_ms);
                 answer(

@@ -487,6 +487,16 @@ fn a_peer_that_is_not_ardusub_is_named_and_never_engaged() -> anyhow::Result<()>
     let why = named.reason.as_str().to_owned();
     assert!(why.contains("MAV_AUTOPILOT_PX4") && why.contains("MAV_TYPE_QUADROTOR"), "{why}");
     assert_eq!(named.link, VehicleLink::Up);
+    // A gripper command is refused, naming why, and never reaches the peer.
+    let manipulator = MANIPULATOR.client(&peer, node.namespace())?;
+    let pending = manipulator.request(ManipulatorCommand {
+        command_id: 7,
+        operation: ManipulatorOperation::PickUpMarker.into(),
+        marker_id: 1,
+        slot: [0, 0, 0],
+    })?;
+    let reply = manipulator.wait_reply(&pending, WITHIN)?;
+    assert_eq!(reply.status.get()?, ManipulatorStatus::Refused);
     std::thread::sleep(Duration::from_secs(2));
     // --engage asked nothing of it: no arming, no mode.
     let report = autopilot_finish(&mut autopilot);
