@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, Camera};
+use breadcrumb_camera_model::{Camera, DEFAULT_CAMERA_NAME};
 use breadcrumb_noise::{DEFAULT_MARKER_SIDE_M, DEFAULT_PIXEL_NOISE_PX};
 use breadcrumb_noise_calibration::calibrate::{Settings, calibrate};
 

@@ -784,7 +784,7 @@ fn pretty_output_is_the_same_json() {
 /// would move λ* by 0.19.)
 #[test]
 fn calibrate_regenerates_the_shipped_calibration() {
-    regenerates(None, breadcrumb_noise::Calibration::shipped(), 4000);
+    regenerates(None, &breadcrumb_noise::Calibration::shipped(), 4000);
 }
 
 /// The same for the BlueROV2 camera's (a pinhole lens: most of the box is outside its view, so
@@ -798,12 +798,12 @@ fn calibrate_regenerates_the_shipped_bluerov2_calibration() {
     let bluerov = breadcrumb_camera_model::Camera::from_file(std::path::Path::new(camera)).unwrap();
     let shipped = breadcrumb_noise::Calibration::shipped_for(&bluerov).unwrap();
     assert_eq!(shipped.camera_name, "bluerov2_1080p.yaml");
-    regenerates(Some(camera), shipped, 1000);
+    regenerates(Some(camera), &shipped, 1000);
 }
 
 /// `calibrate` (at 40 samples, with `camera` if given) against `shipped`: same settings, fits
 /// that agree within the small run's noise, a report of more than `cases` test cases.
-fn regenerates(camera: Option<&str>, shipped: breadcrumb_noise::Calibration, cases: usize) {
+fn regenerates(camera: Option<&str>, shipped: &breadcrumb_noise::Calibration, cases: usize) {
     use breadcrumb_noise::Calibration;
     use nalgebra::Vector3;
 
@@ -852,9 +852,7 @@ fn regenerates(camera: Option<&str>, shipped: breadcrumb_noise::Calibration, cas
     assert_eq!(small.training_excluded, shipped.training_excluded);
     assert_eq!(shipped.samples, 1000);
     assert!(
-        shipped
-            .command_line
-            .starts_with("breadcrumb calibrate ")
+        shipped.command_line.starts_with("breadcrumb calibrate ")
             && shipped.command_line.contains("--pixel-noise 0.15 "),
         "{}",
         shipped.command_line

@@ -208,7 +208,10 @@ fn the_bluerov2_camera_on_its_mount_localizes_the_vehicle_with_an_honest_covaria
     let summary = s.localize(&g, 200, &s.ns);
     let frames = f(&summary, "frames");
     assert!(frames >= 200.0, "{summary}");
-    assert!(f(&summary, "frames_localized") >= 0.95 * frames, "{summary}");
+    assert!(
+        f(&summary, "frames_localized") >= 0.95 * frames,
+        "{summary}"
+    );
     assert!(f(&summary, "pose_rmse_m") <= 0.01, "{summary}");
     assert!(f(&summary, "within_3_sigma") >= 0.99, "{summary}");
     // Conservative, not blind: the shipped calibration's corner noise (0.15 px, as the tank

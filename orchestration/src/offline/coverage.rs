@@ -53,9 +53,7 @@ pub(crate) struct LoadedModel {
 impl ModelArgs {
     pub(crate) fn load(&self) -> Result<LoadedModel, Failure> {
         let camera = match &self.camera {
-            Some(path) => {
-                Some(Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?)
-            }
+            Some(path) => Some(Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?),
             None => None,
         };
         if self.first_principles {

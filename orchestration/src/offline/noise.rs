@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use breadcrumb_camera_model::{DEFAULT_CAMERA_NAME, Camera};
+use breadcrumb_camera_model::{Camera, DEFAULT_CAMERA_NAME};
 use breadcrumb_noise::calibration::{SHIPPED_NAME, Validation};
 use breadcrumb_noise::{Calibration, DEFAULT_ALPHA_M, DEFAULT_MARKER_SIDE_M};
 use breadcrumb_noise_calibration::calibrate::{self, DEFAULT_SAMPLES, Settings, Stage};
@@ -40,18 +40,14 @@ impl SimArgs {
     fn camera(&self) -> Result<(Camera, String), Failure> {
         match &self.camera {
             Some(path) => {
-                let cam =
-                    Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
+                let cam = Camera::from_file(path).map_err(|e| Failure::bad("--camera", e))?;
                 let name = path.file_name().map_or_else(
                     || path.display().to_string(),
                     |n| n.to_string_lossy().into_owned(),
                 );
                 Ok((cam, name))
             }
-            None => Ok((
-                Camera::default_camera(),
-                DEFAULT_CAMERA_NAME.to_owned(),
-            )),
+            None => Ok((Camera::default_camera(), DEFAULT_CAMERA_NAME.to_owned())),
         }
     }
 }

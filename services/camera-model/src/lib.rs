@@ -389,7 +389,11 @@ impl Camera {
             ));
         }
         let (k, d, k_name, d_name, model) = if let Some(camera_matrix) = file.camera_matrix {
-            let model = match file.distortion_model.as_deref().map(str::to_ascii_lowercase) {
+            let model = match file
+                .distortion_model
+                .as_deref()
+                .map(str::to_ascii_lowercase)
+            {
                 None => ModelName::Fisheye,
                 Some(m) if FISHEYE_MODEL_NAMES.contains(&m.as_str()) => ModelName::Fisheye,
                 Some(m) if PINHOLE_MODEL_NAMES.contains(&m.as_str()) => ModelName::PlumbBob,
@@ -522,7 +526,11 @@ impl Camera {
             return Err(format!("gives an empty image ({width} x {height})"));
         }
         let values = [self.fx, self.fy, self.cx, self.cy, self.skew];
-        if let Some(bad) = values.iter().chain(self.lens.coefficients()).find(|v| !v.is_finite()) {
+        if let Some(bad) = values
+            .iter()
+            .chain(self.lens.coefficients())
+            .find(|v| !v.is_finite())
+        {
             return Err(format!("holds {bad}"));
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
@@ -544,8 +552,9 @@ impl Camera {
 
     /// The first angle off axis (radians) where the lens model stops increasing, if any: past
     /// it the model folds back and pixels have no unique ray. For the fisheye, where `θd(θ)`
-    /// stops increasing (below π); for the pinhole, where the radial part `r (1 + k1 r² + k2 r⁴
-    /// + k3 r⁶)` of `r = tan θ` does (below π/2). Scans in 1 mrad steps, then bisects; callers
+    /// stops increasing (below π); for the pinhole, where the radial part
+    /// `r (1 + k1 r² + k2 r⁴ + k3 r⁶)` of `r = tan θ` does (below π/2). Scans in 1 mrad steps,
+    /// then bisects; callers
     /// that need it often should keep it.
     #[must_use]
     pub fn fold_angle_rad(&self) -> Option<f64> {
@@ -984,7 +993,10 @@ mod tests {
                 let px = if ray.z > 0.0 {
                     cam.project(&ray).unwrap()
                 } else {
-                    let (xd, yd) = (fisheye_theta_d(fisheye_k(&cam), t) * f.cos(), fisheye_theta_d(fisheye_k(&cam), t) * f.sin());
+                    let (xd, yd) = (
+                        fisheye_theta_d(fisheye_k(&cam), t) * f.cos(),
+                        fisheye_theta_d(fisheye_k(&cam), t) * f.sin(),
+                    );
                     [cam.fx * xd + cam.skew * yd + cam.cx, cam.fy * yd + cam.cy]
                 };
                 let back = cam.unproject(px).unwrap();
@@ -1067,7 +1079,10 @@ mod tests {
             camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 300., 0., 320., 0., 301., 240., 0., 0., 1. ]\n\
             distortion_coefficients: !!opencv-matrix\n   rows: 4\n   cols: 1\n   dt: d\n   data: [ 0.1, 0.01, 0.001, 0.0001 ]\n";
         let cam = Camera::from_yaml_str(opencv, "cv.yaml").unwrap();
-        assert_eq!((cam.width, cam.fy, fisheye_k(&cam)[3]), (640, 301.0, 0.0001));
+        assert_eq!(
+            (cam.width, cam.fy, fisheye_k(&cam)[3]),
+            (640, 301.0, 0.0001)
+        );
 
         let pinhole = ros.replace("equidistant", "plumb_bob").replace(
             "[0.019, -0.005, 0.0067, -0.0016]",
@@ -1085,13 +1100,19 @@ mod tests {
             e.contains("r.yaml") && e.contains("distortion_model") && e.contains("rational"),
             "{e}"
         );
-        let e = Camera::from_yaml_str(&ros.replace("equidistant", "plumb_bob").replace(
-            "[0.019, -0.005, 0.0067, -0.0016]",
-            "[0.019, -0.005, 0.0067]",
-        ), "p.yaml")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("distortion_coefficients") && e.contains("plumb_bob"), "{e}");
+        let e = Camera::from_yaml_str(
+            &ros.replace("equidistant", "plumb_bob").replace(
+                "[0.019, -0.005, 0.0067, -0.0016]",
+                "[0.019, -0.005, 0.0067]",
+            ),
+            "p.yaml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("distortion_coefficients") && e.contains("plumb_bob"),
+            "{e}"
+        );
         let short = ros.replace("[0.019, -0.005, 0.0067, -0.0016]", "[0.1, 0.2]");
         let e = Camera::from_yaml_str(&short, "ros.yaml")
             .unwrap_err()
@@ -1178,14 +1199,19 @@ mod tests {
     fn cameras_serialize_with_their_lens() {
         let fisheye = Camera::default_camera();
         let json = serde_json::to_string(&fisheye).unwrap();
-        assert!(json.contains("\"k\":[") && !json.contains("plumb_bob"), "{json}");
+        assert!(
+            json.contains("\"k\":[") && !json.contains("plumb_bob"),
+            "{json}"
+        );
         assert_eq!(serde_json::from_str::<Camera>(&json).unwrap(), fisheye);
         let pinhole = Camera::from_yaml_str(BLUEROV2_CAMERA_YAML, BLUEROV2_CAMERA_NAME).unwrap();
         let json = serde_json::to_string(&pinhole).unwrap();
         assert!(json.contains("\"plumb_bob\":["), "{json}");
         assert_eq!(serde_json::from_str::<Camera>(&json).unwrap(), pinhole);
         let both = json.replace("\"plumb_bob\"", "\"k\":[0,0,0,0],\"plumb_bob\"");
-        let e = serde_json::from_str::<Camera>(&both).unwrap_err().to_string();
+        let e = serde_json::from_str::<Camera>(&both)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("both"), "{e}");
     }
 }

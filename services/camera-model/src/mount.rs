@@ -136,7 +136,11 @@ mod tests {
     #[test]
     fn the_downward_mount_is_roll_180() {
         let m = CameraMount::parse("0,0,0,180,0,0").unwrap();
-        assert!((m.vehicle_from_camera.matrix() - CameraMount::downward().vehicle_from_camera.matrix()).norm() < 1e-12);
+        assert!(
+            (m.vehicle_from_camera.matrix() - CameraMount::downward().vehicle_from_camera.matrix())
+                .norm()
+                < 1e-12
+        );
         assert_eq!(CameraMount::downward().describe(), "0,0,0,180,0,0");
     }
 
@@ -161,7 +165,10 @@ mod tests {
         let c = m.camera_position(&Vector3::new(1.0, 1.8, 1.1), &q);
         assert!((c - Vector3::new(1.0, 2.0, 1.0)).norm() < 1e-12, "{c}");
         // A reading 1 m below the camera is 1.1 m below the vehicle, 0.2 m ahead.
-        let (p, s) = m.to_vehicle(&Vector3::new(0.0, 0.0, 1.0), &Matrix3::from_diagonal(&Vector3::new(1.0, 2.0, 3.0)));
+        let (p, s) = m.to_vehicle(
+            &Vector3::new(0.0, 0.0, 1.0),
+            &Matrix3::from_diagonal(&Vector3::new(1.0, 2.0, 3.0)),
+        );
         assert!((p - Vector3::new(0.2, 0.0, -1.1)).norm() < 1e-12, "{p}");
         assert!((s - Matrix3::from_diagonal(&Vector3::new(1.0, 2.0, 3.0))).norm() < 1e-12);
     }

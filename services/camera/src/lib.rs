@@ -454,7 +454,11 @@ impl CaptureThread {
         Ok(capture)
     }
 
-    fn run(self, opened: &std::sync::mpsc::SyncSender<Result<(), SourceError>>, frames: &FrameSender) {
+    fn run(
+        self,
+        opened: &std::sync::mpsc::SyncSender<Result<(), SourceError>>,
+        frames: &FrameSender,
+    ) {
         use std::sync::atomic::Ordering;
         let mut capture = match self.open() {
             Ok(c) => {
@@ -910,7 +914,9 @@ impl VideoRecorder {
         )
         .map_err(fail)?;
         if !writer.is_opened().map_err(fail)? {
-            return Err(format!("{name}: OpenCV cannot write a Motion-JPEG AVI there"));
+            return Err(format!(
+                "{name}: OpenCV cannot write a Motion-JPEG AVI there"
+            ));
         }
         Ok(Self {
             writer,
@@ -940,7 +946,8 @@ impl VideoRecorder {
         for r in 0..height as usize {
             rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
         }
-        let gray = Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(fail)?;
+        let gray =
+            Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(fail)?;
         imgproc::cvt_color_def(&gray, &mut self.bgr, imgproc::COLOR_GRAY2BGR).map_err(fail)?;
         self.writer.write(&self.bgr).map_err(fail)?;
         self.recorded += 1;

@@ -91,7 +91,9 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         .as_deref()
         .map(|p| VideoRecorder::create(p, width, height, args.rate_hz))
         .transpose();
-    let mut video = video.map_err(anyhow::Error::msg).context("--record-video")?;
+    let mut video = video
+        .map_err(anyhow::Error::msg)
+        .context("--record-video")?;
     node.ready();
     tracing::info!(
         "{} at {} Hz, {width} x {height} mono8",
@@ -150,7 +152,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         if let (Some(v), Some(copy)) = (&mut video, &copy)
             && let Err(e) = v.record(copy, width, height, width as usize)
         {
-            ctx.warn("record", format!("frame {seq} sent but not in the video: {e}"));
+            ctx.warn(
+                "record",
+                format!("frame {seq} sent but not in the video: {e}"),
+            );
         }
         seq += 1;
         Ok(())

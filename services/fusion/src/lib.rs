@@ -212,11 +212,7 @@ fn in_image(camera: &Camera, points: &[Vector3<f64>]) -> bool {
 /// True when a square marker of side `side_m` centred at `p_camera_m`, lying parallel to the
 /// image plane (a flat marker under a downward camera), is wholly in the image.
 #[must_use]
-pub fn flat_marker_in_image(
-    camera: &Camera,
-    p_camera_m: &Vector3<f64>,
-    side_m: f64,
-) -> bool {
+pub fn flat_marker_in_image(camera: &Camera, p_camera_m: &Vector3<f64>, side_m: f64) -> bool {
     let half = 0.5 * side_m;
     let corners = CORNERS.map(|(a, b)| p_camera_m + Vector3::new(a * half, b * half, 0.0));
     in_image(camera, &corners)

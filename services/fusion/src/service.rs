@@ -293,16 +293,30 @@ mod tests {
         let e = estimate(&obs, &cov, Some(&map), &attitude, &mount, 100, 0.02);
         assert_eq!(e.status, FusionStatus::Ok);
         let got = Vector3::from(e.position_world_m);
-        assert!((got - vehicle).norm() < 1e-9, "{got} vs the vehicle's {vehicle}");
+        assert!(
+            (got - vehicle).norm() < 1e-9,
+            "{got} vs the vehicle's {vehicle}"
+        );
         assert!((got - camera).norm() > 0.2, "not the camera's position");
         // Each reading's covariance in the world is the camera's turned by world_from_camera;
         // three equal ones fuse to a third of it.
         let r = world_from_camera.matrix();
         let want = r * sigma_camera * r.transpose() / 3.0;
         let c = Matrix3::from_fn(|i, k| e.covariance_world_m2[i][k]);
-        assert!((c - want).norm() < 1e-12 * want.norm().max(1.0), "{c} vs {want}");
+        assert!(
+            (c - want).norm() < 1e-12 * want.norm().max(1.0),
+            "{c} vs {want}"
+        );
         // The downward mount at the origin locates the camera itself: another answer.
-        let e = estimate(&obs, &cov, Some(&map), &attitude, &CameraMount::downward(), 100, 0.02);
+        let e = estimate(
+            &obs,
+            &cov,
+            Some(&map),
+            &attitude,
+            &CameraMount::downward(),
+            100,
+            0.02,
+        );
         assert!((Vector3::from(e.position_world_m) - vehicle).norm() > 0.1);
     }
 }

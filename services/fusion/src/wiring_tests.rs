@@ -129,7 +129,15 @@ fn a_frame_is_fused_against_the_newest_map_and_an_unknown_frame_refused() -> any
     })?;
 
     let level = Attitude::parse(LEVEL).map_err(anyhow::Error::msg)?;
-    let mut want = estimate(&obs, &cov, Some(&map(3, 0.5)), &level, &CameraMount::downward(), 100_000_000, 0.05);
+    let mut want = estimate(
+        &obs,
+        &cov,
+        Some(&map(3, 0.5)),
+        &level,
+        &CameraMount::downward(),
+        100_000_000,
+        0.05,
+    );
     assert_eq!(got.status, FusionStatus::Ok);
     assert!(
         got.trace.fusion.received_ns > 0,
@@ -178,7 +186,15 @@ fn a_reset_store_is_followed_at_its_new_epoch_whatever_its_version() -> anyhow::
         let got = wait_for("a pose", WITHIN, || {
             Ok(poses.receive()?.map(Delivery::valid).transpose()?)
         })?;
-        let mut want = estimate(&obs, &cov, Some(held), &level, &CameraMount::downward(), 100_000_000, 0.05);
+        let mut want = estimate(
+            &obs,
+            &cov,
+            Some(held),
+            &level,
+            &CameraMount::downward(),
+            100_000_000,
+            0.05,
+        );
         want.trace = got.trace;
         assert_eq!(got, want, "frame {frame_seq}");
         Ok(())
@@ -334,7 +350,15 @@ impl OnAhrs {
             assert!(ahrs.push(a.stamp_ns, a.world_from_vehicle));
         }
         let (obs, cov) = &self.frame;
-        let mut want = estimate(obs, cov, Some(&map(3, 0.5)), &ahrs, &CameraMount::downward(), 100_000_000, 0.05);
+        let mut want = estimate(
+            obs,
+            cov,
+            Some(&map(3, 0.5)),
+            &ahrs,
+            &CameraMount::downward(),
+            100_000_000,
+            0.05,
+        );
         want.trace = got.trace;
         assert_eq!(got, want);
         assert_eq!(got.status, FusionStatus::Ok);

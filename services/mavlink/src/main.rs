@@ -190,7 +190,8 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                     }
                     // A gap in the autopilot's numbers: frames lost on the way (a step back, or
                     // one of more than half the range, is a restarted autopilot).
-                    let gap = last_sequence.map_or(0, |l| h.sequence.wrapping_sub(l).wrapping_sub(1));
+                    let gap =
+                        last_sequence.map_or(0, |l| h.sequence.wrapping_sub(l).wrapping_sub(1));
                     last_sequence = Some(h.sequence);
                     if (1..128).contains(&gap) {
                         lost_frames += u64::from(gap);

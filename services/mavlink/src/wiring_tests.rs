@@ -485,7 +485,10 @@ fn a_peer_that_is_not_ardusub_is_named_and_never_engaged() -> anyhow::Result<()>
         Ok(None)
     })?;
     let why = named.reason.as_str().to_owned();
-    assert!(why.contains("MAV_AUTOPILOT_PX4") && why.contains("MAV_TYPE_QUADROTOR"), "{why}");
+    assert!(
+        why.contains("MAV_AUTOPILOT_PX4") && why.contains("MAV_TYPE_QUADROTOR"),
+        "{why}"
+    );
     assert_eq!(named.link, VehicleLink::Up);
     // A gripper command is refused, naming why, and never reaches the peer.
     let manipulator = MANIPULATOR.client(&peer, node.namespace())?;
@@ -501,9 +504,15 @@ fn a_peer_that_is_not_ardusub_is_named_and_never_engaged() -> anyhow::Result<()>
     // --engage asked nothing of it: no arming, no mode.
     let report = autopilot_finish(&mut autopilot);
     let kept = &report["kept"];
-    let commands = kept["COMMAND_LONG"].as_array().expect("the commands list").len();
+    let commands = kept["COMMAND_LONG"]
+        .as_array()
+        .expect("the commands list")
+        .len();
     assert_eq!(commands, 0, "{report}");
-    let heartbeats = kept["HEARTBEAT"].as_array().expect("the heartbeats list").len();
+    let heartbeats = kept["HEARTBEAT"]
+        .as_array()
+        .expect("the heartbeats list")
+        .len();
     assert!(heartbeats >= 2, "the link spoke: {report}");
     node.stop()
 }

@@ -659,7 +659,8 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                         // no frame fuses a carried marker at the place it left (a wrong pose,
                         // not a missing one). A pick-up that then fails puts it back in the map
                         // where it still is, before anything else.
-                        let id = |phase| attempt_id(step_id(plan_id, index, phase), progress.attempt);
+                        let id =
+                            |phase| attempt_id(step_id(plan_id, index, phase), progress.attempt);
                         let (book, act, undo) = (id(4), id(0), id(6));
                         self.book(index, MarkerOperation::PickUp, a.marker, a.from, book)?;
                         match self.act(
@@ -961,7 +962,9 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         progress.attempt = progress.attempt.saturating_add(1);
         self.store.save(progress)?;
         let reason = format!("{e}; asking again (attempt {})", progress.attempt + 1);
-        let reason = self.safe_action(progress, since, &reason)?.unwrap_or(reason);
+        let reason = self
+            .safe_action(progress, since, &reason)?
+            .unwrap_or(reason);
         self.say(progress, MissionState::HoldingVehicle, 0.0, reason);
         let until = Instant::now() + REFUSAL_RETRY;
         while Instant::now() < until {
@@ -1272,7 +1275,10 @@ mod tests {
         // Every booking has its own id: none is taken for a repeat of an earlier one.
         let ids: HashSet<u64> = w.borrow().book.iter().map(|(id, _)| *id).collect();
         assert_eq!(ids.len(), w.borrow().book.len());
-        assert_eq!(w.borrow().book.last().map(|b| b.1), Some(MarkerOperation::PutDown));
+        assert_eq!(
+            w.borrow().book.last().map(|b| b.1),
+            Some(MarkerOperation::PutDown)
+        );
         let held: Vec<&Report> = reports
             .iter()
             .filter(|r| r.state == MissionState::HoldingVehicle)

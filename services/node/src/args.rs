@@ -113,10 +113,11 @@ impl CameraArg {
     /// The camera: the file's, or the shipped one.
     #[must_use]
     pub fn camera(&self) -> breadcrumb_camera_model::Camera {
-        self.file.as_ref().map_or_else(
-            breadcrumb_camera_model::Camera::default_camera,
-            |f| f.camera.clone(),
-        )
+        self.file
+            .as_ref()
+            .map_or_else(breadcrumb_camera_model::Camera::default_camera, |f| {
+                f.camera.clone()
+            })
     }
 
     /// The mount: the argument's, else the file's, else the authors' downward one.

@@ -71,12 +71,7 @@ pub struct Settings {
 impl Settings {
     /// The paper's grids and this crate's fitted defaults for a camera, marker side and σ.
     #[must_use]
-    pub fn new(
-        camera: Camera,
-        camera_name: &str,
-        marker_side_m: f64,
-        pixel_noise_px: f64,
-    ) -> Self {
+    pub fn new(camera: Camera, camera_name: &str, marker_side_m: f64, pixel_noise_px: f64) -> Self {
         Self {
             camera,
             camera_name: camera_name.to_owned(),

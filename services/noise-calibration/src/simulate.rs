@@ -171,11 +171,7 @@ impl Simulator {
     ///
     /// # Errors
     /// [`SimError::InvalidParameter`] for a side or σ that is not positive and finite.
-    pub fn new(
-        camera: Camera,
-        marker_side_m: f64,
-        pixel_noise_px: f64,
-    ) -> Result<Self, SimError> {
+    pub fn new(camera: Camera, marker_side_m: f64, pixel_noise_px: f64) -> Result<Self, SimError> {
         for (name, value) in [
             ("marker size", marker_side_m),
             ("pixel noise", pixel_noise_px),

@@ -11,11 +11,7 @@ use crate::world::pose_to_nalgebra;
 /// Every marker of `world` that is wholly in the image of the camera at `truth` and not hidden
 /// behind a block, at its true pose (corners in IPPE_SQUARE's order, decision margin 100).
 #[must_use]
-pub fn observe(
-    world: &World,
-    truth: &FrameTruth,
-    camera: &Camera,
-) -> Vec<MarkerObservation> {
+pub fn observe(world: &World, truth: &FrameTruth, camera: &Camera) -> Vec<MarkerObservation> {
     let (eye, q) = pose_to_nalgebra(&truth.camera);
     let camera_from_world = q.inverse();
     let mut out = Vec::new();
