@@ -607,7 +607,7 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
     let _one = one_graph();
     let s = Setup::new("bad");
     // A camera file for a 640 x 480 camera: the camera renders small frames, the detector (for
-    // the 1440 x 1080 camera) refuses them, the noise service refuses its calibration.
+    // the 1440 x 1080 camera) refuses them, the noise service has no calibration for it.
     let small = breadcrumb_camera_model::DEFAULT_CAMERA_YAML
         .replace("image_height: 1080", "image_height: 480")
         .replace("image_width: 1440", "image_width: 640")
@@ -645,7 +645,8 @@ fn bad_frames_and_a_mismatched_calibration_are_named_while_the_rest_runs() {
     assert_eq!(out.status.code(), Some(1), "{log}");
     assert!(log.contains("noise"), "{log}");
     assert!(
-        log.contains("was made for camera"),
+        log.contains("no calibration ships for this camera (640 x 480")
+            && log.contains("breadcrumb calibrate --camera"),
         "the mismatch is named: {log}"
     );
 

@@ -673,6 +673,20 @@ impl ImagesSource {
     }
 }
 
+/// The `width` x `height` frame in `frame` (rows of `stride` bytes) with its rows packed, or
+/// `None` when `frame` is too short for it.
+fn packed_rows(frame: &[u8], width: u32, height: u32, stride: usize) -> Option<Vec<u8>> {
+    let (w, h) = (width as usize, height as usize);
+    if h > 0 && frame.len() < (h - 1) * stride + w {
+        return None;
+    }
+    let mut rows = Vec::with_capacity(w * h);
+    for r in 0..h {
+        rows.extend_from_slice(&frame[r * stride..r * stride + w]);
+    }
+    Some(rows)
+}
+
 /// Writes `frame` (mono8, `width x height`, rows of `stride` bytes) as `dir/frame_NNNNNN.png`.
 ///
 /// # Errors
@@ -687,10 +701,10 @@ pub fn record_png(
 ) -> Result<(), SourceError> {
     let path = dir.join(format!("frame_{index:06}.png"));
     let what = path.display().to_string();
-    let mut rows = Vec::with_capacity(width as usize * height as usize);
-    for r in 0..height as usize {
-        rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
-    }
+    let rows = packed_rows(frame, width, height, stride).ok_or_else(|| SourceError::Capture {
+        what: what.clone(),
+        detail: format!("a frame shorter than {width} x {height}"),
+    })?;
     let mat =
         Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(cv(&what))?;
     let ok = imgcodecs::imwrite(&what, &mat, &Vector::new()).map_err(cv(&what))?;
@@ -939,13 +953,8 @@ impl VideoRecorder {
     ) -> Result<(), String> {
         let path = &self.path;
         let fail = |e: opencv::Error| format!("{path}: {}", e.message);
-        if frame.len() < (height as usize).saturating_sub(1) * stride + width as usize {
-            return Err(format!("{path}: a frame shorter than {width} x {height}"));
-        }
-        let mut rows = Vec::with_capacity(width as usize * height as usize);
-        for r in 0..height as usize {
-            rows.extend_from_slice(&frame[r * stride..r * stride + width as usize]);
-        }
+        let rows = packed_rows(frame, width, height, stride)
+            .ok_or_else(|| format!("{path}: a frame shorter than {width} x {height}"))?;
         let gray =
             Mat::new_rows_cols_with_data(height as i32, width as i32, &rows).map_err(fail)?;
         imgproc::cvt_color_def(&gray, &mut self.bgr, imgproc::COLOR_GRAY2BGR).map_err(fail)?;

@@ -557,6 +557,31 @@ impl Calibration {
             .expect("the shipped calibration is valid (checked by a unit test)")
     }
 
+    /// The calibration of `path` (checked against `camera`), or else the one that ships for
+    /// `camera`: what a service given `--calibration` and `--camera` uses.
+    ///
+    /// # Errors
+    /// Why: the file is refused, was made for another camera, or no calibration ships for the
+    /// camera (each naming the command that makes one).
+    pub fn for_camera(path: Option<&Path>, camera: &Camera) -> Result<Self, String> {
+        let make = "make one with `breadcrumb calibrate --camera FILE --pixel-noise SIGMA \
+                    --out OUT.json` and pass --calibration OUT.json";
+        match path {
+            Some(path) => {
+                let c = Self::from_file(path).map_err(|e| format!("--calibration: {e}"))?;
+                c.check_camera(camera)
+                    .map_err(|why| format!("--calibration {}: {why}: {make}", path.display()))?;
+                Ok(c)
+            }
+            None => Self::shipped_for(camera).ok_or_else(|| {
+                format!(
+                    "no calibration ships for this camera ({} x {}, fx {}): {make}",
+                    camera.width, camera.height, camera.fx
+                )
+            }),
+        }
+    }
+
     /// The shipped calibration made for `camera`, if one was (the tank camera's and the
     /// BlueROV2 camera's ship, both at σ = 0.15 px).
     #[must_use]
@@ -859,9 +884,25 @@ mod tests {
             Calibration::shipped_for(&Camera::default_camera()).map(|s| s.camera_name),
             Some(c.camera_name.clone())
         );
-        let mut other = bluerov;
+        let mut other = bluerov.clone();
         other.fx += 1.0;
         assert!(Calibration::shipped_for(&other).is_none());
+        // What a service with --camera and --calibration takes.
+        let e = Calibration::for_camera(None, &other).unwrap_err();
+        assert!(
+            e.contains("no calibration ships") && e.contains("breadcrumb calibrate"),
+            "{e}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let tank = dir.path().join("tank.json");
+        std::fs::write(&tank, SHIPPED_JSON).unwrap();
+        let e = Calibration::for_camera(Some(&tank), &bluerov).unwrap_err();
+        assert!(
+            e.contains("tank.json") && e.contains("was made for camera"),
+            "{e}"
+        );
+        let picked = Calibration::for_camera(None, &bluerov).unwrap();
+        assert_eq!(picked.camera, bluerov);
         assert_eq!((c.marker_side_m, c.pixel_noise_px), (0.1143, 0.15));
         assert_eq!(c.training_grid, Grid::TRAINING);
         assert_eq!(c.test_grid.len(), 5184);

@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
 use breadcrumb_interfaces::StageSpan;
 use breadcrumb_interfaces::monotonic_now_ns;
 use breadcrumb_interfaces::topics::{COVARIANCES, OBSERVATIONS};
@@ -32,28 +31,8 @@ fn main() -> std::process::ExitCode {
 #[expect(clippy::needless_pass_by_value)] // the shape breadcrumb_node::main calls
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let camera = args.camera.camera();
-    let calibration = match &args.calibration {
-        Some(path) => Calibration::from_file(path)
-            .with_context(|| format!("--calibration {}", path.display()))?,
-        None => Calibration::shipped_for(&camera).ok_or_else(|| {
-            anyhow::anyhow!(
-                "no calibration ships for this camera ({} x {}, fx {}): make one with \
-                 `breadcrumb calibrate --camera FILE --pixel-noise SIGMA --out OUT.json` and \
-                 pass --calibration OUT.json",
-                camera.width,
-                camera.height,
-                camera.fx
-            )
-        })?,
-    };
-    if let Some(file) = &args.camera.file
-        && let Err(why) = calibration.check_camera(&file.camera)
-    {
-        bail!(
-            "{why}: recalibrate with `breadcrumb calibrate --camera {}`",
-            file.path.display()
-        );
-    }
+    let calibration = Calibration::for_camera(args.calibration.as_deref(), &camera)
+        .map_err(anyhow::Error::msg)?;
     let alpha = calibration.alpha_m;
     let model = NoiseModel::new(calibration.predictor());
     let observations = node.input(&OBSERVATIONS)?;

@@ -15,7 +15,7 @@
 //! `C* = erf(α / (√(λmax) √2))³`. The result agrees with the checker's to rounding (a test).
 
 use breadcrumb_camera_model::Camera;
-use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_fusion::{PlacedMarker, predict_view};
 use breadcrumb_noise::{NoiseModel, NoisePredictor, certainty};
 use nalgebra::{Matrix3, Vector3};
 
@@ -69,8 +69,8 @@ impl StepCertainty {
         let side = (2 * reach + 1) as usize;
         let levels = (dk_hi - dk_lo + 1).max(0) as usize;
         let mut table = Vec::with_capacity(side * side * levels);
-        let eye = Vector3::new(0.0, 0.0, options.standoff_m);
-        let down = downward_camera(0.0);
+        let mount = options.mount;
+        let eye = Vector3::new(0.0, 0.0, options.standoff_m) + mount.position_m;
         for dk in dk_lo..=dk_hi {
             for dj in -reach..=reach {
                 for di in -reach..=reach {
@@ -87,7 +87,7 @@ impl StepCertainty {
                         model,
                         camera,
                         &eye,
-                        &down,
+                        &mount.vehicle_from_camera,
                         &[marker],
                         options.marker_side_m,
                         options.alpha_m,
@@ -101,7 +101,7 @@ impl StepCertainty {
                     });
                     table.push(info.map(|information| Reading {
                         information,
-                        sightline: sightline(cell, options.standoff_m, [di, dj, dk]),
+                        sightline: sightline(cell, &eye, [di, dj, dk]),
                     }));
                 }
             }
@@ -207,8 +207,9 @@ fn hidden_by(reading: &Reading, eye: Slot, occupancy: &Occupancy, extra: Option<
 /// The cells, relative to the eye's slot, that the line of sight from the camera above a slot to
 /// a marker resting at `offset` from it runs through (exactly, segment against box, as the
 /// checker tests it; the cells of the segment's bounding box at or above the foundation).
-fn sightline(cell: f64, standoff: f64, offset: [i32; 3]) -> Vec<[i32; 3]> {
-    let eye = Vector3::new(0.5 * cell, 0.5 * cell, standoff);
+fn sightline(cell: f64, eye: &Vector3<f64>, offset: [i32; 3]) -> Vec<[i32; 3]> {
+    // The slot's rest point is its cell's centre: the eye and the marker both sit half a cell in.
+    let eye = eye + Vector3::new(0.5 * cell, 0.5 * cell, 0.0);
     let marker = Vector3::new(
         (f64::from(offset[0]) + 0.5) * cell,
         (f64::from(offset[1]) + 0.5) * cell,
@@ -361,6 +362,60 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// With a camera off the vehicle's origin and tilted, the cached table and the checker
+    /// still agree step by step (the eye and the sightlines move with the mount), and the
+    /// certainties are not the downward camera's; a camera looking forward reads no marker
+    /// below it.
+    #[test]
+    fn the_mount_moves_the_eye_of_both_the_cache_and_the_checker() {
+        use breadcrumb_camera_model::CameraMount;
+        let calibration = Calibration::shipped();
+        let model = NoiseModel::new(calibration.predictor());
+        let at = |mount: &str| {
+            let options = CheckOptions {
+                mount: CameraMount::parse(mount).unwrap(),
+                ..CheckOptions::for_calibration(
+                    &calibration,
+                    DEFAULT_STANDOFF_M,
+                    DEFAULT_REQUIRED_CERTAINTY,
+                )
+            };
+            (
+                StepCertainty::new(&model, &calibration.camera, options, 0.4),
+                options,
+            )
+        };
+        let (down, _) = at("0,0,0,180,0,0");
+        let (offset, options) = at("0.3,0.1,-0.1,180,-15,0");
+        let s = crate::Structure::from_arg("pyramid:6,5,3")
+            .and_then(|s| s.with_markers(3))
+            .unwrap();
+        let planned = crate::plan_with(&s, crate::PlanOptions::new(1.5), &offset).unwrap();
+        let report = crate::check(&planned.plan, &model, &calibration.camera, options).unwrap();
+        let predicted = crate::predict(&planned.plan, &offset);
+        for (step, (got, want)) in predicted.per_step.iter().zip(&report.per_step).enumerate() {
+            assert!(
+                (got - want.certainty).abs() <= 1e-9,
+                "step {step}: planner {got}, checker {}",
+                want.certainty
+            );
+        }
+        let occ = Occupancy::new(&[], 0.4);
+        // A marker far out: out of the downward camera's reach, read by the offset one.
+        let far = [[4, 3, -2]];
+        let (a, b) = (
+            down.vantage([0, 0, 0], &far, None, &occ, None),
+            offset.vantage([0, 0, 0], &far, None, &occ, None),
+        );
+        assert!((a - b).abs() > 1e-3, "{a} {b}");
+        // Markers under the vehicle and behind it: the downward camera reads them, a camera
+        // looking forward does not.
+        let under = [[0, 0, 0], [-1, 0, 0]];
+        assert!(down.vantage([0, 0, 0], &under, None, &occ, None) > 0.99);
+        let (forward, _) = at("0,0,0,-90,0,-90");
+        assert_eq!(forward.vantage([0, 0, 0], &under, None, &occ, None), 0.0);
     }
 
     #[test]

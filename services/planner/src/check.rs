@@ -16,7 +16,8 @@
 //! fails with the action named.
 
 use breadcrumb_camera_model::Camera;
-use breadcrumb_fusion::{PlacedMarker, downward_camera, predict_view};
+use breadcrumb_camera_model::CameraMount;
+use breadcrumb_fusion::{PlacedMarker, predict_view};
 use breadcrumb_noise::{NoiseModel, NoisePredictor};
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -36,6 +37,9 @@ pub struct CheckOptions {
     pub required_certainty: f64,
     /// Marker side, metres.
     pub marker_side_m: f64,
+    /// Where the camera sits on the vehicle (the vehicle flies level, heading along world x,
+    /// its origin `standoff_m` above the surface worked on).
+    pub mount: CameraMount,
 }
 
 impl CheckOptions {
@@ -52,6 +56,7 @@ impl CheckOptions {
             alpha_m: calibration.alpha_m,
             required_certainty,
             marker_side_m: calibration.marker_side_m,
+            mount: CameraMount::downward(),
         }
     }
 }
@@ -130,7 +135,8 @@ impl<P: NoisePredictor> Checker<'_, P> {
         except: Option<u32>,
     ) -> Vantage {
         let p = rest_point_m(slot, self.cell);
-        let eye = Vector3::new(p[0], p[1], p[2] + self.options.standoff_m);
+        let mount = &self.options.mount;
+        let eye = Vector3::new(p[0], p[1], p[2] + self.options.standoff_m) + mount.position_m;
         let mut seen = Vec::new();
         let mut occluded = Vec::new();
         for (id, &m) in replay.markers().iter().enumerate() {
@@ -155,7 +161,7 @@ impl<P: NoisePredictor> Checker<'_, P> {
             self.model,
             self.camera,
             &eye,
-            &downward_camera(0.0),
+            &mount.vehicle_from_camera,
             &seen,
             self.options.marker_side_m,
             self.options.alpha_m,

@@ -72,12 +72,34 @@ impl Refusal {
     }
 }
 
-/// Validates `request` and plans it (Algorithm 2 with the request's radius, seed and `refine`).
+/// What the planner judges a step's certainty with: the noise calibration (and the camera it was
+/// made for) and where that camera sits on the vehicle.
+#[derive(Debug, Clone)]
+pub struct Judge {
+    /// The noise calibration; its camera is the vehicle's.
+    pub calibration: breadcrumb_noise::Calibration,
+    /// The camera's mount.
+    pub mount: breadcrumb_camera_model::CameraMount,
+}
+
+impl Default for Judge {
+    /// The shipped tank camera's calibration, looking down from the vehicle's origin: the
+    /// paper's.
+    fn default() -> Self {
+        Self {
+            calibration: breadcrumb_noise::Calibration::shipped(),
+            mount: breadcrumb_camera_model::CameraMount::downward(),
+        }
+    }
+}
+
+/// Validates `request` and plans it (Algorithm 2 with the request's radius, seed and `refine`),
+/// each step's certainty judged by `judge`.
 ///
 /// # Errors
 /// `Invalid` naming the field for a bad number or slot, `Unplannable` when the planner finds no
 /// plan.
-pub fn plan_request(request: &PlanRequest) -> Result<Plan, Refusal> {
+pub fn plan_request(request: &PlanRequest, judge: &Judge) -> Result<Plan, Refusal> {
     let cell = request.cell_size_m;
     let radius = request.coverage_radius_m;
     if !(cell.is_finite() && cell > 0.0) {
@@ -108,7 +130,17 @@ pub fn plan_request(request: &PlanRequest) -> Result<Plan, Refusal> {
         refine: request.refine == true,
         ..PlanOptions::new(radius)
     };
-    match crate::plan(&structure, options) {
+    let model = breadcrumb_noise::NoiseModel::new(judge.calibration.predictor());
+    let check = crate::CheckOptions {
+        mount: judge.mount,
+        ..crate::CheckOptions::for_calibration(
+            &judge.calibration,
+            options.standoff_m,
+            options.required_certainty,
+        )
+    };
+    let cert = crate::certainty::StepCertainty::new(&model, &judge.calibration.camera, check, cell);
+    match crate::plan_with(&structure, options, &cert) {
         Ok(planned) => Ok(planned.plan),
         Err(e @ AssembleError::Invalid(_)) => {
             tracing::error!("{origin}: BUG in the planner, its plan is withheld: {e}");
@@ -217,15 +249,18 @@ impl PlanIds {
 pub struct Planner {
     /// Also write every plan as `DIR/plan-<plan_id>.json`.
     pub out_dir: Option<PathBuf>,
+    /// What steps are judged with.
+    pub judge: Judge,
     ids: PlanIds,
 }
 
 impl Planner {
-    /// A planner writing plan files to `out_dir`, if any.
+    /// A planner writing plan files to `out_dir`, if any, judging steps with `judge`.
     #[must_use]
-    pub fn new(out_dir: Option<PathBuf>) -> Self {
+    pub fn new(out_dir: Option<PathBuf>, judge: Judge) -> Self {
         Self {
             out_dir,
+            judge,
             ids: PlanIds::default(),
         }
     }
@@ -254,7 +289,7 @@ impl Planner {
             }
         );
         let started = Instant::now();
-        let plan = match plan_request(request) {
+        let plan = match plan_request(request, &self.judge) {
             Ok(plan) => plan,
             Err(refusal) => {
                 tracing::warn!("request {id}: {:?}: {}", refusal.status, refusal.reason);
@@ -356,19 +391,19 @@ mod tests {
             coverage_radius_m: f64::NAN,
             ..PlanRequest::default()
         };
-        let e = plan_request(&request).unwrap_err();
+        let e = plan_request(&request, &Judge::default()).unwrap_err();
         assert_eq!(e.status, PlanReplyStatus::Invalid);
         assert!(e.reason.contains("coverage_radius_m"), "{}", e.reason);
         request.coverage_radius_m = 1.5;
         request.cell_size_m = -1.0;
-        let e = plan_request(&request).unwrap_err();
+        let e = plan_request(&request, &Judge::default()).unwrap_err();
         assert!(e.reason.contains("cell_size_m"), "{}", e.reason);
         request.cell_size_m = 1e-6;
-        let e = plan_request(&request).unwrap_err();
+        let e = plan_request(&request, &Judge::default()).unwrap_err();
         assert!(e.reason.contains("cells"), "{}", e.reason);
         request.cell_size_m = 0.4;
         request.blocks.push([i32::MIN, 0, 0]).unwrap();
-        let e = plan_request(&request).unwrap_err();
+        let e = plan_request(&request, &Judge::default()).unwrap_err();
         assert_eq!(e.status, PlanReplyStatus::Invalid);
         assert!(e.reason.contains("blocks has slot"), "{}", e.reason);
     }
@@ -391,7 +426,7 @@ mod tests {
     #[test]
     fn an_answer_publishes_the_plan_then_replies_with_its_id_and_writes_the_file() {
         let dir = tempfile::tempdir().unwrap();
-        let mut planner = Planner::new(Some(dir.path().to_owned()));
+        let mut planner = Planner::new(Some(dir.path().to_owned()), Judge::default());
         let mut seen = None;
         let reply = planner.answer(&small_request(), |header, actions| {
             seen = Some((header, actions.to_vec()));
@@ -414,7 +449,7 @@ mod tests {
 
     #[test]
     fn a_plan_that_cannot_be_published_is_refused_with_the_cause() {
-        let mut planner = Planner::new(None);
+        let mut planner = Planner::new(None, Judge::default());
         let reply = planner.answer(&small_request(), |_, _| Err("no loan"));
         assert_eq!(reply.status, PlanReplyStatus::Unplannable);
         assert!(

@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 use breadcrumb_interfaces::topics::{PLAN, PLAN_REQUESTS};
 use breadcrumb_node::{Node, Transport};
-use breadcrumb_planner::service::Planner;
+use breadcrumb_planner::service::{Judge, Planner};
 
 /// The assembly planner service of breadcrumb.
 #[derive(Debug, clap::Parser)]
@@ -29,6 +29,14 @@ struct Args {
     /// Also write every plan as DIR/plan-<plan_id>.json (created if missing).
     #[arg(long, value_name = "DIR")]
     out_dir: Option<PathBuf>,
+    /// The noise calibration steps are judged with [default: the one that ships for the
+    /// camera].
+    #[arg(long, value_name = "FILE")]
+    calibration: Option<PathBuf>,
+    /// The vehicle's camera and its mount: the certainty of a step is predicted from where that
+    /// camera is when the vehicle is at the step's site.
+    #[command(flatten)]
+    camera: breadcrumb_node::args::CameraArg,
 }
 
 /// Actions the plan publisher's first loan holds; larger plans grow it by powers of two.
@@ -48,7 +56,15 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--out-dir {}: cannot create it", dir.display()))?;
     }
-    let mut planner = Planner::new(args.out_dir);
+    let judge = Judge {
+        calibration: breadcrumb_noise::Calibration::for_camera(
+            args.calibration.as_deref(),
+            &args.camera.camera(),
+        )
+        .map_err(anyhow::Error::msg)?,
+        mount: args.camera.mount(),
+    };
+    let mut planner = Planner::new(args.out_dir, judge);
     tracing::info!("serving {} on {}", PLAN_REQUESTS.name, PLAN.name);
     node.serve(&server, &plans, |_| {
         while let Some(active) = server.receive()? {

@@ -39,6 +39,11 @@ fn a_plan_is_published_and_written_before_the_answer_and_a_bad_request_refused()
     let out = tempfile::tempdir()?;
     let args = Args {
         out_dir: Some(out.path().to_owned()),
+        calibration: None,
+        camera: breadcrumb_node::args::CameraArg {
+            file: None,
+            mount: None,
+        },
     };
     let node = InProcess::start("planner", args, wiring)?;
     let peer = node.peer()?;
