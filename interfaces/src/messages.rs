@@ -739,16 +739,19 @@ crate::wire_enum! {
         GripperBusy = 6,
         /// Not carrying that marker.
         GripperEmpty = 7,
-        /// The vehicle refused it or did not answer (its driver says why: an autopilot's
-        /// COMMAND_ACK other than accepted, or none).
+        /// The vehicle refused it: it did not act (its driver says why: an autopilot's
+        /// COMMAND_ACK other than accepted, or a pilot who has the vehicle).
         Refused = 8,
+        /// The vehicle did not answer (no acknowledgement after the driver's attempts):
+        /// whether it acted is not known.
+        NoAnswer = 9,
     }
 }
 
 /// Reply to a [`ManipulatorCommand`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("breadcrumb.ManipulatorReply.v2")]
+#[type_name("breadcrumb.ManipulatorReply.v3")]
 pub struct ManipulatorReply {
     /// The command answered.
     pub command_id: u64,

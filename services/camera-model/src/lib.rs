@@ -318,8 +318,10 @@ impl Camera {
     /// Two layouts are recognised by their keys: the authors' (`intrinsic_coeffs`,
     /// `distortion_coeffs`; their `distortion_model` label is ignored, it is a known mislabel), and
     /// ROS `camera_info` or OpenCV `FileStorage` YAML (`camera_matrix`,
-    /// `distortion_coefficients`, whose `distortion_model`, when present, must name the fisheye
-    /// model: `equidistant`, `fisheye` or `kannala_brandt`).
+    /// `distortion_coefficients`, whose `distortion_model` names the lens: `equidistant`,
+    /// `fisheye`, `kannala_brandt` or `kb4` for the fisheye, `plumb_bob`, `radtan` or `pinhole`
+    /// for the pinhole; without one, four coefficients are a fisheye's, as
+    /// `cv::fisheye::calibrate` writes them, and any other number is refused).
     ///
     /// # Errors
     /// [`CameraError`] naming `origin` and the field at fault.
@@ -389,12 +391,28 @@ impl Camera {
             ));
         }
         let (k, d, k_name, d_name, model) = if let Some(camera_matrix) = file.camera_matrix {
+            let coefficients = file
+                .distortion_coefficients
+                .as_ref()
+                .map_or(0, |d| d.data.len());
             let model = match file
                 .distortion_model
                 .as_deref()
                 .map(str::to_ascii_lowercase)
             {
-                None => ModelName::Fisheye,
+                // cv::fisheye::calibrate writes four coefficients and no model name;
+                // cv::calibrateCamera five (or more), also without one: say which.
+                None if coefficients == 4 => ModelName::Fisheye,
+                None => {
+                    return Err(field(
+                        "distortion_model",
+                        format!(
+                            "is missing, and {coefficients} distortion coefficients do not say \
+                             which lens this is: add `distortion_model: plumb_bob` (OpenCV's \
+                             calibrateCamera) or `distortion_model: equidistant` (its fisheye)"
+                        ),
+                    ));
+                }
                 Some(m) if FISHEYE_MODEL_NAMES.contains(&m.as_str()) => ModelName::Fisheye,
                 Some(m) if PINHOLE_MODEL_NAMES.contains(&m.as_str()) => ModelName::PlumbBob,
                 Some(_) => {
@@ -648,7 +666,8 @@ impl Camera {
     }
 
     /// Distorted pixel of a point in the camera frame (z along the optical axis), or `None` for
-    /// a point that is not finite, or not in front of the lens (z <= 0).
+    /// a point that is not finite, not in front of the lens (z <= 0), or (pinhole) past the
+    /// angle where the lens model folds back.
     #[must_use]
     pub fn project(&self, p_camera: &Vector3<f64>) -> Option<[f64; 2]> {
         if !p_camera.iter().all(|v| v.is_finite()) || p_camera.z <= 0.0 {
@@ -669,6 +688,10 @@ impl Camera {
             }
             Lens::PlumbBob(d) => {
                 let (x, y) = (p_camera.x / p_camera.z, p_camera.y / p_camera.z);
+                // Past the fold the model maps the ray to a pixel another ray has.
+                if !plumb_bob_unfolded(d, x * x + y * y) {
+                    return None;
+                }
                 let (xd, yd) = plumb_bob(d, x, y);
                 Some(self.pixel_of(xd, yd))
             }
@@ -692,7 +715,7 @@ impl Camera {
             Lens::Fisheye(k) => fisheye_unproject(k, xd, yd),
             Lens::PlumbBob(d) => {
                 let (x, y) = plumb_bob_inverse(d, xd, yd)?;
-                if x.hypot(y).atan() >= self.fold_angle_rad().unwrap_or(f64::INFINITY) {
+                if !plumb_bob_unfolded(d, x * x + y * y) {
                     return None;
                 }
                 Some(Vector3::new(x, y, 1.0).normalize())
@@ -773,6 +796,17 @@ pub fn plumb_bob(d: [f64; 5], x: f64, y: f64) -> (f64, f64) {
     )
 }
 
+/// Whether the radial part of the distortion, `r (1 + k1 r² + k2 r⁴ + k3 r⁶)`, still increases
+/// everywhere out to `r² = r2` (the model has not folded back by then): its slope
+/// `1 + 3 k1 u + 5 k2 u² + 7 k3 u³` (u = r²), a cubic with at most three roots, is positive at
+/// 64 points of `[0, r2]` and at `r2` itself. Cheap (no trigonometry): called per pixel.
+#[must_use]
+pub fn plumb_bob_unfolded(d: [f64; 5], r2: f64) -> bool {
+    let [k1, k2, _, _, k3] = d;
+    let slope = |u: f64| 1.0 + u * (3.0 * k1 + u * (5.0 * k2 + u * 7.0 * k3));
+    r2.is_finite() && (1..=64).all(|i| slope(r2 * f64::from(i) / 64.0) > 0.0)
+}
+
 /// The normalized point whose radial-tangential distortion is `(xd, yd)`: Newton's method on
 /// both equations from `(xd, yd)`, to machine precision. `None` where it does not converge or
 /// the distortion's Jacobian is not positive (the model folds there).
@@ -801,7 +835,7 @@ fn plumb_bob_inverse(d: [f64; 5], xd: f64, yd: f64) -> Option<(f64, f64)> {
         let (sx, sy) = ((e * ex - b * ey) / det, (a * ey - c * ex) / det);
         x -= sx;
         y -= sy;
-        if sx.hypot(sy) < 1e-16 * (1.0 + x.hypot(y)) {
+        if sx.hypot(sy) <= 4.0 * f64::EPSILON * (1.0 + x.hypot(y)) {
             break;
         }
     }
@@ -1113,6 +1147,17 @@ mod tests {
             e.contains("distortion_coefficients") && e.contains("plumb_bob"),
             "{e}"
         );
+        let unnamed = ros.replace("distortion_model: equidistant\n", "").replace(
+            "[0.019, -0.005, 0.0067, -0.0016]",
+            "[0.01, 0.02, 0.001, 0.002, 0.0]",
+        );
+        let e = Camera::from_yaml_str(&unnamed, "cv.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("distortion_model") && e.contains("plumb_bob"),
+            "{e}"
+        );
         let short = ros.replace("[0.019, -0.005, 0.0067, -0.0016]", "[0.1, 0.2]");
         let e = Camera::from_yaml_str(&short, "ros.yaml")
             .unwrap_err()
@@ -1193,6 +1238,10 @@ mod tests {
         assert!((fold - core::f64::consts::FRAC_PI_4).abs() < 1e-9, "{fold}");
         assert!(cam.unproject([cam.cx + 0.5 * cam.fx, cam.cy]).is_some());
         assert!(cam.unproject([cam.cx + 0.7 * cam.fx, cam.cy]).is_none());
+        // A ray past the fold has no pixel of its own: none is given.
+        let at = |deg: f64| Vector3::new(deg.to_radians().tan(), 0.0, 1.0);
+        assert!(cam.project(&at(40.0)).is_some());
+        assert!(cam.project(&at(50.0)).is_none());
     }
 
     #[test]

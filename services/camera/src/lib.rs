@@ -224,11 +224,11 @@ fn to_gray(frame: &Mat, what: &str) -> Result<Mat, SourceError> {
 /// `read` returned, and the log says which, once. A file has no capture clock: its frames are
 /// read at `--rate-hz` and stamped when read.
 ///
-/// **Backlog.** The thread hands over at most [`OPENCV_QUEUE`] frames; one more than that is
-/// dropped and counted ([`Self::dropped`]), so a stalled loop never gets frames that are
-/// seconds old.
+/// **Backlog.** The thread hands over the newest frame only: one the loop had not taken when
+/// the next came is dropped and counted ([`Self::dropped`]), so a stalled loop never gets a
+/// frame older than the newest.
 pub struct OpencvSource {
-    frames: std::sync::mpsc::Receiver<Result<Captured, SourceError>>,
+    mailbox: std::sync::Arc<std::sync::Mutex<Mailbox>>,
     waiting: Option<Captured>,
     what: String,
     ended: Option<String>,
@@ -238,8 +238,16 @@ pub struct OpencvSource {
     driver_stamps: Option<bool>,
 }
 
-/// Frames the capture thread holds for the loop before it drops one.
-pub const OPENCV_QUEUE: usize = 2;
+/// What the capture thread hands the loop: the newest frame (or error), and whether it ended.
+#[derive(Default)]
+struct Mailbox {
+    newest: Option<Result<Captured, SourceError>>,
+    ended: bool,
+}
+
+fn lock(m: &std::sync::Mutex<Mailbox>) -> std::sync::MutexGuard<'_, Mailbox> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 /// A frame the capture thread read.
 struct Captured {
@@ -288,7 +296,8 @@ impl OpencvSource {
         let what = format!("opencv:{spec}");
         let kind = Capture::of(spec);
         let (opened_tx, opened_rx) = std::sync::mpsc::sync_channel(1);
-        let (frames_tx, frames) = std::sync::mpsc::sync_channel(OPENCV_QUEUE);
+        let mailbox = Arc::new(std::sync::Mutex::new(Mailbox::default()));
+        let frames_tx = Arc::clone(&mailbox);
         let stop = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
         let reader = CaptureThread {
@@ -304,7 +313,10 @@ impl OpencvSource {
         };
         let thread = std::thread::Builder::new()
             .name("opencv-capture".to_owned())
-            .spawn(move || reader.run(&opened_tx, &frames_tx))
+            .spawn(move || {
+                reader.run(&opened_tx, &frames_tx);
+                lock(&frames_tx).ended = true;
+            })
             .map_err(|e| SourceError::Capture {
                 what: what.clone(),
                 detail: format!("cannot start the capture thread: {e}"),
@@ -320,7 +332,7 @@ impl OpencvSource {
             }
         }
         Ok(Self {
-            frames,
+            mailbox,
             waiting: None,
             what,
             ended: None,
@@ -343,14 +355,15 @@ impl OpencvSource {
         if self.ended.is_some() {
             return Ok(false);
         }
-        match self.frames.try_recv() {
-            Ok(Ok(frame)) => {
+        let mut mailbox = lock(&self.mailbox);
+        match mailbox.newest.take() {
+            Some(Ok(frame)) => {
                 self.waiting = Some(frame);
                 Ok(true)
             }
-            Ok(Err(e)) => Err(e),
-            Err(std::sync::mpsc::TryRecvError::Empty) => Ok(false),
-            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+            Some(Err(e)) => Err(e),
+            None if mailbox.ended => {
+                drop(mailbox);
                 let why = "no frame (end of stream or device gone)".to_owned();
                 self.ended = Some(why.clone());
                 Err(SourceError::Capture {
@@ -358,6 +371,7 @@ impl OpencvSource {
                     detail: why,
                 })
             }
+            None => Ok(false),
         }
     }
 
@@ -435,13 +449,18 @@ struct CaptureThread {
     dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
-type FrameSender = std::sync::mpsc::SyncSender<Result<Captured, SourceError>>;
+type FrameSender = std::sync::Arc<std::sync::Mutex<Mailbox>>;
 
 impl CaptureThread {
     fn open(&self) -> Result<videoio::VideoCapture, SourceError> {
         let what = &self.what;
         let capture = match (self.kind, self.spec.parse::<i32>()) {
-            (Capture::Device, Ok(index)) => videoio::VideoCapture::new(index, videoio::CAP_ANY),
+            // A device through V4L2 itself: its timestamps are the driver's (another backend,
+            // such as GStreamer's, gives stream time).
+            (Capture::Device, Ok(index)) => videoio::VideoCapture::new(index, videoio::CAP_V4L2),
+            (Capture::Device, Err(_)) => {
+                videoio::VideoCapture::from_file(&self.spec, videoio::CAP_V4L2)
+            }
             _ => videoio::VideoCapture::from_file(&self.spec, videoio::CAP_ANY),
         }
         .map_err(cv(what))?;
@@ -482,16 +501,14 @@ impl CaptureThread {
             let read_ns = breadcrumb_interfaces::monotonic_now_ns();
             let result = match got {
                 Ok(true) if !frame.empty() => self.convert(&capture, &frame, read_ns),
-                Ok(_) => return, // the end: the loop sees the channel close
+                Ok(_) => return, // the end: the loop sees the mailbox end
                 Err(e) => Err(e),
             };
-            match frames.try_send(result) {
-                Ok(()) => {}
-                Err(std::sync::mpsc::TrySendError::Full(_)) => {
-                    self.dropped.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => return,
+            let mut mailbox = lock(frames);
+            if matches!(mailbox.newest, Some(Ok(_))) {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
             }
+            mailbox.newest = Some(result);
         }
     }
 

@@ -95,7 +95,7 @@ pub fn check_frame(
 /// The observations of one frame's `tags` (at most what a message carries, the first ones
 /// kept), with the frame's sequence and stamp; tags whose pose fails are returned beside them
 /// with the reason. A tag with a corner within `edge_margin_px` of the frame's edge is left
-/// out (not an error: it is counted by the caller as a tag at the edge).
+/// out (not an error; nothing counts it).
 pub fn observe_frame(
     pose: &mut PoseStage,
     header: &FrameHeader,

@@ -198,6 +198,10 @@ impl Autopilot {
     /// An autopilot's heartbeat, received at `now_ns`.
     pub fn on_heartbeat(&mut self, hb: &apm::HEARTBEAT_DATA, now_ns: u64) {
         self.last_heartbeat_ns = Some(now_ns);
+        self.armed = hb
+            .base_mode
+            .contains(apm::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        self.mode = hb.custom_mode;
         // Every dialect has HEARTBEAT: a peer of another firmware (PX4, ArduCopter) speaks it
         // too, and its mode numbers and commands mean other things there.
         let ardusub = hb.autopilot == apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -213,10 +217,6 @@ impl Autopilot {
             self.engaged = false;
             return;
         }
-        self.armed = hb
-            .base_mode
-            .contains(apm::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-        self.mode = hb.custom_mode;
         let guided = hb.custom_mode == ARDUSUB_GUIDED;
         if self.engaged && !guided {
             self.take_over(format!(
@@ -701,7 +701,7 @@ impl<R> Commands<R> {
             return Err(Outcome {
                 requests: p.requests,
                 command_id: p.command.command_id,
-                status: ManipulatorStatus::Refused,
+                status: ManipulatorStatus::NoAnswer,
                 why: Some(format!(
                     "no COMMAND_ACK for {:?} after {attempts} attempts",
                     p.message.command

@@ -167,8 +167,10 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 Event::Open => {
                     tracing::info!("{} open", args.endpoint.address());
                     link_reason.clear();
+                    last_sequence = None;
                 }
                 Event::Failed(why) => {
+                    last_sequence = None;
                     ctx.warn("endpoint", format!("{why}; opening it again in a second"));
                     link_reason = why;
                 }

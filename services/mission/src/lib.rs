@@ -652,17 +652,20 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                 self.store.save(progress)?;
             } else {
                 if !progress.picked_up {
+                    // The map first: the marker stops being a landmark before it moves, so no
+                    // frame fuses a carried marker at the place it left (a wrong pose, not a
+                    // missing one).
+                    let mut booked = false;
                     let c = loop {
                         let c =
                             self.wait_at(a.from, progress, &mut last_pose, "pick up the marker")?;
-                        // The map first: the marker stops being a landmark before it moves, so
-                        // no frame fuses a carried marker at the place it left (a wrong pose,
-                        // not a missing one). A pick-up that then fails puts it back in the map
-                        // where it still is, before anything else.
                         let id =
                             |phase| attempt_id(step_id(plan_id, index, phase), progress.attempt);
                         let (book, act, undo) = (id(4), id(0), id(6));
-                        self.book(index, MarkerOperation::PickUp, a.marker, a.from, book)?;
+                        if !booked {
+                            self.book_pick_up(index, a.marker, a.from, book)?;
+                            booked = true;
+                        }
                         match self.act(
                             index,
                             ManipulatorOperation::PickUpMarker,
@@ -671,14 +674,23 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                             act,
                         ) {
                             Ok(()) => break c,
-                            // The manipulator answered that it did not pick the marker up:
-                            // it is still there. (No answer at all says nothing of where it
-                            // is: the map keeps it out until a restart asks again.)
-                            Err(e @ MissionError::Refused { .. }) => {
+                            // The manipulator said it did not pick the marker up: it is still
+                            // there, and the map says so again before anything else. The next
+                            // attempt is saved first, so a restart never repeats this attempt's
+                            // ids. (No answer says nothing of where the marker is: the map
+                            // keeps it out, and the act alone is asked again.)
+                            Err(
+                                e @ MissionError::Refused {
+                                    status: ManipulatorStatus::Refused,
+                                    ..
+                                },
+                            ) => {
+                                self.next_attempt(progress)?;
                                 self.book(index, MarkerOperation::PutDown, a.marker, a.from, undo)?;
-                                self.after_refusal(progress, &mut refused_since, e)?;
+                                booked = false;
+                                self.hold_after_refusal(progress, &mut refused_since, &e)?;
                             }
-                            Err(e) => return Err(e),
+                            Err(e) => self.after_refusal(progress, &mut refused_since, e)?,
                         }
                     };
                     note_certainty(progress, c);
@@ -939,10 +951,10 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
     }
 
     /// After a refused act (`e`): a manipulator that said `Refused` (the autopilot denied the
-    /// gripper, or the pilot has the vehicle) is asked again in a second, the attempt counted
-    /// and saved (each attempt has its own ids, so no answer of an earlier one is taken for
-    /// it), the mission holding and saying why; past `--safe-after-s` the safe action. Any
-    /// other answer is the mission's error.
+    /// gripper, or the pilot has the vehicle) or did not answer is asked again in a second,
+    /// the attempt counted and saved first (each attempt has its own ids, so no answer of an
+    /// earlier one is taken for it), the mission holding and saying why; past `--safe-after-s`
+    /// the safe action. Any other answer is the mission's error.
     fn after_refusal(
         &mut self,
         progress: &mut Progress,
@@ -952,19 +964,38 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         if !matches!(
             e,
             MissionError::Refused {
-                status: ManipulatorStatus::Refused,
+                status: ManipulatorStatus::Refused | ManipulatorStatus::NoAnswer,
                 ..
             }
         ) {
             return Err(e);
         }
-        let since = *since.get_or_insert_with(Instant::now);
+        self.next_attempt(progress)?;
+        self.hold_after_refusal(progress, since, &e)
+    }
+
+    /// Counts and saves the next attempt of the current step.
+    fn next_attempt(&mut self, progress: &mut Progress) -> Result<(), MissionError> {
         progress.attempt = progress.attempt.saturating_add(1);
-        self.store.save(progress)?;
-        let reason = format!("{e}; asking again (attempt {})", progress.attempt + 1);
-        let reason = self
-            .safe_action(progress, since, &reason)?
-            .unwrap_or(reason);
+        self.store.save(progress)
+    }
+
+    /// Holds a second after refusal `e`, saying why; the safe action once the refusals have
+    /// lasted `--safe-after-s`.
+    fn hold_after_refusal(
+        &mut self,
+        progress: &Progress,
+        since: &mut Option<Instant>,
+        e: &MissionError,
+    ) -> Result<(), MissionError> {
+        let since = *since.get_or_insert_with(Instant::now);
+        let mut reason = format!("{e}; asking again (attempt {})", progress.attempt + 1);
+        let safe_after = Duration::from_secs_f64(self.config.safe_after_s.max(0.0));
+        if since.elapsed() > safe_after
+            && let Some(r) = self.safe_action(progress, since, &reason)?
+        {
+            reason = r;
+        }
         self.say(progress, MissionState::HoldingVehicle, 0.0, reason);
         let until = Instant::now() + REFUSAL_RETRY;
         while Instant::now() < until {
@@ -974,6 +1005,25 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             std::thread::sleep(Duration::from_millis(20));
         }
         Ok(())
+    }
+
+    /// Books the pick-up of `marker` at `slot`; a marker the map already has in the gripper
+    /// counts as booked (an earlier attempt's pick-up, before a restart).
+    fn book_pick_up(
+        &mut self,
+        index: u32,
+        marker: u32,
+        slot: Slot,
+        request_id: u64,
+    ) -> Result<(), MissionError> {
+        match self.book(index, MarkerOperation::PickUp, marker, slot, request_id) {
+            Err(MissionError::BookRefused { status, .. })
+                if status == MarkerReplyStatus::AlreadyInGripper =>
+            {
+                Ok(())
+            }
+            other => other,
+        }
     }
 
     fn act(
@@ -1101,9 +1151,9 @@ mod tests {
         stale_polls: usize,
         /// Acts and bookings in the order they came.
         order: Vec<String>,
-        /// The first this many manipulator commands are answered `Refused` (an autopilot
-        /// that denies the gripper).
-        refuse: usize,
+        /// The first manipulator commands are answered these (an autopilot that denies the
+        /// gripper, or does not answer).
+        refuse: Vec<ManipulatorStatus>,
     }
 
     struct FakeVehicle(Rc<RefCell<World>>);
@@ -1117,10 +1167,10 @@ mod tests {
         }
         fn manipulate(&mut self, c: ManipulatorCommand) -> Result<ManipulatorStatus, MissionError> {
             let mut w = self.0.borrow_mut();
-            if w.refuse > 0 {
-                w.refuse -= 1;
-                w.order.push(format!("refused {:?}", c.operation));
-                return Ok(ManipulatorStatus::Refused);
+            if !w.refuse.is_empty() {
+                let answer = w.refuse.remove(0);
+                w.order.push(format!("{answer:?} {:?}", c.operation));
+                return Ok(answer);
             }
             if !w.done.insert(c.command_id) {
                 return Ok(ManipulatorStatus::AlreadyDone);
@@ -1186,6 +1236,15 @@ mod tests {
     }
 
     fn run(w: &Rc<RefCell<World>>, store: &ProgressStore, progress: &mut Progress) -> Vec<Report> {
+        run_with(w, store, progress, MissionConfig::default())
+    }
+
+    fn run_with(
+        w: &Rc<RefCell<World>>,
+        store: &ProgressStore,
+        progress: &mut Progress,
+        config: MissionConfig,
+    ) -> Vec<Report> {
         let mut reports = Vec::new();
         let mut report = |r: &Report| reports.push(r.clone());
         let stop = || false;
@@ -1194,7 +1253,7 @@ mod tests {
             vehicle: FakeVehicle(Rc::clone(w)),
             localization: FakeLocalization(Rc::clone(w)),
             bookkeeping: FakeBook(Rc::clone(w)),
-            config: MissionConfig::default(),
+            config,
             store: store.clone(),
             report: &mut report,
             stop: &stop,
@@ -1248,25 +1307,30 @@ mod tests {
 
     /// The autopilot denies the gripper twice: the mission puts the marker back in the map
     /// where it still is each time, holds saying why, asks again with new ids, and the build
-    /// goes on; the map's last word on the marker is where it was put down.
+    /// goes on; the map's last word on the marker is where it was put down. The safe action
+    /// (abort here) waits for `--safe-after-s`, not for the first refusal.
     #[test]
     fn a_refused_pick_up_is_undone_in_the_map_and_asked_again() {
         let dir = tempfile::tempdir().expect("tmp");
         let store = ProgressStore::new(dir.path().join("progress.json"));
         let w = Rc::new(RefCell::new(World {
-            refuse: 2,
+            refuse: vec![ManipulatorStatus::Refused; 2],
             ..World::default()
         }));
         let mut p = Progress::start(42, 0.4, &plan());
-        let reports = run(&w, &store, &mut p);
+        let config = MissionConfig {
+            safe_action: SafeAction::Abort,
+            ..MissionConfig::default()
+        };
+        let reports = run_with(&w, &store, &mut p, config);
         assert_eq!(
             w.borrow().order[..8],
             [
                 "book PickUp",
-                "refused PickUpMarker",
+                "Refused PickUpMarker",
                 "book PutDown",
                 "book PickUp",
-                "refused PickUpMarker",
+                "Refused PickUpMarker",
                 "book PutDown",
                 "book PickUp",
                 "PickUpMarker",
@@ -1285,7 +1349,36 @@ mod tests {
             .collect();
         assert_eq!(held.len(), 2, "{reports:?}");
         assert!(held[0].reason.contains("Refused") && held[0].reason.contains("attempt 2"));
+        assert!(
+            !held[0].reason.contains("safe action"),
+            "{}",
+            held[0].reason
+        );
         assert!(p.done() && p.attempt == 0 && p.markers_moved == 1);
+    }
+
+    /// No answer says nothing of where the marker is: the map keeps it out (no undo), and only
+    /// the act is asked again, with a new id.
+    #[test]
+    fn an_unanswered_pick_up_is_asked_again_without_touching_the_map() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = ProgressStore::new(dir.path().join("progress.json"));
+        let w = Rc::new(RefCell::new(World {
+            refuse: vec![ManipulatorStatus::NoAnswer],
+            ..World::default()
+        }));
+        let mut p = Progress::start(42, 0.4, &plan());
+        run(&w, &store, &mut p);
+        assert_eq!(
+            w.borrow().order[..4],
+            [
+                "book PickUp",
+                "NoAnswer PickUpMarker",
+                "PickUpMarker",
+                "PutDownMarker"
+            ],
+        );
+        assert!(p.done());
     }
 
     #[test]

@@ -104,7 +104,7 @@ pub struct CameraArg {
     /// The camera's mount on the vehicle: its optical frame's position (metres) and fixed-axis
     /// roll, pitch, yaw (degrees) in the body frame (x forward, y left, z up), as a URDF joint
     /// [default: the file's camera_mount, else 0,0,0,180,0,0: looking down, at the origin].
-    #[arg(long = "camera-mount", value_name = "X,Y,Z,ROLL,PITCH,YAW",
+    #[arg(long = "camera-mount", value_name = "X,Y,Z,ROLL,PITCH,YAW", allow_hyphen_values = true,
           value_parser = breadcrumb_camera_model::CameraMount::parse)]
     pub mount: Option<breadcrumb_camera_model::CameraMount>,
 }

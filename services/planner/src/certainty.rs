@@ -56,21 +56,31 @@ impl StepCertainty {
         cell: f64,
     ) -> Self {
         let domain = model.predictor().domain();
-        let lateral = domain.x_m[0]
-            .abs()
-            .max(domain.x_m[1].abs())
-            .max(domain.y_m[0].abs())
-            .max(domain.y_m[1].abs());
-        // Offsets beyond the domain can never be read; one cell of slack for rounding.
+        let mount = options.mount;
+        let eye = Vector3::new(0.0, 0.0, options.standoff_m) + mount.position_m;
+        // Where a readable marker can be, relative to the eye's slot: the domain's box (camera
+        // frame) carried through the mount, bounded by its corners; one cell of slack for
+        // rounding.
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        for x in domain.x_m {
+            for y in domain.y_m {
+                for z in domain.depth_m {
+                    let p = eye + mount.vehicle_from_camera * Vector3::new(x, y, z);
+                    lo = lo.inf(&p);
+                    hi = hi.sup(&p);
+                }
+            }
+        }
+        let lateral = lo.x.abs().max(hi.x.abs()).max(lo.y.abs()).max(hi.y.abs());
         let reach = ((lateral / cell).ceil() as i32 + 1).clamp(1, 64);
-        // depth = standoff − dk·cell must lie in the domain's depth range.
-        let dk_hi = (((options.standoff_m - domain.depth_m[0]) / cell).floor() as i32 + 1).min(64);
-        let dk_lo = (((options.standoff_m - domain.depth_m[1]) / cell).ceil() as i32 - 1).max(-64);
+        let dk_hi = ((hi.z / cell).floor() as i32 + 1).min(64);
+        let dk_lo = ((lo.z / cell).ceil() as i32 - 1).max(-64);
         let side = (2 * reach + 1) as usize;
         let levels = (dk_hi - dk_lo + 1).max(0) as usize;
         let mut table = Vec::with_capacity(side * side * levels);
-        let mount = options.mount;
-        let eye = Vector3::new(0.0, 0.0, options.standoff_m) + mount.position_m;
         for dk in dk_lo..=dk_hi {
             for dj in -reach..=reach {
                 for di in -reach..=reach {
@@ -388,19 +398,32 @@ mod tests {
             )
         };
         let (down, _) = at("0,0,0,180,0,0");
-        let (offset, options) = at("0.3,0.1,-0.1,180,-15,0");
         let s = crate::Structure::from_arg("pyramid:6,5,3")
             .and_then(|s| s.with_markers(3))
             .unwrap();
-        let planned = crate::plan_with(&s, crate::PlanOptions::new(1.5), &offset).unwrap();
-        let report = crate::check(&planned.plan, &model, &calibration.camera, options).unwrap();
-        let predicted = crate::predict(&planned.plan, &offset);
-        for (step, (got, want)) in predicted.per_step.iter().zip(&report.per_step).enumerate() {
+        let planned = crate::plan_with(&s, crate::PlanOptions::new(1.5), &down).unwrap();
+        // The same plan judged from mounts far off the origin and tilted (the cache's reach
+        // follows the mount, or it misses markers the checker reads).
+        let (offset, _) = at("0.3,0.1,-0.1,180,-15,0");
+        for mount in [
+            "0.3,0.1,-0.1,180,-15,0",
+            "1.0,0,0,180,0,0",
+            "0,0,0,180,-40,0",
+        ] {
+            let (cert, options) = at(mount);
+            let report = crate::check(&planned.plan, &model, &calibration.camera, options).unwrap();
+            let predicted = crate::predict(&planned.plan, &cert);
             assert!(
-                (got - want.certainty).abs() <= 1e-9,
-                "step {step}: planner {got}, checker {}",
-                want.certainty
+                report.per_step.len() > 10 && predicted.per_step.len() == report.per_step.len(),
+                "{mount}"
             );
+            for (step, (got, want)) in predicted.per_step.iter().zip(&report.per_step).enumerate() {
+                assert!(
+                    (got - want.certainty).abs() <= 1e-9,
+                    "{mount}, step {step}: planner {got}, checker {}",
+                    want.certainty
+                );
+            }
         }
         let occ = Occupancy::new(&[], 0.4);
         // A marker far out: out of the downward camera's reach, read by the offset one.
