@@ -147,6 +147,11 @@ pub(crate) fn pixels(s: &str) -> Result<f64, String> {
     positive_at_most(s, 100.0, "px")
 }
 
+/// A `--namespace` value, checked as the runtime checks it.
+pub(crate) fn namespace(s: &str) -> Result<breadcrumb_interfaces::Namespace, String> {
+    breadcrumb_interfaces::Namespace::new(s).map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,7 +18,7 @@ pub(crate) struct MissionArgs {
     #[arg(value_parser = ["pause", "resume", "abort"])]
     command: String,
     /// The graph's namespace.
-    #[arg(long, value_name = "NS", default_value = "breadcrumb", value_parser = |s: &str| Namespace::new(s).map_err(|e| e.to_string()))]
+    #[arg(long, value_name = "NS", default_value = "breadcrumb", value_parser = crate::args::namespace)]
     namespace: Namespace,
     /// How long to wait for the mission's acknowledgement, seconds.
     #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = crate::args::positive)]

@@ -19,10 +19,6 @@ use crate::failure::Failure;
 /// Longest measurement of `breadcrumb status`, seconds.
 const MAX_SECONDS: f64 = 3600.0;
 
-fn namespace_arg(s: &str) -> Result<Namespace, String> {
-    Namespace::new(s).map_err(|e| e.to_string())
-}
-
 fn seconds_arg(s: &str) -> Result<f64, String> {
     let v = crate::args::positive(s)?;
     if v > MAX_SECONDS {
@@ -35,7 +31,7 @@ fn seconds_arg(s: &str) -> Result<f64, String> {
 #[derive(Debug, clap::Args)]
 pub(crate) struct StatusArgs {
     /// The graph's namespace.
-    #[arg(long, value_name = "NS", default_value = "breadcrumb", value_parser = namespace_arg)]
+    #[arg(long, value_name = "NS", default_value = "breadcrumb", value_parser = crate::args::namespace)]
     namespace: Namespace,
     /// How long to count each topic's samples, seconds.
     #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = seconds_arg)]

@@ -21,10 +21,6 @@ use crate::failure::Failure;
 use breadcrumb_runtime::graph::Graph;
 use breadcrumb_runtime::supervisor::{self, SupervisorError, SupervisorOptions};
 
-fn namespace_arg(s: &str) -> Result<Namespace, String> {
-    Namespace::new(s).map_err(|e| e.to_string())
-}
-
 /// `breadcrumb up`: start a graph of services and supervise it.
 #[derive(Debug, clap::Args)]
 pub(crate) struct UpArgs {
@@ -32,7 +28,7 @@ pub(crate) struct UpArgs {
     #[arg(value_name = "GRAPH.toml")]
     graph: PathBuf,
     /// The namespace of the graph's topics; overrides the graph file's (default `breadcrumb`).
-    #[arg(long, value_name = "NS", value_parser = namespace_arg)]
+    #[arg(long, value_name = "NS", value_parser = crate::args::namespace)]
     namespace: Option<Namespace>,
     /// A service's log filter, over the graph's `log = "..."` (repeatable): `fusion=debug`,
     /// `camera=warn,breadcrumb_camera=trace` (the filter is `tracing`'s `EnvFilter` syntax).

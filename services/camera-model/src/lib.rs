@@ -605,14 +605,8 @@ impl Camera {
     /// fisheye, `d(r_d)/dr` at `r = tan θ` for the pinhole. Positive short of the fold.
     fn radial_slope(&self, theta: f64) -> f64 {
         match self.lens {
-            Lens::Fisheye([k1, k2, k3, k4]) => {
-                let t2 = theta * theta;
-                1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
-            }
-            Lens::PlumbBob([k1, k2, _, _, k3]) => {
-                let r2 = theta.tan().powi(2);
-                1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
-            }
+            Lens::Fisheye(k) => fisheye_slope(k, theta),
+            Lens::PlumbBob(d) => plumb_bob_slope(d, theta.tan().powi(2)),
         }
     }
 
@@ -756,12 +750,21 @@ pub fn fisheye_theta_d(k: [f64; 4], theta: f64) -> f64 {
     theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
 }
 
+/// `dθd/dθ` of the fisheye at `theta`.
+fn fisheye_slope(k: [f64; 4], theta: f64) -> f64 {
+    let t2 = theta * theta;
+    let [k1, k2, k3, k4] = k;
+    1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+}
+
+/// The slope of the pinhole's radial part `r (1 + k1 r² + k2 r⁴ + k3 r⁶)` at `r² = u`.
+fn plumb_bob_slope(d: [f64; 5], u: f64) -> f64 {
+    let [k1, k2, _, _, k3] = d;
+    1.0 + u * (3.0 * k1 + u * (5.0 * k2 + u * 7.0 * k3))
+}
+
 fn fisheye_unproject(k: [f64; 4], xd: f64, yd: f64) -> Option<Vector3<f64>> {
-    let slope = |theta: f64| {
-        let t2 = theta * theta;
-        let [k1, k2, k3, k4] = k;
-        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
-    };
+    let slope = |theta: f64| fisheye_slope(k, theta);
     let theta_d = xd.hypot(yd);
     if theta_d < 1e-15 {
         return Some(Vector3::z());
@@ -802,9 +805,7 @@ pub fn plumb_bob(d: [f64; 5], x: f64, y: f64) -> (f64, f64) {
 /// 64 points of `[0, r2]` and at `r2` itself. Cheap (no trigonometry): called per pixel.
 #[must_use]
 pub fn plumb_bob_unfolded(d: [f64; 5], r2: f64) -> bool {
-    let [k1, k2, _, _, k3] = d;
-    let slope = |u: f64| 1.0 + u * (3.0 * k1 + u * (5.0 * k2 + u * 7.0 * k3));
-    r2.is_finite() && (1..=64).all(|i| slope(r2 * f64::from(i) / 64.0) > 0.0)
+    r2.is_finite() && (1..=64).all(|i| plumb_bob_slope(d, r2 * f64::from(i) / 64.0) > 0.0)
 }
 
 /// The normalized point whose radial-tangential distortion is `(xd, yd)`: Newton's method on

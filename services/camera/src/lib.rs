@@ -192,10 +192,10 @@ fn mat_into(
     Ok(())
 }
 
-/// Converts any OpenCV frame to mono8.
-fn to_gray(frame: &Mat, what: &str) -> Result<Mat, SourceError> {
+/// Any OpenCV frame as mono8 (a mono8 frame as it is).
+fn to_gray<'a>(frame: &'a Mat, what: &str) -> Result<std::borrow::Cow<'a, Mat>, SourceError> {
     match frame.channels() {
-        1 => Ok(frame.clone()),
+        1 => Ok(std::borrow::Cow::Borrowed(frame)),
         3 | 4 => {
             let mut gray = Mat::default();
             let code = if frame.channels() == 3 {
@@ -204,7 +204,7 @@ fn to_gray(frame: &Mat, what: &str) -> Result<Mat, SourceError> {
                 imgproc::COLOR_BGRA2GRAY
             };
             imgproc::cvt_color_def(frame, &mut gray, code).map_err(cv(what))?;
-            Ok(gray)
+            Ok(std::borrow::Cow::Owned(gray))
         }
         n => Err(SourceError::Capture {
             what: what.to_owned(),
@@ -690,18 +690,26 @@ impl ImagesSource {
     }
 }
 
-/// The `width` x `height` frame in `frame` (rows of `stride` bytes) with its rows packed, or
-/// `None` when `frame` is too short for it.
-fn packed_rows(frame: &[u8], width: u32, height: u32, stride: usize) -> Option<Vec<u8>> {
+/// The `width` x `height` frame in `frame` (rows of `stride` bytes) with its rows packed (the
+/// frame itself when they are), or `None` when `frame` is too short for it.
+fn packed_rows(
+    frame: &[u8],
+    width: u32,
+    height: u32,
+    stride: usize,
+) -> Option<std::borrow::Cow<'_, [u8]>> {
     let (w, h) = (width as usize, height as usize);
     if h > 0 && frame.len() < (h - 1) * stride + w {
         return None;
+    }
+    if stride == w {
+        return Some(std::borrow::Cow::Borrowed(&frame[..w * h]));
     }
     let mut rows = Vec::with_capacity(w * h);
     for r in 0..h {
         rows.extend_from_slice(&frame[r * stride..r * stride + w]);
     }
-    Some(rows)
+    Some(std::borrow::Cow::Owned(rows))
 }
 
 /// Writes `frame` (mono8, `width x height`, rows of `stride` bytes) as `dir/frame_NNNNNN.png`.

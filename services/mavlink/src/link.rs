@@ -167,12 +167,11 @@ pub struct Autopilot {
     last_heartbeat_ns: Option<u64>,
     armed: bool,
     mode: u32,
-    /// The link may drive (true at start; false after the pilot took over, until handed back).
+    /// The link may drive (true at start; false after the pilot took over, until handed
+    /// back: so the pilot has the vehicle exactly while this is false).
     wanted: bool,
     /// The link drives.
     engaged: bool,
-    /// The pilot took over.
-    pilot_override: bool,
     reason: String,
     /// The peer's heartbeat says it is not ArduSub (its modes and commands mean other things):
     /// what it is.
@@ -187,7 +186,6 @@ impl Default for Autopilot {
             mode: 0,
             wanted: true,
             engaged: false,
-            pilot_override: false,
             reason: String::new(),
             foreign: None,
         }
@@ -234,7 +232,6 @@ impl Autopilot {
     fn take_over(&mut self, reason: String) {
         self.engaged = false;
         self.wanted = false;
-        self.pilot_override = true;
         self.reason = reason;
     }
 
@@ -251,7 +248,6 @@ impl Autopilot {
     /// that shows it armed and in GUIDED (it never arms it or selects the mode itself).
     pub fn hand_back(&mut self) {
         self.wanted = true;
-        self.pilot_override = false;
         self.reason.clear();
         if self.armed && self.mode == ARDUSUB_GUIDED {
             self.engaged = true;
@@ -285,7 +281,7 @@ impl Autopilot {
     /// Whether the pilot took over.
     #[must_use]
     pub fn pilot_override(&self) -> bool {
-        self.pilot_override
+        !self.wanted
     }
 
     /// Age of the last heartbeat at `now_ns`, ms (`None`: none yet).
@@ -401,13 +397,6 @@ pub fn attitude_of(message: &apm::MavMessage) -> Option<(u32, UnitQuaternion<f64
     }
 }
 
-/// The settings of the conversions.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Frames {
-    /// The world's heading.
-    pub heading: WorldHeading,
-}
-
 /// Why a pose is not sent as a fix.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum NoFix {
@@ -429,7 +418,7 @@ pub enum NoFix {
 pub fn vision_fix(
     pose: &PoseEstimate,
     world_from_vehicle: Option<&UnitQuaternion<f64>>,
-    frames: &Frames,
+    heading: &WorldHeading,
 ) -> Result<apm::VISION_POSITION_ESTIMATE_DATA, NoFix> {
     match pose.status.get() {
         Ok(FusionStatus::Ok) => {}
@@ -442,9 +431,9 @@ pub fn vision_fix(
     if !(p.iter().all(|v| v.is_finite()) && c.iter().all(|v| v.is_finite())) {
         return Err(NoFix::NonFinite);
     }
-    let ned = frames.heading.position_to_ned(&p);
-    let cov = frames.heading.covariance_to_ned(&c);
-    let (roll, pitch, yaw) = frames.heading.attitude_to_ned(q).euler_angles();
+    let ned = heading.position_to_ned(&p);
+    let cov = heading.covariance_to_ned(&c);
+    let (roll, pitch, yaw) = heading.attitude_to_ned(q).euler_angles();
     #[expect(clippy::cast_possible_truncation)] // MAVLink carries f32
     Ok(apm::VISION_POSITION_ESTIMATE_DATA {
         usec: pose.source_stamp_ns / 1_000,
@@ -480,7 +469,7 @@ pub fn position_and_yaw_mask() -> apm::PositionTargetTypemask {
 /// A setpoint with a number that is not finite, named.
 pub fn position_target(
     setpoint: &VehicleSetpoint,
-    frames: &Frames,
+    heading: &WorldHeading,
     target: (u8, u8),
     boot_ms: u32,
 ) -> Result<apm::SET_POSITION_TARGET_LOCAL_NED_DATA, String> {
@@ -491,7 +480,6 @@ pub fn position_target(
             setpoint.position_m, setpoint.yaw_rad
         ));
     }
-    let heading = &frames.heading;
     let ned = heading.position_to_ned(&p);
     #[expect(clippy::cast_possible_truncation)] // MAVLink carries f32
     Ok(apm::SET_POSITION_TARGET_LOCAL_NED_DATA {
@@ -749,12 +737,6 @@ impl<R> Commands<R> {
             why,
         })
     }
-
-    /// Commands waiting.
-    #[must_use]
-    pub fn waiting(&self) -> usize {
-        self.queue.len()
-    }
 }
 
 #[cfg(test)]
@@ -868,7 +850,7 @@ mod tests {
             ..PoseEstimate::default()
         };
         let q = UnitQuaternion::identity();
-        let f = Frames::default();
+        let f = WorldHeading::default();
         pose.status = FusionStatus::NoUsableMarkers.into();
         assert!(matches!(
             vision_fix(&pose, Some(&q), &f),

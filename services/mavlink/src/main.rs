@@ -27,8 +27,8 @@ use breadcrumb_interfaces::{
 };
 use breadcrumb_mavlink::frames::WorldHeading;
 use breadcrumb_mavlink::link::{
-    ARDUSUB_GUIDED, Autopilot, BootClock, Commands, Endpoint, Frames, Gripper, NoFix, Outcome,
-    attitude_of, heartbeat, position_target, vision_fix,
+    ARDUSUB_GUIDED, Autopilot, BootClock, Commands, Endpoint, Gripper, NoFix, Outcome, attitude_of,
+    heartbeat, position_target, vision_fix,
 };
 use breadcrumb_mavlink::transport::{Event, Transport as Mavlink};
 use breadcrumb_node::{Node, Transport};
@@ -111,7 +111,6 @@ fn main() -> std::process::ExitCode {
 fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
     let heading = WorldHeading::from_degrees(args.world_heading_deg)
         .unwrap_or_else(|e| breadcrumb_node::usage_error("--world-heading-deg", e));
-    let frames = Frames { heading };
     let poses = node.input(&POSE)?;
     let setpoints = node.input(&SETPOINT)?;
     let server = node.server(&MANIPULATOR)?;
@@ -315,7 +314,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
         // The fixes.
         while let Some(pose) = poses.receive()? {
             let q = history.at(pose.source_stamp_ns, 100_000_000);
-            match vision_fix(&pose, q.as_ref(), &frames) {
+            match vision_fix(&pose, q.as_ref(), &heading) {
                 Ok(v) => {
                     if let Err(e) = send(&MavMessage::VISION_POSITION_ESTIMATE(v)) {
                         ctx.warn("fix", e);
@@ -363,7 +362,7 @@ fn wiring<S: Transport>(args: Args, node: &mut Node<S>) -> anyhow::Result<()> {
                 && (!drove || sent.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)))
             {
                 *sent = Some(Instant::now());
-                match position_target(sp, &frames, target, boot_ms()) {
+                match position_target(sp, &heading, target, boot_ms()) {
                     Ok(t) => {
                         if let Err(e) = send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)) {
                             ctx.warn("setpoint", e);

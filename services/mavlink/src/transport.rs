@@ -137,12 +137,6 @@ impl Transport {
     pub fn received(&self) -> u64 {
         self.received.load(Ordering::Relaxed)
     }
-
-    /// The endpoint.
-    #[must_use]
-    pub fn endpoint(&self) -> &Endpoint {
-        &self.endpoint
-    }
 }
 
 fn read(endpoint: &Endpoint, events: &Sender<Event>, shared: &Shared) {

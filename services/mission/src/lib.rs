@@ -759,7 +759,6 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         // The guard first: a pause or an abort that came during the last act sends the vehicle
         // nowhere new.
         let mut started = false;
-        let safe_after = Duration::from_secs_f64(self.config.safe_after_s.max(0.0));
         // The guard's hold: its state, since when, and whether its point is latched (the last
         // good pose when it began, not every pose since: a hold that followed the estimate
         // would drift with it).
@@ -792,11 +791,9 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                     if let Some(t) = holding_since.take() {
                         progress.held_for_certainty_s += t.elapsed().as_secs_f64();
                     }
-                    if guarded.is_none_or(|(s, _, _)| s != state) {
-                        guarded = Some((state, Instant::now(), false));
-                    }
-                    let Some((_, since, latched)) = guarded.as_mut() else {
-                        continue;
+                    let (_, since, latched) = match &mut guarded {
+                        Some(g) if g.0 == state => g,
+                        g => g.insert((state, Instant::now(), false)),
                     };
                     if !*latched {
                         *latched =
@@ -804,11 +801,11 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
                         // Flying on after a hold, the site is sent again.
                         started = false;
                     }
-                    if state == MissionState::HoldingVehicle && since.elapsed() > safe_after {
-                        let since = *since;
-                        if let Some(r) = self.safe_action(progress, since, &reason)? {
-                            self.say(progress, state, 0.0, r);
-                        }
+                    let since = *since;
+                    if state == MissionState::HoldingVehicle
+                        && let Some(r) = self.safe_action(progress, since, &reason)?
+                    {
+                        self.say(progress, state, 0.0, r);
                         continue;
                     }
                     let c = last.as_ref().map_or(0.0, |p| p.certainty);
@@ -875,9 +872,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
             match state {
                 MissionState::HoldingStalePose | MissionState::HoldingLowCertainty => {
                     let since = *holding_since.get_or_insert_with(Instant::now);
-                    if since.elapsed() > safe_after
-                        && let Some(r) = self.safe_action(progress, since, &reason)?
-                    {
+                    if let Some(r) = self.safe_action(progress, since, &reason)? {
                         self.say(progress, state, certainty, r);
                         continue;
                     }
@@ -925,14 +920,18 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
         Ok(true)
     }
 
-    /// A hold since `since` for `reason` that went on too long: the configured safe action.
-    /// Holding on: the reason to say; aborting: the error.
+    /// A hold since `since` for `reason`: nothing (`None`) until it has lasted
+    /// `--safe-after-s`, then the configured safe action. Holding on: the reason to say;
+    /// aborting: the error.
     fn safe_action(
         &mut self,
         progress: &Progress,
         since: Instant,
         reason: &str,
     ) -> Result<Option<String>, MissionError> {
+        if since.elapsed() <= Duration::from_secs_f64(self.config.safe_after_s.max(0.0)) {
+            return Ok(None);
+        }
         let held = since.elapsed().as_secs_f64();
         match self.config.safe_action {
             SafeAction::Hold => Ok(Some(format!(
@@ -990,10 +989,7 @@ impl<V: Vehicle, L: Localization, B: Bookkeeping> Mission<'_, V, L, B> {
     ) -> Result<(), MissionError> {
         let since = *since.get_or_insert_with(Instant::now);
         let mut reason = format!("{e}; asking again (attempt {})", progress.attempt + 1);
-        let safe_after = Duration::from_secs_f64(self.config.safe_after_s.max(0.0));
-        if since.elapsed() > safe_after
-            && let Some(r) = self.safe_action(progress, since, &reason)?
-        {
+        if let Some(r) = self.safe_action(progress, since, &reason)? {
             reason = r;
         }
         self.say(progress, MissionState::HoldingVehicle, 0.0, reason);

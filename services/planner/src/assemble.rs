@@ -23,7 +23,6 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use crate::certainty::StepCertainty;
-use crate::check::CheckOptions;
 use crate::choose::{self, Cluster, Stuck, World, linked};
 use crate::cluster::{ClusterError, Clusters, cluster_until_radius, slot_centre_m};
 use crate::occlusion::{Occupancy, segment_blocked};
@@ -429,11 +428,11 @@ impl Builder<'_> {
 /// # Errors
 /// [`AssembleError`] naming the layer and cluster where planning failed.
 pub fn plan(structure: &Structure, options: PlanOptions) -> Result<Planned, AssembleError> {
-    let calibration = breadcrumb_noise::Calibration::shipped();
-    let model = breadcrumb_noise::NoiseModel::new(calibration.predictor());
-    let judge =
-        CheckOptions::for_calibration(&calibration, options.standoff_m, options.required_certainty);
-    let cert = StepCertainty::new(&model, &calibration.camera, judge, structure.cell_size_m);
+    let cert = crate::certainty::Judge::default().step_certainty(
+        options.standoff_m,
+        options.required_certainty,
+        structure.cell_size_m,
+    );
     plan_with(structure, options, &cert)
 }
 

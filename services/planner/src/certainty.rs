@@ -290,6 +290,46 @@ pub fn log_certainty(c: f64) -> f64 {
     c.max(1e-300).ln()
 }
 
+/// What the planner judges a step's certainty with: the noise calibration (and the camera it was
+/// made for) and where that camera sits on the vehicle.
+#[derive(Debug, Clone)]
+pub struct Judge {
+    /// The noise calibration; its camera is the vehicle's.
+    pub calibration: breadcrumb_noise::Calibration,
+    /// The camera's mount.
+    pub mount: breadcrumb_camera_model::CameraMount,
+}
+
+impl Judge {
+    /// The certainty table of steps at `standoff_m` requiring `required_certainty`, cell side
+    /// `cell` metres.
+    #[must_use]
+    pub fn step_certainty(
+        &self,
+        standoff_m: f64,
+        required_certainty: f64,
+        cell: f64,
+    ) -> StepCertainty {
+        let model = NoiseModel::new(self.calibration.predictor());
+        let options = CheckOptions {
+            mount: self.mount,
+            ..CheckOptions::for_calibration(&self.calibration, standoff_m, required_certainty)
+        };
+        StepCertainty::new(&model, &self.calibration.camera, options, cell)
+    }
+}
+
+impl Default for Judge {
+    /// The shipped tank camera's calibration, looking down from the vehicle's origin: the
+    /// paper's.
+    fn default() -> Self {
+        Self {
+            calibration: breadcrumb_noise::Calibration::shipped(),
+            mount: breadcrumb_camera_model::CameraMount::downward(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -72,26 +72,7 @@ impl Refusal {
     }
 }
 
-/// What the planner judges a step's certainty with: the noise calibration (and the camera it was
-/// made for) and where that camera sits on the vehicle.
-#[derive(Debug, Clone)]
-pub struct Judge {
-    /// The noise calibration; its camera is the vehicle's.
-    pub calibration: breadcrumb_noise::Calibration,
-    /// The camera's mount.
-    pub mount: breadcrumb_camera_model::CameraMount,
-}
-
-impl Default for Judge {
-    /// The shipped tank camera's calibration, looking down from the vehicle's origin: the
-    /// paper's.
-    fn default() -> Self {
-        Self {
-            calibration: breadcrumb_noise::Calibration::shipped(),
-            mount: breadcrumb_camera_model::CameraMount::downward(),
-        }
-    }
-}
+pub use crate::certainty::Judge;
 
 /// Validates `request` and plans it (Algorithm 2 with the request's radius, seed and `refine`),
 /// each step's certainty judged by `judge`.
@@ -130,16 +111,7 @@ pub fn plan_request(request: &PlanRequest, judge: &Judge) -> Result<Plan, Refusa
         refine: request.refine == true,
         ..PlanOptions::new(radius)
     };
-    let model = breadcrumb_noise::NoiseModel::new(judge.calibration.predictor());
-    let check = crate::CheckOptions {
-        mount: judge.mount,
-        ..crate::CheckOptions::for_calibration(
-            &judge.calibration,
-            options.standoff_m,
-            options.required_certainty,
-        )
-    };
-    let cert = crate::certainty::StepCertainty::new(&model, &judge.calibration.camera, check, cell);
+    let cert = judge.step_certainty(options.standoff_m, options.required_certainty, cell);
     match crate::plan_with(&structure, options, &cert) {
         Ok(planned) => Ok(planned.plan),
         Err(e @ AssembleError::Invalid(_)) => {

@@ -253,10 +253,4 @@ impl Autopilot {
             }
         }
     }
-
-    /// MAVLink messages sent and received so far.
-    #[must_use]
-    pub fn counts(&self) -> (u64, u64) {
-        (self.transport.sent(), self.transport.received())
-    }
 }
